@@ -1,0 +1,24 @@
+"""Vehicle model: parameters, tyre, CasADi dynamics, simulation, linearisation."""
+
+from .dynamics import OUTPUT_NAMES, V_GUARD, ModelForm, VehicleModel, build_model, vehicle_equations
+from .linearize import Modes, linearize, modes
+from .parameters import TyreAxle, Vehicle, load_vehicle, paper_vehicle, param_names, save_vehicle
+from .simulate import (
+    PAPER_CASES,
+    InputSignal,
+    SimEvent,
+    SimulationSettings,
+    Trajectory,
+    paper_case,
+    simulate,
+)
+from .tyre import TYRE_COEFFS, combined_slip, magic_formula, tyre_forces
+
+__all__ = [
+    "OUTPUT_NAMES", "V_GUARD", "ModelForm", "VehicleModel", "build_model", "vehicle_equations",
+    "TyreAxle", "Vehicle", "load_vehicle", "paper_vehicle", "param_names", "save_vehicle",
+    "Modes", "linearize", "modes",
+    "PAPER_CASES", "InputSignal", "SimEvent", "SimulationSettings", "Trajectory", "paper_case",
+    "simulate",
+    "TYRE_COEFFS", "combined_slip", "magic_formula", "tyre_forces",
+]

@@ -1,0 +1,334 @@
+"""Vehicle and tyre parameters: frozen, validated dataclasses.
+
+The names are those of ``MODEL.md`` (``m``, ``Iz``, ``lf`` ... and ``front.Bx`` ...
+``rear.Ey`` for the tyres). :meth:`Vehicle.to_vector` flattens a vehicle into the
+parameter vector ``p`` that every CasADi Function of :mod:`vehstab.models` takes, in
+the order of :func:`param_names`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import sys
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - exercised on Python 3.10 only
+    import tomli as tomllib
+
+__all__ = [
+    "TyreAxle",
+    "Vehicle",
+    "paper_vehicle",
+    "param_names",
+    "load_vehicle",
+    "save_vehicle",
+]
+
+_POS = (0.0, math.inf, False)  # (low, high, low inclusive)
+_NONNEG = (0.0, math.inf, True)
+
+
+def _check(owner: str, name: str, value: Any, rng: tuple[float, float, bool]) -> float:
+    lo, hi, lo_incl = rng
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{owner}{name} must be a real number, got {value!r}") from None
+    ok = math.isfinite(v) and (v >= lo if lo_incl else v > lo) and v <= hi
+    if not ok:
+        left = "[" if lo_incl else "("
+        right = ")" if math.isinf(hi) else "]"
+        raise ValueError(
+            f"{owner}{name} = {value!r} is outside the allowed range {left}{lo:g}, {hi:g}{right}"
+        )
+    return v
+
+
+@dataclass(frozen=True)
+class TyreAxle:
+    """Magic Formula coefficients of one axle's tyre (single-track: one tyre per axle).
+
+    Attributes
+    ----------
+    Bx, Cx, Dx, Ex : float
+        Longitudinal stiffness factor [-], shape factor [-], peak force [N],
+        curvature factor [-] (``Ex <= 1``).
+    By, Cy, Dy, Ey : float
+        The same for the lateral force (slip angle in rad).
+    """
+
+    Bx: float
+    Cx: float
+    Dx: float
+    Ex: float
+    By: float
+    Cy: float
+    Dy: float
+    Ey: float
+
+    _RANGES = {
+        "Bx": _POS, "Cx": _POS, "Dx": _POS, "Ex": (-math.inf, 1.0, True),
+        "By": _POS, "Cy": _POS, "Dy": _POS, "Ey": (-math.inf, 1.0, True),
+    }
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            object.__setattr__(self, f.name, _check("tyre.", f.name, getattr(self, f.name),
+                                                    self._RANGES[f.name]))
+
+    @property
+    def cornering_stiffness(self) -> float:
+        """Initial slope of the pure lateral force, ``By Cy Dy`` [N/rad] (at mu = 1)."""
+        return self.By * self.Cy * self.Dy
+
+    @property
+    def longitudinal_stiffness(self) -> float:
+        """Initial slope of the pure longitudinal force, ``Bx Cx Dx`` [N] (at mu = 1)."""
+        return self.Bx * self.Cx * self.Dx
+
+
+_TYRE_FIELDS = ("Bx", "Cx", "Dx", "Ex", "By", "Cy", "Dy", "Ey")
+
+_VEHICLE_RANGES: dict[str, tuple[float, float, bool]] = {
+    "m": _POS, "Iz": _POS, "lf": _POS, "lr": _POS, "J": _POS, "Re": _POS,
+    "Cair_x": _NONNEG, "Cair_y": _NONNEG, "AL_x": _NONNEG, "AL_y": _NONNEG, "rho": _NONNEG,
+    "beta": (0.0, 1.0, True), "mu": _POS, "g": _POS,
+    "rx1": _NONNEG, "rx2": _NONNEG, "ry1": _NONNEG, "ry2": _NONNEG,
+}
+
+
+@dataclass(frozen=True)
+class Vehicle:
+    """Parameters of the single-track vehicle with braking (MODEL.md).
+
+    Attributes
+    ----------
+    m : float
+        Mass [kg].
+    Iz : float
+        Yaw moment of inertia [kg m^2].
+    lf, lr : float
+        Distance from the centre of gravity to the front / rear axle [m].
+    J : float
+        Spin inertia of one (axle's) wheel [kg m^2].
+    Re : float
+        Rolling radius [m].
+    Cair_x, Cair_y : float
+        Longitudinal / lateral air-drag coefficient [-] (0 switches drag off).
+    AL_x, AL_y : float
+        Longitudinal / lateral windward area [m^2].
+    rho : float
+        Air density [kg/m^3].
+    beta : float
+        Front share of the total braking torque [-], in [0, 1] (not the sideslip angle).
+    mu : float
+        Road adhesion scale [-]: multiplies every Magic Formula peak ``D``.
+    g : float
+        Gravity [m/s^2] (not used by the paper's equations; kept for load models).
+    rx1, rx2, ry1, ry2 : float
+        Combined-slip coefficients [-] (both axles).
+    front, rear : TyreAxle
+        Magic Formula coefficients of the front and the rear axle.
+    """
+
+    m: float = 1500.0
+    Iz: float = 3000.0
+    lf: float = 1.2
+    lr: float = 1.3
+    J: float = 2.0
+    Re: float = 0.224
+    Cair_x: float = 0.3
+    Cair_y: float = 0.4
+    AL_x: float = 1.7
+    AL_y: float = 3.5
+    rho: float = 1.2258
+    beta: float = 0.7
+    mu: float = 1.0
+    g: float = 9.81
+    rx1: float = 35.0
+    rx2: float = 40.0
+    ry1: float = 40.0
+    ry2: float = 35.0
+    front: TyreAxle = dataclasses.field(
+        default_factory=lambda: TyreAxle(11.275, 1.56, 2574.8, 0.4109, 11.275, 1.56, 2574.7, -1.999)
+    )
+    rear: TyreAxle = dataclasses.field(
+        default_factory=lambda: TyreAxle(
+            18.631, 1.56, 1749.6, 0.4108, 18.631, 1.56, 1749.7, -1.7908
+        )
+    )
+
+    def __post_init__(self) -> None:
+        for name, rng in _VEHICLE_RANGES.items():
+            object.__setattr__(self, name, _check("", name, getattr(self, name), rng))
+        for axle in ("front", "rear"):
+            t = getattr(self, axle)
+            if not isinstance(t, TyreAxle):
+                raise ValueError(f"{axle} must be a TyreAxle, got {type(t).__name__}")
+
+    # ------------------------------------------------------------------ derived
+    @property
+    def L(self) -> float:
+        """Wheelbase ``lf + lr`` [m]."""
+        return self.lf + self.lr
+
+    @property
+    def understeer_gradient(self) -> float:
+        """Linear stability factor ``K = m (lr/Cf - lf/Cr) / L^2`` [s^2/m^2], ``C = B C D mu``."""
+        cf = self.front.cornering_stiffness * self.mu
+        cr = self.rear.cornering_stiffness * self.mu
+        return self.m * (self.lr / cf - self.lf / cr) / self.L**2
+
+    # ------------------------------------------------------------------ flat access
+    def get(self, name: str) -> float:
+        """Value of a parameter by its flat name (``"m"``, ``"front.Bx"``, ...)."""
+        _check_name(name)
+        if "." in name:
+            axle, coef = name.split(".")
+            return getattr(getattr(self, axle), coef)
+        return getattr(self, name)
+
+    def replace(self, **changes: Any) -> Vehicle:
+        """A copy with some fields changed; tyres may be given as ``TyreAxle`` or a mapping.
+
+        Flat names with a dot cannot be keywords: use :meth:`with_values` for those.
+        """
+        for k in ("front", "rear"):
+            if k in changes and isinstance(changes[k], Mapping):
+                changes[k] = dataclasses.replace(getattr(self, k), **changes[k])
+        unknown = set(changes) - {f.name for f in fields(self)}
+        if unknown:
+            raise ValueError(f"unknown vehicle parameter(s) {sorted(unknown)}; "
+                             f"allowed: {', '.join(param_names())}")
+        return dataclasses.replace(self, **changes)
+
+    def with_values(self, values: Mapping[str, float]) -> Vehicle:
+        """A copy with parameters changed by flat name, e.g. ``{"mu": 0.8, "front.Dy": 2500}``."""
+        top: dict[str, Any] = {}
+        tyres: dict[str, dict[str, float]] = {"front": {}, "rear": {}}
+        for name, value in values.items():
+            _check_name(name)
+            if "." in name:
+                axle, coef = name.split(".")
+                tyres[axle][coef] = value
+            else:
+                top[name] = value
+        for axle, ch in tyres.items():
+            if ch:
+                top[axle] = dataclasses.replace(getattr(self, axle), **ch)
+        return dataclasses.replace(self, **top)
+
+    def to_vector(self) -> np.ndarray:
+        """The parameter vector ``p`` in the order of :func:`param_names`."""
+        return np.array([self.get(n) for n in param_names()], dtype=float)
+
+    @classmethod
+    def from_vector(cls, p: Any) -> Vehicle:
+        """Inverse of :meth:`to_vector` (validates every value)."""
+        p = np.asarray(p, dtype=float).ravel()
+        names = param_names()
+        if p.size != len(names):
+            raise ValueError(f"p must have {len(names)} entries ({', '.join(names)}), got {p.size}")
+        return cls().with_values(dict(zip(names, p.tolist(), strict=True)))
+
+    def to_dict(self) -> dict[str, Any]:
+        """Nested plain dict (tyres as sub-dicts), as written to TOML/JSON."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> Vehicle:
+        """Build from a (possibly partial) nested dict; missing keys take the paper values."""
+        d = dict(d)
+        unknown = set(d) - {f.name for f in fields(cls)}
+        if unknown:
+            raise ValueError(f"unknown vehicle parameter(s) {sorted(unknown)}; "
+                             f"allowed: {', '.join(param_names())}")
+        base = cls()
+        for axle in ("front", "rear"):
+            if axle in d:
+                sub = d[axle]
+                if not isinstance(sub, Mapping):
+                    raise ValueError(f"{axle} must be a table of {', '.join(_TYRE_FIELDS)}")
+                bad = set(sub) - set(_TYRE_FIELDS)
+                if bad:
+                    names = sorted(f"{axle}.{b}" for b in bad)
+                    raise ValueError(f"unknown tyre parameter(s) {names}; "
+                                     f"allowed: {', '.join(_TYRE_FIELDS)}")
+                d[axle] = dataclasses.replace(getattr(base, axle), **sub)
+        return dataclasses.replace(base, **d)
+
+
+def param_names() -> tuple[str, ...]:
+    """Flat parameter names, in the order of the parameter vector ``p``."""
+    return _PARAM_NAMES
+
+
+_PARAM_NAMES: tuple[str, ...] = tuple(_VEHICLE_RANGES) + tuple(
+    f"{axle}.{c}" for axle in ("front", "rear") for c in _TYRE_FIELDS
+)
+
+
+def _check_name(name: str) -> None:
+    if name not in _PARAM_NAMES:
+        raise ValueError(f"unknown vehicle parameter {name!r}; allowed: {', '.join(_PARAM_NAMES)}")
+
+
+def paper_vehicle() -> Vehicle:
+    """The vehicle of Wang et al. (2023), values of MODEL.md (beta = 0.7, mu = 1)."""
+    return Vehicle()
+
+
+def load_vehicle(path: str | Path) -> Vehicle:
+    """Read a vehicle from a TOML or JSON file (by suffix); missing keys take paper values.
+
+    The file may hold the parameters at its top level or under a ``[vehicle]`` table.
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in (".toml", ".json"):
+        raise ValueError(f"parameter file {str(path)!r} must end in .toml or .json")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ValueError(f"cannot read parameter file {str(path)!r}: {exc.strerror}") from None
+    try:
+        if suffix == ".toml":
+            data = tomllib.loads(text)
+        else:
+            data = json.loads(text)
+    except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"cannot parse parameter file {str(path)!r}: {exc}") from None
+    if "vehicle" in data and isinstance(data["vehicle"], Mapping):
+        data = data["vehicle"]
+    return Vehicle.from_dict(data)
+
+
+def vehicle_toml(vehicle: Vehicle) -> str:
+    """The vehicle as TOML text (scalars first, then ``[front]`` and ``[rear]``)."""
+    import tomli_w
+
+    return tomli_w.dumps(vehicle.to_dict())
+
+
+def save_vehicle(vehicle: Vehicle, path: str | Path) -> Path:
+    """Write a vehicle to TOML or JSON (by suffix), atomically."""
+    from vehstab._io import atomic_write_text
+
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix == ".toml":
+        text = vehicle_toml(vehicle)
+    elif suffix == ".json":
+        text = json.dumps(vehicle.to_dict(), indent=2)
+    else:
+        raise ValueError(f"parameter file {str(path)!r} must end in .toml or .json")
+    return atomic_write_text(path, text)

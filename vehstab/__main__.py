@@ -1,0 +1,3 @@
+from vehstab.cli import main
+
+raise SystemExit(main())

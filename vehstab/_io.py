@@ -1,0 +1,88 @@
+"""Atomic result files and the metadata stored with every one of them."""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import tempfile
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+__all__ = ["atomic_write_text", "atomic_write_bytes", "result_metadata", "write_json"]
+
+
+def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` through a temporary file in the same folder and a rename.
+
+    A reader never sees a half-written file; on failure the old file is left intact.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+    return path
+
+
+def atomic_write_text(path: str | Path, text: str) -> Path:
+    """Text version of :func:`atomic_write_bytes` (UTF-8)."""
+    return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def result_metadata(vehicle: Any = None, **settings: Any) -> dict[str, Any]:
+    """What every result file carries: package versions, date, vehicle and settings."""
+    import casadi
+    import numpy
+    import scipy
+
+    from vehstab import __version__
+
+    meta: dict[str, Any] = {
+        "vehstab_version": __version__,
+        "casadi_version": casadi.__version__,
+        "numpy_version": numpy.__version__,
+        "scipy_version": scipy.__version__,
+        "python_version": platform.python_version(),
+        "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+    }
+    if vehicle is not None:
+        meta["vehicle"] = vehicle.to_dict()
+    if settings:
+        meta["settings"] = settings
+    return meta
+
+
+def _default(o: Any) -> Any:
+    import numpy as np
+
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.floating, np.integer, np.bool_)):
+        return o.item()
+    if hasattr(o, "to_dict"):
+        return o.to_dict()
+    if hasattr(o, "value"):  # Enum
+        return o.value
+    raise TypeError(f"cannot serialise {type(o).__name__}")
+
+
+def dumps(obj: Any) -> str:
+    """JSON text with numpy arrays, enums and result objects converted."""
+    return json.dumps(obj, indent=2, default=_default, allow_nan=True)
+
+
+def write_json(path: str | Path, obj: Any) -> Path:
+    """Atomically write ``obj`` as JSON."""
+    return atomic_write_text(path, dumps(obj) + "\n")

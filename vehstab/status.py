@@ -1,0 +1,31 @@
+"""One status vocabulary for every solver of vehstab (rootfinder, Ipopt, OSQP, ODE)."""
+
+from __future__ import annotations
+
+import enum
+
+__all__ = ["Status"]
+
+
+class Status(str, enum.Enum):
+    """Outcome of a computation.
+
+    ``SUCCESS``          converged / reached the end as asked.
+    ``EVENT_STOP``       an ODE run stopped at a terminal event (e.g. low speed).
+    ``NOT_CONVERGED``    a solver stopped without meeting its tolerance.
+    ``MAX_ITERATIONS``   an iteration or step limit was hit.
+    ``INFEASIBLE``       the problem has no solution in the allowed set.
+    ``FAILED``           anything else (the message says what).
+    """
+
+    SUCCESS = "success"
+    EVENT_STOP = "event_stop"
+    NOT_CONVERGED = "not_converged"
+    MAX_ITERATIONS = "max_iterations"
+    INFEASIBLE = "infeasible"
+    FAILED = "failed"
+
+    @property
+    def ok(self) -> bool:
+        """True for ``SUCCESS`` and ``EVENT_STOP`` (a result you may use)."""
+        return self in (Status.SUCCESS, Status.EVENT_STOP)
