@@ -233,11 +233,13 @@ def build_model(form: ModelForm | str = ModelForm.ORIGINAL) -> VehicleModel:
         xdot = ca.vertcat(*rest)
     ins, inn = [x, u, p], ["x", "u", "p"]
     name = form.value
-    f = ca.Function(f"f_{name}", ins, [xdot], inn, ["xdot"])
-    jac = ca.Function(f"jac_{name}", ins, [ca.jacobian(xdot, x), ca.jacobian(xdot, u)],
+    d = ca.densify  # dense outputs: the same layout for every call path (see fastcall)
+    f = ca.Function(f"f_{name}", ins, [d(xdot)], inn, ["xdot"])
+    jac = ca.Function(f"jac_{name}", ins, [d(ca.jacobian(xdot, x)), d(ca.jacobian(xdot, u))],
                       inn, ["A", "B"])
     y = ca.vertcat(*[e[n] for n in OUTPUT_NAMES])
-    outputs = ca.Function(f"y_{name}", ins, [y], inn, ["y"])
-    lock = ca.Function(f"lock_{name}", ins, [ca.vertcat(e["lock_f"], e["lock_r"])], inn, ["m"])
+    outputs = ca.Function(f"y_{name}", ins, [d(y)], inn, ["y"])
+    lock = ca.Function(f"lock_{name}", ins, [d(ca.vertcat(e["lock_f"], e["lock_r"]))], inn,
+                       ["m"])
     return VehicleModel(form, x_names, ("delta", "Tb"), p_names, f, jac, outputs, lock,
                         wheel_index)

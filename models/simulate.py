@@ -24,6 +24,7 @@ from scipy.integrate import solve_ivp
 from vehstab.status import Status
 
 from .dynamics import OUTPUT_NAMES, ModelForm, build_model
+from .fastcall import FastFunction
 from .parameters import Vehicle, paper_vehicle
 
 __all__ = [
@@ -344,7 +345,7 @@ def simulate(
     # constant or zero-order-hold inputs are held on each segment; others are evaluated at t
     piecewise_constant = (u.kind == "zoh") if isinstance(u, InputSignal) else not callable(u)
 
-    f, jac, lockf = model.f, model.jac, model.lock
+    f, jac, lockf = FastFunction(model.f), FastFunction(model.jac), FastFunction(model.lock)
     n_out = int(np.floor(t_final / dt + 1e-9)) + 1
     t_grid = np.arange(n_out) * dt
     if t_grid[-1] < t_final - 1e-12:
@@ -358,7 +359,7 @@ def simulate(
     wheels = ("front", "rear")
 
     def margins(t: float, xx: np.ndarray) -> np.ndarray:
-        return np.asarray(lockf(xx, ufun(t), p)).ravel()
+        return lockf(xx, ufun(t), p)[0]
 
     def settle_modes(t: float, xx: np.ndarray) -> None:
         """Decide the mode of each wheel at a (re)start."""
@@ -399,18 +400,18 @@ def simulate(
 
         def rhs(tt: float, xx: np.ndarray, _mask: np.ndarray = mask, _u: Any = useg) -> np.ndarray:
             counter[0] += 1
-            return np.asarray(f(xx, _u(tt), p)).ravel() * _mask
+            return f(xx, _u(tt), p)[0] * _mask
 
         def jacobian(tt: float, xx: np.ndarray, _mask: np.ndarray = mask,
                      _u: Any = useg) -> np.ndarray:
-            return np.asarray(jac(xx, _u(tt), p)[0]) * _mask[:, None]
+            return jac(xx, _u(tt), p)[0] * _mask[:, None]
 
         evs: list[Callable[[float, np.ndarray], float]] = []
         kinds: list[tuple[str, int | None]] = []
         for k in range(2):
             if locked[k]:
                 def ev_rel(tt: float, xx: np.ndarray, _k: int = k, _u: Any = useg) -> float:
-                    return float(np.asarray(lockf(xx, _u(tt), p))[_k, 0] - settings.lock_band)
+                    return float(lockf(xx, _u(tt), p)[0][_k] - settings.lock_band)
 
                 ev_rel.terminal, ev_rel.direction = True, 1.0
                 evs.append(ev_rel)

@@ -1,0 +1,77 @@
+"""Compiled CasADi Functions: generated C, built once with the system C compiler, cached.
+
+A call of a CasADi Function from Python costs microseconds of overhead; for batched work
+(grids of equilibria, long simulations) the generated C of the same Function, loaded with
+``casadi.external``, is faster. The result is the *same* Function (same inputs, outputs
+and sparsity), so everything else is unchanged. Without a C compiler this falls back to
+the interpreted Function and says so through a warning.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+import warnings
+from pathlib import Path
+
+import casadi as ca
+
+__all__ = ["compile_function", "cache_dir"]
+
+
+def cache_dir() -> Path:
+    """Folder of compiled libraries: ``$VEHSTAB_CACHE`` or a folder under the temp dir."""
+    root = os.environ.get("VEHSTAB_CACHE")
+    path = Path(root) if root else Path(tempfile.gettempdir()) / f"vehstab-cache-{os.getuid()}"
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+_LOADED: dict[str, ca.Function] = {}
+
+
+def compile_function(fn: ca.Function, opt: str = "-O2") -> ca.Function:
+    """Generate C for ``fn``, compile it into a shared library (cached by content), load it.
+
+    Parameters
+    ----------
+    fn : casadi.Function
+    opt : str
+        Optimisation flag for the compiler.
+
+    Returns
+    -------
+    casadi.Function
+        The compiled Function, or ``fn`` itself (with a ``RuntimeWarning``) where no C
+        compiler is available or the build fails.
+    """
+    cc = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
+    if cc is None:
+        warnings.warn("no C compiler found; using the interpreted CasADi Function",
+                      RuntimeWarning, stacklevel=2)
+        return fn
+    name = fn.name()
+    with tempfile.TemporaryDirectory() as tmp:
+        cg = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+        cg.add(fn)
+        src_path = Path(cg.generate(tmp + os.sep))
+        src = src_path.read_text()
+        key = hashlib.sha256((src + opt + ca.__version__).encode()).hexdigest()[:16]
+        if key in _LOADED:
+            return _LOADED[key]
+        lib = cache_dir() / f"{name}_{key}.so"
+        if not lib.exists():
+            tmp_lib = lib.with_suffix(f".{os.getpid()}.tmp")
+            res = subprocess.run([cc, opt, "-fPIC", "-shared", str(src_path), "-o", str(tmp_lib),
+                                  "-lm"], capture_output=True, text=True)
+            if res.returncode != 0:
+                warnings.warn(f"compiling {name} failed ({res.stderr.strip()[:200]}); "
+                              "using the interpreted CasADi Function", RuntimeWarning, stacklevel=2)
+                return fn
+            os.replace(tmp_lib, lib)
+    out = ca.external(name, str(lib))
+    _LOADED[key] = out
+    return out

@@ -1,0 +1,57 @@
+"""Low-overhead numeric calls of CasADi Functions (CasADi's buffer interface).
+
+A plain ``Function.__call__`` from Python costs tens of microseconds of wrapping; the
+buffer interface evaluates the same compiled expression graph on preallocated numpy
+arrays in about a microsecond. :class:`FastFunction` owns its buffers: one instance is
+not to be shared between threads.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+__all__ = ["FastFunction"]
+
+
+class FastFunction:
+    """Numeric evaluation of a CasADi Function with dense inputs and outputs.
+
+    Parameters
+    ----------
+    fn : casadi.Function
+        Every input and output must be dense (build outputs with ``casadi.densify``).
+
+    Calling it with numeric arguments returns a tuple of numpy arrays (one per output,
+    shaped like the output; column vectors are returned 1-D).
+    """
+
+    def __init__(self, fn: ca.Function) -> None:
+        for i in range(fn.n_in()):
+            if not fn.sparsity_in(i).is_dense():
+                raise ValueError(f"input {fn.name_in(i)} of {fn.name()} must be dense")
+        for i in range(fn.n_out()):
+            if not fn.sparsity_out(i).is_dense():
+                raise ValueError(f"output {fn.name_out(i)} of {fn.name()} must be dense")
+        self.fn = fn
+        self._buf, self._trigger = fn.buffer()
+        self._in = [np.zeros(fn.size_in(i)[0] * fn.size_in(i)[1]) for i in range(fn.n_in())]
+        self._out_shape = [fn.size_out(i) for i in range(fn.n_out())]
+        self._out = [np.zeros(r * c) for r, c in self._out_shape]
+        for i, a in enumerate(self._in):
+            self._buf.set_arg(i, memoryview(a))
+        for i, a in enumerate(self._out):
+            self._buf.set_res(i, memoryview(a))
+
+    def __call__(self, *args: Any) -> tuple[np.ndarray, ...]:
+        if len(args) != len(self._in):
+            raise TypeError(f"{self.fn.name()} takes {len(self._in)} arguments, got {len(args)}")
+        for dst, a in zip(self._in, args, strict=True):
+            dst[:] = np.asarray(a, float).reshape(-1, order="F")
+        self._trigger()
+        res = []
+        for (r, c), a in zip(self._out_shape, self._out, strict=True):
+            res.append(a.copy() if c == 1 else a.reshape((r, c), order="F").copy())
+        return tuple(res)
