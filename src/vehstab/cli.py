@@ -150,27 +150,20 @@ def build_parser() -> argparse.ArgumentParser:
     _add_vehicle_args(p)
     p.set_defaults(func=_cmd_simulate)
 
-    for register in _EXTRA_COMMANDS:
+    for register in _extra_commands():
         register(sub)
     return parser
 
 
-#: Further subcommands register here (equilibria, bifurcation, region ...).
-_EXTRA_COMMANDS: list[Callable[[Any], None]] = []
+def _extra_commands() -> list[Callable[[Any], None]]:
+    """Subcommands defined in other modules (equilibria, bifurcation, phase ...)."""
+    from vehstab import _cli_region
 
-
-def _register_optional() -> None:
-    try:
-        from vehstab import _cli_region
-    except ImportError:  # pragma: no cover
-        return
-    _EXTRA_COMMANDS.extend(_cli_region.COMMANDS)
+    return list(_cli_region.COMMANDS)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``vehstab`` command; returns the exit status."""
-    if not _EXTRA_COMMANDS:
-        _register_optional()
     parser = build_parser()
     args = parser.parse_args(argv)  # argparse itself exits 2 with one usage line on error
     if not getattr(args, "func", None):

@@ -1,0 +1,604 @@
+"""Pseudo-arclength continuation with fold, Hopf and branch-point detection.
+
+Generic: a :class:`ContinuationProblem` wraps any CasADi Function ``F(z, lam, q) -> f``
+(state ``z``, continuation parameter ``lam``, the other parameters ``q`` held fixed) and
+builds its exact derivatives. The vehicle's problems come from
+:func:`vehstab.region.bifurcation.vehicle_problem`; textbook normal forms are built the
+same way in the tests.
+
+Algorithm (in scaled variables ``y = (z / z_scale, lam / lam_scale)``):
+
+* predictor: the unit tangent ``t`` (null vector of ``[F_z, F_lam]``), oriented so that
+  ``t_k . t_{k+1} > 0``;
+* corrector: Newton on the bordered system ``F(y) = 0, t . (y - y_pred) = 0``;
+* step size: grows after quick corrections, shrinks after slow or failed ones and when the
+  tangent turns by more than ``max_turn``;
+* test functions: fold ``t_lam``; branch point ``det [[F_y], [t^T]]``; Hopf the bialternate
+  product ``prod_{i<j} (l_i + l_j)`` of the eigenvalues (a sign change with no purely
+  imaginary pair is a neutral saddle, reported as such and not as a Hopf point);
+* each sign change is located by bracketed secant (Illinois) on the arclength, every
+  evaluation being a corrected point, to ``locate_tol``;
+* a branch ends with a stop reason: ``range_end``, a problem event (``left_box``,
+  ``wheel_lock`` ...), ``corrector_failed`` or ``max_steps``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from vehstab.models.fastcall import FastFunction
+from vehstab.status import Status
+
+__all__ = [
+    "ContinuationProblem",
+    "ContinuationSettings",
+    "SpecialPoint",
+    "Branch",
+    "continue_branch",
+    "solve_fold",
+    "hopf_test",
+]
+
+
+class ContinuationProblem:
+    """``F(z, lam; q) = 0`` with exact derivatives, for continuation in ``lam``.
+
+    Parameters
+    ----------
+    F : casadi.Function
+        ``(z, lam, q) -> f`` with ``z`` (n,), ``lam`` scalar, ``q`` (m,).
+    q : array_like
+        Values of the fixed parameters.
+    z_scale : array_like, optional
+        Typical size of each state (arclength is measured in ``z / z_scale``).
+    lam_scale : float
+        Typical size of a change of ``lam``.
+    events : callable, optional
+        ``events(z, lam) -> array`` of values that must stay > 0 on the branch; where one
+        crosses zero the branch ends there, with the matching name of ``event_names``.
+    event_names : sequence of str
+    param_name : str
+        Name of ``lam`` (for reports).
+    z_names : sequence of str
+    """
+
+    def __init__(self, F: ca.Function, q: Any = (), *, z_scale: Any = None,
+                 lam_scale: float = 1.0, events: Callable[[np.ndarray, float], np.ndarray] | None
+                 = None, event_names: Sequence[str] = (), param_name: str = "lam",
+                 z_names: Sequence[str] | None = None) -> None:
+        n = F.size_in(0)[0]
+        nq = F.size_in(2)[0]
+        self.n = n
+        self.q = np.asarray(q, float).reshape(nq) if nq else np.zeros(0)
+        self.z_scale = np.ones(n) if z_scale is None else np.asarray(z_scale, float)
+        self.lam_scale = float(lam_scale)
+        self.events = events
+        self.event_names = tuple(event_names)
+        self.param_name = param_name
+        self.z_names = tuple(z_names) if z_names else tuple(f"z{i}" for i in range(n))
+        z = ca.SX.sym("z", n)
+        lam = ca.SX.sym("lam")
+        qs = ca.SX.sym("q", nq)
+        f = F(z, lam, qs)
+        fz = ca.jacobian(f, z)
+        fl = ca.jacobian(f, lam)
+        d = ca.densify
+        self._fj = FastFunction(ca.Function("cont_fj", [z, lam, qs], [d(f), d(fz), d(fl)]))
+        # fold system: F = 0, F_z v = 0, c . v = 1 in w = (z, lam, v)
+        v = ca.SX.sym("v", n)
+        c = ca.SX.sym("c", n)
+        G = ca.vertcat(f, ca.mtimes(fz, v), ca.dot(c, v) - 1)
+        w = ca.vertcat(z, lam, v)
+        self._fold = FastFunction(ca.Function("fold_sys", [w, qs, c], [d(G), d(ca.jacobian(G, w))]))
+
+    def fj(self, z: np.ndarray, lam: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(f, f_z, f_lam)`` at ``(z, lam)``."""
+        f, fz, fl = self._fj(z, lam, self.q)
+        return f, fz.reshape(self.n, self.n, order="F"), fl.reshape(-1)
+
+    def event_values(self, z: np.ndarray, lam: float) -> np.ndarray:
+        if self.events is None:
+            return np.zeros(0)
+        return np.asarray(self.events(z, lam), float)
+
+
+@dataclass(frozen=True)
+class ContinuationSettings:
+    """Settings of :func:`continue_branch`.
+
+    Attributes
+    ----------
+    h0, h_min, h_max : float
+        Initial, smallest and largest step in scaled arclength.
+    max_steps : int
+    tol : float
+        Corrector tolerance on ``|F|`` (the problem's units).
+    max_newton : int
+        Corrector iterations per step.
+    max_turn : float
+        Largest angle [rad] between successive tangents (larger: step rejected).
+    detect : tuple of str
+        Which test functions to monitor: ``"fold"``, ``"hopf"``, ``"branch_point"``.
+    locate_tol : float
+        Bracket width in scaled arclength at which a special point is accepted.
+    """
+
+    h0: float = 0.05
+    h_min: float = 1e-7
+    h_max: float = 0.25
+    max_steps: int = 4000
+    tol: float = 1e-10
+    max_newton: int = 8
+    max_turn: float = 0.3
+    detect: tuple[str, ...] = ("fold", "hopf", "branch_point")
+    locate_tol: float = 1e-11
+
+    def __post_init__(self) -> None:
+        if not (0 < self.h_min <= self.h0 <= self.h_max):
+            raise ValueError("steps must satisfy 0 < h_min <= h0 <= h_max")
+        if not (isinstance(self.max_steps, int) and self.max_steps >= 1):
+            raise ValueError(f"max_steps = {self.max_steps!r} must be an integer >= 1")
+        bad = set(self.detect) - {"fold", "hopf", "branch_point"}
+        if bad:
+            raise ValueError(f"unknown test function(s) {sorted(bad)}; "
+                             "allowed: fold, hopf, branch_point")
+        if not (0 < self.tol < 1):
+            raise ValueError(f"tol = {self.tol!r} is outside the allowed range (0, 1)")
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ContinuationSettings:
+        known = {f.name for f in dataclasses.fields(cls)}
+        bad = set(d) - known
+        if bad:
+            raise ValueError(f"unknown continuation setting(s) {sorted(bad)}; "
+                             f"allowed: {sorted(known)}")
+        d = dict(d)
+        if "detect" in d:
+            d["detect"] = tuple(d["detect"])
+        return cls(**d)
+
+
+@dataclass(frozen=True)
+class SpecialPoint:
+    """A located bifurcation (or end) point of a branch.
+
+    Attributes
+    ----------
+    kind : str
+        ``fold``, ``hopf``, ``branch_point``, ``neutral_saddle`` or an event name
+        (``wheel_lock``, ``left_box``).
+    param : str
+    value : float
+        Parameter value there.
+    z : ndarray
+        State there.
+    eigenvalues : ndarray (complex)
+    index : int
+        Index of the branch point after which it lies.
+    test_value : float
+        The test function at the located point (about 0).
+    frequency : float
+        Angular frequency [rad/s] of the critical pair (Hopf points), else 0.
+    null_vector : ndarray or None
+        Right null vector of ``F_z`` (folds).
+    """
+
+    kind: str
+    param: str
+    value: float
+    z: np.ndarray
+    eigenvalues: np.ndarray
+    index: int
+    test_value: float = 0.0
+    frequency: float = 0.0
+    null_vector: np.ndarray | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "kind": self.kind, "parameter": self.param, "value": self.value,
+            "z": self.z.tolist(),
+            "eigenvalues": [[float(e.real), float(e.imag)] for e in self.eigenvalues],
+            "index": self.index, "test_value": self.test_value, "frequency": self.frequency,
+            "null_vector": None if self.null_vector is None else self.null_vector.tolist(),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> SpecialPoint:
+        return cls(kind=d["kind"], param=d["parameter"], value=d["value"],
+                   z=np.asarray(d["z"], float),
+                   eigenvalues=np.array([complex(a, b) for a, b in d["eigenvalues"]]),
+                   index=d["index"], test_value=d.get("test_value", 0.0),
+                   frequency=d.get("frequency", 0.0),
+                   null_vector=None if d.get("null_vector") is None
+                   else np.asarray(d["null_vector"], float))
+
+
+@dataclass(frozen=True)
+class Branch:
+    """A continued branch of equilibria.
+
+    Attributes
+    ----------
+    param : str
+        Continuation parameter.
+    lam : ndarray (N,)
+        Parameter values.
+    z : ndarray (N, n)
+        States.
+    eigenvalues : ndarray (N, n) complex
+    stable : ndarray (N,) bool
+    special_points : tuple of SpecialPoint
+    stop_reason : str
+    status : Status
+    z_names : tuple of str
+    """
+
+    param: str
+    lam: np.ndarray
+    z: np.ndarray
+    eigenvalues: np.ndarray
+    stable: np.ndarray
+    special_points: tuple[SpecialPoint, ...]
+    stop_reason: str
+    status: Status
+    z_names: tuple[str, ...]
+    n_newton: int = 0
+
+    @property
+    def n_points(self) -> int:
+        return int(self.lam.size)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "param": self.param, "lam": self.lam.tolist(), "z": self.z.tolist(),
+            "eigenvalues_re": self.eigenvalues.real.tolist(),
+            "eigenvalues_im": self.eigenvalues.imag.tolist(),
+            "stable": self.stable.tolist(),
+            "special_points": [s.to_dict() for s in self.special_points],
+            "stop_reason": self.stop_reason, "status": self.status.value,
+            "z_names": list(self.z_names), "n_points": self.n_points, "n_newton": self.n_newton,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Branch:
+        ev = np.asarray(d["eigenvalues_re"], float) + 1j * np.asarray(d["eigenvalues_im"], float)
+        return cls(param=d["param"], lam=np.asarray(d["lam"], float),
+                   z=np.asarray(d["z"], float), eigenvalues=ev,
+                   stable=np.asarray(d["stable"], bool),
+                   special_points=tuple(SpecialPoint.from_dict(s) for s in d["special_points"]),
+                   stop_reason=d["stop_reason"], status=Status(d["status"]),
+                   z_names=tuple(d["z_names"]), n_newton=int(d.get("n_newton", 0)))
+
+
+# --------------------------------------------------------------------------- test functions
+def hopf_test(eigenvalues: np.ndarray) -> float:
+    """Bialternate-product test ``prod_{i<j} (l_i + l_j)`` (real); zero at a Hopf point
+    (a pair ``+-i w``) and at a neutral saddle (a real pair ``+-a``)."""
+    ev = np.asarray(eigenvalues, complex)
+    n = ev.size
+    prod = 1.0 + 0j
+    for i in range(n):
+        for j in range(i + 1, n):
+            s = ev[i] + ev[j]
+            prod *= s / max(1.0, abs(s))  # normalised: sign is what matters
+    return float(prod.real)
+
+
+@dataclass
+class _Point:
+    y: np.ndarray  # scaled (z, lam)
+    t: np.ndarray  # unit tangent
+    fz: np.ndarray
+    ev: np.ndarray
+    tests: dict[str, float]
+    events: np.ndarray
+
+
+class _Tracer:
+    def __init__(self, prob: ContinuationProblem, st: ContinuationSettings) -> None:
+        self.p = prob
+        self.st = st
+        self.S = np.r_[prob.z_scale, prob.lam_scale]
+        self.n = prob.n
+        self.n_newton = 0
+
+    def unscale(self, y: np.ndarray) -> tuple[np.ndarray, float]:
+        x = y * self.S
+        return x[:-1], float(x[-1])
+
+    def eval(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        z, lam = self.unscale(y)
+        f, fz, fl = self.p.fj(z, lam)
+        M = np.column_stack([fz * self.p.z_scale[None, :], fl * self.p.lam_scale])
+        return f, M, fz
+
+    def tangent(self, M: np.ndarray, t_prev: np.ndarray | None, direction: float) -> np.ndarray:
+        if t_prev is None:
+            _, _, vt = np.linalg.svd(M)
+            t = vt[-1]
+            if t[-1] * direction < 0 or (t[-1] == 0 and direction < 0):
+                t = -t
+            return t / np.linalg.norm(t)
+        A = np.vstack([M, t_prev])
+        rhs = np.zeros(self.n + 1)
+        rhs[-1] = 1.0
+        t = np.linalg.solve(A, rhs)
+        return t / np.linalg.norm(t)
+
+    def correct(self, y_pred: np.ndarray, t: np.ndarray) -> np.ndarray | None:
+        """Newton on F(y) = 0, t . (y - y_pred) = 0."""
+        y = y_pred.copy()
+        for _ in range(self.st.max_newton):
+            f, M, _ = self.eval(y)
+            self.n_newton += 1
+            g = np.r_[f, t @ (y - y_pred)]
+            A = np.vstack([M, t])
+            try:
+                dy = np.linalg.solve(A, -g)
+            except np.linalg.LinAlgError:
+                return None
+            if not np.all(np.isfinite(dy)):
+                return None
+            y = y + dy
+            if np.linalg.norm(dy) < 1e-12 * (1 + np.linalg.norm(y)):
+                break
+        f, _, _ = self.eval(y)
+        if not np.all(np.isfinite(f)) or np.linalg.norm(f) > self.st.tol:
+            return None
+        return y
+
+    def point(self, y: np.ndarray, t_ref: np.ndarray | None, direction: float = 1.0) -> _Point:
+        f, M, fz = self.eval(y)
+        t = self.tangent(M, t_ref, direction)
+        ev = np.linalg.eigvals(fz)
+        ev = ev[np.lexsort((ev.imag, -ev.real))]
+        tests = {}
+        if "fold" in self.st.detect:
+            tests["fold"] = float(t[-1])
+        if "branch_point" in self.st.detect:
+            tests["branch_point"] = float(np.linalg.det(np.vstack([M, t])))
+        if "hopf" in self.st.detect:
+            tests["hopf"] = hopf_test(ev)
+        z, lam = self.unscale(y)
+        return _Point(y, t, fz, ev, tests, self.p.event_values(z, lam))
+
+    def at_arclength(self, base: _Point, s: float) -> _Point | None:
+        y = self.correct(base.y + s * base.t, base.t)
+        if y is None:
+            return None
+        return self.point(y, base.t)
+
+
+def _locate(tr: _Tracer, base: _Point, h: float, value: Callable[[_Point], float]
+            ) -> tuple[_Point | None, float]:
+    """Illinois secant on s in (0, h) for value(point(s)) = 0, starting from a bracket."""
+    a, fa = 0.0, value(base)
+    end = tr.at_arclength(base, h)
+    if end is None:
+        return None, h
+    b, fb = h, value(end)
+    best, best_s = end, h
+    side = 0
+    for _ in range(60):
+        if abs(b - a) < tr.st.locate_tol:
+            break
+        s = b - fb * (b - a) / (fb - fa) if fb != fa else 0.5 * (a + b)
+        if not (min(a, b) < s < max(a, b)):
+            s = 0.5 * (a + b)
+        pt = tr.at_arclength(base, s)
+        if pt is None:
+            s = 0.5 * (a + b)
+            pt = tr.at_arclength(base, s)
+            if pt is None:
+                break
+        fs = value(pt)
+        best, best_s = pt, s
+        if fs == 0:
+            break
+        if np.sign(fs) == np.sign(fb):
+            b, fb = s, fs
+            if side == -1:
+                fa *= 0.5
+            side = -1
+        else:
+            a, fa = b, fb
+            b, fb = s, fs
+            if side == 1:
+                fa *= 0.5
+            side = 1
+    return best, best_s
+
+
+def continue_branch(
+    problem: ContinuationProblem,
+    z0: Any,
+    lam0: float,
+    lam_range: tuple[float, float],
+    direction: float = 1.0,
+    settings: ContinuationSettings | None = None,
+) -> Branch:
+    """Follow the branch through ``(z0, lam0)`` until it leaves ``lam_range`` or stops.
+
+    Parameters
+    ----------
+    problem : ContinuationProblem
+    z0 : array_like
+        A point on (or close to) the branch; it is first corrected at fixed ``lam0``.
+    lam0 : float
+    lam_range : (float, float)
+        The branch ends where the parameter leaves this interval (a last point is solved
+        exactly at the bound).
+    direction : {+1, -1}
+        Initial direction in the parameter.
+    settings : ContinuationSettings, optional
+
+    Returns
+    -------
+    Branch
+    """
+    st = settings or ContinuationSettings()
+    lo, hi = sorted(map(float, lam_range))
+    if not (lo <= lam0 <= hi):
+        raise ValueError(f"{problem.param_name} = {lam0:g} is outside the range [{lo:g}, {hi:g}]")
+    tr = _Tracer(problem, st)
+    z0 = np.asarray(z0, float)
+    zc = _newton_fixed(problem, z0, lam0, st.tol, 30)
+    if zc is None:
+        return Branch(problem.param_name, np.array([lam0]), z0[None, :],
+                      np.full((1, problem.n), np.nan + 0j), np.zeros(1, bool), (),
+                      "start_not_converged", Status.NOT_CONVERGED, problem.z_names)
+    y0 = np.r_[zc / problem.z_scale, lam0 / problem.lam_scale]
+    pts = [tr.point(y0, None, direction)]
+    specials: list[SpecialPoint] = []
+    h = st.h0
+    stop = "max_steps"
+    status = Status.MAX_ITERATIONS
+    for _ in range(st.max_steps):
+        cur = pts[-1]
+        nxt = None
+        while h >= st.h_min:
+            cand = tr.at_arclength(cur, h)
+            if cand is not None and cand.t @ cur.t > np.cos(st.max_turn):
+                nxt = cand
+                break
+            h *= 0.5
+        if nxt is None:
+            stop, status = "corrector_failed", Status.NOT_CONVERGED
+            break
+        # end of range: solve exactly at the bound and stop
+        _, lam_n = tr.unscale(nxt.y)
+        if lam_n > hi or lam_n < lo:
+            bound = hi if lam_n > hi else lo
+            lam_c = tr.unscale(cur.y)[1]
+            frac = (bound - lam_c) / (lam_n - lam_c)
+            z_guess, _ = tr.unscale(cur.y + frac * (nxt.y - cur.y))
+            zb = _newton_fixed(problem, z_guess, bound, st.tol, 30)
+            if zb is not None:
+                yb = np.r_[zb / problem.z_scale, bound / problem.lam_scale]
+                last = tr.point(yb, cur.t)
+                _detect(tr, cur, last, float(np.linalg.norm(yb - cur.y)), specials, len(pts) - 1)
+                pts.append(last)
+            stop, status = "range_end", Status.SUCCESS
+            break
+        # events (box, wheel lock): locate the crossing and stop there
+        if cur.events.size and np.any(nxt.events <= 0):
+            k = int(np.argmin(nxt.events))
+            pt, _s = _locate(tr, cur, h, lambda p, _k=k: float(p.events[_k]))
+            _detect(tr, cur, pt or nxt, h, specials, len(pts) - 1)
+            end = pt or nxt
+            pts.append(end)
+            zc_e, lam_e = tr.unscale(end.y)
+            specials.append(SpecialPoint(problem.event_names[k], problem.param_name, lam_e, zc_e,
+                                         end.ev, len(pts) - 1, float(end.events[k])))
+            stop, status = problem.event_names[k], Status.EVENT_STOP
+            break
+        _detect(tr, cur, nxt, h, specials, len(pts) - 1)
+        pts.append(nxt)
+        # step-size adaptation on the number of corrector iterations is implicit in the
+        # failures above; grow gently after a success
+        h = min(st.h_max, h * 1.3)
+    lam_arr = np.array([tr.unscale(p.y)[1] for p in pts])
+    z_arr = np.array([tr.unscale(p.y)[0] for p in pts])
+    ev = np.array([p.ev for p in pts])
+    specials.sort(key=lambda s: (s.index, s.value))
+    return Branch(problem.param_name, lam_arr, z_arr, ev, np.all(ev.real < 0, axis=1),
+                  tuple(specials), stop, status, problem.z_names, tr.n_newton)
+
+
+def _detect(tr: _Tracer, a: _Point, b: _Point, h: float, out: list[SpecialPoint],
+            index: int) -> None:
+    p = tr.p
+    for kind, va in a.tests.items():
+        vb = b.tests[kind]
+        if not (np.sign(va) != np.sign(vb) and va != 0):
+            continue
+        if kind == "branch_point" and np.sign(a.tests.get("fold", 1)) != np.sign(
+                b.tests.get("fold", 1)):
+            continue  # the bordered determinant does not change sign at folds; guard anyway
+        pt, _ = _locate(tr, a, h, lambda q, _k=kind: q.tests[_k])
+        if pt is None:
+            continue
+        z, lam = tr.unscale(pt.y)
+        freq = 0.0
+        nv = None
+        name = kind
+        if kind == "hopf":
+            ev = pt.ev
+            crit = ev[np.argmin(np.abs(ev.real))]
+            if abs(crit.imag) < 1e-8 or abs(crit.real) > 1e-6 * max(1.0, abs(crit)):
+                name = "neutral_saddle"
+            else:
+                freq = float(abs(crit.imag))
+        if kind == "fold":
+            _, _, vt = np.linalg.svd(pt.fz)
+            nv = vt[-1] / np.linalg.norm(vt[-1])
+            nv = nv if nv[np.argmax(np.abs(nv))] > 0 else -nv
+        out.append(SpecialPoint(name, p.param_name, lam, z, pt.ev, index, pt.tests[kind], freq,
+                                nv))
+
+
+def _newton_fixed(problem: ContinuationProblem, z: np.ndarray, lam: float, tol: float,
+                  max_iter: int) -> np.ndarray | None:
+    z = np.asarray(z, float).copy()
+    for _ in range(max_iter):
+        f, fz, _ = problem.fj(z, lam)
+        if np.linalg.norm(f) <= tol:
+            return z
+        try:
+            dz = np.linalg.solve(fz, -f)
+        except np.linalg.LinAlgError:
+            return None
+        lam_s = 1.0
+        n0 = np.linalg.norm(f)
+        for _ls in range(20):
+            zt = z + lam_s * dz
+            ft = problem.fj(zt, lam)[0]
+            if np.all(np.isfinite(ft)) and np.linalg.norm(ft) < n0:
+                break
+            lam_s *= 0.5
+        z = zt
+    f = problem.fj(z, lam)[0]
+    return z if np.linalg.norm(f) <= tol else None
+
+
+def solve_fold(problem: ContinuationProblem, z: Any, lam: float, v: Any | None = None,
+               tol: float = 1e-11, max_iter: int = 30) -> tuple[np.ndarray, float, np.ndarray]:
+    """Locate a fold by Newton on the augmented system ``F = 0, F_z v = 0, c . v = 1``.
+
+    Independent of the continuation's own fold location (used to cross-check it, and by
+    fold-curve continuation). ``c`` is the initial null vector.
+
+    Returns
+    -------
+    (z, lam, v) at the fold.
+
+    Raises
+    ------
+    RuntimeError
+        If Newton does not reach ``tol``.
+    """
+    z = np.asarray(z, float)
+    n = z.size
+    if v is None:
+        _, fz, _ = problem.fj(z, lam)
+        _, _, vt = np.linalg.svd(fz)
+        v = vt[-1]
+    v = np.asarray(v, float)
+    c = v / (v @ v)
+    w = np.r_[z, lam, v]
+    for _ in range(max_iter):
+        G, JG = problem._fold(w, problem.q, c)
+        if np.linalg.norm(G) <= tol:
+            return w[:n], float(w[n]), w[n + 1:]
+        w = w + np.linalg.solve(JG.reshape(2 * n + 1, 2 * n + 1, order="F"), -G)
+    G, _ = problem._fold(w, problem.q, c)
+    if np.linalg.norm(G) <= tol:
+        return w[:n], float(w[n]), w[n + 1:]
+    raise RuntimeError(f"fold system did not converge: |G| = {np.linalg.norm(G):.3g}")
+

@@ -1,0 +1,490 @@
+"""Equilibria of the equivalent system: exact solves, all solutions in a box, stability.
+
+An equilibrium of the frozen-speed system ``f(z; vx, delta, Tb) = 0`` with
+``z = (vy, r, wf, wr)`` is found by Newton on the exact Jacobian (CasADi rootfinder); an
+Ipopt formulation with bounds on the physical ranges takes over from hard starts. Every
+result carries its residual and the eigenvalues of its exact 4 x 4 Jacobian. A solve that
+fails raises :class:`NotConvergedError` (status, residual); no unconverged point is ever
+returned as an equilibrium.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+from dataclasses import dataclass, field
+from functools import lru_cache
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from vehstab.models import Vehicle, paper_vehicle
+from vehstab.status import Status
+
+from ._newton import batch_newton
+from .system import THETA_NAMES, FastSystem, system_functions, theta_vector
+
+__all__ = [
+    "EqType",
+    "Equilibrium",
+    "EquilibriumSettings",
+    "SearchBox",
+    "NotConvergedError",
+    "classify",
+    "equilibrium_from_state",
+    "solve_equilibrium",
+    "find_equilibria",
+]
+
+
+class EqType(str, enum.Enum):
+    """Type of an equilibrium by its eigenvalues (node/focus: is the eigenvalue with the
+    largest real part real?)."""
+
+    STABLE_NODE = "stable_node"
+    STABLE_FOCUS = "stable_focus"
+    SADDLE = "saddle"
+    SADDLE_FOCUS = "saddle_focus"
+    UNSTABLE_NODE = "unstable_node"
+    UNSTABLE_FOCUS = "unstable_focus"
+
+
+def classify(eigenvalues: np.ndarray, imag_tol: float = 1e-9) -> EqType:
+    """Type of an equilibrium from the eigenvalues of its Jacobian."""
+    ev = np.asarray(eigenvalues, complex)
+    lead = ev[np.argmax(ev.real)]
+    focus = abs(lead.imag) > imag_tol * max(1.0, abs(lead))
+    n_pos = int(np.sum(ev.real > 0))
+    if n_pos == 0:
+        return EqType.STABLE_FOCUS if focus else EqType.STABLE_NODE
+    if n_pos == ev.size:
+        return EqType.UNSTABLE_FOCUS if focus else EqType.UNSTABLE_NODE
+    return EqType.SADDLE_FOCUS if focus else EqType.SADDLE
+
+
+def _sorted_ev(ev: np.ndarray) -> np.ndarray:
+    ev = np.asarray(ev, complex)
+    return ev[np.lexsort((ev.imag, -ev.real))]
+
+
+@dataclass(frozen=True)
+class SearchBox:
+    """The physical box in which equilibria are sought.
+
+    Attributes
+    ----------
+    vy_max : float
+        ``|vy| <= vy_max`` [m/s].
+    r_max : float
+        ``|r| <= r_max`` [rad/s].
+    slip_min, slip_max : float
+        Longitudinal slips ``kappa_f, kappa_r`` in ``[slip_min, slip_max]`` [-]; wheel
+        speeds are always >= 0.
+    """
+
+    vy_max: float = 10.0
+    r_max: float = 1.0
+    slip_min: float = -1.0
+    slip_max: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("vy_max", "r_max"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"{name} = {v!r} is outside the allowed range (0, inf)")
+        if not (-1.0 <= self.slip_min < self.slip_max <= 1.0):
+            raise ValueError("slip_min, slip_max must satisfy -1 <= slip_min < slip_max <= 1")
+
+    def contains(self, z: np.ndarray, slips: np.ndarray, tol: float = 1e-9) -> bool:
+        return bool(abs(z[0]) <= self.vy_max + tol and abs(z[1]) <= self.r_max + tol
+                    and z[2] >= -tol and z[3] >= -tol
+                    and np.all(slips >= self.slip_min - tol) and np.all(slips <= self.slip_max + tol))
+
+
+@dataclass(frozen=True)
+class EquilibriumSettings:
+    """How equilibria are solved and searched for.
+
+    Attributes
+    ----------
+    tol : float
+        Accept an equilibrium when the 2-norm of the right-hand side (physical units:
+        m/s^2 and rad/s^2) is at most this.
+    max_iter : int
+        Newton iterations.
+    method : {"auto", "newton", "ipopt"}
+        ``auto``: Newton, and Ipopt from the same start if Newton fails.
+    box : SearchBox
+        Where equilibria are sought (and where Ipopt's bounds lie).
+    n_vy, n_r : int
+        Grid of starts in (vy, r) for :func:`find_equilibria`; each is combined with
+        rolling (small slip) and sliding (large slip) wheel guesses.
+    solver_options : dict
+        Passed to Ipopt unchanged (e.g. ``{"ipopt.max_iter": 500}``).
+    """
+
+    tol: float = 1e-10
+    max_iter: int = 60
+    method: str = "auto"
+    box: SearchBox = field(default_factory=SearchBox)
+    n_vy: int = 21
+    n_r: int = 21
+    solver_options: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.method not in ("auto", "newton", "ipopt"):
+            raise ValueError(f"method must be 'auto', 'newton' or 'ipopt', got {self.method!r}")
+        if not (np.isfinite(self.tol) and 0 < self.tol < 1):
+            raise ValueError(f"tol = {self.tol!r} is outside the allowed range (0, 1)")
+        if not (isinstance(self.max_iter, int) and self.max_iter >= 1):
+            raise ValueError(f"max_iter = {self.max_iter!r} must be an integer >= 1")
+        for name in ("n_vy", "n_r"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= 2):
+                raise ValueError(f"{name} = {v!r} must be an integer >= 2")
+        for k in self.solver_options:
+            if not isinstance(k, str):
+                raise ValueError(f"solver_options keys must be strings, got {k!r}")
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> EquilibriumSettings:
+        known = {f.name for f in dataclasses.fields(cls)}
+        bad = set(d) - known
+        if bad:
+            raise ValueError(f"unknown equilibrium setting(s) {sorted(bad)}; "
+                             f"allowed: {sorted(known)}")
+        d = dict(d)
+        if isinstance(d.get("box"), dict):
+            d["box"] = SearchBox(**d["box"])
+        return cls(**d)
+
+
+class NotConvergedError(RuntimeError):
+    """An equilibrium solve that did not converge: carries ``status``, ``residual``, ``z``."""
+
+    def __init__(self, message: str, status: Status, residual: float, z: np.ndarray) -> None:
+        super().__init__(message)
+        self.status = status
+        self.residual = residual
+        self.z = z
+
+
+@dataclass(frozen=True)
+class Equilibrium:
+    """A converged equilibrium of the equivalent system.
+
+    Attributes
+    ----------
+    vx, delta, Tb : float
+        Its parameters: frozen speed [m/s], steering angle [rad], braking torque [N m].
+    x : ndarray (5,)
+        ``(vx, vy, r, wf, wr)`` [m/s, m/s, rad/s, rad/s, rad/s].
+    residual : float
+        2-norm of the equivalent system's right-hand side [m/s^2, rad/s^2].
+    eigenvalues : ndarray (4,) complex
+        Of the exact 4 x 4 Jacobian, sorted by decreasing real part [1/s].
+    stable : bool
+        All real parts < 0.
+    type : EqType
+    status : Status
+    slips : ndarray (4,)
+        ``kappa_f, kappa_r`` [-], ``alpha_f, alpha_r`` [rad].
+    iterations : int
+    method : str
+        Which solver produced it (``newton``, ``ipopt``, ``batch-newton``).
+    """
+
+    vx: float
+    delta: float
+    Tb: float
+    x: np.ndarray
+    residual: float
+    eigenvalues: np.ndarray
+    stable: bool
+    type: EqType
+    status: Status = Status.SUCCESS
+    slips: np.ndarray = field(default_factory=lambda: np.zeros(4))
+    iterations: int = 0
+    method: str = "newton"
+
+    @property
+    def z(self) -> np.ndarray:
+        """The 4 states of the equivalent system ``(vy, r, wf, wr)``."""
+        return self.x[1:]
+
+    @property
+    def vy(self) -> float:
+        return float(self.x[1])
+
+    @property
+    def r(self) -> float:
+        return float(self.x[2])
+
+    @property
+    def wf(self) -> float:
+        return float(self.x[3])
+
+    @property
+    def wr(self) -> float:
+        return float(self.x[4])
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "vx": float(self.x[0]), "vy": self.vy, "r": self.r, "wf": self.wf, "wr": self.wr,
+            "delta": self.delta, "Tb": self.Tb, "residual": self.residual,
+            "stable": self.stable, "type": self.type.value,
+            "eigenvalues": [[float(e.real), float(e.imag)] for e in self.eigenvalues],
+            "kappa_f": float(self.slips[0]), "kappa_r": float(self.slips[1]),
+            "alpha_f": float(self.slips[2]), "alpha_r": float(self.slips[3]),
+            "status": self.status.value, "iterations": self.iterations, "method": self.method,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Equilibrium:
+        ev = np.array([complex(a, b) for a, b in d["eigenvalues"]])
+        return cls(
+            vx=d["vx"], delta=d["delta"], Tb=d["Tb"],
+            x=np.array([d["vx"], d["vy"], d["r"], d["wf"], d["wr"]], float),
+            residual=d["residual"], eigenvalues=ev, stable=bool(d["stable"]),
+            type=EqType(d["type"]), status=Status(d.get("status", "success")),
+            slips=np.array([d.get(k, np.nan) for k in ("kappa_f", "kappa_r", "alpha_f", "alpha_r")]),
+            iterations=int(d.get("iterations", 0)), method=d.get("method", "newton"),
+        )
+
+
+# --------------------------------------------------------------------------- helpers
+_FAST: dict[int, FastSystem] = {}
+
+
+def _fast() -> FastSystem:
+    import threading
+
+    key = threading.get_ident()
+    if key not in _FAST:
+        _FAST[key] = FastSystem()
+    return _FAST[key]
+
+
+def _slips(z: np.ndarray, theta: np.ndarray) -> np.ndarray:
+    y = np.asarray(system_functions()["Y"](z, theta)).ravel()
+    return y[:4]
+
+
+def equilibrium_from_state(z: np.ndarray, theta: np.ndarray, *, iterations: int = 0,
+                           method: str = "newton") -> Equilibrium:
+    """Wrap a converged state ``z`` at parameters ``theta`` (residual and eigenvalues are
+    evaluated here, from the exact Jacobian)."""
+    f, fz, _ = _fast().fj(z, theta)
+    ev = _sorted_ev(np.linalg.eigvals(fz))
+    return Equilibrium(
+        vx=float(theta[0]), delta=float(theta[1]), Tb=float(theta[2]),
+        x=np.r_[theta[0], z], residual=float(np.linalg.norm(f)), eigenvalues=ev,
+        stable=bool(np.all(ev.real < 0)), type=classify(ev), slips=_slips(z, theta),
+        iterations=iterations, method=method,
+    )
+
+
+@lru_cache(maxsize=8)
+def _rootfinder(tol: float, max_iter: int) -> ca.Function:
+    F = system_functions()["F"]
+    return ca.rootfinder("eq_newton", "newton", F, {
+        "abstol": tol * 1e-2, "abstolStep": 1e-14, "max_iter": max_iter,
+        "error_on_fail": False,
+    })
+
+
+_ZSCALE = np.array([1.0, 0.1, 10.0, 10.0])  # variable scaling for Ipopt: m/s, rad/s, rad/s
+_RSCALE = np.array([1.0, 1.0, 100.0, 100.0])  # residual scaling: wheel rows are ~100x larger
+
+
+@lru_cache(maxsize=8)
+def _ipopt(options: tuple[tuple[str, Any], ...]) -> ca.Function:
+    """Bounded least squares ``min |f(z)/s|^2`` on the scaled state, for hard starts."""
+    F = system_functions()["F"]
+    zs = ca.SX.sym("zs", 4)
+    th = ca.SX.sym("theta", len(THETA_NAMES))
+    g = F(zs * ca.DM(_ZSCALE), th) / ca.DM(_RSCALE)
+    opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.tol": 1e-14,
+            "ipopt.max_iter": 300, "ipopt.sb": "yes"}
+    opts.update(dict(options))
+    return ca.nlpsol("eq_ipopt", "ipopt", {"x": zs, "p": th, "f": ca.sumsqr(g)}, opts)
+
+
+def _ipopt_bounds(theta: np.ndarray, box: SearchBox) -> tuple[np.ndarray, np.ndarray]:
+    vx, re = theta[0], theta[3 + _RE_INDEX]
+    wmax = vx * (1 + box.slip_max) / re * 1.5 + 1.0
+    lo = np.array([-box.vy_max, -box.r_max, 0.0, 0.0])
+    hi = np.array([box.vy_max, box.r_max, wmax, wmax])
+    return lo / _ZSCALE, hi / _ZSCALE
+
+
+def _rolling_wheels(z: np.ndarray, theta: np.ndarray) -> np.ndarray:
+    """The start with its wheels reset to a small braking slip at its own (vy, r)."""
+    vx, delta, re = theta[0], theta[1], theta[3 + _RE_INDEX]
+    lf = theta[THETA_NAMES.index("lf")]
+    vxf = vx * np.cos(delta) + (z[0] + lf * z[1]) * np.sin(delta)
+    return np.array([z[0], z[1], max(vxf, 0.1) * 0.98 / re, vx * 0.98 / re])
+
+
+_RE_INDEX = THETA_NAMES.index("Re") - 3
+
+
+def default_guess(vehicle: Vehicle, vx: float, delta: float, Tb: float) -> np.ndarray:
+    """A cold start: the linear single-track steady state (yaw gain vx / (L (1 + K vx^2)))
+    with the wheels at their free-rolling speed."""
+    K = vehicle.understeer_gradient
+    r = delta * vx / (vehicle.L * (1 + K * vx**2))
+    cr = vehicle.rear.cornering_stiffness * vehicle.mu
+    # rear slip angle carries m vx r lf / L: alpha_r = -(vy - lr r)/vx
+    alpha_r = vehicle.m * vx * r * vehicle.lf / (vehicle.L * cr)
+    vy = vehicle.lr * r - alpha_r * vx
+    w = vx / vehicle.Re
+    return np.array([vy, r, w, w])
+
+
+# --------------------------------------------------------------------------- solvers
+def solve_equilibrium(
+    vx: float,
+    delta: float,
+    Tb: float,
+    vehicle: Vehicle | None = None,
+    guess: Any = None,
+    settings: EquilibriumSettings | None = None,
+) -> Equilibrium:
+    """Solve for one equilibrium of the equivalent system near ``guess``.
+
+    Parameters
+    ----------
+    vx : float
+        Frozen forward speed [m/s].
+    delta : float
+        Steering angle [rad].
+    Tb : float
+        Total braking torque [N m].
+    vehicle : Vehicle, optional
+        Default :func:`~vehstab.models.paper_vehicle`.
+    guess : array_like, optional
+        Start ``(vy, r, wf, wr)``; default: the linear single-track steady state.
+    settings : EquilibriumSettings, optional
+
+    Returns
+    -------
+    Equilibrium
+
+    Raises
+    ------
+    NotConvergedError
+        If no solver reached ``settings.tol`` (the error carries status and residual).
+    """
+    vehicle = vehicle or paper_vehicle()
+    settings = settings or EquilibriumSettings()
+    theta = theta_vector(vehicle, vx, delta, Tb)
+    z0 = default_guess(vehicle, vx, delta, Tb) if guess is None else np.asarray(guess, float)
+    if z0.shape != (4,) or not np.all(np.isfinite(z0)):
+        raise ValueError(f"guess must be 4 finite numbers (vy, r, wf, wr), got {guess!r}")
+    return _solve_theta(theta, z0, settings)
+
+
+def _solve_theta(theta: np.ndarray, z0: np.ndarray, settings: EquilibriumSettings) -> Equilibrium:
+    fast = _fast()
+    best_z, best_r = z0, float(np.linalg.norm(fast.f(z0, theta)))
+    if settings.method in ("auto", "newton"):
+        rf = _rootfinder(settings.tol, settings.max_iter)
+        z = np.asarray(rf(z0, theta)).ravel()
+        r = float(np.linalg.norm(fast.f(z, theta)))
+        stats = rf.stats()
+        if np.isfinite(r) and r <= settings.tol and np.all(z[2:] >= 0):
+            return equilibrium_from_state(z, theta, iterations=int(stats.get("iter_count", 0)),
+                                          method="newton")
+        if np.isfinite(r) and r < best_r:
+            best_z, best_r = z, r
+        # damped Newton (line search) from the same start
+        Z, res, its = batch_newton(z0[:, None], theta, settings.tol, settings.max_iter)
+        if res[0] <= settings.tol:
+            return equilibrium_from_state(Z[:, 0], theta, iterations=int(its[0]),
+                                          method="damped-newton")
+        if res[0] < best_r:
+            best_z, best_r = Z[:, 0], float(res[0])
+    if settings.method in ("auto", "ipopt"):
+        solver = _ipopt(tuple(sorted(settings.solver_options.items())))
+        lbx, ubx = _ipopt_bounds(theta, settings.box)
+        for start in (z0, _rolling_wheels(z0, theta)):
+            sol = solver(x0=np.clip(start / _ZSCALE, lbx, ubx), p=theta, lbx=lbx, ubx=ubx)
+            z = np.asarray(sol["x"]).ravel() * _ZSCALE
+            # polish with Newton on the exact Jacobian
+            Z, res, _ = batch_newton(z[:, None], theta, settings.tol, 20)
+            z, r = Z[:, 0], float(res[0])
+            if np.isfinite(r) and r <= settings.tol:
+                return equilibrium_from_state(
+                    z, theta, iterations=int(solver.stats()["iter_count"]), method="ipopt")
+            if np.isfinite(r) and r < best_r:
+                best_z, best_r = z, r
+    raise NotConvergedError(
+        f"no equilibrium found from the start (best residual {best_r:.3g} > tol "
+        f"{settings.tol:g}) at vx={theta[0]:g}, delta={theta[1]:g}, Tb={theta[2]:g}",
+        Status.NOT_CONVERGED, best_r, best_z)
+
+
+def _starts(theta: np.ndarray, settings: EquilibriumSettings) -> np.ndarray:
+    """The designed start set: a (vy, r) grid over the box times wheel guesses on both
+    sides of each tyre's force peak (rolling: small slip; sliding: large slip)."""
+    box = settings.box
+    vx, delta, re = theta[0], theta[1], theta[3 + _RE_INDEX]
+    vys = np.linspace(-box.vy_max, box.vy_max, settings.n_vy)
+    rs = np.linspace(-box.r_max, box.r_max, settings.n_r)
+    kap = [k for k in (-0.02, -0.6) if box.slip_min <= k <= box.slip_max] or [
+        0.5 * (box.slip_min + box.slip_max)]
+    out = []
+    for vy in vys:
+        for r in rs:
+            vxf = vx * np.cos(delta) + (vy + 1.2 * r) * np.sin(delta)
+            for kf in kap:
+                for kr in kap:
+                    out.append([vy, r, max(vxf, 0.1) * (1 + kf) / re, vx * (1 + kr) / re])
+    return np.array(out).T
+
+
+def find_equilibria(
+    vx: float,
+    delta: float,
+    Tb: float,
+    vehicle: Vehicle | None = None,
+    settings: EquilibriumSettings | None = None,
+) -> list[Equilibrium]:
+    """All equilibria of the equivalent system inside the search box, sorted by vy.
+
+    Method: damped Newton (exact Jacobian, vectorised) from a designed start set that
+    covers the (vy, r) box with wheel guesses on both sides of the tyre peak; converged
+    points are kept if inside the box and de-duplicated, then re-evaluated exactly.
+
+    Parameters
+    ----------
+    vx, delta, Tb : float
+        Frozen speed [m/s], steering angle [rad], braking torque [N m].
+    vehicle : Vehicle, optional
+    settings : EquilibriumSettings, optional
+    """
+    vehicle = vehicle or paper_vehicle()
+    settings = settings or EquilibriumSettings()
+    theta = theta_vector(vehicle, vx, delta, Tb)
+    return _find_theta(theta, settings)
+
+
+def _find_theta(theta: np.ndarray, settings: EquilibriumSettings) -> list[Equilibrium]:
+    Z0 = _starts(theta, settings)
+    Z, res, its = batch_newton(Z0, theta, settings.tol, settings.max_iter)
+    ok = np.isfinite(res) & (res <= settings.tol)
+    found: list[np.ndarray] = []
+    iters: list[int] = []
+    for j in np.flatnonzero(ok):
+        z = Z[:, j]
+        if any(np.all(np.abs(z - s) <= 1e-6 * (1 + np.abs(s))) for s in found):
+            continue
+        if not settings.box.contains(z, _slips(z, theta)[:2]):
+            continue
+        found.append(z)
+        iters.append(int(its[j]))
+    eqs = [equilibrium_from_state(z, theta, iterations=i, method="batch-newton")
+           for z, i in zip(found, iters, strict=True)]
+    return sorted(eqs, key=lambda e: (e.vy, e.r))

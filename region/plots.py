@@ -1,0 +1,113 @@
+"""Plots of bifurcation diagrams and phase portraits (matplotlib)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+__all__ = ["plot_bifurcation", "plot_phase_portrait", "MARKERS", "TYPE_COLORS"]
+
+MARKERS = {"fold": ("o", "C3"), "hopf": ("s", "C1"), "branch_point": ("^", "C4"),
+           "wheel_lock": ("X", "k"), "left_box": ("|", "0.5"), "neutral_saddle": ("d", "0.6")}
+TYPE_COLORS = {"stable_node": "C2", "stable_focus": "C2", "saddle": "C3", "saddle_focus": "C3",
+               "unstable_node": "C1", "unstable_focus": "C1"}
+_UNITS = {"vy": "m/s", "r": "rad/s", "wf": "rad/s", "wr": "rad/s", "Tb": "N m", "delta": "rad",
+          "vx": "m/s"}
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """Index ranges [i, j] (inclusive, overlapping by one) of equal values of mask."""
+    out = []
+    i = 0
+    n = mask.size
+    while i < n - 1:
+        j = i
+        while j + 1 < n and mask[j + 1] == mask[i]:
+            j += 1
+        out.append((i, min(j + 1, n - 1)))
+        i = j + 1
+    return out or [(0, n - 1)]
+
+
+def plot_bifurcation(diagram: Any, state: str = "vy", ax: Any = None, count: bool = True) -> Any:
+    """Branches of a :class:`~vehstab.region.BifurcationDiagram` against the parameter:
+    stable parts solid, unstable parts dashed, special points marked; with ``count`` a
+    second panel shows the number of equilibria. Returns the figure."""
+    import matplotlib.pyplot as plt
+
+    names = ("vy", "r", "wf", "wr")
+    if state not in names:
+        raise ValueError(f"state must be one of {names}, got {state!r}")
+    k = names.index(state)
+    if ax is None:
+        if count:
+            fig, (ax, axc) = plt.subplots(2, 1, figsize=(8, 7), sharex=True,
+                                          gridspec_kw={"height_ratios": [3, 1]},
+                                          layout="constrained")
+        else:
+            fig, ax = plt.subplots(figsize=(8, 5), layout="constrained")
+            axc = None
+    else:
+        fig, axc = ax.figure, None
+    for bi, b in enumerate(diagram.branches):
+        col = f"C{bi % 10}"
+        for i, j in _runs(b.stable):
+            ax.plot(b.lam[i:j + 1], b.z[i:j + 1, k], "-" if b.stable[i] else "--", color=col,
+                    lw=2.2 if b.stable[i] else 1.2)
+    seen = set()
+    for s in diagram.special_points:
+        mk, c = MARKERS.get(s.kind, ("*", "k"))
+        ax.plot(s.value, s.z[k], mk, color=c, ms=8, mfc="none" if s.kind == "hopf" else c,
+                label=s.kind if s.kind not in seen else None)
+        seen.add(s.kind)
+    ax.plot([], [], "k-", lw=2.2, label="stable")
+    ax.plot([], [], "k--", lw=1.2, label="unstable")
+    ax.set_ylabel(f"{state} [{_UNITS[state]}]")
+    ax.legend(loc="best", fontsize="small")
+    ax.grid(True, alpha=0.3)
+    fx = {n: diagram.theta[i] for i, n in enumerate(("vx", "delta", "Tb"))}
+    fixed = ", ".join(f"{n} = {v:g}" for n, v in fx.items() if n != diagram.param)
+    ax.set_title(f"Equilibria of the equivalent system against {diagram.param} ({fixed})")
+    if axc is not None:
+        grid = np.linspace(*diagram.lam_range, 801)
+        axc.step(grid, diagram.count(grid), where="mid", color="k")
+        axc.set_ylabel("number of\nequilibria")
+        axc.grid(True, alpha=0.3)
+        axc.set_xlabel(f"{diagram.param} [{_UNITS.get(diagram.param, '-')}]")
+    else:
+        ax.set_xlabel(f"{diagram.param} [{_UNITS.get(diagram.param, '-')}]")
+    return fig
+
+
+def plot_phase_portrait(portrait: Any, ax: Any = None) -> Any:
+    """A :class:`~vehstab.region.PhasePortrait`: the (vy, r) field with the wheels relaxed,
+    trajectories of the full system, equilibria by type. Returns the figure."""
+    import matplotlib.pyplot as plt
+
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(7, 6), layout="constrained")
+    else:
+        fig = ax.figure
+    P = portrait
+    speed = np.hypot(P.dvy / max(np.nanmax(np.abs(P.dvy)), 1e-12),
+                     P.dr / max(np.nanmax(np.abs(P.dr)), 1e-12))
+    ax.streamplot(P.vy, P.r, P.dvy, P.dr, color=speed, cmap="Greys", density=1.2,
+                  linewidth=0.6, arrowsize=0.8)
+    for tr in P.trajectories:
+        ax.plot(tr[:, 0], tr[:, 1], "C0", lw=1.0, alpha=0.8)
+        ax.plot(tr[0, 0], tr[0, 1], "C0.", ms=4)
+    seen = set()
+    for e in P.equilibria:
+        c = TYPE_COLORS[e.type.value]
+        ax.plot(e.vy, e.r, "o", color=c, ms=9, mec="k",
+                label=e.type.value if e.type.value not in seen else None)
+        seen.add(e.type.value)
+    ax.set_xlim(P.vy[0], P.vy[-1])
+    ax.set_ylim(P.r[0], P.r[-1])
+    ax.set_xlabel("vy [m/s]")
+    ax.set_ylabel("r [rad/s]")
+    ax.set_title(f"Phase portrait: vx = {P.vx:g} m/s, delta = {P.delta:g} rad, "
+                 f"Tb = {P.Tb:g} N m")
+    ax.legend(loc="best", fontsize="small")
+    return fig

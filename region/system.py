@@ -1,0 +1,95 @@
+"""The equivalent (frozen-speed) system as a function of its state and *all* its parameters.
+
+``z = (vy, r, wf, wr)`` and ``theta = (vx, delta, Tb, *vehicle parameters)``, names in
+:data:`THETA_NAMES`. Every continuation parameter (``Tb``, ``delta``, ``vx``, ``mu``,
+``beta``, any vehicle parameter) is one entry of ``theta``, so one CasADi Function with its
+exact derivatives serves them all. The equations come from
+:func:`vehstab.models.build_model` (the one model), not from a copy.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from vehstab.models import Vehicle, build_model, param_names
+from vehstab.models.fastcall import FastFunction
+
+__all__ = [
+    "THETA_NAMES",
+    "Z_NAMES",
+    "theta_vector",
+    "theta_index",
+    "system_functions",
+    "FastSystem",
+]
+
+Z_NAMES = ("vy", "r", "wf", "wr")
+THETA_NAMES: tuple[str, ...] = ("vx", "delta", "Tb") + param_names()
+
+
+def theta_index(name: str) -> int:
+    """Position of a parameter in ``theta``; ``ValueError`` naming the allowed names."""
+    try:
+        return THETA_NAMES.index(name)
+    except ValueError:
+        raise ValueError(f"unknown parameter {name!r}; allowed: {', '.join(THETA_NAMES)}") from None
+
+
+def theta_vector(vehicle: Vehicle, vx: float, delta: float, Tb: float) -> np.ndarray:
+    """``theta`` for a vehicle at frozen speed ``vx`` [m/s], steering ``delta`` [rad] and
+    total braking torque ``Tb`` [N m]; checks the ranges."""
+    for name, val in (("vx", vx), ("delta", delta), ("Tb", Tb)):
+        if not np.isfinite(val):
+            raise ValueError(f"{name} = {val!r} must be finite")
+    if vx <= 0:
+        raise ValueError(f"vx = {vx!r} m/s is outside the allowed range (0, inf)")
+    if Tb < 0:
+        raise ValueError(f"Tb = {Tb!r} N m is outside the allowed range [0, inf)")
+    if abs(delta) >= np.pi / 2:
+        raise ValueError(f"delta = {delta!r} rad is outside the allowed range (-pi/2, pi/2)")
+    return np.r_[float(vx), float(delta), float(Tb), vehicle.to_vector()]
+
+
+@lru_cache(maxsize=1)
+def system_functions() -> dict[str, ca.Function]:
+    """CasADi Functions of the equivalent system in ``(z, theta)``.
+
+    ``F: (z, theta) -> f`` (4), ``FJ: (z, theta) -> (f, f_z, f_theta)`` (dense),
+    ``Y: (z, theta) -> y`` (slips and forces, :data:`vehstab.models.OUTPUT_NAMES`).
+    """
+    model = build_model("equivalent")
+    z = ca.SX.sym("z", 4)
+    th = ca.SX.sym("theta", len(THETA_NAMES))
+    u = th[1:3]
+    p = ca.vertcat(th[3:], th[0])  # the equivalent form takes (vehicle..., vx)
+    f = model.f(z, u, p)
+    d = ca.densify
+    F = ca.Function("F_eq", [z, th], [d(f)], ["z", "theta"], ["f"])
+    FJ = ca.Function("FJ_eq", [z, th], [d(f), d(ca.jacobian(f, z)), d(ca.jacobian(f, th))],
+                     ["z", "theta"], ["f", "f_z", "f_theta"])
+    Y = ca.Function("Y_eq", [z, th], [d(model.outputs(z, u, p))], ["z", "theta"], ["y"])
+    return {"F": F, "FJ": FJ, "Y": Y}
+
+
+class FastSystem:
+    """Numeric evaluation of the equivalent system with microsecond call overhead.
+
+    Not thread-safe (owns its buffers); make one per thread or process.
+    """
+
+    def __init__(self) -> None:
+        fns = system_functions()
+        self._F = FastFunction(fns["F"])
+        self._FJ = FastFunction(fns["FJ"])
+
+    def f(self, z: Any, theta: Any) -> np.ndarray:
+        """Right-hand side ``dz/dt`` (vy' [m/s^2], r' [rad/s^2], wf', wr' [rad/s^2])."""
+        return self._F(z, theta)[0]
+
+    def fj(self, z: Any, theta: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(f, df/dz (4x4), df/dtheta (4 x len(theta)))``."""
+        return self._FJ(z, theta)

@@ -1,0 +1,177 @@
+"""Subcommands on equilibria and bifurcations: ``equilibria``, ``bifurcation``, ``phase``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+__all__ = ["COMMANDS"]
+
+
+def _vehicle_args(p: argparse.ArgumentParser) -> None:
+    from vehstab.cli import _add_vehicle_args
+
+    _add_vehicle_args(p)
+
+
+def _eq_dict(e: Any) -> dict[str, Any]:
+    d = e.to_dict()
+    keys = ("vx", "vy", "r", "wf", "wr", "residual", "stable", "type", "eigenvalues",
+            "kappa_f", "kappa_r", "alpha_f", "alpha_r", "method")
+    return {k: d[k] for k in keys}
+
+
+def _cmd_equilibria(args: argparse.Namespace) -> int:
+    from vehstab.cli import _vehicle
+    from vehstab.region import find_equilibria
+
+    vehicle = _vehicle(args)
+    eqs = find_equilibria(args.vx, args.delta, args.tb, vehicle)
+    params = {"vx": args.vx, "delta": args.delta, "Tb": args.tb, "vehicle": vehicle.to_dict()}
+    if args.json:
+        print(json.dumps({"equilibria": [_eq_dict(e) for e in eqs], "parameters": params},
+                         indent=2))
+        return 0
+    print(f"{len(eqs)} equilibria at vx = {args.vx:g} m/s, delta = {args.delta:g} rad, "
+          f"Tb = {args.tb:g} N m")
+    print(f"{'vy [m/s]':>10} {'r [rad/s]':>10} {'wf [rad/s]':>11} {'wr [rad/s]':>11} "
+          f"{'residual':>9}  {'type':14} leading eigenvalue [1/s]")
+    for e in eqs:
+        lead = e.eigenvalues[0]
+        print(f"{e.vy:10.5f} {e.r:10.5f} {e.wf:11.5f} {e.wr:11.5f} {e.residual:9.1e}  "
+              f"{e.type.value:14} {lead.real:+.4f}{lead.imag:+.4f}j")
+    return 0
+
+
+def _cmd_bifurcation(args: argparse.Namespace) -> int:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from vehstab._io import atomic_write_text, result_metadata, write_json
+    from vehstab.cli import UserError, _vehicle
+    from vehstab.region import bifurcation_diagram, theta_index
+
+    vehicle = _vehicle(args)
+    theta_index(args.param)
+    lo, hi = args.range
+    if not lo < hi:
+        raise UserError(f"--range needs LO < HI, got {lo:g} {hi:g}")
+    vx, delta, tb = args.vx, args.delta, args.tb
+    seed = {"vx": vx, "delta": delta, "Tb": tb}
+    if args.param in seed:
+        seed[args.param] = lo
+    d = bifurcation_diagram(seed["vx"], seed["delta"], seed["Tb"], args.param, (lo, hi),
+                            vehicle, n_seeds=args.n_seeds)
+    out = Path(args.out)
+
+    def sp_dict(s: Any) -> dict[str, Any]:
+        vx_s = s.value if args.param == "vx" else d.theta[0]
+        return {"kind": s.kind, "parameter": args.param, "value": s.value, "vx": float(vx_s),
+                "vy": float(s.z[0]), "r": float(s.z[1]), "wf": float(s.z[2]),
+                "wr": float(s.z[3]), "frequency": s.frequency,
+                "eigenvalues": [[float(e.real), float(e.imag)] for e in s.eigenvalues]}
+
+    summary = {"special_points": [sp_dict(s) for s in d.special_points],
+               "branches": [{"n_points": b.n_points, "stop_reason": b.stop_reason,
+                             "range": [float(b.lam.min()), float(b.lam.max())]}
+                            for b in d.branches]}
+    lines = [f"branch,{args.param},vy,r,wf,wr,stable,max_real_eigenvalue"]
+    for i, b in enumerate(d.branches):
+        for j in range(b.n_points):
+            lines.append(f"{i},{b.lam[j]:.12g},{b.z[j, 0]:.12g},{b.z[j, 1]:.12g},"
+                         f"{b.z[j, 2]:.12g},{b.z[j, 3]:.12g},{int(b.stable[j])},"
+                         f"{b.eigenvalues[j].real.max():.9g}")
+    atomic_write_text(out / "branches.csv", "\n".join(lines) + "\n")
+    sp_lines = [f"kind,{args.param},vy,r,wf,wr,frequency"]
+    for s in d.special_points:
+        sp_lines.append(f"{s.kind},{s.value:.12g},{s.z[0]:.12g},{s.z[1]:.12g},{s.z[2]:.12g},"
+                        f"{s.z[3]:.12g},{s.frequency:.9g}")
+    atomic_write_text(out / "special_points.csv", "\n".join(sp_lines) + "\n")
+    meta = result_metadata(vehicle, command="bifurcation", param=args.param, range=[lo, hi],
+                           vx=vx, delta=delta, Tb=tb, n_seeds=args.n_seeds)
+    write_json(out / "bifurcation.json", {"metadata": meta, "diagram": d.to_dict(), **summary})
+    fig = d.plot(state=args.state)
+    fig.savefig(out / "bifurcation.png", dpi=110)
+    plt.close(fig)
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print(f"{len(d.branches)} branches, {len(d.special_points)} special points; "
+              f"wrote {out / 'bifurcation.png'}, branches.csv, special_points.csv, "
+              "bifurcation.json")
+        for s in d.special_points:
+            print(f"  {s.kind:14s} {args.param} = {s.value:.10g}  vy = {s.z[0]:+.4f}  "
+                  f"r = {s.z[1]:+.5f}")
+    return 0
+
+
+def _cmd_phase(args: argparse.Namespace) -> int:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from vehstab._io import result_metadata, write_json
+    from vehstab.cli import _vehicle
+    from vehstab.region import phase_portrait
+
+    vehicle = _vehicle(args)
+    P = phase_portrait(args.vx, args.delta, args.tb, vehicle, vy_range=tuple(args.vy_range),
+                       r_range=tuple(args.r_range))
+    out = Path(args.out)
+    fig = P.plot()
+    out.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out / "phase.png", dpi=110)
+    plt.close(fig)
+    meta = result_metadata(vehicle, command="phase", vx=args.vx, delta=args.delta, Tb=args.tb)
+    write_json(out / "phase.json", {"metadata": meta, "portrait": P.to_dict()})
+    print(f"wrote {out / 'phase.png'} and phase.json ({len(P.equilibria)} equilibria)")
+    return 0
+
+
+def _register(sub: Any) -> None:
+    from vehstab.cli import _positive
+
+    p = sub.add_parser("equilibria", help="all equilibria of the equivalent system",
+                       description="All equilibria of the frozen-speed equivalent system in "
+                                   "the physical box, with residual, eigenvalues and type.")
+    p.add_argument("--vx", type=_positive("--vx"), required=True, help="speed [m/s]")
+    p.add_argument("--delta", type=float, required=True, help="steering angle [rad]")
+    p.add_argument("--tb", type=float, required=True, help="total braking torque [N m]")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    _vehicle_args(p)
+    p.set_defaults(func=_cmd_equilibria)
+
+    p = sub.add_parser("bifurcation", help="bifurcation diagram in one parameter",
+                       description="Every branch of equilibria over a parameter range by "
+                                   "pseudo-arclength continuation; folds, Hopf points, branch "
+                                   "points and wheel lock located.")
+    p.add_argument("--param", default="Tb",
+                   help="continuation parameter: Tb, delta, vx or any --set name (default Tb)")
+    p.add_argument("--range", type=float, nargs=2, metavar=("LO", "HI"), required=True)
+    p.add_argument("--vx", type=_positive("--vx"), default=30.0, help="speed [m/s] (30)")
+    p.add_argument("--delta", type=float, default=0.015, help="steering angle [rad] (0.015)")
+    p.add_argument("--tb", type=float, default=0.0, help="braking torque [N m] (0)")
+    p.add_argument("--n-seeds", type=int, default=5, help="parameter values seeding branches")
+    p.add_argument("--state", default="vy", choices=("vy", "r", "wf", "wr"), help="plotted state")
+    p.add_argument("--out", default="out", metavar="DIR")
+    p.add_argument("--json", action="store_true", help="print special points and branches")
+    _vehicle_args(p)
+    p.set_defaults(func=_cmd_bifurcation)
+
+    p = sub.add_parser("phase", help="phase portrait in (vy, r)")
+    p.add_argument("--vx", type=_positive("--vx"), default=30.0)
+    p.add_argument("--delta", type=float, default=0.015)
+    p.add_argument("--tb", type=float, default=400.0)
+    p.add_argument("--vy-range", type=float, nargs=2, default=(-4.0, 4.0))
+    p.add_argument("--r-range", type=float, nargs=2, default=(-0.3, 0.3))
+    p.add_argument("--out", default="out", metavar="DIR")
+    _vehicle_args(p)
+    p.set_defaults(func=_cmd_phase)
+
+
+COMMANDS = [_register]
