@@ -228,8 +228,12 @@ class Vehicle:
         return dataclasses.replace(self, **top)
 
     def to_vector(self) -> np.ndarray:
-        """The parameter vector ``p`` in the order of :func:`param_names`."""
-        return np.array([self.get(n) for n in param_names()], dtype=float)
+        """The parameter vector ``p`` in the order of :func:`param_names` (a new array)."""
+        vec = self.__dict__.get("_vector")
+        if vec is None:
+            vec = np.array([self.get(n) for n in param_names()], dtype=float)
+            object.__setattr__(self, "_vector", vec)  # cache: the instance is frozen
+        return vec.copy()
 
     @classmethod
     def from_vector(cls, p: Any) -> Vehicle:

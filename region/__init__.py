@@ -18,11 +18,13 @@ from .continuation import (
 from .equilibria import (
     EqType,
     Equilibrium,
+    EquilibriumGrid,
     EquilibriumSettings,
     NotConvergedError,
     SearchBox,
     classify,
     find_equilibria,
+    solve_equilibria,
     solve_equilibrium,
 )
 from .phase import PhasePortrait, phase_portrait
@@ -32,8 +34,9 @@ __all__ = [
     "BifurcationDiagram", "bifurcation_diagram", "vehicle_problem",
     "Branch", "ContinuationProblem", "ContinuationSettings", "SpecialPoint", "continue_branch",
     "hopf_test", "solve_fold",
-    "EqType", "Equilibrium", "EquilibriumSettings", "NotConvergedError", "SearchBox",
-    "classify", "find_equilibria", "solve_equilibrium",
+    "EqType", "Equilibrium", "EquilibriumGrid", "EquilibriumSettings", "NotConvergedError",
+    "SearchBox",
+    "classify", "find_equilibria", "solve_equilibria", "solve_equilibrium",
     "PhasePortrait", "phase_portrait",
     "THETA_NAMES", "Z_NAMES", "theta_index", "theta_vector",
 ]

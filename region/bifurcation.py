@@ -209,8 +209,8 @@ def bifurcation_diagram(
     if n_seeds < 1:
         raise ValueError(f"n_seeds = {n_seeds!r} must be >= 1")
     k = theta_index(param)
-    theta0 = theta_vector(vehicle, vx, delta, Tb)
     _check_param_range(param, lo, hi)
+    theta0 = theta_vector(vehicle, vx, delta, Tb)
     branches: list[Branch] = []
     for lam in np.linspace(lo, hi, n_seeds):
         th = theta0.copy()

@@ -20,9 +20,10 @@ import casadi as ca
 import numpy as np
 
 from vehstab.models import Vehicle, paper_vehicle
+from vehstab.models.fastcall import FastFunction
 from vehstab.status import Status
 
-from ._newton import batch_newton
+from ._newton import _fns, batch_newton
 from .system import THETA_NAMES, FastSystem, system_functions, theta_vector
 
 __all__ = [
@@ -35,6 +36,8 @@ __all__ = [
     "equilibrium_from_state",
     "solve_equilibrium",
     "find_equilibria",
+    "EquilibriumGrid",
+    "solve_equilibria",
 ]
 
 
@@ -97,9 +100,9 @@ class SearchBox:
             raise ValueError("slip_min, slip_max must satisfy -1 <= slip_min < slip_max <= 1")
 
     def contains(self, z: np.ndarray, slips: np.ndarray, tol: float = 1e-9) -> bool:
+        in_slip = np.all(slips >= self.slip_min - tol) and np.all(slips <= self.slip_max + tol)
         return bool(abs(z[0]) <= self.vy_max + tol and abs(z[1]) <= self.r_max + tol
-                    and z[2] >= -tol and z[3] >= -tol
-                    and np.all(slips >= self.slip_min - tol) and np.all(slips <= self.slip_max + tol))
+                    and z[2] >= -tol and z[3] >= -tol and in_slip)
 
 
 @dataclass(frozen=True)
@@ -248,7 +251,8 @@ class Equilibrium:
             x=np.array([d["vx"], d["vy"], d["r"], d["wf"], d["wr"]], float),
             residual=d["residual"], eigenvalues=ev, stable=bool(d["stable"]),
             type=EqType(d["type"]), status=Status(d.get("status", "success")),
-            slips=np.array([d.get(k, np.nan) for k in ("kappa_f", "kappa_r", "alpha_f", "alpha_r")]),
+            slips=np.array([d.get(k, np.nan)
+                            for k in ("kappa_f", "kappa_r", "alpha_f", "alpha_r")]),
             iterations=int(d.get("iterations", 0)), method=d.get("method", "newton"),
         )
 
@@ -266,9 +270,13 @@ def _fast() -> FastSystem:
     return _FAST[key]
 
 
+@lru_cache(maxsize=1)
+def _outputs_fast() -> FastFunction:
+    return FastFunction(system_functions()["Y"])
+
+
 def _slips(z: np.ndarray, theta: np.ndarray) -> np.ndarray:
-    y = np.asarray(system_functions()["Y"](z, theta)).ravel()
-    return y[:4]
+    return _outputs_fast()(z, theta)[0][:4]
 
 
 def equilibrium_from_state(z: np.ndarray, theta: np.ndarray, *, iterations: int = 0,
@@ -286,12 +294,14 @@ def equilibrium_from_state(z: np.ndarray, theta: np.ndarray, *, iterations: int 
 
 
 @lru_cache(maxsize=8)
-def _rootfinder(tol: float, max_iter: int) -> ca.Function:
+def _rootfinder(tol: float, max_iter: int) -> tuple[ca.Function, FastFunction]:
+    """CasADi's Newton rootfinder on the exact Jacobian, and a buffer call of it."""
     F = system_functions()["F"]
-    return ca.rootfinder("eq_newton", "newton", F, {
+    rf = ca.rootfinder("eq_newton", "newton", F, {
         "abstol": tol * 1e-2, "abstolStep": 1e-14, "max_iter": max_iter,
         "error_on_fail": False,
     })
+    return rf, FastFunction(rf)
 
 
 _ZSCALE = np.array([1.0, 0.1, 10.0, 10.0])  # variable scaling for Ipopt: m/s, rad/s, rad/s
@@ -390,12 +400,12 @@ def _solve_theta(theta: np.ndarray, z0: np.ndarray, settings: EquilibriumSetting
     fast = _fast()
     best_z, best_r = z0, float(np.linalg.norm(fast.f(z0, theta)))
     if settings.method in ("auto", "newton"):
-        rf = _rootfinder(settings.tol, settings.max_iter)
-        z = np.asarray(rf(z0, theta)).ravel()
+        _, rf_fast = _rootfinder(settings.tol, settings.max_iter)
+        z = rf_fast(z0, theta)[0]
         r = float(np.linalg.norm(fast.f(z, theta)))
-        stats = rf.stats()
         if np.isfinite(r) and r <= settings.tol and np.all(z[2:] >= 0):
-            return equilibrium_from_state(z, theta, iterations=int(stats.get("iter_count", 0)),
+            # (the buffer call keeps no stats: iterations are not reported for this path)
+            return equilibrium_from_state(z, theta, iterations=0,
                                           method="newton")
         if np.isfinite(r) and r < best_r:
             best_z, best_r = z, r
@@ -488,3 +498,146 @@ def _find_theta(theta: np.ndarray, settings: EquilibriumSettings) -> list[Equili
     eqs = [equilibrium_from_state(z, theta, iterations=i, method="batch-newton")
            for z, i in zip(found, iters, strict=True)]
     return sorted(eqs, key=lambda e: (e.vy, e.r))
+
+
+@dataclass(frozen=True)
+class EquilibriumGrid:
+    """Equilibria solved together over arrays of parameters (:func:`solve_equilibria`).
+
+    Attributes
+    ----------
+    vx, delta, Tb : ndarray (N,)
+    x : ndarray (N, 5)
+        ``(vx, vy, r, wf, wr)``; NaN rows where not converged.
+    residual : ndarray (N,)
+    converged : ndarray (N,) bool
+    eigenvalues : ndarray (N, 4) complex (NaN where not converged)
+    stable : ndarray (N,) bool
+    iterations : ndarray (N,) int
+    """
+
+    vx: np.ndarray
+    delta: np.ndarray
+    Tb: np.ndarray
+    x: np.ndarray
+    residual: np.ndarray
+    converged: np.ndarray
+    eigenvalues: np.ndarray
+    stable: np.ndarray
+    iterations: np.ndarray
+
+    @property
+    def status(self) -> Status:
+        return Status.SUCCESS if bool(np.all(self.converged)) else Status.NOT_CONVERGED
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: (v.tolist() if not np.iscomplexobj(v) else [[[float(c.real), float(c.imag)]
+                                                                for c in row] for row in v])
+                for k, v in dataclasses.asdict(self).items()} | {"status": self.status.value}
+
+
+def solve_equilibria(
+    vx: Any,
+    delta: Any,
+    Tb: Any,
+    vehicle: Vehicle | None = None,
+    guess: Any = None,
+    settings: EquilibriumSettings | None = None,
+) -> EquilibriumGrid:
+    """Solve many equilibria at once (a grid of parameters), vectorised.
+
+    ``vx, delta, Tb`` broadcast to a common shape (flattened to N); ``guess`` is one start
+    (4,) for all or one per point (N, 4); default: the linear single-track guess at each
+    point. Points that do not converge are flagged (``converged`` False, NaN state), never
+    returned as equilibria.
+    """
+    vehicle = vehicle or paper_vehicle()
+    settings = settings or EquilibriumSettings()
+    V, D, T = (a.ravel() for a in np.broadcast_arrays(np.asarray(vx, float),
+                                                      np.asarray(delta, float),
+                                                      np.asarray(Tb, float)))
+    n = V.size
+    base = vehicle.to_vector()
+    for name, arr, ok in (("vx", V, V > 0), ("Tb", T, T >= 0),
+                          ("delta", D, np.abs(D) < np.pi / 2)):
+        if not np.all(np.isfinite(arr) & ok):
+            raise ValueError(f"{name} has values outside its allowed range")
+    thetas = np.vstack([V, D, T, np.repeat(base[:, None], n, axis=1)])
+    if guess is None:
+        Z0 = np.column_stack([default_guess(vehicle, v, d, t) for v, d, t in zip(V, D, T,
+                                                                                 strict=True)])
+        per_point = True
+    else:
+        g = np.asarray(guess, float)
+        per_point = g.size != 4
+        Z0 = np.repeat(g.reshape(4, 1), n, axis=1) if g.size == 4 else g.reshape(n, 4).T
+    if n > 64 and not per_point:
+        Z, res, its = _solve_warm(Z0, thetas, settings)
+    else:
+        Z, res, its = batch_newton(Z0, thetas if n > 1 else thetas[:, 0], settings.tol,
+                                   settings.max_iter)
+    conv = np.isfinite(res) & (res <= settings.tol)
+    ev = np.full((n, 4), np.nan + 0j)
+    if conv.any():
+        idx = np.flatnonzero(conv)
+        _, fz = _fns()[1](Z[:, idx], thetas[:3, idx], base)
+        A = np.asarray(fz).reshape(4, 4, idx.size, order="F").transpose(2, 0, 1)
+        E = np.linalg.eigvals(A)
+        for k, j in enumerate(idx):
+            ev[j] = _sorted_ev(E[k])
+    X = np.vstack([V, Z]).T
+    X[~conv, 1:] = np.nan
+    stable = conv & np.all(ev.real < 0, axis=1)
+    return EquilibriumGrid(V, D, T, X, res, conv, ev, stable, its)
+
+
+_PARAM_SCALE = np.array([5.0, 0.01, 100.0])  # m/s, rad, N m: "nearby" in (vx, delta, Tb)
+
+
+def _predict(Z: np.ndarray, thetas: np.ndarray, src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """Starts for ``dst`` from the solutions at ``src`` (one each), with the first-order
+    predictor of the implicit function theorem (exact derivatives):
+    ``dz = -f_z^-1 f_theta dtheta``, so Newton starts O(dtheta^2) away."""
+    uniq, inv = np.unique(src, return_inverse=True)
+    _, fz, fth = system_functions()["FJ"](Z[:, uniq], thetas[:, uniq])
+    A = np.asarray(fz).reshape(4, 4, uniq.size, order="F").transpose(2, 0, 1)
+    Bt = np.asarray(fth).reshape(4, -1, uniq.size, order="F")[:, :3].transpose(2, 0, 1)
+    S = -np.linalg.solve(A, Bt)  # (u, 4, 3): dz / d(vx, delta, Tb)
+    dth = thetas[:3, dst] - thetas[:3, src]
+    Zp = Z[:, src] + np.einsum("kij,jk->ik", S[inv], dth)
+    Zp[2:] = np.maximum(Zp[2:], 0.0)
+    return Zp
+
+
+def _nearest(thetas: np.ndarray, pool: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    P = thetas[:3].T / _PARAM_SCALE
+    d2 = ((P[targets, None, :] - P[None, pool, :]) ** 2).sum(-1)
+    return pool[np.argmin(d2, axis=1)]
+
+
+def _solve_warm(Z0: np.ndarray, thetas: np.ndarray, settings: EquilibriumSettings
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Many points from one cold start: solve every 16th point cold, start each of the
+    others from its nearest solved neighbour (scaled (vx, delta, Tb)) through the exact
+    first-order predictor; points still failing get a second warm start from the nearest
+    converged point of all, then the cold start with the full iteration budget."""
+    n = Z0.shape[1]
+    tol = settings.tol
+    anchors = np.arange(0, n, 16)
+    Z, res, its = Z0.copy(), np.full(n, np.inf), np.zeros(n, int)
+    Z[:, anchors], res[anchors], its[anchors] = batch_newton(Z0[:, anchors], thetas[:, anchors],
+                                                             tol, settings.max_iter)
+    rest = np.setdiff1d(np.arange(n), anchors)
+    for _round in range(2):
+        pool = np.flatnonzero(res <= tol)
+        if pool.size == 0 or rest.size == 0:
+            break
+        src = _nearest(thetas, pool, rest)
+        Zr, rr, ir = batch_newton(_predict(Z, thetas, src, rest), thetas[:, rest], tol, 10)
+        Z[:, rest], res[rest], its[rest] = Zr, rr, its[rest] + ir
+        rest = np.flatnonzero(~(res <= tol))
+    if rest.size:
+        Zb, rb, ib = batch_newton(Z0[:, rest], thetas[:, rest] if rest.size > 1 else
+                                  thetas[:, rest[0]], tol, settings.max_iter)
+        Z[:, rest], res[rest], its[rest] = Zb, rb, its[rest] + ib
+    return Z, res, its

@@ -63,3 +63,53 @@ def test_entry_point_runs_as_a_process(tmp_path):
     assert "--vx = -3 is outside the allowed range" in p.stderr
     h = subprocess.run([sys.executable, "-m", "vehstab", "--help"], capture_output=True, text=True)
     assert h.returncode == 0 and "simulate" in h.stdout
+
+
+def test_equilibria_json(capsys):
+    assert main(["equilibria", "--vx", "30", "--delta", "0.015", "--tb", "322.56", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    eqs = out["equilibria"]
+    assert len(eqs) == 3
+    assert [e["vy"] for e in eqs] == sorted(e["vy"] for e in eqs)
+    for e in eqs:
+        assert set("vx vy r wf wr residual stable type eigenvalues".split()) <= set(e)
+        assert e["residual"] <= 1e-10 and len(e["eigenvalues"]) == 4
+    assert [e["stable"] for e in eqs] == [False, True, False]
+    assert out["parameters"]["Tb"] == 322.56
+
+
+def test_equilibria_table(capsys):
+    assert main(["equilibria", "--vx", "30", "--delta", "0.015", "--tb", "100"]) == 0
+    text = capsys.readouterr().out
+    assert "1 equilibria" in text and "saddle" in text
+
+
+@pytest.mark.slow
+def test_bifurcation_writes_files(tmp_path, capsys):
+    rc = main(["bifurcation", "--vx", "30", "--delta", "0.015", "--param", "Tb", "--range", "0",
+               "800", "--out", str(tmp_path), "--json"])
+    assert rc == 0
+    out = json.loads(capsys.readouterr().out)
+    kinds = [s["kind"] for s in out["special_points"]]
+    assert "fold" in kinds and "wheel_lock" in kinds
+    fold = [s for s in out["special_points"] if s["kind"] == "fold"][0]
+    assert 200 < fold["value"] < 272 and fold["parameter"] == "Tb" and fold["vx"] == 30
+    assert all({"n_points", "stop_reason"} <= set(b) for b in out["branches"])
+    for f in ("bifurcation.png", "branches.csv", "special_points.csv", "bifurcation.json"):
+        assert (tmp_path / f).exists()
+    saved = json.loads((tmp_path / "bifurcation.json").read_text())
+    assert saved["metadata"]["vehstab_version"] and saved["metadata"]["vehicle"]["beta"] == 0.7
+
+
+def test_bifurcation_user_errors(capsys, tmp_path):
+    assert main(["bifurcation", "--param", "foo", "--range", "0", "1", "--out", str(tmp_path)]) == 2
+    assert "unknown parameter 'foo'" in capsys.readouterr().err
+    assert main(["bifurcation", "--range", "5", "1", "--out", str(tmp_path)]) == 2
+    assert "LO < HI" in capsys.readouterr().err
+    assert main(["bifurcation", "--range", "-5", "100", "--out", str(tmp_path)]) == 2
+    assert "Tb range" in capsys.readouterr().err
+
+
+def test_phase_portrait_command(tmp_path, capsys):
+    assert main(["phase", "--tb", "400", "--out", str(tmp_path)]) == 0
+    assert (tmp_path / "phase.png").exists() and (tmp_path / "phase.json").exists()

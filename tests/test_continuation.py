@@ -1,0 +1,168 @@
+import casadi as ca
+import numpy as np
+import pytest
+
+from vehstab.region import (
+    ContinuationProblem,
+    ContinuationSettings,
+    bifurcation_diagram,
+    continue_branch,
+    find_equilibria,
+    solve_equilibrium,
+    solve_fold,
+    vehicle_problem,
+)
+from vehstab.region.system import theta_vector
+from vehstab.status import Status
+
+
+def _problem(expr_fn, n):
+    z = ca.SX.sym("z", n)
+    p = ca.SX.sym("p")
+    q = ca.SX.sym("q", 0)
+    return ContinuationProblem(ca.Function("nf", [z, p, q], [expr_fn(z, p)]), param_name="p")
+
+
+# ------------------------------------------------------------------- normal forms
+def test_fold_normal_form():
+    """x' = p - x^2: a fold at p = 0, x = 0; the branch turns and comes back."""
+    prob = _problem(lambda z, p: p - z[0] ** 2, 1)
+    b = continue_branch(prob, [1.0], 1.0, (-1.0, 2.0), direction=-1)
+    folds = [s for s in b.special_points if s.kind == "fold"]
+    assert len(folds) == 1
+    assert abs(folds[0].value) < 1e-10 and abs(folds[0].z[0]) < 1e-5
+    assert b.stop_reason == "range_end" and b.lam[-1] == pytest.approx(2.0)
+    assert b.z[-1, 0] == pytest.approx(-np.sqrt(2.0), abs=1e-10)
+    # stability: the upper half stable (eigenvalue -2x), the lower one unstable
+    assert b.stable[0] and not b.stable[-1]
+
+
+def test_shifted_fold_located_to_1e_8_relative():
+    """x' = p - 1.7 - (x - 2)^2 has its fold at p = 1.7."""
+    prob = _problem(lambda z, p: p - 1.7 - (z[0] - 2) ** 2, 1)
+    b = continue_branch(prob, [3.0], 2.7, (1.0, 3.0), direction=-1)
+    f = [s for s in b.special_points if s.kind == "fold"][0]
+    assert abs(f.value - 1.7) < 1e-8 * 1.7
+
+
+def test_hopf_normal_form():
+    """Supercritical Hopf normal form: eigenvalues p +- i, Hopf at p = 0, frequency 1."""
+    def rhs(z, p):
+        x, y = z[0], z[1]
+        r2 = x**2 + y**2
+        return ca.vertcat(p * x - y - x * r2, x + p * y - y * r2)
+
+    b = continue_branch(_problem(rhs, 2), [0.0, 0.0], -1.0, (-1.0, 1.0))
+    hopf = [s for s in b.special_points if s.kind == "hopf"]
+    assert len(hopf) == 1
+    assert abs(hopf[0].value) < 1e-10 and hopf[0].frequency == pytest.approx(1.0, rel=1e-9)
+    assert b.stable[0] and not b.stable[-1]
+
+
+def test_pitchfork_branch_point():
+    """x' = p x - x^3: the trivial branch meets a pitchfork at p = 0 (branch point, no fold)."""
+    b = continue_branch(_problem(lambda z, p: p * z[0] - z[0] ** 3, 1), [0.0], -1.0, (-1, 1))
+    kinds = [s.kind for s in b.special_points]
+    assert kinds == ["branch_point"]
+    assert abs(b.special_points[0].value) < 1e-9
+
+
+def test_settings_validation():
+    with pytest.raises(ValueError, match="unknown test function"):
+        ContinuationSettings(detect=("cusp",))
+    with pytest.raises(ValueError, match="unknown continuation setting"):
+        ContinuationSettings.from_dict({"step": 1})
+    with pytest.raises(ValueError, match="h_min <= h0 <= h_max"):
+        ContinuationSettings(h0=1.0, h_max=0.5)
+
+
+# ------------------------------------------------------------------- the vehicle
+@pytest.fixture(scope="module")
+def paper_diagram():
+    from vehstab.models import paper_vehicle
+
+    return bifurcation_diagram(30, 0.015, 0.0, "Tb", (0.0, 800.0), paper_vehicle())
+
+
+def test_paper_diagram_counts_and_fold(paper_diagram):
+    d = paper_diagram
+    folds = [s for s in d.special_points if s.kind == "fold" and s.value < 400]
+    assert len(folds) == 1
+    tb_fold = folds[0].value
+    assert 200 < tb_fold < 272  # the paper: "somewhere below 272 N m"
+    assert np.all(d.count([0, 100, tb_fold - 1]) == 1)
+    assert np.all(d.count([tb_fold + 1, 400, 550]) == 3)
+    # a zero eigenvalue at the fold (certificate)
+    assert np.min(np.abs(folds[0].eigenvalues)) < 1e-8
+
+
+def test_diagram_counts_match_direct_search(paper_diagram):
+    """Cross-method: the number of branches crossing Tb equals what the box search finds."""
+    for tb in (150.0, 350.0, 610.0, 690.0, 760.0):
+        assert paper_diagram.count(tb)[0] == len(find_equilibria(30, 0.015, tb)), tb
+
+
+def test_fold_agrees_with_augmented_system(vehicle, paper_diagram):
+    fold = [s for s in paper_diagram.special_points if s.kind == "fold" and s.value < 400][0]
+    th = theta_vector(vehicle, 30, 0.015, fold.value)
+    prob = vehicle_problem(th, "Tb")
+    z, lam, v = solve_fold(prob, fold.z + [1e-3, -1e-4, 0.05, 0.05], fold.value + 2.0)
+    assert abs(lam - fold.value) < 1e-8 * fold.value
+    assert np.allclose(z, fold.z, atol=1e-6)
+    assert np.allclose(v / np.linalg.norm(v) * np.sign(v[0] * fold.null_vector[0]),
+                       fold.null_vector, atol=1e-6)
+
+
+def test_continuation_matches_newton_before_the_fold(vehicle, paper_diagram):
+    """Every continued point is an equilibrium: compare with Newton at the same Tb."""
+    b = [b for b in paper_diagram.branches if b.lam.min() < 1.0][0]
+    for j in range(0, b.n_points, 7):
+        e = solve_equilibrium(30, 0.015, b.lam[j], vehicle, guess=b.z[j])
+        assert np.allclose(e.z, b.z[j], atol=1e-8)
+        assert e.stable == b.stable[j]
+
+
+def test_wheel_lock_end_satisfies_the_lock_condition(vehicle, paper_diagram):
+    """Where a branch ends in wheel lock, the locked front tyre holds the brake torque:
+    -Re Fx(kappa = -1, alpha_f) = beta Tb (the release threshold, ~648 N m)."""
+    from vehstab.models import tyre_forces
+    from vehstab.region.system import system_functions
+
+    locks = [s for s in paper_diagram.special_points if s.kind == "wheel_lock"]
+    assert len(locks) == 1
+    s = locks[0]
+    assert s.z[2] == pytest.approx(0.0, abs=1e-5)
+    th = theta_vector(vehicle, 30, 0.015, s.value)
+    alpha_f = float(np.asarray(system_functions()["Y"](s.z, th)).ravel()[2])
+    fx, _ = tyre_forces(-1.0, alpha_f, vehicle, "front")
+    assert -vehicle.Re * float(fx) == pytest.approx(vehicle.beta * s.value, rel=1e-5)
+    assert s.value == pytest.approx(648, abs=2)
+
+
+def test_delta_branches_are_symmetric(vehicle):
+    d = bifurcation_diagram(30, 0.0, 300.0, "delta", (-0.05, 0.05), vehicle, n_seeds=3)
+    folds = sorted(s.value for s in d.special_points if s.kind == "fold")
+    assert len(folds) == 2 and folds[0] == pytest.approx(-folds[1], rel=1e-9)
+
+
+def test_vehicle_hopf_point_is_a_pure_imaginary_pair(vehicle):
+    """At 50 m/s and 600 N m the branch loses stability in a Hopf point as delta grows."""
+    th = theta_vector(vehicle, 50.0, 0.03, 600.0)
+    stable = [q for q in find_equilibria(50.0, 0.03, 600.0, vehicle) if q.stable]
+    assert len(stable) == 1
+    e = stable[0]
+    b = continue_branch(vehicle_problem(th, "delta"), e.z, 0.03, (0.0, 0.2))
+    hopf = [s for s in b.special_points if s.kind == "hopf"]
+    assert hopf, [s.kind for s in b.special_points]
+    h = hopf[0]
+    crit = h.eigenvalues[np.argmin(np.abs(h.eigenvalues.real))]
+    assert abs(crit.real) < 1e-8 and abs(crit.imag) == pytest.approx(h.frequency)
+    assert h.frequency > 0.5
+    i = h.index
+    assert b.stable[i] != b.stable[i + 1]
+
+
+def test_unconverged_start_is_reported(vehicle):
+    th = theta_vector(vehicle, 30, 0.015, 100.0)
+    b = continue_branch(vehicle_problem(th, "Tb"), [9.0, 0.9, 1.0, 1.0], 100.0, (0, 800))
+    assert b.status is Status.NOT_CONVERGED and b.stop_reason == "start_not_converged"

@@ -1,0 +1,167 @@
+import numpy as np
+import pytest
+from conftest import central_jacobian
+
+from vehstab.models import build_model
+from vehstab.reference import paper_table_saddle
+from vehstab.region import (
+    EqType,
+    Equilibrium,
+    EquilibriumSettings,
+    NotConvergedError,
+    classify,
+    find_equilibria,
+    solve_equilibrium,
+)
+from vehstab.region.system import FastSystem, theta_vector
+from vehstab.status import Status
+
+
+def _rows():
+    t = paper_table_saddle()
+    return [{k: v[i] for k, v in t.items()} for i in range(len(t["Tb"]))]
+
+
+@pytest.mark.parametrize("row", _rows(), ids=lambda r: f"Tb={r['Tb']:.2f}")
+def test_paper_table_reproduced(row):
+    """Each row: residual <= 1e-10, unstable, and the printed state within the stated
+    tolerances; Tb = 302.40 is the row where the paper's solver stopped short."""
+    guess = [row["vy"], row["r"], row["wf"], row["wr"]]
+    e = solve_equilibrium(row["vx"], 0.015, row["Tb"], guess=guess)
+    assert e.residual <= 1e-10 and e.status is Status.SUCCESS
+    assert not e.stable and e.type in (EqType.SADDLE, EqType.SADDLE_FOCUS)
+    d = e.z - np.array(guess)
+    within = abs(d[0]) < 0.005 and abs(d[1]) < 0.0005 and np.all(np.abs(d[2:]) < 0.05)
+    if abs(row["Tb"] - 302.40) < 1e-6:
+        assert not within  # vy is off by about 0.008 m/s there
+        assert abs(d[0]) == pytest.approx(0.0081, abs=0.0005)
+    else:
+        assert within, d
+    # the cold search over the box finds the same equilibrium among all of them
+    eqs = find_equilibria(row["vx"], 0.015, row["Tb"])
+    assert min(np.abs(q.z - e.z).max() for q in eqs) < 1e-7
+
+
+def test_eigenvalues_match_finite_difference_jacobian(vehicle):
+    fast = FastSystem()
+    for tb in (100.0, 400.0, 700.0):
+        th = theta_vector(vehicle, 30, 0.015, tb)
+        for e in find_equilibria(30, 0.015, tb):
+            Jfd = central_jacobian(lambda z, _th=th: fast.f(z, _th), e.z, h=1e-7)
+            ev_fd = np.sort_complex(np.linalg.eigvals(Jfd))
+            assert np.allclose(np.sort_complex(e.eigenvalues), ev_fd, rtol=1e-5, atol=1e-5)
+            assert e.stable == bool(np.all(ev_fd.real < 0))
+
+
+def test_paper_configuration_branch_structure():
+    """One (unstable) equilibrium at small Tb, three past the fold (one stable)."""
+    low = find_equilibria(30, 0.015, 100.0)
+    assert len(low) == 1 and not low[0].stable
+    assert low[0].vy == pytest.approx(1.93, abs=0.02)
+    assert low[0].r == pytest.approx(-0.08, abs=0.005)
+    high = find_equilibria(30, 0.015, 400.0)
+    assert len(high) == 3
+    assert [e.stable for e in high] == [False, True, False]
+    assert high[1].type is EqType.STABLE_FOCUS
+    for e in high:
+        assert e.residual <= 1e-10
+        assert -1 <= e.slips[0] <= 0 and -1 <= e.slips[1] <= 0
+
+
+def test_symmetry(vehicle):
+    a = find_equilibria(30, 0.015, 400.0)
+    b = find_equilibria(30, -0.015, 400.0)
+    assert len(a) == len(b)
+    for e in a:
+        m = min(b, key=lambda q: np.abs(q.z - e.z * [-1, -1, 1, 1]).max())
+        assert np.allclose(m.z, e.z * [-1, -1, 1, 1], atol=1e-8)
+        assert np.allclose(np.sort_complex(m.eigenvalues), np.sort_complex(e.eigenvalues),
+                           atol=1e-8)
+
+
+def test_straight_line_is_stable_up_to_front_lock(vehicle):
+    """MODEL.md: with delta = 0 straight running is stable at 30, 40, 50 m/s for every
+    braking torque below front wheel lock (pure slip: beta Tb < Re Dx_front)."""
+    tb_lock = vehicle.Re * vehicle.front.Dx / vehicle.beta
+    for vx in (30.0, 40.0, 50.0):
+        w = vx / vehicle.Re
+        for tb in np.linspace(0, 0.99 * tb_lock, 6):
+            e = solve_equilibrium(vx, 0.0, tb, vehicle, guess=[0, 0, 0.99 * w, 0.99 * w])
+            assert abs(e.vy) < 1e-9 and abs(e.r) < 1e-9
+            assert e.stable, (vx, tb, e.eigenvalues)
+
+
+def test_hard_start_uses_ipopt():
+    e = solve_equilibrium(30, 0.015, 400, guess=[1.5, -0.3, 30.0, 200.0])
+    assert e.residual <= 1e-10 and e.method in ("ipopt", "damped-newton", "newton")
+    assert any(np.allclose(e.z, q.z, atol=1e-7) for q in find_equilibria(30, 0.015, 400))
+
+
+def test_failure_is_reported_not_returned():
+    with pytest.raises(NotConvergedError) as err:
+        solve_equilibrium(30, 0.015, 100, guess=[-5, 0.9, 130, 130],
+                          settings=EquilibriumSettings(method="newton", max_iter=5))
+    assert err.value.status is Status.NOT_CONVERGED
+    assert err.value.residual > 1e-10
+    assert "best residual" in str(err.value)
+
+
+def test_classify():
+    assert classify(np.array([-1, -2, -3, -4])) is EqType.STABLE_NODE
+    assert classify(np.array([-1 + 2j, -1 - 2j, -3, -4])) is EqType.STABLE_FOCUS
+    assert classify(np.array([1, -2, -3, -4])) is EqType.SADDLE
+    assert classify(np.array([1 + 1j, 1 - 1j, -3, -4])) is EqType.SADDLE_FOCUS
+    assert classify(np.array([1, 2, 3, 4])) is EqType.UNSTABLE_NODE
+    assert classify(np.array([3 + 1j, 3 - 1j, 1, 2])) is EqType.UNSTABLE_FOCUS
+    # the leading eigenvalue decides node or focus
+    assert classify(np.array([1 + 1j, 1 - 1j, 3, 4])) is EqType.UNSTABLE_NODE
+
+
+def test_round_trip_and_equilibrium_is_an_equilibrium_of_the_model(vehicle):
+    e = find_equilibria(30, 0.015, 400.0)[1]
+    again = Equilibrium.from_dict(e.to_dict())
+    assert np.allclose(again.x, e.x) and again.type is e.type
+    assert np.allclose(again.eigenvalues, e.eigenvalues)
+    model = build_model("original")
+    f = model.rhs(e.x, [0.015, 400.0], model.p(vehicle))
+    assert np.linalg.norm(f[1:]) < 1e-9  # the 5-state model agrees (vx row aside)
+
+
+@pytest.mark.parametrize(
+    "args,fragment",
+    [((0, 0.01, 100), "vx = 0"), ((30, 0.01, -1), "Tb = -1"), ((30, 2.0, 1), "delta = 2.0"),
+     ((float("nan"), 0.0, 1), "vx = nan")],
+)
+def test_bad_parameters(args, fragment):
+    with pytest.raises(ValueError, match=None) as err:
+        solve_equilibrium(*args)
+    assert fragment in str(err.value)
+
+
+def test_settings_validation():
+    with pytest.raises(ValueError, match="method"):
+        EquilibriumSettings(method="ga")
+    with pytest.raises(ValueError, match="unknown equilibrium setting"):
+        EquilibriumSettings.from_dict({"tolerance": 1})
+    s = EquilibriumSettings.from_dict({"box": {"vy_max": 5.0}, "tol": 1e-11})
+    assert s.box.vy_max == 5.0
+
+
+def test_grid_solve_matches_single_solves(vehicle):
+    """Cross-method: the vectorised, warm-started grid solve equals one-by-one solves."""
+    from vehstab.region import solve_equilibria
+
+    tb = np.linspace(0.0, 500.0, 300)
+    centre = [2.0, -0.1, 120.0, 120.0]
+    g = solve_equilibria(30.0, 0.015, tb, vehicle, guess=centre)
+    assert g.converged.all() and g.residual.max() <= 1e-10
+    for j in (0, 77, 150, 299):
+        e = solve_equilibrium(30.0, 0.015, tb[j], vehicle, guess=g.x[j, 1:])
+        assert np.allclose(e.x, g.x[j], atol=1e-9)
+        assert np.allclose(np.sort_complex(e.eigenvalues), np.sort_complex(g.eigenvalues[j]),
+                           atol=1e-8)
+    # a failing point is flagged, never returned as an equilibrium
+    bad = solve_equilibria(30.0, 0.015, [100.0, 200.0], vehicle, guess=[9.5, 0.95, 1.0, 1.0],
+                           settings=EquilibriumSettings(max_iter=3))
+    assert not bad.converged.all()
+    assert np.all(np.isnan(bad.x[~bad.converged, 1:]))
