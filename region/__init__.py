@@ -15,6 +15,7 @@ from .continuation import (
     hopf_test,
     solve_fold,
 )
+from .curves import bialternate, curve_problem, trace_curve
 from .equilibria import (
     EqType,
     Equilibrium,
@@ -28,6 +29,15 @@ from .equilibria import (
     solve_equilibrium,
 )
 from .phase import PhasePortrait, phase_portrait
+from .speed import Region3D, RegionFit, fit_region, region_over_speed
+from .stability import (
+    BoundaryCurve,
+    FirstLoss,
+    RegionSettings,
+    StabilityRegion,
+    first_loss,
+    stability_region,
+)
 from .system import THETA_NAMES, Z_NAMES, theta_index, theta_vector
 
 __all__ = [
@@ -38,5 +48,9 @@ __all__ = [
     "SearchBox",
     "classify", "find_equilibria", "solve_equilibria", "solve_equilibrium",
     "PhasePortrait", "phase_portrait",
+    "bialternate", "curve_problem", "trace_curve",
+    "Region3D", "RegionFit", "fit_region", "region_over_speed",
+    "BoundaryCurve", "FirstLoss", "RegionSettings", "StabilityRegion", "first_loss",
+    "stability_region",
     "THETA_NAMES", "Z_NAMES", "theta_index", "theta_vector",
 ]

@@ -66,12 +66,25 @@ class ContinuationProblem:
     param_name : str
         Name of ``lam`` (for reports).
     z_names : sequence of str
+    tests : dict of str to callable, optional
+        Extra test functions ``test(z, lam, f_z) -> float``; a sign change between two
+        points is located like the built-in ones and reported with the test's name
+        (e.g. ``cusp``, ``bogdanov_takens`` on a fold curve).
+    eigen_map : callable, optional
+        ``eigen_map(z, lam, f_z) -> eigenvalues`` used for stability along the branch
+        (default: eigenvalues of ``f_z``); curve problems report the eigenvalues of the
+        underlying system here.
     """
 
     def __init__(self, F: ca.Function, q: Any = (), *, z_scale: Any = None,
                  lam_scale: float = 1.0, events: Callable[[np.ndarray, float], np.ndarray] | None
                  = None, event_names: Sequence[str] = (), param_name: str = "lam",
-                 z_names: Sequence[str] | None = None) -> None:
+                 z_names: Sequence[str] | None = None,
+                 tests: dict[str, Callable[[np.ndarray, float, np.ndarray], float]] | None = None,
+                 eigen_map: Callable[[np.ndarray, float, np.ndarray], np.ndarray] | None = None
+                 ) -> None:
+        self.tests = dict(tests or {})
+        self.eigen_map = eigen_map
         n = F.size_in(0)[0]
         nq = F.size_in(2)[0]
         self.n = n
@@ -356,7 +369,8 @@ class _Tracer:
     def point(self, y: np.ndarray, t_ref: np.ndarray | None, direction: float = 1.0) -> _Point:
         f, M, fz = self.eval(y)
         t = self.tangent(M, t_ref, direction)
-        ev = np.linalg.eigvals(fz)
+        z, lam = self.unscale(y)
+        ev = self.p.eigen_map(z, lam, fz) if self.p.eigen_map else np.linalg.eigvals(fz)
         ev = ev[np.lexsort((ev.imag, -ev.real))]
         tests = {}
         if "fold" in self.st.detect:
@@ -365,7 +379,8 @@ class _Tracer:
             tests["branch_point"] = float(np.linalg.det(np.vstack([M, t])))
         if "hopf" in self.st.detect:
             tests["hopf"] = hopf_test(ev)
-        z, lam = self.unscale(y)
+        for name, fn in self.p.tests.items():
+            tests[name] = float(fn(z, lam, fz))
         return _Point(y, t, fz, ev, tests, self.p.event_values(z, lam))
 
     def at_arclength(self, base: _Point, s: float) -> _Point | None:
@@ -535,7 +550,7 @@ def _detect(tr: _Tracer, a: _Point, b: _Point, h: float, out: list[SpecialPoint]
                 name = "neutral_saddle"
             else:
                 freq = float(abs(crit.imag))
-        if kind == "fold":
+        if kind == "fold" and p.eigen_map is None:
             _, _, vt = np.linalg.svd(pt.fz)
             nv = vt[-1] / np.linalg.norm(vt[-1])
             nv = nv if nv[np.argmax(np.abs(nv))] > 0 else -nv

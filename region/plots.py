@@ -6,7 +6,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["plot_bifurcation", "plot_phase_portrait", "MARKERS", "TYPE_COLORS"]
+__all__ = ["plot_bifurcation", "plot_phase_portrait", "plot_region", "plot_region_3d", "MARKERS",
+           "TYPE_COLORS"]
 
 MARKERS = {"fold": ("o", "C3"), "hopf": ("s", "C1"), "branch_point": ("^", "C4"),
            "wheel_lock": ("X", "k"), "left_box": ("|", "0.5"), "neutral_saddle": ("d", "0.6")}
@@ -110,4 +111,97 @@ def plot_phase_portrait(portrait: Any, ax: Any = None) -> Any:
     ax.set_title(f"Phase portrait: vx = {P.vx:g} m/s, delta = {P.delta:g} rad, "
                  f"Tb = {P.Tb:g} N m")
     ax.legend(loc="best", fontsize="small")
+    return fig
+
+
+_KIND_STYLE = {"fold": ("C3", "-"), "hopf": ("C1", "-"), "wheel_lock": ("k", "-"),
+               "none": ("0.6", ":")}
+
+
+def plot_region(regions: Any, ax: Any = None, show_samples: bool = True,
+                symmetric: bool = True) -> Any:
+    """Stability regions (one or several speeds) in the (delta, Tb) plane: the connected
+    region filled, its boundary coloured by kind, traced curves thin, codimension-2 points
+    marked. Returns the figure."""
+    import matplotlib.pyplot as plt
+
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(8, 6), layout="constrained")
+    else:
+        fig = ax.figure
+    many = len(regions) > 1
+    cmap = plt.get_cmap("viridis")
+    for n, reg in enumerate(regions):
+        col = cmap(n / max(len(regions) - 1, 1)) if many else "C0"
+        grid = np.linspace(*reg.settings.tb_range, 1201)
+        dm = reg.delta_max(grid)
+        d = np.where(np.isnan(dm), reg.settings.delta_limit, dm)
+        ax.fill_betweenx(grid, -d if symmetric else 0 * d, d, color=col, alpha=0.12 if many
+                         else 0.25, lw=0)
+        ax.plot(d, grid, color=col, lw=1.5, label=f"vx = {reg.vx:g} m/s" if many else None)
+        if symmetric:
+            ax.plot(-d, grid, color=col, lw=1.5)
+        if not many:
+            for c in reg.curves:
+                ax.plot(c.delta, c.Tb, color=_KIND_STYLE.get(c.kind, ("k", "-"))[0], lw=0.7,
+                        alpha=0.6)
+                for sp in c.special_points:
+                    if sp.kind in ("cusp", "bogdanov_takens"):
+                        ax.plot(sp.z[4], sp.value, "*", color="m", ms=11,
+                                label=sp.kind.replace("_", "-"))
+            if show_samples:
+                for kind in ("fold", "hopf", "wheel_lock", "none"):
+                    ss = [s for s in reg.samples if s.kind == kind]
+                    if ss:
+                        x = [reg.settings.delta_limit if np.isnan(s.delta) else s.delta
+                             for s in ss]
+                        ax.plot(x, [s.Tb for s in ss], "o", ms=4,
+                                color=_KIND_STYLE[kind][0], label=f"first loss: {kind}")
+                for s in reg.samples:
+                    for a, b in s.stretches:
+                        ax.plot([a, b], [s.Tb, s.Tb], color="C2", lw=2.5, alpha=0.7)
+            for comp in reg.components:
+                ax.plot([comp["delta_lo"], comp["delta_hi"]], [comp["Tb"]] * 2, color="C4",
+                        lw=2.5, alpha=0.7)
+    ax.set_xlabel("steering angle delta [rad]")
+    ax.set_ylabel("braking torque Tb [N m]")
+    if not many:
+        r = regions[0]
+        ax.set_title(f"Stability region at vx = {r.vx:g} m/s (connected to straight running)")
+        ax.set_xlim(-r.settings.delta_limit if symmetric else 0, r.settings.delta_limit)
+    else:
+        ax.set_title("Stability regions (connected to straight running)")
+    handles, labels = ax.get_legend_handles_labels()
+    uniq = dict(zip(labels, handles, strict=True))
+    ax.legend(uniq.values(), uniq.keys(), loc="best", fontsize="small")
+    ax.grid(True, alpha=0.3)
+    return fig
+
+
+def plot_region_3d(region3d: Any) -> Any:
+    """The 3-D region: surface ``delta_max(vx, Tb)`` over speed and braking torque (the
+    connected region lies below it; unbounded parts drawn at the delta limit)."""
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure(figsize=(9, 7), layout="constrained")
+    ax = fig.add_subplot(projection="3d")
+    sp = region3d.speeds
+    lo, hi = region3d.settings.tb_range
+    tb = np.linspace(lo, hi, 181)
+    V, T = np.meshgrid(sp, tb, indexing="ij")
+    D = np.array([np.nan_to_num(r.delta_max(tb), nan=region3d.settings.delta_limit)
+                  for r in region3d.regions])
+    ax.plot_surface(V, T, D, cmap="viridis", alpha=0.85, linewidth=0, antialiased=True)
+    if region3d.fit is not None:
+        f = region3d.fit
+        tbf = np.linspace(*f.tb_domain, 60)
+        Vf, Tf = np.meshgrid(np.linspace(*f.vx_domain, 21), tbf, indexing="ij")
+        ax.plot_wireframe(Vf, Tf, f.inner(Vf, Tf), color="r", linewidth=0.4, rstride=4,
+                          cstride=6, label="inner approximation (fit - margin)")
+        ax.legend(loc="upper left", fontsize="small")
+    ax.set_xlabel("vx [m/s]")
+    ax.set_ylabel("Tb [N m]")
+    ax.set_zlabel("delta_max [rad]")
+    ax.set_title("Stability region over speed: largest steering angle")
+    ax.view_init(elev=25, azim=-130)
     return fig

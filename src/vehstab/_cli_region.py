@@ -1,4 +1,5 @@
-"""Subcommands on equilibria and bifurcations: ``equilibria``, ``bifurcation``, ``phase``."""
+"""Subcommands on equilibria, bifurcations and regions: ``equilibria``, ``bifurcation``,
+``region``, ``phase``."""
 
 from __future__ import annotations
 
@@ -133,6 +134,107 @@ def _cmd_phase(args: argparse.Namespace) -> int:
     return 0
 
 
+def _executor(workers: int, n_jobs: int) -> Any:
+    import multiprocessing as mp
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+
+    if workers == 1 or n_jobs <= 1:
+        return None
+    ctx = mp.get_context("fork") if os.name == "posix" else mp.get_context("spawn")
+    return ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+
+
+def _cmd_region(args: argparse.Namespace) -> int:
+    import os
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from vehstab._io import atomic_write_text
+    from vehstab.cli import UserError, _vehicle
+    from vehstab.region import RegionSettings, region_over_speed
+
+    vehicle = _vehicle(args)
+    speeds = args.vx if args.vx else [float(v) for v in range(30, 51)]
+    if any(v <= 0 for v in speeds):
+        raise UserError("--vx: speeds must be > 0 m/s")
+    settings = RegionSettings(tb_range=tuple(args.tb_range), delta_limit=args.delta_max,
+                              n_tb=args.n_tb, components=args.components)
+    workers = args.workers or min(os.cpu_count() or 1, 4)
+    fit = not args.no_fit and len(speeds) >= 2
+    n_jobs = len(speeds) + (3 if fit else 0)
+    ex = _executor(workers, n_jobs)
+    try:
+        R = region_over_speed(speeds, vehicle, settings, executor=ex, progress=not args.json,
+                              fit=fit)
+    finally:
+        if ex is not None:
+            ex.shutdown()
+    out = Path(args.out)
+    R.save(out / "region.json", command="region", speeds=list(speeds), workers=workers)
+    for r in R.regions:
+        atomic_write_text(out / f"boundary_vx{r.vx:g}.csv", _boundary_csv(r, settings))
+    fig = R.plot("2d")
+    fig.savefig(out / "regions_2d.png", dpi=110)
+    plt.close(fig)
+    for r in (R.regions[0], R.regions[-1]) if len(R.regions) > 1 else R.regions:
+        fig = r.plot()
+        fig.savefig(out / f"region_vx{r.vx:g}.png", dpi=110)
+        plt.close(fig)
+    if len(R.regions) > 1:
+        fig = R.plot("3d")
+        fig.savefig(out / "region_3d.png", dpi=110)
+        plt.close(fig)
+    summary = {
+        "speeds": R.speeds.tolist(),
+        "area": [r.area for r in R.regions],
+        "delta_max_at_Tb": {str(t): [_num(r.delta_max(t)) for r in R.regions]
+                            for t in (0.0, 250.0, 500.0)},
+        "fit": None if R.fit is None else {k: v for k, v in R.fit.to_dict().items()
+                                           if k != "coef"},
+        "files": sorted(p.name for p in out.iterdir()),
+    }
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print(f"stability regions at {len(R.regions)} speed(s) -> {out}/region.json, "
+              f"boundary_vx*.csv, PNGs")
+        print(f"{'vx [m/s]':>9} {'area [rad N m]':>15} {'dmax@0':>8} {'dmax@250':>9} "
+              f"{'dmax@500':>9}  [rad]")
+        for r in R.regions:
+            print(f"{r.vx:9g} {r.area:15.3f} {_fmt(r.delta_max(0.0))} {_fmt(r.delta_max(250.0))}"
+                  f" {_fmt(r.delta_max(500.0))}")
+        if R.fit is not None:
+            f = R.fit
+            print(f"fit on Tb in [{f.tb_domain[0]:g}, {f.tb_domain[1]:.1f}] N m: rms "
+                  f"{f.rms:.2e} rad, max {f.max_error:.2e} rad; inner margin {f.margin:.2e} rad "
+                  f"(validation at {', '.join(f'{v:g}' for v in f.validation_speeds)} m/s: "
+                  f"worst {f.validation_max_violation:+.1e} rad)")
+    return 0
+
+
+def _num(x: Any) -> float | None:
+    v = float(x)
+    return None if v != v else v
+
+
+def _fmt(x: Any) -> str:
+    v = float(x)
+    return f"{'-':>9}" if v != v else f"{v:9.5f}"
+
+
+def _boundary_csv(r: Any, settings: Any) -> str:
+    """``Tb,delta_max,kind``: the first loss met steering from delta = 0 (empty, kind none,
+    where nothing bounds it up to the delta limit)."""
+    lines = ["Tb,delta_max,kind"]
+    for t, d, k in r.boundary_rows():
+        lines.append(f"{t:.10g},{'' if d is None else f'{d:.12g}'},{k}")
+    return "\n".join(lines) + "\n"
+
+
 def _register(sub: Any) -> None:
     from vehstab.cli import _positive
 
@@ -162,6 +264,27 @@ def _register(sub: Any) -> None:
     p.add_argument("--json", action="store_true", help="print special points and branches")
     _vehicle_args(p)
     p.set_defaults(func=_cmd_bifurcation)
+
+    p = sub.add_parser("region", help="the stability region (the main job)",
+                       description="Stability region connected to straight-line driving in "
+                                   "(delta, Tb) at each speed, its boundary traced exactly, the "
+                                   "3-D region over speed fitted; writes region.json, "
+                                   "boundary_vx{speed}.csv and PNGs into --out.")
+    p.add_argument("--vx", type=_positive("--vx"), nargs="+",
+                   help="speed(s) [m/s] (default 30 to 50 step 1)")
+    p.add_argument("--tb-range", type=float, nargs=2, default=(0.0, 900.0), metavar=("LO", "HI"),
+                   help="braking torques [N m] (default 0 900)")
+    p.add_argument("--delta-max", type=_positive("--delta-max"), default=0.2,
+                   help="largest steering angle considered [rad] (default 0.2)")
+    p.add_argument("--n-tb", type=int, default=19, help="first-loss scans per speed (19)")
+    p.add_argument("--workers", type=int, default=0, help="processes (default: cores, max 4)")
+    p.add_argument("--components", action="store_true",
+                   help="also search stable equilibria not connected to straight running")
+    p.add_argument("--no-fit", action="store_true", help="skip the fit over speed")
+    p.add_argument("--out", default="out", metavar="DIR")
+    p.add_argument("--json", action="store_true", help="print a JSON summary")
+    _vehicle_args(p)
+    p.set_defaults(func=_cmd_region)
 
     p = sub.add_parser("phase", help="phase portrait in (vy, r)")
     p.add_argument("--vx", type=_positive("--vx"), default=30.0)
