@@ -29,6 +29,7 @@ from .equilibria import (
     solve_equilibrium,
 )
 from .phase import PhasePortrait, phase_portrait
+from .sensitivity import BoundarySensitivity, boundary_sensitivity
 from .speed import Region3D, RegionFit, fit_region, region_over_speed
 from .stability import (
     BoundaryCurve,
@@ -38,6 +39,7 @@ from .stability import (
     first_loss,
     stability_region,
 )
+from .sweep import SweepResult, sweep
 from .system import THETA_NAMES, Z_NAMES, theta_index, theta_vector
 
 __all__ = [
@@ -52,5 +54,6 @@ __all__ = [
     "Region3D", "RegionFit", "fit_region", "region_over_speed",
     "BoundaryCurve", "FirstLoss", "RegionSettings", "StabilityRegion", "first_loss",
     "stability_region",
+    "BoundarySensitivity", "boundary_sensitivity", "SweepResult", "sweep",
     "THETA_NAMES", "Z_NAMES", "theta_index", "theta_vector",
 ]

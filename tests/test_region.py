@@ -1,0 +1,185 @@
+import json
+
+import numpy as np
+import pytest
+
+from vehstab.cli import main
+from vehstab.region import (
+    NotConvergedError,
+    Region3D,
+    RegionSettings,
+    StabilityRegion,
+    continue_branch,
+    curve_problem,
+    find_equilibria,
+    region_over_speed,
+    solve_equilibrium,
+    stability_region,
+    vehicle_problem,
+)
+from vehstab.region.continuation import _newton_fixed
+from vehstab.region.equilibria import EquilibriumSettings
+from vehstab.region.system import theta_vector
+
+
+@pytest.fixture(scope="module")
+def region30():
+    return stability_region(30.0)
+
+
+def _march(vx, tb, deltas, vehicle):
+    """Independent brute force: natural-parameter steps in delta from straight running,
+    each a Newton solve warm-started at the last solution; inside while it converges and
+    is stable (no arclength, no test functions)."""
+    w = vx / vehicle.Re
+    z = [0.0, 0.0, 0.97 * w, 0.97 * w]
+    inside = []
+    ok = True
+    for d in deltas:
+        if ok:
+            try:
+                e = solve_equilibrium(vx, d, tb, vehicle, guess=z,
+                                      settings=EquilibriumSettings(method="newton"))
+                jump = abs(e.vy - z[0]) > 0.5  # Newton jumped to another branch: the fold
+                ok = e.stable and not jump
+                z = e.z
+            except NotConvergedError:
+                ok = False
+        inside.append(ok)
+    return np.array(inside)
+
+
+def test_region_agrees_with_brute_force_grid(region30, vehicle):
+    deltas = np.linspace(0.0, 0.06, 121)
+    tbs = np.linspace(0.0, 560.0, 15)
+    spacing = deltas[1] - deltas[0]
+    checked = 0
+    for tb in tbs:
+        brute = _march(30.0, tb, deltas, vehicle)
+        dm = float(region30.delta_max(tb))
+        traced = region30.contains(deltas, tb)
+        far = np.abs(deltas - dm) > spacing  # cells not cut by the boundary
+        assert np.array_equal(brute[far], traced[far]), tb
+        checked += far.sum()
+    assert checked > 1500
+
+
+def test_fold_curve_passes_through_the_paper_fold(region30, vehicle):
+    """The traced fold curve meets delta = 0.015 at the Tb of the one-parameter fold
+    (267.0794 N m, test_continuation): solved exactly on the curve, with delta fixed."""
+    fold = [c for c in region30.curves if c.kind == "fold"][0]
+    k = int(np.argmin(np.abs(fold.delta - 0.015) + 1e3 * ~fold.on_boundary))
+    th = theta_vector(vehicle, 30.0, 0.015, fold.Tb[k])
+    prob = curve_problem("fold", th, p1="Tb", p2="delta")
+    x = _newton_fixed(prob, np.r_[fold.z[k], fold.Tb[k]], 0.015, 1e-10, 30)
+    assert x is not None
+    # the same fold by one-parameter continuation in Tb at delta = 0.015
+    e = [q for q in find_equilibria(30.0, 0.015, 400.0, vehicle) if q.stable][0]
+    b = continue_branch(vehicle_problem(theta_vector(vehicle, 30.0, 0.015, 400.0), "Tb"), e.z,
+                        400.0, (0.0, 800.0), -1.0)
+    tb_fold = [s for s in b.special_points if s.kind == "fold"][0].value
+    assert x[4] == pytest.approx(tb_fold, abs=1e-6)
+    assert float(region30.delta_max(tb_fold)) == pytest.approx(0.015, abs=2e-6)
+    assert region30.min_tb(0.015) == pytest.approx(tb_fold, abs=0.05)
+
+
+def test_symmetry_in_delta(region30, vehicle):
+    """Steering the other way meets the mirror-image boundary."""
+    for tb in (100.0, 400.0):
+        w = 30.0 / vehicle.Re
+        e = solve_equilibrium(30.0, 0.0, tb, vehicle, guess=[0, 0, 0.97 * w, 0.97 * w])
+        b = continue_branch(vehicle_problem(theta_vector(vehicle, 30.0, 0.0, tb), "delta"), e.z,
+                            0.0, (-0.2, 0.0), -1.0)
+        fold = [s for s in b.special_points if s.kind == "fold"][0]
+        assert -fold.value == pytest.approx(float(region30.delta_max(tb)), rel=1e-7)
+    assert region30.contains(-0.005, 100.0) and not region30.contains(-0.02, 100.0)
+
+
+def test_known_shape_at_30(region30, vehicle):
+    """Fold-bounded up to a little below 600 N m, then stable over a wide range, then
+    front-wheel lock: the lock boundary reaches delta = 0 at the pure-slip bound."""
+    kinds = {s.Tb: s.kind for s in region30.samples}
+    assert all(kinds[t] == "fold" for t in kinds if t <= 550)
+    assert kinds[600.0] == "none" and kinds[650.0] == "none"
+    assert kinds[750.0] == "wheel_lock" and kinds[900.0] == "wheel_lock"
+    lock = [c for c in region30.curves if c.kind == "wheel_lock"][0]
+    tb_pure = vehicle.Re * vehicle.front.Dx / vehicle.beta
+    assert lock.Tb.max() == pytest.approx(tb_pure, abs=0.05)
+    assert float(region30.delta_max(900.0)) == 0.0
+    # delta_max rises with Tb along the fold curve (braking weakens the front tyre)
+    tb = np.linspace(0, 550, 23)
+    assert np.all(np.diff(region30.delta_max(tb)) > 0)
+    assert region30.pieces == 1 and region30.area > 0
+
+
+@pytest.mark.slow
+def test_hopf_gap_at_50():
+    r = stability_region(50.0, settings=RegionSettings(tb_range=(500.0, 700.0), n_tb=5))
+    s600 = [s for s in r.samples if s.Tb == 600.0][0]
+    assert s600.kind == "hopf" and s600.delta == pytest.approx(0.04226, abs=1e-4)
+    assert s600.stretches and s600.stretches[0][0] > s600.delta  # stable again past the gap
+    assert any(c.kind == "hopf" for c in r.curves)
+    assert any(sp.kind == "bogdanov_takens" for c in r.curves for sp in c.special_points)
+
+
+@pytest.fixture(scope="module")
+def small3d():
+    st = RegionSettings(tb_range=(0.0, 600.0), n_tb=7)
+    return region_over_speed([30.0, 40.0, 50.0], settings=st, validation_speeds=[35.0, 45.0],
+                             deg_vx=2, deg_tb=5)
+
+
+def test_inner_approximation_lies_inside(small3d):
+    f = small3d.fit
+    assert f.rms < 2e-3 and f.max_error < 5e-3
+    for r in (*small3d.regions, *small3d.validation):
+        fold = np.array(r.boundary_kind) == "fold"
+        tb = r.boundary_tb[(r.boundary_tb <= f.tb_domain[1]) & fold]
+        assert np.all(f.inner(r.vx, tb) <= r.delta_max(tb) + 1e-12)
+        # and the inner set is really stable: a point just inside it is in the region
+        mid = tb[len(tb) // 2]
+        assert r.contains(0.999 * float(f.inner(r.vx, mid)), mid)
+    assert f.validation_max_violation <= 0
+
+
+def test_save_load_round_trip(small3d, tmp_path):
+    path = small3d.save(tmp_path / "region.json")
+    meta = json.loads(path.read_text())["metadata"]
+    assert meta["vehstab_version"] and meta["vehicle"]["m"] == 1500
+    assert meta["settings"]["region_settings"]["n_tb"] == 7
+    again = Region3D.load(path)
+    for a, b in zip(again.regions, small3d.regions, strict=True):
+        assert np.array_equal(a.boundary_tb, b.boundary_tb)
+        assert np.allclose(a.boundary_delta, b.boundary_delta, equal_nan=True)
+        assert a.boundary_kind == b.boundary_kind
+    tb = np.linspace(0, 580, 7)
+    assert np.allclose(again.fit.inner(37.0, tb), small3d.fit.inner(37.0, tb))
+    one = StabilityRegion.from_dict(small3d.regions[0].to_dict())
+    assert one.area == pytest.approx(small3d.regions[0].area)
+
+
+def test_settings_validation():
+    with pytest.raises(ValueError, match="tb_range"):
+        RegionSettings(tb_range=(100.0, 10.0))
+    with pytest.raises(ValueError, match="unknown region setting"):
+        RegionSettings.from_dict({"ntb": 3})
+    with pytest.raises(ValueError, match="unknown continuation setting"):
+        RegionSettings(solver_options={"stepsize": 1})
+    with pytest.raises(ValueError, match="delta_limit"):
+        RegionSettings(delta_limit=0.0)
+
+
+def test_region_cli(tmp_path, capsys):
+    rc = main(["region", "--vx", "30", "--tb-range", "0", "600", "--n-tb", "5", "--out",
+               str(tmp_path), "--json"])
+    assert rc == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["speeds"] == [30.0]
+    lines = (tmp_path / "boundary_vx30.csv").read_text().splitlines()
+    assert lines[0] == "Tb,delta_max,kind"
+    rows = [ln.split(",") for ln in lines[1:]]
+    assert all(r[2] in ("fold", "hopf", "wheel_lock", "none") for r in rows)
+    assert float(rows[0][1]) == pytest.approx(0.009, abs=1e-4)
+    assert (tmp_path / "region.json").exists() and (tmp_path / "regions_2d.png").exists()
+    assert main(["region", "--tb-range", "5", "1", "--out", str(tmp_path)]) == 2
+    assert "tb_range" in capsys.readouterr().err
