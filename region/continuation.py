@@ -140,6 +140,9 @@ class ContinuationSettings:
         Which test functions to monitor: ``"fold"``, ``"hopf"``, ``"branch_point"``.
     locate_tol : float
         Bracket width in scaled arclength at which a special point is accepted.
+    stop_on : tuple of str
+        Kinds of special point that end the branch where they are located (stop reason:
+        the kind), e.g. ``("fold",)``.
     """
 
     h0: float = 0.05
@@ -151,6 +154,7 @@ class ContinuationSettings:
     max_turn: float = 0.3
     detect: tuple[str, ...] = ("fold", "hopf", "branch_point")
     locate_tol: float = 1e-11
+    stop_on: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if not (0 < self.h_min <= self.h0 <= self.h_max):
@@ -172,8 +176,9 @@ class ContinuationSettings:
             raise ValueError(f"unknown continuation setting(s) {sorted(bad)}; "
                              f"allowed: {sorted(known)}")
         d = dict(d)
-        if "detect" in d:
-            d["detect"] = tuple(d["detect"])
+        for key in ("detect", "stop_on"):
+            if key in d:
+                d[key] = tuple(d[key])
         return cls(**d)
 
 
@@ -344,30 +349,40 @@ class _Tracer:
         t = np.linalg.solve(A, rhs)
         return t / np.linalg.norm(t)
 
-    def correct(self, y_pred: np.ndarray, t: np.ndarray) -> np.ndarray | None:
-        """Newton on F(y) = 0, t . (y - y_pred) = 0."""
+    def correct(self, y_pred: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, tuple] | None:
+        """Newton on F(y) = 0, t . (y - y_pred) = 0. Returns the point and the evaluation
+        there (reused for its tangent and eigenvalues), or None."""
         y = y_pred.copy()
-        for _ in range(self.st.max_newton):
-            f, M, _ = self.eval(y)
+        last = np.inf
+        for it in range(self.st.max_newton + 1):
+            ev = self.eval(y)
+            f, M, _ = ev
             self.n_newton += 1
+            if not np.all(np.isfinite(f)):
+                return None
             g = np.r_[f, t @ (y - y_pred)]
-            A = np.vstack([M, t])
+            # converged: within tol after a step that was already small (quadratic
+            # convergence: the next one would be below 1e-12 of the scaled state)
+            if it > 0 and last < 1e-6 and np.linalg.norm(f) <= self.st.tol:
+                return y, ev
+            if it == self.st.max_newton:
+                break
             try:
-                dy = np.linalg.solve(A, -g)
+                dy = np.linalg.solve(np.vstack([M, t]), -g)
             except np.linalg.LinAlgError:
                 return None
             if not np.all(np.isfinite(dy)):
                 return None
             y = y + dy
-            if np.linalg.norm(dy) < 1e-12 * (1 + np.linalg.norm(y)):
-                break
-        f, _, _ = self.eval(y)
-        if not np.all(np.isfinite(f)) or np.linalg.norm(f) > self.st.tol:
-            return None
-        return y
+            last = float(np.linalg.norm(dy))
+            if last < 1e-13 * (1 + np.linalg.norm(y)):
+                ev = self.eval(y)
+                return (y, ev) if np.linalg.norm(ev[0]) <= self.st.tol else None
+        return (y, ev) if np.linalg.norm(ev[0]) <= self.st.tol else None
 
-    def point(self, y: np.ndarray, t_ref: np.ndarray | None, direction: float = 1.0) -> _Point:
-        f, M, fz = self.eval(y)
+    def point(self, y: np.ndarray, t_ref: np.ndarray | None, direction: float = 1.0,
+              ev: tuple | None = None) -> _Point:
+        f, M, fz = ev if ev is not None else self.eval(y)
         t = self.tangent(M, t_ref, direction)
         z, lam = self.unscale(y)
         ev = self.p.eigen_map(z, lam, fz) if self.p.eigen_map else np.linalg.eigvals(fz)
@@ -384,10 +399,10 @@ class _Tracer:
         return _Point(y, t, fz, ev, tests, self.p.event_values(z, lam))
 
     def at_arclength(self, base: _Point, s: float) -> _Point | None:
-        y = self.correct(base.y + s * base.t, base.t)
-        if y is None:
+        res = self.correct(base.y + s * base.t, base.t)
+        if res is None:
             return None
-        return self.point(y, base.t)
+        return self.point(res[0], base.t, ev=res[1])
 
 
 def _locate(tr: _Tracer, base: _Point, h: float, value: Callable[[_Point], float]
@@ -513,8 +528,13 @@ def continue_branch(
                                          end.ev, len(pts) - 1, float(end.events[k])))
             stop, status = problem.event_names[k], Status.EVENT_STOP
             break
+        n_before = len(specials)
         _detect(tr, cur, nxt, h, specials, len(pts) - 1)
         pts.append(nxt)
+        hit = [sp for sp in specials[n_before:] if sp.kind in st.stop_on]
+        if hit:
+            stop, status = hit[0].kind, Status.SUCCESS
+            break
         # step-size adaptation on the number of corrector iterations is implicit in the
         # failures above; grow gently after a success
         h = min(st.h_max, h * 1.3)

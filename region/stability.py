@@ -90,7 +90,7 @@ class RegionSettings:
     components: bool = False
     box: SearchBox = field(default_factory=SearchBox)
     wheel_share: float = 0.9
-    refine: int = 5
+    refine: int = 4
     solver_options: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -397,7 +397,10 @@ def first_loss(vx: float, Tb: float, vehicle: Vehicle | None = None,
         # straight running already unstable: beyond front lock (falling side of the tyre)
         return FirstLoss(Tb, 0.0, "wheel_lock", e.z, (), "straight_unstable"), None
     prob = vehicle_problem(th, "delta", st.box)
-    b = continue_branch(prob, e.z, 0.0, (0.0, st.delta_limit), +1.0, st.continuation())
+    # past its first fold the connected branch turns back, unstable: stop there (past a
+    # Hopf point it goes on, to find stable stretches beyond the gap)
+    cs = dataclasses.replace(st.continuation(), stop_on=("fold",))
+    b = continue_branch(prob, e.z, 0.0, (0.0, st.delta_limit), +1.0, cs)
     losses = []
     for sp in b.special_points:
         i = sp.index
@@ -528,7 +531,7 @@ def stability_region(vx: float, vehicle: Vehicle | None = None,
         try:
             c = trace_curve("hopf" if kind == "hopf" else "fold", th, s.z, s.delta, s.Tb,
                             (tb_lo, tb_hi), p1_range=(0.0, st.delta_limit), box=st.box,
-                            settings=ContinuationSettings(detect=(), h_max=0.05))
+                            settings=ContinuationSettings(detect=(), h_max=0.1))
         except (np.linalg.LinAlgError, ValueError):
             i = j + 1
             continue
