@@ -22,6 +22,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
+from bench_equilibria import ga_sqp  # noqa: E402  (same folder)
 
 from vehstab.models import paper_vehicle
 from vehstab.region import (
@@ -34,8 +35,6 @@ from vehstab.region import (
     stability_region,
 )
 from vehstab.region.system import FastSystem, theta_vector
-
-from bench_equilibria import ga_sqp  # noqa: E402  (same folder)
 
 
 def grid_row(vx: float, tb: float, deltas: np.ndarray, vehicle) -> float:
