@@ -16,14 +16,18 @@ Bogdanov-Takens point (the critical pair's product ``w^2`` through zero).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from functools import lru_cache
+from typing import Any
 
 import casadi as ca
 import numpy as np
 
+from vehstab.models.fastcall import FastFunction
+
 from .continuation import Branch, ContinuationProblem, ContinuationSettings, continue_branch
 from .equilibria import SearchBox
-from .system import THETA_NAMES, FastSystem, system_functions, theta_index
+from .system import THETA_NAMES, FastSystem, system_functions
 
 __all__ = ["bialternate", "curve_problem", "trace_curve", "fold_null_vector", "CURVE_KINDS"]
 
@@ -61,22 +65,24 @@ def bialternate(A: ca.SX | np.ndarray) -> ca.SX | np.ndarray:
     return B
 
 
-@lru_cache(maxsize=32)
-def _curve_function(kind: str, k1: int, k2: int) -> ca.Function:
-    F = system_functions()["F"]
-    z = ca.SX.sym("z", 4)
-    x = ca.SX.sym("x", 5)  # (z, p1)
+def _build_curve_function(F: ca.Function, kind: str, k1: int, k2: int) -> ca.Function:
+    """``G(x, lam, (q, scale)) = (F(z; theta), test / scale)`` with ``x = (z, p1)``."""
+    n, m = F.size_in(0)[0], F.size_in(1)[0]
+    x = ca.SX.sym("x", n + 1)  # (z, p1)
     lam = ca.SX.sym("lam")
-    q = ca.SX.sym("q", len(THETA_NAMES))
+    q = ca.SX.sym("q", m)
     scale = ca.SX.sym("scale")
-    th = ca.vertcat(*[x[4] if i == k1 else lam if i == k2 else q[i]
-                      for i in range(len(THETA_NAMES))])
-    f = F(x[:4], th)
-    fz = ca.jacobian(f, x[:4])
+    th = ca.vertcat(*[x[n] if i == k1 else lam if i == k2 else q[i] for i in range(m)])
+    f = F(x[:n], th)
+    fz = ca.jacobian(f, x[:n])
     test = ca.det(fz) if kind == "fold" else ca.det(bialternate(fz))
-    del z
     g = ca.vertcat(f, test / scale)
     return ca.Function(f"{kind}_curve", [x, lam, ca.vertcat(q, scale)], [g])
+
+
+@lru_cache(maxsize=32)
+def _curve_function(kind: str, k1: int, k2: int) -> ca.Function:
+    return _build_curve_function(system_functions()["F"], kind, k1, k2)
 
 
 def fold_null_vector(fz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -86,36 +92,64 @@ def fold_null_vector(fz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def curve_problem(kind: str, theta: np.ndarray, p1: str = "delta", p2: str = "Tb",
-                  box: SearchBox | None = None, p1_range: tuple[float, float] | None = None
-                  ) -> ContinuationProblem:
-    """The fold or Hopf curve of the equivalent system in ``(p1, p2)`` as a continuation
-    problem: unknowns ``(vy, r, wf, wr, p1)``, parameter ``p2``, other entries of ``theta``
-    fixed. Events end the curve where it leaves the box, a wheel locks, or ``p1`` leaves
-    ``p1_range``."""
+                  box: SearchBox | None = None, p1_range: tuple[float, float] | None = None,
+                  *, system: ca.Function | None = None, names: Sequence[str] | None = None,
+                  z_scale: Any = None) -> ContinuationProblem:
+    """The fold or Hopf curve in ``(p1, p2)`` as a continuation problem: unknowns
+    ``(z, p1)``, parameter ``p2``, the other entries of ``theta`` fixed.
+
+    By default the system is the vehicle's equivalent system (``theta`` as in
+    :data:`~vehstab.region.THETA_NAMES`), and events end the curve where it leaves the box,
+    a wheel locks, or ``p1`` leaves ``p1_range``. Any other system ``F(z, theta)`` may be
+    given as ``system`` with its parameter ``names`` (then only ``p1_range`` ends it).
+    """
     if kind not in CURVE_KINDS:
         raise ValueError(f"kind must be one of {CURVE_KINDS}, got {kind!r}")
-    k1, k2 = theta_index(p1), theta_index(p2)
+    vehicle = system is None
+    pnames = tuple(THETA_NAMES) if vehicle else tuple(names or ())
+    if p1 not in pnames or p2 not in pnames:
+        raise ValueError(f"p1, p2 must be among the parameters {', '.join(pnames)}")
+    k1, k2 = pnames.index(p1), pnames.index(p2)
     if k1 == k2:
         raise ValueError("p1 and p2 must differ")
     box = box or SearchBox()
     theta = np.asarray(theta, float)
-    fast = FastSystem()
     lo1, hi1 = p1_range if p1_range is not None else (-np.inf, np.inf)
+    if vehicle:
+        fast = FastSystem()
+        n = 4
+        G = _curve_function(kind, k1, k2)
+        zs = _Z_SCALE if z_scale is None else np.asarray(z_scale, float)
+
+        def jz(z: np.ndarray, th: np.ndarray) -> np.ndarray:
+            return fast.fj(z, th)[1]
+    else:
+        n = system.size_in(0)[0]
+        G = _build_curve_function(system, kind, k1, k2)
+        zsym = ca.SX.sym("z", n)
+        tsym = ca.SX.sym("t", system.size_in(1)[0])
+        J = FastFunction(ca.Function("jz", [zsym, tsym],
+                                     [ca.densify(ca.jacobian(system(zsym, tsym), zsym))]))
+        zs = np.ones(n) if z_scale is None else np.asarray(z_scale, float)
+
+        def jz(z: np.ndarray, th: np.ndarray) -> np.ndarray:
+            return J(z, th)[0].reshape(n, n, order="F")
 
     def th_of(x: np.ndarray, lam: float) -> np.ndarray:
         t = theta.copy()
-        t[k1] = x[4]
+        t[k1] = x[n]
         t[k2] = lam
         return t
 
     def jac(x: np.ndarray, lam: float) -> np.ndarray:
-        return fast.fj(x[:4], th_of(x, lam))[1]
+        return jz(x[:n], th_of(x, lam))
 
-    # scale of the determinant row: its size at the straight, free-rolling state
-    t0 = theta.copy()
-    w0 = t0[0] / t0[THETA_NAMES.index("Re")]
-    A0 = fast.fj(np.array([0.0, 0.0, w0, w0]), t0)[1]
-    d0 = abs(np.linalg.det(A0 if kind == "fold" else bialternate(A0))) or 1.0
+    if vehicle:  # scale of the determinant row: its size at the straight, free-rolling state
+        w0 = theta[0] / theta[THETA_NAMES.index("Re")]
+        A0 = jz(np.array([0.0, 0.0, w0, w0]), theta)
+        d0 = abs(np.linalg.det(A0 if kind == "fold" else bialternate(A0))) or 1.0
+    else:
+        d0 = 1.0
 
     def eig(x: np.ndarray, lam: float, _fz: np.ndarray) -> np.ndarray:
         return np.linalg.eigvals(jac(x, lam))
@@ -126,47 +160,55 @@ def curve_problem(kind: str, theta: np.ndarray, p1: str = "delta", p2: str = "Tb
         """a = w . F_zz[v, v]: quadratic in v, so only w needs an orientation; it is kept
         continuous along the curve (w . w_previous > 0)."""
         th = th_of(x, lam)
-        A = fast.fj(x[:4], th)[1]
-        v, w = fold_null_vector(A)
+        v, w = fold_null_vector(jz(x[:n], th))
         if w_ref and w @ w_ref[0] < 0:
             w = -w
         w_ref[:] = [w]
         h = 1e-5
-        dA = (fast.fj(x[:4] + h * v, th)[1] - fast.fj(x[:4] - h * v, th)[1]) / (2 * h)
+        dA = (jz(x[:n] + h * v, th) - jz(x[:n] - h * v, th)) / (2 * h)
         return float(w @ dA @ v)
 
     def bt_fold(x: np.ndarray, lam: float, _fz: np.ndarray) -> float:
         ev = np.linalg.eigvals(jac(x, lam))
         rest = np.delete(ev, np.argmin(np.abs(ev)))
-        return float(np.prod(rest).real)
+        return float(np.prod(rest).real) if rest.size else 1.0
 
     def bt_hopf(x: np.ndarray, lam: float, _fz: np.ndarray) -> float:
         ev = np.linalg.eigvals(jac(x, lam))
-        n = ev.size
-        i, j = min(((a, b) for a in range(n) for b in range(a + 1, n)),
+        m = ev.size
+        i, j = min(((a, b) for a in range(m) for b in range(a + 1, m)),
                    key=lambda ab: abs(ev[ab[0]] + ev[ab[1]]))
         return float((ev[i] * ev[j]).real)
 
-    def events(x: np.ndarray, lam: float) -> np.ndarray:
-        return np.array([box.vy_max - abs(x[0]), box.r_max - abs(x[1]), x[2] - 1e-6,
-                         x[3] - 1e-6, x[4] - lo1, hi1 - x[4]])
+    if vehicle:
+        def events(x: np.ndarray, lam: float) -> np.ndarray:
+            return np.array([box.vy_max - abs(x[0]), box.r_max - abs(x[1]), x[2] - 1e-6,
+                             x[3] - 1e-6, x[n] - lo1, hi1 - x[n]])
 
+        enames = ("left_box", "left_box", "wheel_lock", "wheel_lock", f"{p1}_range",
+                  f"{p1}_range")
+        znames = ("vy", "r", "wf", "wr", p1)
+    else:
+        def events(x: np.ndarray, lam: float) -> np.ndarray:
+            return np.array([x[n] - lo1, hi1 - x[n]])
+
+        enames = (f"{p1}_range", f"{p1}_range")
+        znames = tuple(f"z{i}" for i in range(n)) + (p1,)
     tests = ({"cusp": cusp_test, "bogdanov_takens": bt_fold} if kind == "fold"
              else {"bogdanov_takens": bt_hopf})
     return ContinuationProblem(
-        _curve_function(kind, k1, k2), np.r_[theta, d0],
-        z_scale=np.r_[_Z_SCALE, _P_SCALE.get(p1, max(0.1 * abs(theta[k1]), 1e-3))],
+        G, np.r_[theta, d0],
+        z_scale=np.r_[zs, _P_SCALE.get(p1, max(0.1 * abs(theta[k1]), 1e-3))],
         lam_scale=_P_SCALE.get(p2, max(0.1 * abs(theta[k2]), 1e-3)),
-        events=events,
-        event_names=("left_box", "left_box", "wheel_lock", "wheel_lock", f"{p1}_range",
-                     f"{p1}_range"),
-        param_name=p2, z_names=("vy", "r", "wf", "wr", p1), tests=tests, eigen_map=eig)
+        events=events, event_names=enames, param_name=p2, z_names=znames, tests=tests,
+        eigen_map=eig)
 
 
 def trace_curve(kind: str, theta: np.ndarray, z: np.ndarray, p1_value: float, p2_value: float,
                 p2_range: tuple[float, float], *, p1: str = "delta", p2: str = "Tb",
                 p1_range: tuple[float, float] | None = None, box: SearchBox | None = None,
-                settings: ContinuationSettings | None = None) -> Branch:
+                settings: ContinuationSettings | None = None, system: ca.Function | None = None,
+                names: Sequence[str] | None = None) -> Branch:
     """Follow a fold or Hopf curve both ways from a point on it (``z`` at ``(p1_value,
     p2_value)``) across ``p2_range``. The returned branch's states are ``(vy, r, wf, wr,
     p1)``, its parameter ``p2``; its special points are the curve's codimension-2 points
@@ -174,7 +216,7 @@ def trace_curve(kind: str, theta: np.ndarray, z: np.ndarray, p1_value: float, p2
     from .bifurcation import merge_halves
 
     st = settings or ContinuationSettings(detect=(), h_max=0.2)
-    prob = curve_problem(kind, theta, p1, p2, box, p1_range)
+    prob = curve_problem(kind, theta, p1, p2, box, p1_range, system=system, names=names)
     x0 = np.r_[z, p1_value]
     fwd = continue_branch(prob, x0, p2_value, p2_range, +1.0, st)
     back = continue_branch(prob, x0, p2_value, p2_range, -1.0, st)

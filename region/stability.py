@@ -33,7 +33,7 @@ import numpy as np
 from vehstab.models import Vehicle, paper_vehicle
 from vehstab.status import Status
 
-from .bifurcation import Z_SCALE, vehicle_problem
+from .bifurcation import Z_SCALE, merge_halves, vehicle_problem
 from .continuation import Branch, ContinuationSettings, SpecialPoint, continue_branch
 from .curves import trace_curve
 from .equilibria import (
@@ -230,7 +230,8 @@ class StabilityRegion:
     boundary_kind : tuple of str
     components : tuple of dict
         Stable equilibria not connected to straight-line driving (when searched): each with
-        ``Tb``, ``delta_lo``, ``delta_hi`` [rad] and the kinds of the bounding points.
+        ``Tb``, ``delta_lo``, ``delta_hi`` [rad] and ``lower_edge``, ``upper_edge`` (the kind
+        of the located point bounding the stable stretch, or ``range``).
     vehicle : dict
     status : Status
     """
@@ -613,21 +614,26 @@ def _other_components(vx: float, vehicle: Vehicle, st: RegionSettings,
                                        st.continuation())
                 up = continue_branch(prob, e.z, d0, (0.0, st.delta_limit), +1.0,
                                      st.continuation())
-                lam = np.r_[down.lam[::-1], up.lam[1:]]
-                stab = np.r_[down.stable[::-1], up.stable[1:]]
-                lo_i = hi_i = down.n_points - 1
-                while lo_i > 0 and stab[lo_i - 1]:
+                b = merge_halves(down, up)
+                seed = down.n_points - 1
+                lo_i = hi_i = seed
+                while lo_i > 0 and b.stable[lo_i - 1]:
                     lo_i -= 1
-                while hi_i < lam.size - 1 and stab[hi_i + 1]:
+                while hi_i < b.n_points - 1 and b.stable[hi_i + 1]:
                     hi_i += 1
-                lo, hi = float(lam[lo_i]), float(lam[hi_i])
-                if lo <= dmax + 1e-9 or any(abs(lo - a) < 1e-6 and abs(hi - b) < 1e-6
-                                             for a, b in seen):
+                # the exact edges: special points located in the steps leaving the stretch
+                lo_sp = [sp for sp in b.special_points if sp.index == lo_i - 1]
+                hi_sp = [sp for sp in b.special_points if sp.index == hi_i]
+                lo = lo_sp[0].value if lo_sp else float(b.lam[lo_i])
+                hi = hi_sp[0].value if hi_sp else float(b.lam[hi_i])
+                lo_kind = lo_sp[0].kind if lo_sp else ("range" if lo_i == 0 else "unlocated")
+                hi_kind = hi_sp[0].kind if hi_sp else ("range" if hi_i == b.n_points - 1
+                                                       else "unlocated")
+                lo, hi = min(lo, hi), max(lo, hi)
+                if lo <= dmax + 1e-9 or any(abs(lo - a) < 1e-6 and abs(hi - c) < 1e-6
+                                             for a, c in seen):
                     continue
                 seen.append((lo, hi))
-                ends = [sp.kind for sp in (*down.special_points, *up.special_points)
-                        if sp.value in (lo, hi) or abs(sp.value - lo) < 1e-6
-                        or abs(sp.value - hi) < 1e-6]
                 out.append({"Tb": s.Tb, "delta_lo": lo, "delta_hi": hi,
-                            "bounded_by": sorted(set(ends)) or ["range"]})
+                            "lower_edge": lo_kind, "upper_edge": hi_kind})
     return tuple(out)

@@ -183,3 +183,62 @@ def test_region_cli(tmp_path, capsys):
     assert (tmp_path / "region.json").exists() and (tmp_path / "regions_2d.png").exists()
     assert main(["region", "--tb-range", "5", "1", "--out", str(tmp_path)]) == 2
     assert "tb_range" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------- codimension 2, components
+def test_cusp_normal_form():
+    """x' = a + b x - x^3: the fold curve (b = 3 x^2, a = -2 x^3) has its cusp at (0, 0)."""
+    import casadi as ca
+
+    from vehstab.region import trace_curve
+
+    z, th = ca.SX.sym("z", 1), ca.SX.sym("th", 2)
+    F = ca.Function("cusp", [z, th], [th[0] + th[1] * z[0] - z[0] ** 3])
+    c = trace_curve("fold", np.array([-2.0, 3.0]), np.array([1.0]), -2.0, 3.0, (-1.0, 5.0),
+                    p1="a", p2="b", system=F, names=("a", "b"))
+    cusps = [s for s in c.special_points if s.kind == "cusp"]
+    assert len(cusps) == 1
+    assert abs(cusps[0].value) < 1e-10 and abs(cusps[0].z[1]) < 1e-10
+    # every curve point satisfies the fold condition analytically
+    assert np.allclose(c.lam, 3 * c.z[:, 0] ** 2, atol=1e-9)
+    assert np.allclose(c.z[:, 1], -2 * c.z[:, 0] ** 3, atol=1e-9)
+
+
+def test_bogdanov_takens_normal_form():
+    """x' = y, y' = b1 + b2 x + x^2 - x y: fold curve b1 = b2^2 / 4, BT point at (0, 0)."""
+    import casadi as ca
+
+    from vehstab.region import trace_curve
+
+    z, th = ca.SX.sym("z", 2), ca.SX.sym("th", 2)
+    F = ca.Function("bt", [z, th], [ca.vertcat(z[1], th[0] + th[1] * z[0] + z[0] ** 2
+                                               - z[0] * z[1])])
+    c = trace_curve("fold", np.array([0.25, 1.0]), np.array([-0.5, 0.0]), 0.25, 1.0,
+                    (-1.0, 1.0), p1="b1", p2="b2", system=F, names=("b1", "b2"))
+    bt = [s for s in c.special_points if s.kind == "bogdanov_takens"]
+    assert len(bt) == 1 and abs(bt[0].value) < 1e-10 and abs(bt[0].z[2]) < 1e-10
+    assert np.allclose(c.z[:, 2], c.lam**2 / 4, atol=1e-9)
+
+
+def test_vehicle_bogdanov_takens_has_a_double_zero_eigenvalue(region30):
+    bts = [sp for c in region30.curves for sp in c.special_points
+           if sp.kind == "bogdanov_takens"]
+    assert bts
+    ev = np.sort(np.abs(bts[0].eigenvalues))
+    assert ev[0] < 1e-6 and ev[1] < 1e-4 and ev[2] > 0.1
+
+
+@pytest.mark.slow
+def test_other_stable_component_with_a_hopf_edge():
+    """From a few hundred N m on, a second stable branch exists at large delta, not
+    connected to straight running; its edge is a Hopf point."""
+    r = stability_region(30.0, settings=RegionSettings(components=True, tb_range=(300.0, 500.0),
+                                                       n_tb=3))
+    assert len(r.components) >= 3
+    for c in r.components:
+        assert c["delta_lo"] > float(r.delta_max(c["Tb"]))
+        assert c["lower_edge"] == "hopf"
+    # independent check: a stable equilibrium exists just inside, none on the connected branch
+    c = r.components[1]
+    eqs = find_equilibria(30.0, c["delta_lo"] + 0.003, c["Tb"])
+    assert any(e.stable for e in eqs)
