@@ -21,6 +21,7 @@ from typing import Any, Literal
 import numpy as np
 from scipy.integrate import solve_ivp
 
+from vehstab._settings import check_keys
 from vehstab.status import Status
 
 from .dynamics import OUTPUT_NAMES, ModelForm, build_model
@@ -94,12 +95,7 @@ class SimulationSettings:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> SimulationSettings:
-        known = {f.name for f in dataclasses.fields(cls)}
-        bad = set(d) - known
-        if bad:
-            raise ValueError(f"unknown simulation setting(s) {sorted(bad)}; "
-                             f"allowed: {sorted(known)}")
-        return cls(**d)
+        return cls(**check_keys(cls, d, "simulation"))
 
 
 @dataclass(frozen=True)

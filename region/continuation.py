@@ -24,7 +24,6 @@ Algorithm (in scaled variables ``y = (z / z_scale, lam / lam_scale)``):
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -32,6 +31,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from vehstab._settings import check_keys
 from vehstab.models.fastcall import FastFunction
 from vehstab.status import Status
 
@@ -170,12 +170,7 @@ class ContinuationSettings:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> ContinuationSettings:
-        known = {f.name for f in dataclasses.fields(cls)}
-        bad = set(d) - known
-        if bad:
-            raise ValueError(f"unknown continuation setting(s) {sorted(bad)}; "
-                             f"allowed: {sorted(known)}")
-        d = dict(d)
+        d = check_keys(cls, d, "continuation")
         for key in ("detect", "stop_on"):
             if key in d:
                 d[key] = tuple(d[key])

@@ -19,6 +19,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from vehstab._settings import check_keys
 from vehstab.models import Vehicle, paper_vehicle
 from vehstab.models.fastcall import FastFunction
 from vehstab.status import Status
@@ -152,12 +153,7 @@ class EquilibriumSettings:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> EquilibriumSettings:
-        known = {f.name for f in dataclasses.fields(cls)}
-        bad = set(d) - known
-        if bad:
-            raise ValueError(f"unknown equilibrium setting(s) {sorted(bad)}; "
-                             f"allowed: {sorted(known)}")
-        d = dict(d)
+        d = check_keys(cls, d, "equilibrium")
         if isinstance(d.get("box"), dict):
             d["box"] = SearchBox(**d["box"])
         return cls(**d)

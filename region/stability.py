@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from vehstab._settings import check_keys
 from vehstab.models import Vehicle, paper_vehicle
 from vehstab.status import Status
 
@@ -110,11 +111,7 @@ class RegionSettings:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> RegionSettings:
-        known = {f.name for f in dataclasses.fields(cls)}
-        bad = set(d) - known
-        if bad:
-            raise ValueError(f"unknown region setting(s) {sorted(bad)}; allowed: {sorted(known)}")
-        d = dict(d)
+        d = check_keys(cls, d, "region")
         if isinstance(d.get("box"), dict):
             d["box"] = SearchBox(**d["box"])
         if "tb_range" in d:
