@@ -153,7 +153,6 @@ def _cmd_region(args: argparse.Namespace) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from vehstab._io import atomic_write_text
     from vehstab.cli import UserError, _vehicle
     from vehstab.region import RegionSettings, region_over_speed
 
@@ -176,7 +175,7 @@ def _cmd_region(args: argparse.Namespace) -> int:
     out = Path(args.out)
     R.save(out / "region.json", command="region", speeds=list(speeds), workers=workers)
     for r in R.regions:
-        atomic_write_text(out / f"boundary_vx{r.vx:g}.csv", _boundary_csv(r, settings))
+        r.to_csv(out / f"boundary_vx{r.vx:g}.csv")
     fig = R.plot("2d")
     fig.savefig(out / "regions_2d.png", dpi=110)
     plt.close(fig)
@@ -224,15 +223,6 @@ def _num(x: Any) -> float | None:
 def _fmt(x: Any) -> str:
     v = float(x)
     return f"{'-':>9}" if v != v else f"{v:9.5f}"
-
-
-def _boundary_csv(r: Any, settings: Any) -> str:
-    """``Tb,delta_max,kind``: the first loss met steering from delta = 0 (empty, kind none,
-    where nothing bounds it up to the delta limit)."""
-    lines = ["Tb,delta_max,kind"]
-    for t, d, k in r.boundary_rows():
-        lines.append(f"{t:.10g},{'' if d is None else f'{d:.12g}'},{k}")
-    return "\n".join(lines) + "\n"
 
 
 def _register(sub: Any) -> None:
