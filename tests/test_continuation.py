@@ -166,3 +166,29 @@ def test_unconverged_start_is_reported(vehicle):
     th = theta_vector(vehicle, 30, 0.015, 100.0)
     b = continue_branch(vehicle_problem(th, "Tb"), [9.0, 0.9, 1.0, 1.0], 100.0, (0, 800))
     assert b.status is Status.NOT_CONVERGED and b.stop_reason == "start_not_converged"
+
+
+def test_continuation_in_vx_and_mu(vehicle):
+    """Any theta entry is a continuation parameter: speed and road adhesion too. Each
+    located fold carries a zero eigenvalue, and Newton at that parameter value agrees."""
+    d = bifurcation_diagram(30.0, 0.015, 300.0, "vx", (10.0, 50.0), vehicle, n_seeds=3)
+    folds = [s for s in d.special_points if s.kind == "fold"]
+    assert folds and all(np.min(np.abs(s.eigenvalues)) < 1e-7 for s in folds)
+    f = folds[0]
+    e = solve_equilibrium(f.value, 0.015, 300.0, vehicle, guess=f.z)
+    assert np.allclose(e.z, f.z, atol=1e-5)
+    m = bifurcation_diagram(30.0, 0.0, 300.0, "mu", (0.3, 1.2), vehicle, n_seeds=2)
+    assert m.branches and all(b.param == "mu" for b in m.branches)
+    # straight running: the front wheel locks where mu Re Dx_f = beta Tb (a fold), and its
+    # sliding-side branch ends where the locked tyre holds the torque, mu Re |Fx(-1)| = beta Tb
+    from vehstab.models import tyre_forces
+
+    straight = [b for b in m.branches if np.allclose(b.z[:, :2], 0.0, atol=1e-9)][0]
+    fold = [s for s in straight.special_points if s.kind == "fold"][0]
+    assert fold.value == pytest.approx(vehicle.beta * 300.0 / (vehicle.Re * vehicle.front.Dx),
+                                       rel=1e-7)
+    lock = [s for s in straight.special_points if s.kind == "wheel_lock"][0]
+    fx1 = abs(float(tyre_forces(-1.0, 0.0, vehicle, "front")[0]))
+    assert lock.value == pytest.approx(vehicle.beta * 300.0 / (vehicle.Re * fx1), rel=1e-5)
+    rolling = straight.z[:, 2] > 0.95 * 30.0 / vehicle.Re  # slip above -0.05: rising side
+    assert straight.stable[rolling & (straight.lam > fold.value + 1e-3)].all()

@@ -52,7 +52,7 @@ def _cmd_bifurcation(args: argparse.Namespace) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from vehstab._io import atomic_write_text, result_metadata, write_json
+    from vehstab._io import atomic_write_text, result_metadata, save_figure, write_json
     from vehstab.cli import UserError, _vehicle
     from vehstab.region import bifurcation_diagram, theta_index
 
@@ -96,7 +96,7 @@ def _cmd_bifurcation(args: argparse.Namespace) -> int:
                            vx=vx, delta=delta, Tb=tb, n_seeds=args.n_seeds)
     write_json(out / "bifurcation.json", {"metadata": meta, "diagram": d.to_dict(), **summary})
     fig = d.plot(state=args.state)
-    fig.savefig(out / "bifurcation.png", dpi=110)
+    save_figure(fig, out / "bifurcation.png")
     plt.close(fig)
     if args.json:
         print(json.dumps(summary, indent=2))
@@ -116,7 +116,7 @@ def _cmd_phase(args: argparse.Namespace) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from vehstab._io import result_metadata, write_json
+    from vehstab._io import result_metadata, save_figure, write_json
     from vehstab.cli import _vehicle
     from vehstab.region import phase_portrait
 
@@ -126,7 +126,7 @@ def _cmd_phase(args: argparse.Namespace) -> int:
     out = Path(args.out)
     fig = P.plot()
     out.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out / "phase.png", dpi=110)
+    save_figure(fig, out / "phase.png")
     plt.close(fig)
     meta = result_metadata(vehicle, command="phase", vx=args.vx, delta=args.delta, Tb=args.tb)
     write_json(out / "phase.json", {"metadata": meta, "portrait": P.to_dict()})
@@ -153,6 +153,7 @@ def _cmd_region(args: argparse.Namespace) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from vehstab._io import save_figure
     from vehstab.cli import UserError, _vehicle
     from vehstab.region import RegionSettings, region_over_speed
 
@@ -165,27 +166,38 @@ def _cmd_region(args: argparse.Namespace) -> int:
     workers = args.workers or min(os.cpu_count() or 1, 4)
     fit = not args.no_fit and len(speeds) >= 2
     n_jobs = len(speeds) + (3 if fit else 0)
-    ex = _executor(workers, n_jobs)
+    if args.scheduler:
+        try:
+            from dask.distributed import Client
+        except ImportError:
+            raise UserError("--scheduler needs the dask extra: pip install 'vehstab[dask]'") \
+                from None
+        try:
+            ex = Client(args.scheduler, timeout=10)
+        except OSError as exc:
+            raise UserError(f"--scheduler {args.scheduler}: cannot connect ({exc})") from None
+    else:
+        ex = _executor(workers, n_jobs)
     try:
         R = region_over_speed(speeds, vehicle, settings, executor=ex, progress=not args.json,
                               fit=fit)
     finally:
         if ex is not None:
-            ex.shutdown()
+            ex.close() if args.scheduler else ex.shutdown()
     out = Path(args.out)
     R.save(out / "region.json", command="region", speeds=list(speeds), workers=workers)
     for r in R.regions:
         r.to_csv(out / f"boundary_vx{r.vx:g}.csv")
     fig = R.plot("2d")
-    fig.savefig(out / "regions_2d.png", dpi=110)
+    save_figure(fig, out / "regions_2d.png")
     plt.close(fig)
     for r in (R.regions[0], R.regions[-1]) if len(R.regions) > 1 else R.regions:
         fig = r.plot()
-        fig.savefig(out / f"region_vx{r.vx:g}.png", dpi=110)
+        save_figure(fig, out / f"region_vx{r.vx:g}.png")
         plt.close(fig)
     if len(R.regions) > 1:
         fig = R.plot("3d")
-        fig.savefig(out / "region_3d.png", dpi=110)
+        save_figure(fig, out / "region_3d.png")
         plt.close(fig)
     summary = {
         "speeds": R.speeds.tolist(),
@@ -268,6 +280,9 @@ def _register(sub: Any) -> None:
                    help="largest steering angle considered [rad] (default 0.2)")
     p.add_argument("--n-tb", type=int, default=19, help="first-loss scans per speed (19)")
     p.add_argument("--workers", type=int, default=0, help="processes (default: cores, max 4)")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run on an existing Dask cluster (tcp://host:port) instead of local "
+                        "processes")
     p.add_argument("--components", action="store_true",
                    help="also search stable equilibria not connected to straight running")
     p.add_argument("--no-fit", action="store_true", help="skip the fit over speed")

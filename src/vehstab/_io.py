@@ -10,7 +10,8 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
-__all__ = ["atomic_write_text", "atomic_write_bytes", "result_metadata", "write_json"]
+__all__ = ["atomic_write_text", "atomic_write_bytes", "result_metadata", "write_json",
+           "save_figure"]
 
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
@@ -86,3 +87,13 @@ def dumps(obj: Any) -> str:
 def write_json(path: str | Path, obj: Any) -> Path:
     """Atomically write ``obj`` as JSON."""
     return atomic_write_text(path, dumps(obj) + "\n")
+
+
+def save_figure(fig: Any, path: str | Path, dpi: int = 110) -> Path:
+    """Save a matplotlib figure atomically (rendered to memory, then written and renamed)."""
+    import io
+
+    path = Path(path)
+    buf = io.BytesIO()
+    fig.savefig(buf, format=path.suffix.lstrip(".") or "png", dpi=dpi)
+    return atomic_write_bytes(path, buf.getvalue())

@@ -71,7 +71,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from vehstab._io import result_metadata, write_json
+    from vehstab._io import result_metadata, save_figure, write_json
     from vehstab.models import paper_case, simulate
 
     vehicle = _vehicle(args)
@@ -99,7 +99,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         folder = out if len(runs) == 1 else out / label
         traj.to_csv(folder / "trajectory.csv")
         fig = traj.plot()
-        fig.savefig(folder / "trajectory.png", dpi=110)
+        save_figure(fig, folder / "trajectory.png")
         plt.close(fig)
         meta = result_metadata(vehicle, command="simulate", run=label, x0=list(map(float, x0)),
                                u=list(map(float, u)), t_final=args.t_final, dt=args.dt)
@@ -178,6 +178,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except OSError as exc:
         print(f"vehstab {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except RuntimeError as exc:  # a solver that did not converge: not the user's fault
+        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        print(f"vehstab {args.command}: solver failed: {msg}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("vehstab: interrupted", file=sys.stderr)
         return 130
