@@ -77,14 +77,29 @@ def main() -> None:
 
     # many together: the whole table grid, and a fine grid of 2000 Tb values
     solve_equilibria(30.0, 0.015, TB, vehicle, guess=centre)
-    t0 = time.perf_counter()
-    g = solve_equilibria(30.0, 0.015, TB, vehicle, guess=centre)
-    t_tab = (time.perf_counter() - t0) / TB.size
+    t_tab = np.inf
+    for _ in range(3):
+        t0 = time.perf_counter()
+        g = solve_equilibria(30.0, 0.015, TB, vehicle, guess=centre)
+        t_tab = min(t_tab, (time.perf_counter() - t0) / TB.size)
     fine = np.linspace(0.0, 500.0, 2000)
-    t0 = time.perf_counter()
-    gf = solve_equilibria(30.0, 0.015, fine, vehicle, guess=centre)
-    t_fine = (time.perf_counter() - t0) / fine.size
+    solve_equilibria(30.0, 0.015, fine, vehicle, guess=centre)  # builds the mapped Functions
+    t_fine = np.inf
+    for _ in range(3):  # steady-state throughput: best of 3
+        t0 = time.perf_counter()
+        gf = solve_equilibria(30.0, 0.015, fine, vehicle, guess=centre)
+        t_fine = min(t_fine, (time.perf_counter() - t0) / fine.size)
     assert g.converged.all()
+    comp = EquilibriumSettings(compiled=True)
+    t0 = time.perf_counter()
+    solve_equilibria(30.0, 0.015, fine, vehicle, guess=centre, settings=comp)
+    t_build = time.perf_counter() - t0  # generates and compiles C once per batch size
+    t_comp = np.inf
+    for _ in range(3):
+        t0 = time.perf_counter()
+        gc = solve_equilibria(30.0, 0.015, fine, vehicle, guess=centre, settings=comp)
+        t_comp = min(t_comp, (time.perf_counter() - t0) / fine.size)
+    assert gc.converged.all()
 
     # continuation through the fold: from the stable equilibrium at Tb = 400 downwards; it
     # turns at the fold (~267 N m) onto the saddle branch. A naive loop of Newton solves on
@@ -121,9 +136,13 @@ def main() -> None:
         ("vehstab solve_equilibria, the 13 table values together", t_tab, g.residual.max()),
         (f"vehstab solve_equilibria, 2000 Tb values together ({gf.converged.sum()} conv.)",
          t_fine, gf.residual[gf.converged].max()),
+        ("  the same, compiled=True (generated C of the mapped model)", t_comp,
+         gc.residual.max()),
     ]
     for name, t, r in rows:
         print(f"{name:58s} {t * 1e6:10.1f}us {t_ga / t:9.0f}x {r:13.2e}")
+    print(f"(compiled: the first call generates and builds C once per batch size, "
+          f"{t_build:.1f} s here; later calls reuse the cached libraries)")
     print()
     print(f"continuation from the stable point at Tb = 400 downwards: {b.n_points} points in "
           f"{t_branch * 1e3:.1f} ms ({t_branch / b.n_points * 1e6:.0f} us/point incl. "

@@ -77,8 +77,11 @@ def combined_slip(
     Bx, Cx, Dx, Ex, By, Cy, Dy, Ey = coeffs
     fx0 = magic_formula(kappa, Bx, Cx, Dx, Ex, mu)
     fy0 = magic_formula(alpha, By, Cy, Dy, Ey, mu)
-    gx = ca.cos(ca.atan(rx1 * ca.cos(ca.atan(rx2 * kappa)) * alpha))
-    gy = ca.cos(ca.atan(ry1 * ca.cos(ca.atan(ry2 * alpha)) * kappa))
+    # cos(atan(u)) = 1 / sqrt(1 + u^2), exactly: the weights without four atan/cos pairs
+    bxa = rx1 / ca.sqrt(1 + (rx2 * kappa) ** 2)
+    byk = ry1 / ca.sqrt(1 + (ry2 * alpha) ** 2)
+    gx = 1 / ca.sqrt(1 + (bxa * alpha) ** 2)
+    gy = 1 / ca.sqrt(1 + (byk * kappa) ** 2)
     return gx * fx0, gy * fy0
 
 

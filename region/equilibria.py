@@ -24,7 +24,7 @@ from vehstab.models import Vehicle, paper_vehicle
 from vehstab.models.fastcall import FastFunction
 from vehstab.status import Status
 
-from ._newton import _fns, batch_newton
+from ._newton import batch_newton, mapped
 from .system import THETA_NAMES, FastSystem, system_functions, theta_vector
 
 __all__ = [
@@ -56,13 +56,13 @@ class EqType(str, enum.Enum):
 
 def classify(eigenvalues: np.ndarray, imag_tol: float = 1e-9) -> EqType:
     """Type of an equilibrium from the eigenvalues of its Jacobian."""
-    ev = np.asarray(eigenvalues, complex)
-    lead = ev[np.argmax(ev.real)]
+    ev = [complex(e) for e in np.asarray(eigenvalues).ravel()]
+    lead = max(ev, key=lambda e: e.real)
     focus = abs(lead.imag) > imag_tol * max(1.0, abs(lead))
-    n_pos = int(np.sum(ev.real > 0))
+    n_pos = sum(1 for e in ev if e.real > 0)
     if n_pos == 0:
         return EqType.STABLE_FOCUS if focus else EqType.STABLE_NODE
-    if n_pos == ev.size:
+    if n_pos == len(ev):
         return EqType.UNSTABLE_FOCUS if focus else EqType.UNSTABLE_NODE
     return EqType.SADDLE_FOCUS if focus else EqType.SADDLE
 
@@ -124,6 +124,10 @@ class EquilibriumSettings:
     n_vy, n_r : int
         Grid of starts in (vy, r) for :func:`find_equilibria`; each is combined with
         rolling (small slip) and sliding (large slip) wheel guesses.
+    compiled : bool
+        Batched solves (:func:`find_equilibria`, :func:`solve_equilibria`) evaluate generated
+        C of the mapped model (about 2.5x faster; needs a C compiler, built once per batch
+        size and cached, see :func:`vehstab.models.codegen.compile_function`).
     solver_options : dict
         Passed to Ipopt unchanged (e.g. ``{"ipopt.max_iter": 500}``).
     """
@@ -134,6 +138,7 @@ class EquilibriumSettings:
     box: SearchBox = field(default_factory=SearchBox)
     n_vy: int = 21
     n_r: int = 21
+    compiled: bool = False
     solver_options: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -157,6 +162,9 @@ class EquilibriumSettings:
         if isinstance(d.get("box"), dict):
             d["box"] = SearchBox(**d["box"])
         return cls(**d)
+
+
+_DEFAULT_SETTINGS = EquilibriumSettings()
 
 
 class NotConvergedError(RuntimeError):
@@ -271,6 +279,30 @@ def _outputs_fast() -> FastFunction:
     return FastFunction(system_functions()["Y"])
 
 
+@lru_cache(maxsize=1)
+def _certificate_function() -> ca.Function:
+    """``(z, theta) -> (f, f_z, slips)``: everything an Equilibrium records, in one call."""
+    fns = system_functions()
+    z = ca.SX.sym("z", 4)
+    th = ca.SX.sym("theta", len(THETA_NAMES))
+    f, fz, _ = fns["FJ"](z, th)
+    y = fns["Y"](z, th)
+    return ca.Function("eq_cert", [z, th], [f, fz, y[:4]])
+
+
+_CERT: dict[int, FastFunction] = {}
+
+
+def _certificate(z: np.ndarray, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    import threading
+
+    key = threading.get_ident()
+    if key not in _CERT:
+        _CERT[key] = FastFunction(_certificate_function())
+    f, fz, sl = _CERT[key](z, theta)
+    return f, fz.reshape(4, 4, order="F") if fz.ndim == 1 else fz, sl
+
+
 def _slips(z: np.ndarray, theta: np.ndarray) -> np.ndarray:
     return _outputs_fast()(z, theta)[0][:4]
 
@@ -279,12 +311,17 @@ def equilibrium_from_state(z: np.ndarray, theta: np.ndarray, *, iterations: int 
                            method: str = "newton") -> Equilibrium:
     """Wrap a converged state ``z`` at parameters ``theta`` (residual and eigenvalues are
     evaluated here, from the exact Jacobian)."""
-    f, fz, _ = _fast().fj(z, theta)
+    return _from_certificate(z, theta, _certificate(z, theta), iterations, method)
+
+
+def _from_certificate(z: np.ndarray, theta: np.ndarray, cert: tuple, iterations: int,
+                      method: str) -> Equilibrium:
+    f, fz, sl = cert
     ev = _sorted_ev(np.linalg.eigvals(fz))
     return Equilibrium(
         vx=float(theta[0]), delta=float(theta[1]), Tb=float(theta[2]),
         x=np.r_[theta[0], z], residual=float(np.linalg.norm(f)), eigenvalues=ev,
-        stable=bool(np.all(ev.real < 0)), type=classify(ev), slips=_slips(z, theta),
+        stable=bool(np.all(ev.real < 0)), type=classify(ev), slips=sl,
         iterations=iterations, method=method,
     )
 
@@ -384,7 +421,7 @@ def solve_equilibrium(
         If no solver reached ``settings.tol`` (the error carries status and residual).
     """
     vehicle = vehicle or paper_vehicle()
-    settings = settings or EquilibriumSettings()
+    settings = settings or _DEFAULT_SETTINGS
     theta = theta_vector(vehicle, vx, delta, Tb)
     z0 = default_guess(vehicle, vx, delta, Tb) if guess is None else np.asarray(guess, float)
     if z0.shape != (4,) or not np.all(np.isfinite(z0)):
@@ -398,11 +435,11 @@ def _solve_theta(theta: np.ndarray, z0: np.ndarray, settings: EquilibriumSetting
     if settings.method in ("auto", "newton"):
         _, rf_fast = _rootfinder(settings.tol, settings.max_iter)
         z = rf_fast(z0, theta)[0]
-        r = float(np.linalg.norm(fast.f(z, theta)))
+        cert = _certificate(z, theta)
+        r = float(np.linalg.norm(cert[0]))
         if np.isfinite(r) and r <= settings.tol and np.all(z[2:] >= 0):
             # (the buffer call keeps no stats: iterations are not reported for this path)
-            return equilibrium_from_state(z, theta, iterations=0,
-                                          method="newton")
+            return _from_certificate(z, theta, cert, 0, "newton")
         if np.isfinite(r) and r < best_r:
             best_z, best_r = z, r
         # damped Newton (line search) from the same start
@@ -479,7 +516,8 @@ def find_equilibria(
 
 def _find_theta(theta: np.ndarray, settings: EquilibriumSettings) -> list[Equilibrium]:
     Z0 = _starts(theta, settings)
-    Z, res, its = batch_newton(Z0, theta, settings.tol, settings.max_iter)
+    Z, res, its = batch_newton(Z0, theta, settings.tol, settings.max_iter,
+                               compiled=settings.compiled)
     ok = np.isfinite(res) & (res <= settings.tol)
     found: list[np.ndarray] = []
     iters: list[int] = []
@@ -567,20 +605,24 @@ def solve_equilibria(
         g = np.asarray(guess, float)
         per_point = g.size != 4
         Z0 = np.repeat(g.reshape(4, 1), n, axis=1) if g.size == 4 else g.reshape(n, 4).T
+    jac = np.full((16, n), np.nan)
     if n > 64 and not per_point:
-        Z, res, its = _solve_warm(Z0, thetas, settings)
+        Z, res, its, jac = _solve_warm(Z0, thetas, settings)
     else:
         Z, res, its = batch_newton(Z0, thetas if n > 1 else thetas[:, 0], settings.tol,
-                                   settings.max_iter)
+                                   settings.max_iter, compiled=settings.compiled)
     conv = np.isfinite(res) & (res <= settings.tol)
     ev = np.full((n, 4), np.nan + 0j)
     if conv.any():
         idx = np.flatnonzero(conv)
-        _, fz = _fns()[1](Z[:, idx], thetas[:3, idx], base)
-        A = np.asarray(fz).reshape(4, 4, idx.size, order="F").transpose(2, 0, 1)
-        E = np.linalg.eigvals(A)
-        for k, j in enumerate(idx):
-            ev[j] = _sorted_ev(E[k])
+        fz = jac[:, idx]
+        need = np.flatnonzero(np.isnan(fz[0]))  # not ended on by full Newton steps
+        if need.size:
+            fz[:, need] = mapped(1, Z[:, idx[need]], thetas[:3, idx[need]], base,
+                                 settings.compiled)[1]
+        E = np.linalg.eigvals(fz.reshape(4, 4, idx.size, order="F").transpose(2, 0, 1))
+        order = np.lexsort((E.imag, -E.real), axis=-1)
+        ev[idx] = np.take_along_axis(E, order, axis=-1)
     X = np.vstack([V, Z]).T
     X[~conv, 1:] = np.nan
     stable = conv & np.all(ev.real < 0, axis=1)
@@ -590,14 +632,15 @@ def solve_equilibria(
 _PARAM_SCALE = np.array([5.0, 0.01, 100.0])  # m/s, rad, N m: "nearby" in (vx, delta, Tb)
 
 
-def _predict(Z: np.ndarray, thetas: np.ndarray, src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+def _predict(Z: np.ndarray, thetas: np.ndarray, src: np.ndarray, dst: np.ndarray,
+             compiled: bool = False) -> np.ndarray:
     """Starts for ``dst`` from the solutions at ``src`` (one each), with the first-order
     predictor of the implicit function theorem (exact derivatives):
     ``dz = -f_z^-1 f_theta dtheta``, so Newton starts O(dtheta^2) away."""
     uniq, inv = np.unique(src, return_inverse=True)
-    _, fz, fth = system_functions()["FJ"](Z[:, uniq], thetas[:, uniq])
-    A = np.asarray(fz).reshape(4, 4, uniq.size, order="F").transpose(2, 0, 1)
-    Bt = np.asarray(fth).reshape(4, -1, uniq.size, order="F")[:, :3].transpose(2, 0, 1)
+    _, fz, ft = mapped(2, Z[:, uniq], thetas[:3, uniq], thetas[3:, 0], compiled)
+    A = fz.reshape(4, 4, uniq.size, order="F").transpose(2, 0, 1)
+    Bt = ft.reshape(4, 3, uniq.size, order="F").transpose(2, 0, 1)
     S = -np.linalg.solve(A, Bt)  # (u, 4, 3): dz / d(vx, delta, Tb)
     dth = thetas[:3, dst] - thetas[:3, src]
     Zp = Z[:, src] + np.einsum("kij,jk->ik", S[inv], dth)
@@ -606,34 +649,54 @@ def _predict(Z: np.ndarray, thetas: np.ndarray, src: np.ndarray, dst: np.ndarray
 
 
 def _nearest(thetas: np.ndarray, pool: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    from scipy.spatial import cKDTree
+
     P = thetas[:3].T / _PARAM_SCALE
-    d2 = ((P[targets, None, :] - P[None, pool, :]) ** 2).sum(-1)
-    return pool[np.argmin(d2, axis=1)]
+    _, k = cKDTree(P[pool]).query(P[targets])
+    return pool[np.asarray(k, int)]
 
 
 def _solve_warm(Z0: np.ndarray, thetas: np.ndarray, settings: EquilibriumSettings
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Many points from one cold start: solve every 16th point cold, start each of the
-    others from its nearest solved neighbour (scaled (vx, delta, Tb)) through the exact
-    first-order predictor; points still failing get a second warm start from the nearest
-    converged point of all, then the cold start with the full iteration budget."""
+    """Many points from one cold start, hierarchically: every 64th point is solved cold
+    (damped Newton), every 8th from its nearest solved neighbour (scaled (vx, delta, Tb))
+    through the exact first-order predictor with full Newton steps, then all others the same
+    way; points still failing are warm-started again from the nearest converged point, and
+    finally solved from the cold start with the full iteration budget."""
     n = Z0.shape[1]
     tol = settings.tol
-    anchors = np.arange(0, n, 16)
+    cc = settings.compiled
     Z, res, its = Z0.copy(), np.full(n, np.inf), np.zeros(n, int)
-    Z[:, anchors], res[anchors], its[anchors] = batch_newton(Z0[:, anchors], thetas[:, anchors],
-                                                             tol, settings.max_iter)
-    rest = np.setdiff1d(np.arange(n), anchors)
-    for _round in range(2):
-        pool = np.flatnonzero(res <= tol)
-        if pool.size == 0 or rest.size == 0:
-            break
+    jac = np.full((16, n), np.nan)  # f_z at the returned points, where Newton ended on them
+    done = np.zeros(n, bool)
+    levels = [np.arange(0, n, 64), np.arange(0, n, 8), np.arange(n)]
+    for level, pts in enumerate(levels):
+        todo = pts[~done[pts]]
+        if todo.size == 0:
+            continue
+        pool = np.flatnonzero(done & (res <= tol))
+        if level == 0 or pool.size == 0:
+            Zt, rt, it = batch_newton(Z0[:, todo], thetas[:, todo], tol, settings.max_iter,
+                                      compiled=cc)
+        else:
+            src = _nearest(thetas, pool, todo)
+            Zt, rt, it, jt = batch_newton(_predict(Z, thetas, src, todo, cc), thetas[:, todo],
+                                          tol, 8, line_search=False, return_jacobian=True,
+                                          compiled=cc)
+            jac[:, todo] = jt
+        Z[:, todo], res[todo], its[todo] = Zt, rt, its[todo] + it
+        done[todo] = True
+    rest = np.flatnonzero(~(res <= tol))
+    pool = np.flatnonzero(res <= tol)
+    if rest.size and pool.size:
         src = _nearest(thetas, pool, rest)
-        Zr, rr, ir = batch_newton(_predict(Z, thetas, src, rest), thetas[:, rest], tol, 10)
+        Zr, rr, ir = batch_newton(_predict(Z, thetas, src, rest), thetas[:, rest], tol, 30)
         Z[:, rest], res[rest], its[rest] = Zr, rr, its[rest] + ir
+        jac[:, rest] = np.nan
         rest = np.flatnonzero(~(res <= tol))
     if rest.size:
         Zb, rb, ib = batch_newton(Z0[:, rest], thetas[:, rest] if rest.size > 1 else
                                   thetas[:, rest[0]], tol, settings.max_iter)
         Z[:, rest], res[rest], its[rest] = Zb, rb, its[rest] + ib
-    return Z, res, its
+        jac[:, rest] = np.nan
+    return Z, res, its, jac

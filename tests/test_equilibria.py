@@ -165,3 +165,22 @@ def test_grid_solve_matches_single_solves(vehicle):
                            settings=EquilibriumSettings(max_iter=3))
     assert not bad.converged.all()
     assert np.all(np.isnan(bad.x[~bad.converged, 1:]))
+
+
+def test_compiled_batch_equals_interpreted(vehicle, tmp_path, monkeypatch):
+    """Generated C of the mapped model gives the same equilibria (cross-check of the two
+    evaluation paths)."""
+    import shutil
+
+    from vehstab.region import solve_equilibria
+
+    if shutil.which("cc") is None and shutil.which("gcc") is None:
+        pytest.skip("no C compiler")
+    monkeypatch.setenv("VEHSTAB_CACHE", str(tmp_path))
+    tb = np.linspace(0.0, 500.0, 100)
+    a = solve_equilibria(30.0, 0.015, tb, vehicle, guess=[2.0, -0.1, 120.0, 120.0])
+    b = solve_equilibria(30.0, 0.015, tb, vehicle, guess=[2.0, -0.1, 120.0, 120.0],
+                         settings=EquilibriumSettings(compiled=True))
+    assert a.converged.all() and b.converged.all()
+    assert np.allclose(a.x, b.x, rtol=1e-12, atol=1e-10)
+    assert np.allclose(a.eigenvalues, b.eigenvalues, rtol=1e-8, atol=1e-8)
