@@ -92,6 +92,8 @@ def test_bifurcation_writes_files(tmp_path, capsys):
     out = json.loads(capsys.readouterr().out)
     kinds = [s["kind"] for s in out["special_points"]]
     assert "fold" in kinds and "wheel_lock" in kinds
+    assert set(kinds) <= {"fold", "hopf", "branch_point", "wheel_lock"}
+    assert {s["kind"] for s in out["other_points"]} <= {"left_box", "neutral_saddle"}
     fold = [s for s in out["special_points"] if s["kind"] == "fold"][0]
     assert 200 < fold["value"] < 272 and fold["parameter"] == "Tb" and fold["vx"] == 30
     assert all({"n_points", "stop_reason"} <= set(b) for b in out["branches"])

@@ -76,7 +76,11 @@ def _cmd_bifurcation(args: argparse.Namespace) -> int:
                 "wr": float(s.z[3]), "frequency": s.frequency,
                 "eigenvalues": [[float(e.real), float(e.imag)] for e in s.eigenvalues]}
 
-    summary = {"special_points": [sp_dict(s) for s in d.special_points],
+    # the bifurcations proper; box exits and neutral saddles (not bifurcations) apart
+    main_kinds = ("fold", "hopf", "branch_point", "wheel_lock")
+    summary = {"special_points": [sp_dict(s) for s in d.special_points if s.kind in main_kinds],
+               "other_points": [sp_dict(s) for s in d.special_points
+                                if s.kind not in main_kinds],
                "branches": [{"n_points": b.n_points, "stop_reason": b.stop_reason,
                              "range": [float(b.lam.min()), float(b.lam.max())]}
                             for b in d.branches]}
