@@ -247,17 +247,48 @@ class StabilityRegion:
     # ----------------------------------------------------------------- queries
     def delta_max(self, Tb: Any) -> np.ndarray:
         """Largest |delta| [rad] of the connected region at ``Tb`` [N m] (NaN: no bound up
-        to ``delta_limit``; outside ``tb_range``: NaN too)."""
+        to ``delta_limit``; outside ``tb_range``: NaN too).
+
+        Between exact boundary points of one kind the boundary is a monotone cubic
+        (PCHIP) through them; across a change of kind it is linear.
+        """
         Tb = np.asarray(Tb, float)
         lo, hi = self.settings.tb_range
         limit = self.settings.delta_limit
         d = np.where(np.isnan(self.boundary_delta), limit, self.boundary_delta)
         out = np.interp(Tb, self.boundary_tb, d)
+        for a, b, f in self._smooth_runs():
+            m = (Tb >= a) & (Tb <= b)
+            if np.any(m):
+                out = np.where(m, f(np.where(m, Tb, a)), out)
         # a sample that is unbounded on either side of Tb stays unbounded only if both are
         j = np.clip(np.searchsorted(self.boundary_tb, Tb), 1, self.boundary_tb.size - 1)
         unb = np.isnan(self.boundary_delta[j - 1]) & np.isnan(self.boundary_delta[j])
         out = np.where(unb, np.nan, out)
         return np.where((Tb < lo) | (Tb > hi), np.nan, out)
+
+    def _smooth_runs(self) -> list[tuple[float, float, Any]]:
+        """PCHIP interpolants on the maximal runs (>= 3 points) of one bounded kind."""
+        cached = self.__dict__.get("_runs")
+        if cached is not None:
+            return cached
+        from scipy.interpolate import PchipInterpolator
+
+        runs = []
+        kinds, tb, dl = self.boundary_kind, self.boundary_tb, self.boundary_delta
+        i = 0
+        while i < tb.size:
+            j = i
+            while (j + 1 < tb.size and kinds[j + 1] == kinds[i] and kinds[i] != "none"
+                   and not np.isnan(dl[j + 1]) and dl[j + 1] > 0):
+                j += 1
+            ok = j - i >= 2 and not np.isnan(dl[i]) and dl[i] > 0
+            if ok and np.all(np.diff(tb[i:j + 1]) > 0):
+                runs.append((float(tb[i]), float(tb[j]), PchipInterpolator(tb[i:j + 1],
+                                                                           dl[i:j + 1])))
+            i = j + 1
+        object.__setattr__(self, "_runs", runs)  # cache: the instance is frozen
+        return runs
 
     def contains(self, delta: Any, Tb: Any) -> np.ndarray:
         """Is ``(delta [rad], Tb [N m])`` inside the connected region?"""
