@@ -46,6 +46,36 @@ __all__ = [
 ]
 
 
+_DERIVED: dict[int, tuple[ca.Function, ca.Function, ca.Function]] = {}
+
+
+def _derived_functions(F: ca.Function) -> tuple[ca.Function, ca.Function]:
+    """``(f, f_z, f_lam)`` and the fold system of ``F``, built once per Function (they do not
+    depend on the values of q, so every problem of the same F shares them)."""
+    hit = _DERIVED.get(id(F))
+    if hit is not None and hit[0] is F:
+        return hit[1], hit[2]
+    n, nq = F.size_in(0)[0], F.size_in(2)[0]
+    z = ca.SX.sym("z", n)
+    lam = ca.SX.sym("lam")
+    qs = ca.SX.sym("q", nq)
+    f = F(z, lam, qs)
+    fz = ca.jacobian(f, z)
+    fl = ca.jacobian(f, lam)
+    d = ca.densify
+    fj_fn = ca.Function("cont_fj", [z, lam, qs], [d(f), d(fz), d(fl)])
+    # fold system: F = 0, F_z v = 0, c . v = 1 in w = (z, lam, v)
+    v = ca.SX.sym("v", n)
+    c = ca.SX.sym("c", n)
+    G = ca.vertcat(f, ca.mtimes(fz, v), ca.dot(c, v) - 1)
+    w = ca.vertcat(z, lam, v)
+    fold_fn = ca.Function("fold_sys", [w, qs, c], [d(G), d(ca.jacobian(G, w))])
+    if len(_DERIVED) > 64:
+        _DERIVED.clear()
+    _DERIVED[id(F)] = (F, fj_fn, fold_fn)  # holds F: its id cannot be reused meanwhile
+    return fj_fn, fold_fn
+
+
 class ContinuationProblem:
     """``F(z, lam; q) = 0`` with exact derivatives, for continuation in ``lam``.
 
@@ -95,20 +125,9 @@ class ContinuationProblem:
         self.event_names = tuple(event_names)
         self.param_name = param_name
         self.z_names = tuple(z_names) if z_names else tuple(f"z{i}" for i in range(n))
-        z = ca.SX.sym("z", n)
-        lam = ca.SX.sym("lam")
-        qs = ca.SX.sym("q", nq)
-        f = F(z, lam, qs)
-        fz = ca.jacobian(f, z)
-        fl = ca.jacobian(f, lam)
-        d = ca.densify
-        self._fj = FastFunction(ca.Function("cont_fj", [z, lam, qs], [d(f), d(fz), d(fl)]))
-        # fold system: F = 0, F_z v = 0, c . v = 1 in w = (z, lam, v)
-        v = ca.SX.sym("v", n)
-        c = ca.SX.sym("c", n)
-        G = ca.vertcat(f, ca.mtimes(fz, v), ca.dot(c, v) - 1)
-        w = ca.vertcat(z, lam, v)
-        self._fold = FastFunction(ca.Function("fold_sys", [w, qs, c], [d(G), d(ca.jacobian(G, w))]))
+        fj_fn, fold_fn = _derived_functions(F)
+        self._fj = FastFunction(fj_fn)
+        self._fold = FastFunction(fold_fn)
 
     def fj(self, z: np.ndarray, lam: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(f, f_z, f_lam)`` at ``(z, lam)``."""

@@ -85,6 +85,18 @@ def _curve_function(kind: str, k1: int, k2: int) -> ca.Function:
     return _build_curve_function(system_functions()["F"], kind, k1, k2)
 
 
+_GENERIC: dict[tuple[int, str, int, int], tuple[ca.Function, ca.Function]] = {}
+
+
+def _generic_curve_function(F: ca.Function, kind: str, k1: int, k2: int) -> ca.Function:
+    key = (id(F), kind, k1, k2)
+    hit = _GENERIC.get(key)
+    if hit is None or hit[0] is not F:
+        hit = (F, _build_curve_function(F, kind, k1, k2))  # holds F: its id stays unique
+        _GENERIC[key] = hit
+    return hit[1]
+
+
 def fold_null_vector(fz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Right and left null vectors of a (nearly) singular Jacobian (unit, by SVD)."""
     u, _, vt = np.linalg.svd(fz)
@@ -125,7 +137,7 @@ def curve_problem(kind: str, theta: np.ndarray, p1: str = "delta", p2: str = "Tb
             return fast.fj(z, th)[1]
     else:
         n = system.size_in(0)[0]
-        G = _build_curve_function(system, kind, k1, k2)
+        G = _generic_curve_function(system, kind, k1, k2)
         zsym = ca.SX.sym("z", n)
         tsym = ca.SX.sym("t", system.size_in(1)[0])
         J = FastFunction(ca.Function("jz", [zsym, tsym],
