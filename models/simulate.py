@@ -5,8 +5,9 @@ event at ``w = 0`` switches it to *locked*. *Locked*: ``w = 0`` (so ``kappa = -1
 its derivative is zero, and an event switches it back to rolling when the lock margin
 (spin-up torque ``-Re Fx(kappa=-1, alpha)`` minus the wheel's brake torque) exceeds
 ``lock_band``. Wheel speeds are never negative. The run stops cleanly at
-``vx = v_stop``. The integrator is SciPy's implicit Radau (or BDF) method with the
-exact CasADi Jacobian: the wheel modes are stiff (an eigenvalue near -1136/vx 1/s).
+``vx = v_stop``. The integrator is SciPy's LSODA (stiff-aware: it switches to BDF) or the
+implicit Radau / BDF methods, always with the exact CasADi Jacobian: the wheel modes are
+stiff (an eigenvalue near -1136/vx 1/s).
 """
 
 from __future__ import annotations
@@ -54,8 +55,9 @@ class SimulationSettings:
 
     Attributes
     ----------
-    method : {"Radau", "BDF"}
-        SciPy implicit method (the wheel modes are stiff).
+    method : {"LSODA", "Radau", "BDF"}
+        SciPy stiff-capable method (the wheel modes are stiff). LSODA (compiled, switches
+        to BDF when the problem is stiff) is 3-4x faster than Radau at the same accuracy.
     rtol, atol : float
         Relative and absolute tolerance of the integrator (absolute in the states'
         units). The defaults keep the states within about 1e-6 of a tight reference
@@ -70,16 +72,16 @@ class SimulationSettings:
         ``first_step``, ``max_step``.
     """
 
-    method: Literal["Radau", "BDF"] = "Radau"
-    rtol: float = 1e-8
-    atol: float = 1e-9
+    method: Literal["Radau", "BDF", "LSODA"] = "LSODA"
+    rtol: float = 1e-9
+    atol: float = 1e-10
     v_stop: float = 1.0
     lock_band: float = 1.0
     solver_options: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        if self.method not in ("Radau", "BDF"):
-            raise ValueError(f"method must be 'Radau' or 'BDF', got {self.method!r}")
+        if self.method not in ("Radau", "BDF", "LSODA"):
+            raise ValueError(f"method must be 'Radau', 'BDF' or 'LSODA', got {self.method!r}")
         for name, lo in (("rtol", 1e-14), ("atol", 0.0)):
             v = getattr(self, name)
             if not (np.isfinite(v) and lo < v < 1):

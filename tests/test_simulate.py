@@ -17,11 +17,14 @@ from vehstab.status import Status
 def test_default_accuracy_against_tight_reference(case):
     x0, u = paper_case(case)
     run = simulate(x0, u, 5.0)
-    ref = simulate(x0, u, 5.0, settings=SimulationSettings(rtol=1e-12, atol=1e-12))
+    ref = simulate(x0, u, 5.0, settings=SimulationSettings(method="Radau", rtol=1e-12,
+                                                           atol=1e-12))
     assert run.status is Status.SUCCESS and ref.status is Status.SUCCESS
     assert np.array_equal(run.t, ref.t) and run.t[-1] == pytest.approx(5.0)
     assert np.abs(run.x - ref.x).max() < 1e-6
-    # BDF agrees too (another method, same equations)
+    # Radau and BDF agree too (other methods, same equations)
+    rad = simulate(x0, u, 5.0, settings=SimulationSettings(method="Radau", rtol=1e-8, atol=1e-9))
+    assert np.abs(rad.x - ref.x).max() < 1e-6
     bdf = simulate(x0, u, 5.0, settings=SimulationSettings(method="BDF", rtol=1e-10, atol=1e-10))
     assert np.abs(bdf.x - ref.x).max() < 1e-5
 
@@ -147,6 +150,7 @@ def test_bad_inputs(kwargs, fragment):
 def test_settings_validation():
     with pytest.raises(ValueError, match="method"):
         SimulationSettings(method="RK45")  # type: ignore[arg-type]
+    assert SimulationSettings().method == "LSODA"
     with pytest.raises(ValueError, match="rtol"):
         SimulationSettings(rtol=0)
     with pytest.raises(ValueError, match="unknown solver_options"):
