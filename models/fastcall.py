@@ -8,12 +8,38 @@ not to be shared between threads.
 
 from __future__ import annotations
 
-from typing import Any
+import functools
+import threading
+from collections.abc import Callable
+from typing import Any, TypeVar
 
 import casadi as ca
 import numpy as np
 
-__all__ = ["FastFunction"]
+__all__ = ["FastFunction", "per_thread_cache"]
+
+_T = TypeVar("_T")
+_LOCAL = threading.local()
+
+
+def per_thread_cache(fn: Callable[..., _T]) -> Callable[..., _T]:
+    """Like ``functools.cache``, but one cache per thread: for factories of
+    :class:`FastFunction` objects, whose buffers must never be shared between threads."""
+    key = f"{fn.__module__}.{fn.__qualname__}"
+
+    @functools.wraps(fn)
+    def wrapper(*args: Any) -> _T:
+        caches = getattr(_LOCAL, "caches", None)
+        if caches is None:
+            caches = _LOCAL.caches = {}
+        cache = caches.setdefault(key, {})
+        if args not in cache:
+            if len(cache) > 512:
+                cache.clear()
+            cache[args] = fn(*args)
+        return cache[args]
+
+    return wrapper
 
 
 class FastFunction:

@@ -13,7 +13,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from vehstab.models.fastcall import FastFunction
+from vehstab.models.fastcall import FastFunction, per_thread_cache
 
 from .system import system_functions
 
@@ -37,7 +37,7 @@ def _fns() -> tuple[ca.Function, ca.Function, ca.Function]:
                                                ca.reshape(fth[:, :3], 12, 1)]))
 
 
-@lru_cache(maxsize=256)
+@per_thread_cache
 def _mapped(which: int, n: int, compiled: bool = False) -> FastFunction:
     fn = _fns()[which]
     m = fn.map(f"{fn.name()}_map{n}", "serial", n, [2], [])

@@ -11,6 +11,7 @@ follows each new seed both ways.
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import Any
@@ -50,7 +51,7 @@ def _param_function(k: int) -> ca.Function:
     return ca.Function(f"F_{THETA_NAMES[k]}", [z, lam, q], [F(z, th)])
 
 
-_PROBLEMS: dict[tuple[int, tuple[float, ...]], ContinuationProblem] = {}
+_PROBLEMS: dict[tuple[int, int, tuple[float, ...]], ContinuationProblem] = {}
 
 
 def vehicle_problem(theta: np.ndarray, param: str, box: SearchBox | None = None
@@ -61,7 +62,8 @@ def vehicle_problem(theta: np.ndarray, param: str, box: SearchBox | None = None
     k = theta_index(param)
     box = box or SearchBox()
     theta = np.asarray(theta, float)
-    key = (k, tuple(np.round(theta, 15)) + (box.vy_max, box.r_max))
+    # per thread: a problem owns FastFunction buffers, which threads must not share
+    key = (threading.get_ident(), k, tuple(np.round(theta, 15)) + (box.vy_max, box.r_max))
     if key in _PROBLEMS:
         return _PROBLEMS[key]
 

@@ -21,7 +21,7 @@ import numpy as np
 
 from vehstab._settings import check_keys
 from vehstab.models import Vehicle, paper_vehicle
-from vehstab.models.fastcall import FastFunction
+from vehstab.models.fastcall import FastFunction, per_thread_cache
 from vehstab.status import Status
 
 from ._newton import batch_newton, mapped
@@ -262,19 +262,12 @@ class Equilibrium:
 
 
 # --------------------------------------------------------------------------- helpers
-_FAST: dict[int, FastSystem] = {}
-
-
+@per_thread_cache
 def _fast() -> FastSystem:
-    import threading
-
-    key = threading.get_ident()
-    if key not in _FAST:
-        _FAST[key] = FastSystem()
-    return _FAST[key]
+    return FastSystem()
 
 
-@lru_cache(maxsize=1)
+@per_thread_cache
 def _outputs_fast() -> FastFunction:
     return FastFunction(system_functions()["Y"])
 
@@ -290,16 +283,13 @@ def _certificate_function() -> ca.Function:
     return ca.Function("eq_cert", [z, th], [f, fz, y[:4]])
 
 
-_CERT: dict[int, FastFunction] = {}
+@per_thread_cache
+def _certificate_fast() -> FastFunction:
+    return FastFunction(_certificate_function())
 
 
 def _certificate(z: np.ndarray, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    import threading
-
-    key = threading.get_ident()
-    if key not in _CERT:
-        _CERT[key] = FastFunction(_certificate_function())
-    f, fz, sl = _CERT[key](z, theta)
+    f, fz, sl = _certificate_fast()(z, theta)
     return f, fz.reshape(4, 4, order="F") if fz.ndim == 1 else fz, sl
 
 
@@ -326,7 +316,7 @@ def _from_certificate(z: np.ndarray, theta: np.ndarray, cert: tuple, iterations:
     )
 
 
-@lru_cache(maxsize=8)
+@per_thread_cache
 def _rootfinder(tol: float, max_iter: int) -> tuple[ca.Function, FastFunction]:
     """CasADi's Newton rootfinder on the exact Jacobian, and a buffer call of it."""
     F = system_functions()["F"]

@@ -242,3 +242,22 @@ def test_other_stable_component_with_a_hopf_edge():
     c = r.components[1]
     eqs = find_equilibria(30.0, c["delta_lo"] + 0.003, c["Tb"])
     assert any(e.stable for e in eqs)
+
+
+def test_threads_do_not_share_buffers(vehicle):
+    """Regions computed concurrently in two threads equal the serial ones (the fast call
+    paths keep their buffers per thread)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    st = RegionSettings(tb_range=(0.0, 600.0), n_tb=5, refine=1)
+    speeds = [30.0, 45.0, 35.0, 50.0]
+    serial = [stability_region(v, vehicle, st) for v in speeds]
+    with ThreadPoolExecutor(2) as ex:
+        threaded = list(ex.map(lambda v: stability_region(v, vehicle, st), speeds))
+    for a, b in zip(serial, threaded, strict=True):
+        assert np.array_equal(a.boundary_tb, b.boundary_tb)
+        assert np.array_equal(a.boundary_delta, b.boundary_delta, equal_nan=True)
+    with ThreadPoolExecutor(2) as ex:
+        eqs = list(ex.map(lambda tb: find_equilibria(30.0, 0.015, tb, vehicle), [300.0, 400.0] * 2))
+    assert [len(e) for e in eqs] == [3, 3, 3, 3]
+    assert all(np.allclose(a.z, b.z) for a, b in zip(eqs[0], eqs[2], strict=True))
