@@ -647,7 +647,7 @@ def _nearest(thetas: np.ndarray, pool: np.ndarray, targets: np.ndarray) -> np.nd
 
 
 def _solve_warm(Z0: np.ndarray, thetas: np.ndarray, settings: EquilibriumSettings
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Many points from one cold start, hierarchically: every 64th point is solved cold
     (damped Newton), every 8th from its nearest solved neighbour (scaled (vx, delta, Tb))
     through the exact first-order predictor with full Newton steps, then all others the same
