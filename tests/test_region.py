@@ -261,3 +261,17 @@ def test_threads_do_not_share_buffers(vehicle):
         eqs = list(ex.map(lambda tb: find_equilibria(30.0, 0.015, tb, vehicle), [300.0, 400.0] * 2))
     assert [len(e) for e in eqs] == [3, 3, 3, 3]
     assert all(np.allclose(a.z, b.z) for a, b in zip(eqs[0], eqs[2], strict=True))
+
+
+def test_sweep_cli(tmp_path, capsys):
+    rc = main(["sweep", "--grid", "mu=0.9,1.0", "--vx", "30", "--tb-range", "0", "600",
+               "--n-tb", "5", "--serial", "--out", str(tmp_path), "--json"])
+    assert rc == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["names"] == ["mu"] and np.array(out["area"]).shape == (2, 1)
+    rows = (tmp_path / "sweep.csv").read_text().splitlines()
+    assert rows[0].startswith("mu,vx,area,delta_max_Tb0") and len(rows) == 3
+    meta = json.loads((tmp_path / "sweep.json").read_text())["metadata"]
+    assert meta["vehstab_version"]
+    assert main(["sweep", "--grid", "mu", "--serial", "--out", str(tmp_path)]) == 2
+    assert "NAME=V1,V2" in capsys.readouterr().err

@@ -241,6 +241,53 @@ def _fmt(x: Any) -> str:
     return f"{'-':>9}" if v != v else f"{v:9.5f}"
 
 
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from vehstab._io import atomic_write_text
+    from vehstab.cli import UserError, _vehicle
+    from vehstab.region import RegionSettings, sweep
+
+    vehicle = _vehicle(args)
+    grid: dict[str, list[float]] = {}
+    for item in args.grid:
+        if "=" not in item:
+            raise UserError(f"--grid expects NAME=V1,V2,..., got {item!r}")
+        name, vals = item.split("=", 1)
+        try:
+            grid[name.strip()] = [float(v) for v in vals.split(",") if v.strip()]
+        except ValueError:
+            raise UserError(f"--grid {name}: values must be numbers, got {vals!r}") from None
+        if not grid[name.strip()]:
+            raise UserError(f"--grid {name}: give at least one value")
+    settings = RegionSettings(tb_range=tuple(args.tb_range), delta_limit=args.delta_max,
+                              n_tb=args.n_tb)
+    kw: dict[str, Any] = {"executor": "serial"} if args.serial else {
+        "address": args.scheduler, "n_workers": args.workers}
+    res = sweep(grid, args.vx or [30.0, 40.0, 50.0], vehicle, settings, progress=not args.json,
+                **kw)
+    out = Path(args.out)
+    res.save(out / "sweep.json", vehicle)
+    names = list(res.names)
+    lines = [",".join([*names, "vx", "area"] + [f"delta_max_Tb{t:g}" for t in res.tb[::10]])]
+    import itertools
+
+    import numpy as np
+
+    for idx in itertools.product(*[range(v.size) for v in res.values]):
+        for k, v in enumerate(res.speeds):
+            dm = res.delta_max[idx + (k,)][::10]
+            cells = [f"{res.values[i][j]:g}" for i, j in enumerate(idx)] + [
+                f"{v:g}", f"{res.area[idx + (k,)]:.6g}"] + [
+                "" if np.isnan(d) else f"{d:.8g}" for d in dm]
+            lines.append(",".join(cells))
+    atomic_write_text(out / "sweep.csv", "\n".join(lines) + "\n")
+    if args.json:
+        print(json.dumps({"names": names, "values": [v.tolist() for v in res.values],
+                          "speeds": res.speeds.tolist(), "area": res.area.tolist()}, indent=2))
+    else:
+        print(f"{len(res.regions)} regions -> {out}/sweep.json, sweep.csv")
+    return 0
+
+
 def _register(sub: Any) -> None:
     from vehstab.cli import _positive
 
@@ -294,6 +341,24 @@ def _register(sub: Any) -> None:
     p.add_argument("--json", action="store_true", help="print a JSON summary")
     _vehicle_args(p)
     p.set_defaults(func=_cmd_region)
+
+    p = sub.add_parser("sweep", help="stability regions over a grid of vehicle parameters",
+                       description="Regions for every combination of --grid values and every "
+                                   "speed, on Dask (a local cluster on loopback, or --scheduler)"
+                                   "; writes sweep.json and sweep.csv.")
+    p.add_argument("--grid", action="append", required=True, metavar="NAME=V1,V2,...",
+                   help="a vehicle parameter and its values, e.g. --grid mu=0.8,1.0")
+    p.add_argument("--vx", type=_positive("--vx"), nargs="+", help="speeds [m/s] (30 40 50)")
+    p.add_argument("--tb-range", type=float, nargs=2, default=(0.0, 900.0), metavar=("LO", "HI"))
+    p.add_argument("--delta-max", type=_positive("--delta-max"), default=0.2)
+    p.add_argument("--n-tb", type=int, default=19)
+    p.add_argument("--scheduler", metavar="ADDRESS", help="an existing Dask scheduler")
+    p.add_argument("--workers", type=int, default=2, help="local cluster workers (2)")
+    p.add_argument("--serial", action="store_true", help="run here, without Dask")
+    p.add_argument("--out", default="out", metavar="DIR")
+    p.add_argument("--json", action="store_true")
+    _vehicle_args(p)
+    p.set_defaults(func=_cmd_sweep)
 
     p = sub.add_parser("phase", help="phase portrait in (vy, r)")
     p.add_argument("--vx", type=_positive("--vx"), default=30.0)
