@@ -366,6 +366,10 @@ class _Tracer:
     def correct(self, y_pred: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, tuple] | None:
         """Newton on F(y) = 0, t . (y - y_pred) = 0. Returns the point and the evaluation
         there (reused for its tangent and eigenvalues), or None."""
+        with np.errstate(over="ignore", invalid="ignore"):  # a diverging try is rejected
+            return self._correct(y_pred, t)
+
+    def _correct(self, y_pred: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, tuple] | None:
         y = y_pred.copy()
         last = np.inf
         for it in range(self.st.max_newton + 1):
@@ -594,6 +598,12 @@ def _detect(tr: _Tracer, a: _Point, b: _Point, h: float, out: list[SpecialPoint]
 
 def _newton_fixed(problem: ContinuationProblem, z: np.ndarray, lam: float, tol: float,
                   max_iter: int) -> np.ndarray | None:
+    with np.errstate(over="ignore", invalid="ignore"):  # a diverging try is rejected
+        return _newton_fixed_impl(problem, z, lam, tol, max_iter)
+
+
+def _newton_fixed_impl(problem: ContinuationProblem, z: np.ndarray, lam: float, tol: float,
+                       max_iter: int) -> np.ndarray | None:
     z = np.asarray(z, float).copy()
     for _ in range(max_iter):
         f, fz, _ = problem.fj(z, lam)

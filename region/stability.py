@@ -385,12 +385,31 @@ class StabilityRegion:
 
 
 # --------------------------------------------------------------------------- computation
+def _wheel_dominated(v: np.ndarray, share: float) -> bool:
+    """Is the (scaled) vector almost all one wheel's speed (front or rear)?"""
+    vs = np.abs(np.asarray(v) / Z_SCALE)
+    return bool(max(vs[2], vs[3]) / np.linalg.norm(vs) > share)
+
+
 def _classify_fold(sp: SpecialPoint, share: float) -> str:
     v = sp.null_vector
     if v is None:
         return "fold"
-    vs = v / Z_SCALE
-    return "wheel_lock" if abs(vs[2]) / np.linalg.norm(vs) > share else "fold"
+    return "wheel_lock" if _wheel_dominated(v, share) else "fold"
+
+
+def _classify_straight(e: Any, theta: np.ndarray, share: float) -> str:
+    """Kind of instability of straight running itself: by the leading eigenvalue and its
+    eigenvector (a wheel mode: wheel lock; a complex pair: Hopf; else a fold-type, real
+    divergence)."""
+    from .system import FastSystem
+
+    A = FastSystem().fj(e.z, theta)[1]
+    ev, vecs = np.linalg.eig(A)
+    k = int(np.argmax(ev.real))
+    if abs(ev[k].imag) > 1e-9 * max(1.0, abs(ev[k])):
+        return "hopf"
+    return "wheel_lock" if _wheel_dominated(np.real(vecs[:, k]), share) else "fold"
 
 
 def _stretches(b: Branch, start: int) -> tuple[tuple[float, float], ...]:
@@ -422,9 +441,13 @@ def first_loss(vx: float, Tb: float, vehicle: Vehicle | None = None,
         e = _solve_theta(th, np.array([0.0, 0.0, 0.97 * w, 0.97 * w]), EquilibriumSettings())
     except NotConvergedError:
         return FirstLoss(Tb, 0.0, "wheel_lock", np.full(4, np.nan), (), "no_rolling_state"), None
-    if not e.stable or e.slips[0] < -0.5:
-        # straight running already unstable: beyond front lock (falling side of the tyre)
+    if e.slips[0] < -0.5 or e.slips[1] < -0.5:
+        # a wheel on the falling side of its tyre curve: past lock
         return FirstLoss(Tb, 0.0, "wheel_lock", e.z, (), "straight_unstable"), None
+    if not e.stable:
+        # straight running itself unstable (e.g. rear braking: a lateral divergence)
+        return FirstLoss(Tb, 0.0, _classify_straight(e, th, st.wheel_share), e.z, (),
+                         "straight_unstable"), None
     prob = vehicle_problem(th, "delta", st.box)
     # past its first fold the connected branch turns back, unstable: stop there (past a
     # Hopf point it goes on, to find stable stretches beyond the gap)

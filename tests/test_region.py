@@ -275,3 +275,19 @@ def test_sweep_cli(tmp_path, capsys):
     assert meta["vehstab_version"]
     assert main(["sweep", "--grid", "mu", "--serial", "--out", str(tmp_path)]) == 2
     assert "NAME=V1,V2" in capsys.readouterr().err
+
+
+def test_rear_braking_makes_straight_running_unstable(vehicle):
+    """All braking on the rear axle (beta = 0) weakens the rear tyre: straight running
+    itself loses stability (a real divergence) before the rear wheel locks, and the region
+    reports it as a fold at delta = 0 there, wheel lock past the rear lock torque."""
+    v = vehicle.replace(beta=0.0)
+    w = 30.0 / v.Re
+    lead = [solve_equilibrium(30.0, 0.0, tb, v, guess=[0, 0, 0.97 * w, 0.97 * w]).eigenvalues[0]
+            for tb in (200.0, 250.0)]
+    assert lead[0].real < 0 < lead[1].real and abs(lead[1].imag) < 1e-12
+    r = stability_region(30.0, v, RegionSettings(tb_range=(200.0, 450.0), n_tb=6, refine=0))
+    kinds = {s.Tb: (s.kind, s.delta) for s in r.samples}
+    assert kinds[250.0] == ("fold", 0.0) and kinds[350.0] == ("fold", 0.0)
+    tb_rear_lock = v.Re * v.rear.Dx / (1 - v.beta)
+    assert 350.0 < tb_rear_lock < 400.0 and kinds[400.0][0] == "wheel_lock"
