@@ -11,6 +11,12 @@ from typing import Any
 __all__ = ["COMMANDS"]
 
 
+def _agg() -> None:
+    from vehstab.cli import _agg as agg
+
+    agg()
+
+
 def _vehicle_args(p: argparse.ArgumentParser) -> None:
     from vehstab.cli import _add_vehicle_args
 
@@ -47,11 +53,7 @@ def _cmd_equilibria(args: argparse.Namespace) -> int:
 
 
 def _cmd_bifurcation(args: argparse.Namespace) -> int:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    _agg()
     from vehstab._io import atomic_write_text, result_metadata, save_figure, write_json
     from vehstab.cli import UserError, _vehicle
     from vehstab.region import bifurcation_diagram, theta_index
@@ -101,7 +103,6 @@ def _cmd_bifurcation(args: argparse.Namespace) -> int:
     write_json(out / "bifurcation.json", {"metadata": meta, "diagram": d.to_dict(), **summary})
     fig = d.plot(state=args.state)
     save_figure(fig, out / "bifurcation.png")
-    plt.close(fig)
     if args.json:
         print(json.dumps(summary, indent=2))
     else:
@@ -115,11 +116,7 @@ def _cmd_bifurcation(args: argparse.Namespace) -> int:
 
 
 def _cmd_phase(args: argparse.Namespace) -> int:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    _agg()
     from vehstab._io import result_metadata, save_figure, write_json
     from vehstab.cli import _vehicle
     from vehstab.region import phase_portrait
@@ -131,7 +128,6 @@ def _cmd_phase(args: argparse.Namespace) -> int:
     fig = P.plot()
     out.mkdir(parents=True, exist_ok=True)
     save_figure(fig, out / "phase.png")
-    plt.close(fig)
     meta = result_metadata(vehicle, command="phase", vx=args.vx, delta=args.delta, Tb=args.tb)
     write_json(out / "phase.json", {"metadata": meta, "portrait": P.to_dict()})
     print(f"wrote {out / 'phase.png'} and phase.json ({len(P.equilibria)} equilibria)")
@@ -152,11 +148,7 @@ def _executor(workers: int, n_jobs: int) -> Any:
 def _cmd_region(args: argparse.Namespace) -> int:
     import os
 
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    _agg()
     from vehstab._io import save_figure
     from vehstab.cli import UserError, _vehicle
     from vehstab.region import RegionSettings, region_over_speed
@@ -194,15 +186,12 @@ def _cmd_region(args: argparse.Namespace) -> int:
         r.to_csv(out / f"boundary_vx{r.vx:g}.csv")
     fig = R.plot("2d")
     save_figure(fig, out / "regions_2d.png")
-    plt.close(fig)
     for r in (R.regions[0], R.regions[-1]) if len(R.regions) > 1 else R.regions:
         fig = r.plot()
         save_figure(fig, out / f"region_vx{r.vx:g}.png")
-        plt.close(fig)
     if len(R.regions) > 1:
         fig = R.plot("3d")
         save_figure(fig, out / "region_3d.png")
-        plt.close(fig)
     summary = {
         "speeds": R.speeds.tolist(),
         "area": [r.area for r in R.regions],

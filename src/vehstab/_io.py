@@ -89,11 +89,16 @@ def write_json(path: str | Path, obj: Any) -> Path:
     return atomic_write_text(path, dumps(obj) + "\n")
 
 
-def save_figure(fig: Any, path: str | Path, dpi: int = 110) -> Path:
-    """Save a matplotlib figure atomically (rendered to memory, then written and renamed)."""
+def save_figure(fig: Any, path: str | Path, dpi: int = 110, close: bool = True) -> Path:
+    """Save a matplotlib figure atomically (rendered to memory, then written and renamed);
+    by default the figure is closed afterwards."""
     import io
 
     path = Path(path)
     buf = io.BytesIO()
     fig.savefig(buf, format=path.suffix.lstrip(".") or "png", dpi=dpi)
+    if close:
+        import matplotlib.pyplot as plt
+
+        plt.close(fig)
     return atomic_write_bytes(path, buf.getvalue())

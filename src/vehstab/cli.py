@@ -44,6 +44,13 @@ def _add_vehicle_args(p: argparse.ArgumentParser) -> None:
                    help="override one vehicle parameter, e.g. --set mu=0.8 --set front.Dy=2500")
 
 
+def _agg() -> None:
+    """Matplotlib without a display (the CLI only writes files)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+
+
 def _positive(name: str) -> Callable[[str], float]:
     def conv(s: str) -> float:
         try:
@@ -66,11 +73,7 @@ def _cmd_params(args: argparse.Namespace) -> int:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    _agg()
     from vehstab._io import result_metadata, save_figure, write_json
     from vehstab.models import paper_case, simulate
 
@@ -100,7 +103,6 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         traj.to_csv(folder / "trajectory.csv")
         fig = traj.plot()
         save_figure(fig, folder / "trajectory.png")
-        plt.close(fig)
         meta = result_metadata(vehicle, command="simulate", run=label, x0=list(map(float, x0)),
                                u=list(map(float, u)), t_final=args.t_final, dt=args.dt)
         meta.update(x0=list(map(float, x0)), u=list(map(float, u)))
