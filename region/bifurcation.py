@@ -30,7 +30,14 @@ from .continuation import (
     continue_branch,
 )
 from .equilibria import EquilibriumSettings, SearchBox, _find_theta
-from .system import THETA_NAMES, Z_NAMES, system_functions, theta_index, theta_vector
+from .system import (
+    THETA_NAMES,
+    Z_NAMES,
+    polyline_distance,
+    system_functions,
+    theta_index,
+    theta_vector,
+)
 
 __all__ = ["vehicle_problem", "BifurcationDiagram", "bifurcation_diagram", "merge_halves",
            "LAM_SCALES"]
@@ -106,15 +113,8 @@ def _reindex(s: SpecialPoint, index: int) -> SpecialPoint:
 def _on_branch(b: Branch, z: np.ndarray, lam: float, lam_scale: float) -> bool:
     """Is (z, lam) on the polyline of branch b? (Scaled distance < 2e-2: above the chord
     error of the longest steps, far below the spacing of distinct equilibria.)"""
-    y = np.r_[z / Z_SCALE, lam / lam_scale]
     Y = np.column_stack([b.z / Z_SCALE, b.lam / lam_scale])
-    if Y.shape[0] == 1:
-        return bool(np.linalg.norm(Y[0] - y) < 2e-2)
-    a, d = Y[:-1], np.diff(Y, axis=0)
-    tt = np.clip(np.einsum("ij,ij->i", y - a, d) / np.maximum(np.einsum("ij,ij->i", d, d),
-                                                               1e-300), 0, 1)
-    dist = np.linalg.norm(a + tt[:, None] * d - y, axis=1)
-    return bool(dist.min() < 2e-2)
+    return polyline_distance(Y, np.r_[z / Z_SCALE, lam / lam_scale]) < 2e-2
 
 
 @dataclass(frozen=True)

@@ -43,6 +43,7 @@ __all__ = [
     "continue_branch",
     "solve_fold",
     "hopf_test",
+    "critical_pair",
 ]
 
 
@@ -309,6 +310,15 @@ class Branch:
 
 
 # --------------------------------------------------------------------------- test functions
+def critical_pair(eigenvalues: np.ndarray) -> tuple[int, int]:
+    """Indices ``(i, j)``, ``i < j``, of the two eigenvalues whose sum is closest to zero
+    (the pair that crosses at a Hopf point or forms a neutral saddle)."""
+    ev = np.asarray(eigenvalues, complex)
+    n = ev.size
+    return min(((a, b) for a in range(n) for b in range(a + 1, n)),
+               key=lambda ab: abs(ev[ab[0]] + ev[ab[1]]))
+
+
 def hopf_test(eigenvalues: np.ndarray) -> float:
     """Bialternate-product test ``prod_{i<j} (l_i + l_j)`` (real); zero at a Hopf point
     (a pair ``+-i w``) and at a neutral saddle (a real pair ``+-a``)."""

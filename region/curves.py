@@ -25,7 +25,13 @@ import numpy as np
 
 from vehstab.models.fastcall import FastFunction
 
-from .continuation import Branch, ContinuationProblem, ContinuationSettings, continue_branch
+from .continuation import (
+    Branch,
+    ContinuationProblem,
+    ContinuationSettings,
+    continue_branch,
+    critical_pair,
+)
 from .equilibria import SearchBox
 from .system import THETA_NAMES, FastSystem, system_functions
 
@@ -187,9 +193,7 @@ def curve_problem(kind: str, theta: np.ndarray, p1: str = "delta", p2: str = "Tb
 
     def bt_hopf(x: np.ndarray, lam: float, _fz: np.ndarray) -> float:
         ev = np.linalg.eigvals(jac(x, lam))
-        m = ev.size
-        i, j = min(((a, b) for a in range(m) for b in range(a + 1, m)),
-                   key=lambda ab: abs(ev[ab[0]] + ev[ab[1]]))
+        i, j = critical_pair(ev)
         return float((ev[i] * ev[j]).real)
 
     if vehicle:

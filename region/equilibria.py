@@ -25,7 +25,13 @@ from vehstab.models.fastcall import FastFunction, per_thread_cache
 from vehstab.status import Status
 
 from ._newton import batch_newton, mapped
-from .system import THETA_NAMES, FastSystem, system_functions, theta_vector
+from .system import (
+    THETA_NAMES,
+    FastSystem,
+    front_wheel_speed,
+    system_functions,
+    theta_vector,
+)
 
 __all__ = [
     "EqType",
@@ -267,11 +273,6 @@ def _fast() -> FastSystem:
     return FastSystem()
 
 
-@per_thread_cache
-def _outputs_fast() -> FastFunction:
-    return FastFunction(system_functions()["Y"])
-
-
 @lru_cache(maxsize=1)
 def _certificate_function() -> ca.Function:
     """``(z, theta) -> (f, f_z, slips)``: everything an Equilibrium records, in one call."""
@@ -291,10 +292,6 @@ def _certificate_fast() -> FastFunction:
 def _certificate(z: np.ndarray, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     f, fz, sl = _certificate_fast()(z, theta)
     return f, fz.reshape(4, 4, order="F") if fz.ndim == 1 else fz, sl
-
-
-def _slips(z: np.ndarray, theta: np.ndarray) -> np.ndarray:
-    return _outputs_fast()(z, theta)[0][:4]
 
 
 def equilibrium_from_state(z: np.ndarray, theta: np.ndarray, *, iterations: int = 0,
@@ -354,9 +351,8 @@ def _ipopt_bounds(theta: np.ndarray, box: SearchBox) -> tuple[np.ndarray, np.nda
 
 def _rolling_wheels(z: np.ndarray, theta: np.ndarray) -> np.ndarray:
     """The start with its wheels reset to a small braking slip at its own (vy, r)."""
-    vx, delta, re = theta[0], theta[1], theta[3 + _RE_INDEX]
-    lf = theta[THETA_NAMES.index("lf")]
-    vxf = vx * np.cos(delta) + (z[0] + lf * z[1]) * np.sin(delta)
+    vx, re = theta[0], theta[3 + _RE_INDEX]
+    vxf = front_wheel_speed(z[0], z[1], theta)
     return np.array([z[0], z[1], max(vxf, 0.1) * 0.98 / re, vx * 0.98 / re])
 
 
@@ -463,7 +459,7 @@ def _starts(theta: np.ndarray, settings: EquilibriumSettings) -> np.ndarray:
     """The designed start set: a (vy, r) grid over the box times wheel guesses on both
     sides of each tyre's force peak (rolling: small slip; sliding: large slip)."""
     box = settings.box
-    vx, delta, re = theta[0], theta[1], theta[3 + _RE_INDEX]
+    vx, re = theta[0], theta[3 + _RE_INDEX]
     vys = np.linspace(-box.vy_max, box.vy_max, settings.n_vy)
     rs = np.linspace(-box.r_max, box.r_max, settings.n_r)
     kap = [k for k in (-0.02, -0.6) if box.slip_min <= k <= box.slip_max] or [
@@ -471,7 +467,7 @@ def _starts(theta: np.ndarray, settings: EquilibriumSettings) -> np.ndarray:
     out = []
     for vy in vys:
         for r in rs:
-            vxf = vx * np.cos(delta) + (vy + 1.2 * r) * np.sin(delta)
+            vxf = front_wheel_speed(vy, r, theta)
             for kf in kap:
                 for kr in kap:
                     out.append([vy, r, max(vxf, 0.1) * (1 + kf) / re, vx * (1 + kr) / re])
@@ -515,12 +511,13 @@ def _find_theta(theta: np.ndarray, settings: EquilibriumSettings) -> list[Equili
         z = Z[:, j]
         if any(np.all(np.abs(z - s) <= 1e-6 * (1 + np.abs(s))) for s in found):
             continue
-        if not settings.box.contains(z, _slips(z, theta)[:2]):
-            continue
         found.append(z)
         iters.append(int(its[j]))
-    eqs = [equilibrium_from_state(z, theta, iterations=i, method="batch-newton")
-           for z, i in zip(found, iters, strict=True)]
+    eqs = []
+    for z, i in zip(found, iters, strict=True):
+        cert = _certificate(z, theta)
+        if settings.box.contains(z, cert[2][:2]):
+            eqs.append(_from_certificate(z, theta, cert, i, "batch-newton"))
     return sorted(eqs, key=lambda e: (e.vy, e.r))
 
 

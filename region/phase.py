@@ -16,7 +16,7 @@ import numpy as np
 from vehstab.models import Vehicle, paper_vehicle, simulate
 
 from .equilibria import Equilibrium, EquilibriumSettings, _find_theta
-from .system import THETA_NAMES, system_functions, theta_vector
+from .system import THETA_NAMES, front_wheel_speed, system_functions, theta_vector
 
 __all__ = ["PhasePortrait", "phase_portrait", "relaxed_wheels"]
 
@@ -32,9 +32,8 @@ def relaxed_wheels(vy: np.ndarray, r: np.ndarray, theta: np.ndarray, iters: int 
     FJ = system_functions()["FJ"]
     vy = np.asarray(vy, float).ravel()
     r = np.asarray(r, float).ravel()
-    vx, delta = theta[0], theta[1]
-    re, lf = theta[THETA_NAMES.index("Re")], theta[THETA_NAMES.index("lf")]
-    vxf = vx * np.cos(delta) + (vy + lf * r) * np.sin(delta)
+    vx, re = theta[0], theta[THETA_NAMES.index("Re")]
+    vxf = front_wheel_speed(vy, r, theta)
     W = np.vstack([vy, r, np.maximum(vxf, 0.1) * 0.99 / re, np.full_like(vy, vx * 0.99 / re)])
     for _ in range(iters):
         f, fz, _ = FJ(W, theta)

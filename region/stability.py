@@ -35,16 +35,23 @@ from vehstab.models import Vehicle, paper_vehicle
 from vehstab.status import Status
 
 from .bifurcation import Z_SCALE, merge_halves, vehicle_problem
-from .continuation import Branch, ContinuationSettings, SpecialPoint, continue_branch
+from .continuation import (
+    Branch,
+    ContinuationSettings,
+    SpecialPoint,
+    continue_branch,
+    critical_pair,
+)
 from .curves import trace_curve
 from .equilibria import (
     EquilibriumSettings,
     NotConvergedError,
     SearchBox,
+    _fast,
     _find_theta,
     _solve_theta,
 )
-from .system import theta_vector
+from .system import polyline_distance, theta_vector
 
 __all__ = [
     "RegionSettings",
@@ -402,9 +409,7 @@ def _classify_straight(e: Any, theta: np.ndarray, share: float) -> str:
     """Kind of instability of straight running itself: by the leading eigenvalue and its
     eigenvector (a wheel mode: wheel lock; a complex pair: Hopf; else a fold-type, real
     divergence)."""
-    from .system import FastSystem
-
-    A = FastSystem().fj(e.z, theta)[1]
+    A = _fast().fj(e.z, theta)[1]
     ev, vecs = np.linalg.eig(A)
     k = int(np.argmax(ev.real))
     if abs(ev[k].imag) > 1e-9 * max(1.0, abs(ev[k])):
@@ -473,15 +478,6 @@ def first_loss(vx: float, Tb: float, vehicle: Vehicle | None = None,
                      b.stop_reason), b
 
 
-def _polyline_distance(P: np.ndarray, y: np.ndarray) -> float:
-    if P.shape[0] == 1:
-        return float(np.linalg.norm(P[0] - y))
-    a, d = P[:-1], np.diff(P, axis=0)
-    t = np.clip(np.einsum("ij,ij->i", y - a, d) / np.maximum(np.einsum("ij,ij->i", d, d),
-                                                             1e-300), 0, 1)
-    return float(np.linalg.norm(a + t[:, None] * d - y, axis=1).min())
-
-
 def _loses_stability(ev: np.ndarray, kind: str) -> bool:
     """At a point of a fold (Hopf) curve: are all eigenvalues but the critical one (pair)
     in the open left half plane, so that crossing the curve loses stability?"""
@@ -489,9 +485,7 @@ def _loses_stability(ev: np.ndarray, kind: str) -> bool:
     if kind in ("fold", "wheel_lock"):
         rest = np.delete(ev, np.argmin(np.abs(ev)))
         return bool(np.all(rest.real < 0))
-    n = ev.size
-    i, j = min(((a, b) for a in range(n) for b in range(a + 1, n)),
-               key=lambda ab: abs(ev[ab[0]] + ev[ab[1]]))
+    i, j = critical_pair(ev)
     pair_imag = abs(ev[i].imag) > 1e-9 and abs(ev[i].real) < 1e-6 * max(1.0, abs(ev[i]))
     rest = np.delete(ev, [i, j])
     return bool(pair_imag and np.all(rest.real < 0))
@@ -591,7 +585,7 @@ def stability_region(vx: float, vehicle: Vehicle | None = None,
             idx = _curve_piece(c, run, tb_lo, tb_hi)
             # the piece must pass through every sample of the run (the same curve) ...
             P = np.column_stack([c.z[idx, 4] / 0.01, c.lam[idx] / 100.0])
-            good = all(_polyline_distance(P, np.array([p.delta / 0.01, p.Tb / 100.0])) < 2e-3
+            good = all(polyline_distance(P, np.array([p.delta / 0.01, p.Tb / 100.0])) < 2e-3
                        for p in run)
             # ... and only points where stability is really lost count: every other
             # eigenvalue in the left half plane (and, for Hopf, a truly imaginary pair)

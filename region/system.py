@@ -19,6 +19,8 @@ from vehstab.models import Vehicle, build_model, param_names
 from vehstab.models.fastcall import FastFunction
 
 __all__ = [
+    "front_wheel_speed",
+    "polyline_distance",
     "THETA_NAMES",
     "Z_NAMES",
     "theta_vector",
@@ -29,6 +31,26 @@ __all__ = [
 
 Z_NAMES = ("vy", "r", "wf", "wr")
 THETA_NAMES: tuple[str, ...] = ("vx", "delta", "Tb") + param_names()
+
+
+def front_wheel_speed(vy: Any, r: Any, theta: np.ndarray) -> Any:
+    """Forward speed of the front wheel centre in its own frame [m/s] (as in
+    :func:`vehstab.models.vehicle_equations`), for wheel-speed guesses:
+    ``vx cos(delta) + (vy + lf r) sin(delta)``."""
+    vx, delta = theta[0], theta[1]
+    lf = theta[THETA_NAMES.index("lf")]
+    return vx * np.cos(delta) + (np.asarray(vy) + lf * np.asarray(r)) * np.sin(delta)
+
+
+def polyline_distance(P: np.ndarray, y: np.ndarray) -> float:
+    """Distance from the point ``y`` to the polyline through the rows of ``P``."""
+    P = np.atleast_2d(P)
+    if P.shape[0] == 1:
+        return float(np.linalg.norm(P[0] - y))
+    a, d = P[:-1], np.diff(P, axis=0)
+    t = np.clip(np.einsum("ij,ij->i", y - a, d) / np.maximum(np.einsum("ij,ij->i", d, d),
+                                                             1e-300), 0, 1)
+    return float(np.linalg.norm(a + t[:, None] * d - y, axis=1).min())
 
 
 def theta_index(name: str) -> int:

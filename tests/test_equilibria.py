@@ -92,9 +92,13 @@ def test_straight_line_is_stable_up_to_front_lock(vehicle):
 
 
 def test_hard_start_uses_ipopt():
+    # Newton and damped Newton fail from these wheel speeds; the Ipopt fallback succeeds
     e = solve_equilibrium(30, 0.015, 400, guess=[1.5, -0.3, 30.0, 200.0])
-    assert e.residual <= 1e-10 and e.method in ("ipopt", "damped-newton", "newton")
+    assert e.residual <= 1e-10 and e.method == "ipopt"
     assert any(np.allclose(e.z, q.z, atol=1e-7) for q in find_equilibria(30, 0.015, 400))
+    only = solve_equilibrium(30, 0.015, 400, guess=[1.5, -0.3, 30.0, 200.0],
+                             settings=EquilibriumSettings(method="ipopt"))
+    assert only.method == "ipopt" and np.allclose(only.z, e.z, atol=1e-8)
 
 
 def test_failure_is_reported_not_returned():
