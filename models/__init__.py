@@ -3,6 +3,7 @@
 from .dynamics import OUTPUT_NAMES, V_GUARD, ModelForm, VehicleModel, build_model, vehicle_equations
 from .linearize import Modes, linearize, modes
 from .parameters import TyreAxle, Vehicle, load_vehicle, paper_vehicle, param_names, save_vehicle
+from .plant import HybridPlant, PlantState, StepResult, pose_rates
 from .simulate import (
     PAPER_CASES,
     InputSignal,
@@ -19,6 +20,6 @@ __all__ = [
     "TyreAxle", "Vehicle", "load_vehicle", "paper_vehicle", "param_names", "save_vehicle",
     "Modes", "linearize", "modes",
     "PAPER_CASES", "InputSignal", "SimEvent", "SimulationSettings", "Trajectory", "paper_case",
-    "simulate",
+    "simulate", "HybridPlant", "PlantState", "StepResult", "pose_rates",
     "TYRE_COEFFS", "combined_slip", "magic_formula", "tyre_forces",
 ]
