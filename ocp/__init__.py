@@ -1,7 +1,24 @@
-"""MPC steering and brake controllers that use the stability region as a constraint set.
+"""Region-constrained MPC: discretisation, the region as a constraint set, controllers."""
 
-Nothing is implemented here yet: the controllers come after the stability region
-(see the project's issues). The subpackage exists so the installed layout is final.
-"""
+from .discretize import collocation_step, discrete_step, rk4_step, substeps
+from .ltv import LTVMPC, QPData
+from .region_table import RegionTable, TableSettings, cache_dir, half_planes, region_table
+from .task import (
+    DriverRequest,
+    Limits,
+    MPCSettings,
+    SolveOutcome,
+    StepInfo,
+    Weights,
+    max_lateral_acceleration,
+    understeer_gradient,
+    yaw_rate_reference,
+)
 
-__all__: list[str] = []
+__all__ = [
+    "collocation_step", "discrete_step", "rk4_step", "substeps",
+    "LTVMPC", "QPData",
+    "RegionTable", "TableSettings", "cache_dir", "half_planes", "region_table",
+    "DriverRequest", "Limits", "MPCSettings", "SolveOutcome", "StepInfo", "Weights",
+    "max_lateral_acceleration", "understeer_gradient", "yaw_rate_reference",
+]

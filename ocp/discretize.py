@@ -1,0 +1,94 @@
+"""Discrete-time vehicle models for the OCPs: ``(x, u, p) -> x_next`` CasADi Functions.
+
+``rk4``
+    Explicit Runge-Kutta 4 with ``n_sub`` equal sub-steps. The wheel modes are stiff, with
+    an eigenvalue near ``-1136 / vx`` 1/s (about -400 1/s at 3 m/s), and RK4 is stable on
+    the negative real axis only up to ``h |lambda| = 2.78``, so :func:`substeps` scales the
+    number of sub-steps with ``1 / vx``.
+``collocation``
+    CasADi's collocation integrator (Radau IIA, implicit, A-stable) over the step: the
+    reference for the explicit scheme and the choice at very low speed.
+
+Both serve every model form: ``"original"`` (5 states, vx falling) and ``"equivalent"``
+(frozen speed, ``p`` ends with vx).
+"""
+
+from __future__ import annotations
+
+import math
+from functools import cache
+
+import casadi as ca
+
+from vehstab.models import ModelForm, build_model
+
+__all__ = ["substeps", "rk4_step", "collocation_step", "discrete_step", "WHEEL_RATE"]
+
+#: Magnitude of the stiff wheel eigenvalue times speed, ``|lambda| vx`` [m/s^2], with a
+#: margin over the -1136/vx of MODEL.md (slips off zero raise it a little).
+WHEEL_RATE = 1400.0
+
+
+def substeps(h: float, vx: float, safety: float = 2.0) -> int:
+    """RK4 sub-steps over a step of ``h`` [s] at speed ``vx`` [m/s]: the smallest power of
+    two with ``(h / n) * WHEEL_RATE / vx <= safety`` (powers of two: few distinct graphs)."""
+    if not (h > 0 and math.isfinite(h)):
+        raise ValueError(f"h = {h!r} s is outside the allowed range (0, inf)")
+    v = max(float(vx), 0.5)
+    need = h * WHEEL_RATE / (v * safety)
+    n = 1
+    while n < need:
+        n *= 2
+    return n
+
+
+@cache
+def rk4_step(form: ModelForm | str, h: float, n_sub: int) -> ca.Function:
+    """``F(x, u, p) -> x_next``: RK4 over ``h`` [s] in ``n_sub`` sub-steps (input held)."""
+    if not (isinstance(n_sub, int) and n_sub >= 1):
+        raise ValueError(f"n_sub = {n_sub!r} must be an integer >= 1")
+    model = build_model(form)
+    x = ca.SX.sym("x", model.n_x)
+    u = ca.SX.sym("u", 2)
+    p = ca.SX.sym("p", model.n_p)
+    hs = h / n_sub
+    xk = x
+    for _ in range(n_sub):
+        k1 = model.f(xk, u, p)
+        k2 = model.f(xk + 0.5 * hs * k1, u, p)
+        k3 = model.f(xk + 0.5 * hs * k2, u, p)
+        k4 = model.f(xk + hs * k3, u, p)
+        xk = xk + hs / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return ca.Function(f"rk4_{model.form.value}_{n_sub}", [x, u, p], [xk], ["x", "u", "p"],
+                       ["x_next"])
+
+
+@cache
+def collocation_step(form: ModelForm | str, h: float, degree: int = 3,
+                     n_intervals: int = 2) -> ca.Function:
+    """``F(x, u, p) -> x_next`` by CasADi's Radau collocation integrator over ``h`` [s]."""
+    model = build_model(form)
+    x = ca.SX.sym("x", model.n_x)
+    u = ca.SX.sym("u", 2)
+    p = ca.SX.sym("p", model.n_p)
+    up = ca.vertcat(u, p)
+    dae = {"x": x, "p": up, "ode": model.f(x, u, p)}
+    opts = {"interpolation_order": degree, "number_of_finite_elements": n_intervals,
+            "collocation_scheme": "radau", "rootfinder": "newton"}
+    integ = ca.integrator(f"coll_{model.form.value}", "collocation", dae, 0.0, h, opts)
+    xs = ca.MX.sym("x", model.n_x)
+    us = ca.MX.sym("u", 2)
+    ps = ca.MX.sym("p", model.n_p)
+    xn = integ(x0=xs, p=ca.vertcat(us, ps))["xf"]
+    return ca.Function(f"coll_{model.form.value}", [xs, us, ps], [xn], ["x", "u", "p"],
+                       ["x_next"])
+
+
+def discrete_step(form: ModelForm | str, h: float, vx: float, method: str = "rk4"
+                  ) -> ca.Function:
+    """The discrete model for a step ``h`` [s] at (lowest expected) speed ``vx`` [m/s]."""
+    if method == "rk4":
+        return rk4_step(ModelForm(form), float(h), substeps(h, vx))
+    if method == "collocation":
+        return collocation_step(ModelForm(form), float(h))
+    raise ValueError(f"method = {method!r} must be 'rk4' or 'collocation'")

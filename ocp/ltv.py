@@ -1,0 +1,526 @@
+"""LTV-MPC: the 5-state model re-linearised along the shifted plan, one sparse QP per step.
+
+Each step:
+
+1. the previous input plan, shifted by one stage (at the first step: the driver's request),
+   is rolled out through the discrete model (RK4, sub-steps for the lowest speed on the
+   plan) from the measured state, and the model is linearised exactly (CasADi) along that
+   rollout: ``x_{k+1} ~ F(xb_k, ub_k) + A_k (x_k - xb_k) + B_k (u_k - ub_k)``;
+2. the region ``|delta| <= delta_max(Tb, vx)`` becomes, per stage, two half-planes at the
+   planned ``Tb`` and speed (:func:`~vehstab.ocp.region_table.half_planes`), valid over a
+   trust window of Tb that is enforced as a bound; a slack ``s_k >= 0`` with an exact L1
+   penalty keeps the QP feasible;
+3. the QP, in variables scaled to order one (states by their speed-dependent sizes, inputs
+   by their limits), is updated **in place**: its sparsity pattern is fixed at set-up from
+   the structural sparsity of the linearisation (entries that are exactly zero at
+   ``delta = 0`` stay in the pattern), only the numbers change; OSQP is warm-started;
+4. if the back-end does not converge within its iteration cap the controller falls back to
+   the shifted previous plan, or, without one, to a safe input inside the region, and
+   counts it.
+
+QP variables ``z = (X_1..X_N, U_0..U_{N-1}, S_0..S_{N-1})`` (scaled states, inputs, slacks).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import casadi as ca
+import numpy as np
+import scipy.sparse as sp
+
+from vehstab.models import ModelForm, Vehicle, build_model, paper_vehicle
+from vehstab.status import Status
+
+from .discretize import discrete_step, substeps
+from .region_table import RegionTable, half_planes
+from .task import DriverRequest, MPCSettings, SolveOutcome, StepInfo, yaw_rate_reference
+
+__all__ = ["LTVMPC", "QPData"]
+
+_NX, _NU = 5, 2
+_SLACK_SCALE = 0.01  # rad per unit of scaled slack
+_SLACK_QUAD = 1.0    # quadratic weight on the scaled slack
+
+
+class QPData:
+    """The QP ``min 1/2 z'Pz + q'z  s.t.  l <= Az <= u`` with a fixed sparsity pattern.
+
+    ``P`` (upper triangle) and ``A`` are CSC matrices; ``p_vals`` / ``a_vals`` fill their
+    data in the order of the pattern's COO entries (``p_perm`` / ``a_perm`` map COO order
+    to CSC order)."""
+
+    def __init__(self, n: int, m: int, p_rows: np.ndarray, p_cols: np.ndarray,
+                 a_rows: np.ndarray, a_cols: np.ndarray) -> None:
+        self.n, self.m = n, m
+        self.P, self.p_perm = self._pattern(p_rows, p_cols, (n, n))
+        self.A, self.a_perm = self._pattern(a_rows, a_cols, (m, n))
+        self.q = np.zeros(n)
+        self.l = np.zeros(m)
+        self.u = np.zeros(m)
+
+    @staticmethod
+    def _pattern(rows: np.ndarray, cols: np.ndarray, shape: tuple[int, int]
+                 ) -> tuple[sp.csc_matrix, np.ndarray]:
+        key = rows.astype(np.int64) * shape[1] + cols
+        if np.unique(key).size != key.size:
+            raise RuntimeError("duplicate entries in a QP pattern")
+        ids = np.arange(1, rows.size + 1, dtype=float)
+        M = sp.csc_matrix((ids, (rows, cols)), shape=shape)
+        M.sort_indices()
+        perm = M.data.astype(np.int64) - 1
+        M.data = np.zeros_like(M.data)
+        return M, perm
+
+    def set_values(self, p_vals: np.ndarray, a_vals: np.ndarray) -> None:
+        self.P.data = np.asarray(p_vals, float)[self.p_perm]
+        self.A.data = np.asarray(a_vals, float)[self.a_perm]
+
+
+class LTVMPC:
+    """Region-constrained LTV-MPC (see the module docstring).
+
+    Parameters
+    ----------
+    vehicle : Vehicle, optional
+        The controller's model of the vehicle (its belief; the plant may differ).
+    table : RegionTable, optional
+        The region; required when ``settings.region`` is true.
+    settings : MPCSettings, optional
+
+    Examples
+    --------
+    >>> from vehstab.ocp import LTVMPC, MPCSettings, DriverRequest
+    >>> mpc = LTVMPC(settings=MPCSettings(region=False, horizon=10))
+    >>> u, info = mpc.step(0.0, [30.0, 0.0, 0.0, 133.9, 133.9], DriverRequest(0.01, 200.0))
+    >>> info.outcome.status.value, bool(abs(u[0]) <= 0.1)
+    ('success', True)
+    """
+
+    name = "ltv"
+
+    def __init__(self, vehicle: Vehicle | None = None, table: RegionTable | None = None,
+                 settings: MPCSettings | None = None) -> None:
+        self.vehicle = vehicle or paper_vehicle()
+        if not isinstance(self.vehicle, Vehicle):
+            raise TypeError(f"vehicle must be a Vehicle, got {type(self.vehicle).__name__}")
+        self.settings = settings or MPCSettings()
+        if self.settings.region and table is None:
+            raise ValueError("table: the region-constrained LTV-MPC needs a RegionTable "
+                             "(or settings.region = False)")
+        self.table = table
+        self.p = self.vehicle.to_vector()
+        self.model = build_model(ModelForm.ORIGINAL)
+        N = self.settings.horizon
+        self.n_fallbacks = 0
+        self.n_nonconverged = 0
+        self._plan_u: np.ndarray | None = None
+        self._u_prev: np.ndarray | None = None
+        self._dual: tuple[np.ndarray, np.ndarray] | None = None
+        self._funcs: dict[int, tuple[ca.Function, ca.Function]] = {}
+        self._build_pattern(N)
+        self._backend: Any = None
+        self.last_qp: dict[str, Any] = {}
+
+    # ----------------------------------------------------------------- structure
+    def _idx(self) -> tuple[int, int, int]:
+        N = self.settings.horizon
+        return 0, _NX * N, _NX * N + _NU * N  # offsets of X, U, S
+
+    def _build_pattern(self, N: int) -> None:
+        """Fixed sparsity of P and A, from the structural sparsity of the linearisation."""
+        F = rk4_jac_structure(self.settings.dt)
+        a_sp, b_sp = F
+        ox, ou, os_ = self._idx()
+        n = os_ + N
+        rows: list[np.ndarray] = []
+        cols: list[np.ndarray] = []
+        r0 = 0
+        # dynamics: X_{k+1} - At_k X_k - Bt_k U_k = rhs   (rows r0 + 5k ... )
+        ai, aj = np.nonzero(a_sp)
+        bi, bj = np.nonzero(b_sp)
+        for k in range(N):
+            rr = r0 + _NX * k
+            rows.append(rr + np.arange(_NX))
+            cols.append(ox + _NX * k + np.arange(_NX))  # identity on X_{k+1}
+            if k > 0:
+                rows.append(rr + ai)
+                cols.append(ox + _NX * (k - 1) + aj)
+            rows.append(rr + bi)
+            cols.append(ou + _NU * k + bj)
+        self._n_dyn = _NX * N
+        r0 = self._n_dyn
+        # input bounds (and Tb trust window): U_k
+        rows.append(r0 + np.arange(_NU * N))
+        cols.append(ou + np.arange(_NU * N))
+        r0 += _NU * N
+        # rates: U_k - U_{k-1}
+        for k in range(N):
+            rows.append(r0 + _NU * k + np.arange(_NU))
+            cols.append(ou + _NU * k + np.arange(_NU))
+            if k > 0:
+                rows.append(r0 + _NU * k + np.arange(_NU))
+                cols.append(ou + _NU * (k - 1) + np.arange(_NU))
+        r0 += _NU * N
+        # region: +-delta_k - a_k Tb_k - S_k <= c_k  (two rows per stage)
+        self._r_region = r0
+        for k in range(N):
+            for sgn in range(2):
+                rr = r0 + 2 * k + sgn
+                rows.append(np.array([rr, rr, rr]))
+                cols.append(np.array([ou + _NU * k, ou + _NU * k + 1, os_ + k]))
+        r0 += 2 * N
+        # slack >= 0
+        rows.append(r0 + np.arange(N))
+        cols.append(os_ + np.arange(N))
+        r0 += N
+        m = r0
+        ar, ac = np.concatenate(rows), np.concatenate(cols)
+        # P (upper triangle): states r (idx 2) and vy (idx 1) per stage; inputs with rates
+        pr: list[int] = []
+        pc: list[int] = []
+        for k in range(N):
+            for j in (1, 2):
+                pr.append(ox + _NX * k + j)
+                pc.append(ox + _NX * k + j)
+        for k in range(N):
+            for j in range(_NU):
+                pr.append(ou + _NU * k + j)
+                pc.append(ou + _NU * k + j)
+                if k + 1 < N:
+                    pr.append(ou + _NU * k + j)
+                    pc.append(ou + _NU * (k + 1) + j)
+        for k in range(N):  # slack: a small quadratic term beside the exact L1 penalty
+            pr.append(os_ + k)
+            pc.append(os_ + k)
+        self.qp = QPData(n, m, np.array(pr), np.array(pc), ar, ac)
+        self._a_rows, self._a_cols = ar, ac
+        self._p_rows, self._p_cols = np.array(pr), np.array(pc)
+        self._ai, self._aj, self._bi, self._bj = ai, aj, bi, bj
+
+    def _functions(self, n_sub: int) -> tuple[ca.Function, ca.Function]:
+        """Rollout (mapaccum) and mapped linearisation for one sub-step count."""
+        if n_sub not in self._funcs:
+            N = self.settings.horizon
+            from .discretize import rk4_step
+
+            F = rk4_step(ModelForm.ORIGINAL, float(self.settings.dt), n_sub)
+            x, u, p = ca.SX.sym("x", _NX), ca.SX.sym("u", _NU), ca.SX.sym("p", self.p.size)
+            xn = F(x, u, p)
+            lin = ca.Function("lin", [x, u, p], [xn, ca.densify(ca.jacobian(xn, x)),
+                                                 ca.densify(ca.jacobian(xn, u))])
+            roll = ca.Function("roll", [x, u, p], [xn]).mapaccum("rollout", N, [0], [0])
+            self._funcs[n_sub] = (roll, lin.map(N))
+        return self._funcs[n_sub]
+
+    # ----------------------------------------------------------------- one step
+    def reset(self) -> None:
+        """Forget the plan, the warm start and the counters."""
+        self._plan_u = None
+        self._u_prev = None
+        self._dual = None
+        self.n_fallbacks = 0
+        self.n_nonconverged = 0
+        if self.settings.qp == "osqp":
+            self._backend = None
+
+    def step(self, t: float, x: Any, request: DriverRequest) -> tuple[np.ndarray, StepInfo]:
+        """Control input ``u = (delta [rad], Tb [N m])`` for state ``x`` at time ``t`` [s]."""
+        t0 = time.perf_counter()
+        st, N, lim = self.settings, self.settings.horizon, self.settings.limits
+        x = np.asarray(x, float).ravel()
+        if x.size != _NX or not np.all(np.isfinite(x)):
+            raise ValueError(f"x must be 5 finite numbers (vx, vy, r, wf, wr), got {x!r}")
+        d_req, t_req = request.preview(N)
+        u_prev = self._u_prev if self._u_prev is not None else np.array([request.delta,
+                                                                         request.Tb])
+        if self._plan_u is None:
+            ub = np.column_stack([np.clip(d_req, -lim.delta, lim.delta),
+                                  np.clip(t_req, 0, lim.tb_max)])
+        else:
+            ub = np.vstack([self._plan_u[1:], self._plan_u[-1:]])
+        vx_low = max(min(x[0], x[0] - 2.0 * N * st.dt), 1.0)
+        roll, lin = self._functions(substeps(st.dt, vx_low))
+        xb_next = np.asarray(roll(x, ub.T, self.p))          # (5, N): xb_1..xb_N
+        xb = np.column_stack([x, xb_next[:, :-1]])             # xb_0..xb_{N-1}
+        Fv, Av, Bv = (np.asarray(m) for m in lin(xb, ub.T, self.p))
+        self._fill(x, xb, xb_next, ub, Fv, Av, Bv, d_req, t_req, u_prev)
+        outcome, z = self._solve()
+        info_area = self.last_qp.get("area", np.zeros(N))
+        fallback = ""
+        if outcome.ok and z is not None:
+            U = z[self._idx()[1]:self._idx()[2]].reshape(N, _NU) * self._us
+            S = z[self._idx()[2]:] * _SLACK_SCALE
+            U[:, 0] = np.clip(U[:, 0], -lim.delta, lim.delta)
+            U[:, 1] = np.clip(U[:, 1], 0.0, lim.tb_max)
+            self._plan_u = U
+            u = U[0].copy()
+        else:
+            self.n_nonconverged += 1
+            self.n_fallbacks += 1
+            S = np.zeros(N)
+            if self._plan_u is not None:
+                fallback = "shifted_plan"
+                u = self._plan_u[min(1, N - 1)].copy()
+                self._plan_u = np.vstack([self._plan_u[1:], self._plan_u[-1:]])
+            else:
+                fallback = "safe_input"
+                u = self.safe_input(x, request, u_prev)
+                self._plan_u = np.tile(u, (N, 1))
+            # the fallback respects the rate limits and, with the region, its bound
+            u = self._rate_limit(u, u_prev)
+            if st.region and self.table is not None:
+                b = float(self.table(u[1], x[0]))
+                u[0] = float(np.clip(u[0], -b, b))
+        self._u_prev = u.copy()
+        bound = float(self.table(u[1], x[0])) if (st.region and self.table is not None) \
+            else float("nan")
+        r_ref = float(yaw_rate_reference(request.delta, x[0], self.vehicle))
+        info = StepInfo(outcome, fallback, bound, np.maximum(S, 0.0), r_ref, info_area,
+                        time.perf_counter() - t0, self._plan_u.copy())
+        return u, info
+
+    def _rate_limit(self, u: np.ndarray, u_prev: np.ndarray) -> np.ndarray:
+        lim, dt = self.settings.limits, self.settings.dt
+        out = u.copy()
+        out[0] = np.clip(out[0], u_prev[0] - lim.delta_rate * dt, u_prev[0] + lim.delta_rate * dt)
+        out[1] = np.clip(out[1], u_prev[1] - lim.tb_rate * dt, u_prev[1] + lim.tb_rate * dt)
+        out[0] = np.clip(out[0], -lim.delta, lim.delta)
+        out[1] = np.clip(out[1], 0.0, lim.tb_max)
+        return out
+
+    def safe_input(self, x: np.ndarray, request: DriverRequest, u_prev: np.ndarray
+                   ) -> np.ndarray:
+        """A safe input inside the region: the driver's torque (rate-limited), and the
+        driver's steering clipped to 90 % of the region's bound at that torque."""
+        u = self._rate_limit(np.array([request.delta, request.Tb]), u_prev)
+        if self.settings.region and self.table is not None:
+            b = 0.9 * float(self.table(u[1], x[0]))
+            u[0] = float(np.clip(u[0], -b, b))
+        return u
+
+    # ----------------------------------------------------------------- QP values
+    def _scales(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        v = max(abs(x[0]), 3.0)
+        w = v / self.vehicle.Re
+        xs = np.array([v, 1.0, 0.5, w, w])
+        us = np.array([self.settings.limits.delta, self.settings.limits.tb_max])
+        return xs, us
+
+    def _fill(self, x0: np.ndarray, xb: np.ndarray, xb_next: np.ndarray, ub: np.ndarray,
+              Fv: np.ndarray, Aall: np.ndarray, Ball: np.ndarray, d_req: np.ndarray,
+              t_req: np.ndarray, u_prev: np.ndarray) -> None:
+        st, N, lim, W = self.settings, self.settings.horizon, self.settings.limits, \
+            self.settings.weights
+        xs, us = self._scales(x0)
+        self._xs, self._us = xs, us
+        ox, ou, os_ = self._idx()
+        A_k = [Aall[:, _NX * k:_NX * (k + 1)] for k in range(N)]
+        B_k = [Ball[:, _NU * k:_NU * (k + 1)] for k in range(N)]
+        a_vals: list[np.ndarray] = []
+        lo = np.zeros(self.qp.m)
+        hi = np.zeros(self.qp.m)
+        for k in range(N):
+            At = A_k[k] * xs[None, :] / xs[:, None]   # S^-1 A S
+            Bt = B_k[k] * us[None, :] / xs[:, None]
+            a_vals.append(np.ones(_NX))
+            c = Fv[:, k] - A_k[k] @ xb[:, k] - B_k[k] @ ub[k]
+            if k > 0:
+                a_vals.append(-At[self._ai, self._aj])
+                rhs = c / xs
+            else:
+                rhs = (A_k[0] @ x0 + c) / xs
+            a_vals.append(-Bt[self._bi, self._bj])
+            lo[_NX * k:_NX * (k + 1)] = rhs
+            hi[_NX * k:_NX * (k + 1)] = rhs
+        r0 = self._n_dyn
+        # input bounds with the Tb trust window
+        a_vals.append(np.ones(_NU * N))
+        tb_lo = np.zeros(N)
+        tb_hi = np.full(N, lim.tb_max)
+        if st.region:
+            tb_lo = np.maximum(tb_lo, ub[:, 1] - st.tb_window)
+            tb_hi = np.minimum(tb_hi, ub[:, 1] + st.tb_window)
+        lo[r0:r0 + _NU * N] = np.column_stack([np.full(N, -lim.delta), tb_lo]).ravel() / \
+            np.tile(us, N)
+        hi[r0:r0 + _NU * N] = np.column_stack([np.full(N, lim.delta), tb_hi]).ravel() / \
+            np.tile(us, N)
+        r0 += _NU * N
+        # rates
+        du = np.array([lim.delta_rate, lim.tb_rate]) * st.dt / us
+        for k in range(N):
+            a_vals.append(np.ones(_NU))
+            if k > 0:
+                a_vals.append(-np.ones(_NU))
+                lo[r0 + _NU * k:r0 + _NU * (k + 1)] = -du
+                hi[r0 + _NU * k:r0 + _NU * (k + 1)] = du
+            else:
+                lo[r0:r0 + _NU] = u_prev / us - du
+                hi[r0:r0 + _NU] = u_prev / us + du
+        r0 += _NU * N
+        # region half-planes: sgn*delta - a Tb - s <= c - a Tb_bar
+        if st.region:
+            c, a, area = half_planes(self.table, ub[:, 1], xb[0, :], st.tb_window)
+        else:
+            c, a, area = np.full(N, 1e3), np.zeros(N), np.zeros(N)
+        self.last_qp["area"] = area
+        self.last_qp["half_planes"] = (c, a, ub[:, 1].copy(), xb[0, :].copy())
+        for k in range(N):
+            for sgn in (1.0, -1.0):
+                a_vals.append(np.array([sgn * us[0], -a[k] * us[1], -_SLACK_SCALE]))
+                rr = r0 + 2 * k + (0 if sgn > 0 else 1)
+                lo[rr] = -np.inf
+                hi[rr] = c[k] - a[k] * ub[k, 1]
+        r0 += 2 * N
+        a_vals.append(np.ones(N))
+        lo[r0:r0 + N] = 0.0
+        hi[r0:r0 + N] = np.inf if st.region else 0.0
+        # cost
+        p_vals: list[float] = []
+        q = np.zeros(self.qp.n)
+        r_ref = yaw_rate_reference(d_req, xb_next[0, :], self.vehicle)
+        for k in range(N):
+            vk = max(abs(xb_next[0, k]), 1.0)
+            wb = (xs[1] / (vk * W.sideslip)) ** 2            # sideslip = vy / vx
+            wr = (xs[2] / W.yaw_rate) ** 2
+            p_vals += [2 * wb, 2 * wr]
+            q[ox + _NX * k + 2] = -2 * wr * r_ref[k] / xs[2]
+        wd = np.array([(us[0] / W.delta) ** 2, (us[1] / W.tb) ** 2])
+        wdd = np.array([(us[0] / W.delta_rate) ** 2, (us[1] / W.tb_rate) ** 2])
+        ureq = np.column_stack([d_req, t_req]) / us
+        for k in range(N):
+            for j in range(_NU):
+                diag = wd[j] + wdd[j] * (2 if k + 1 < N else 1)
+                p_vals.append(2 * diag)
+                if k + 1 < N:
+                    p_vals.append(-2 * wdd[j])
+                q[ou + _NU * k + j] = -2 * wd[j] * ureq[k, j]
+        q[ou:ou + _NU] -= 2 * wdd * u_prev / us               # rate from the applied input
+        # slack: s^2 / 2 beside the L1 term (its slope at s = 0 is still the L1 weight, so
+        # the penalty stays exact; it makes the QP strictly convex and OSQP's ADMM converge)
+        p_vals += [_SLACK_QUAD] * N
+        q[os_:] = W.slack * _SLACK_SCALE if st.region else 0.0
+        self.qp.set_values(np.array(p_vals), np.concatenate(a_vals))
+        self.qp.q, self.qp.l, self.qp.u = q, lo, hi
+        self.last_qp.update(A_k=A_k, B_k=B_k, F=Fv, xb=xb, ub=ub, x0=x0, xs=xs, us=us,
+                            r_ref=r_ref, u_prev=u_prev, d_req=d_req, t_req=t_req)
+
+    # ----------------------------------------------------------------- back-ends
+    def _solve(self) -> tuple[SolveOutcome, np.ndarray | None]:
+        if self.settings.qp == "osqp":
+            return self._solve_osqp()
+        return self._solve_conic()
+
+    def _solve_osqp(self) -> tuple[SolveOutcome, np.ndarray | None]:
+        import osqp
+
+        st, qp = self.settings, self.qp
+        if self._backend is None:
+            opts = dict(verbose=False, eps_abs=st.eps, eps_rel=st.eps, max_iter=st.max_iter,
+                        polishing=True, warm_starting=True, scaling=10, adaptive_rho=True,
+                        check_termination=10)
+            opts.update(st.solver_options)
+            self._backend = osqp.OSQP()
+            self._backend.setup(qp.P, qp.q, qp.A, qp.l, qp.u, **opts)
+        else:
+            self._backend.update(q=qp.q, l=qp.l, u=qp.u, Px=qp.P.data, Ax=qp.A.data)
+            zprev = self.last_qp.get("z")
+            if zprev is not None:  # the previous solution shifted by one stage
+                self._backend.warm_start(x=self._shift(zprev))
+        res = self._backend.solve()
+        info = res.info
+        text = str(info.status)
+        solved = text in ("solved",)
+        if solved:
+            status = Status.SUCCESS
+        elif "max_iter" in text or "maximum iterations" in text:
+            status = Status.MAX_ITERATIONS
+        elif "infeasible" in text:
+            status = Status.INFEASIBLE
+        elif "inaccurate" in text:
+            status = Status.NOT_CONVERGED
+        else:
+            status = Status.FAILED
+        out = SolveOutcome(status, int(info.iter), float(info.solve_time),
+                           float(info.prim_res), float(info.dual_res), text, text)
+        z = np.asarray(res.x, float) if solved else None
+        if z is not None:
+            self.last_qp["z"], self.last_qp["y"] = z, np.asarray(res.y, float)
+        return out, z
+
+    def _shift(self, z: np.ndarray) -> np.ndarray:
+        N = self.settings.horizon
+        ox, ou, os_ = self._idx()
+        out = z.copy()
+        for a, w in ((ox, _NX), (ou, _NU), (os_, 1)):
+            blk = z[a:a + w * N].reshape(N, w)
+            out[a:a + w * N] = np.vstack([blk[1:], blk[-1:]]).ravel()
+        return out
+
+    def _solve_conic(self) -> tuple[SolveOutcome, np.ndarray | None]:
+        st, qp = self.settings, self.qp
+        if self._backend is None:
+            H = (qp.P + qp.P.T - sp.diags(qp.P.diagonal())).tocsc()
+            H.sort_indices()
+            self._h_sp = _casadi_sparsity(H)
+            self._h_from_p = _upper_to_full_map(qp.P, H)
+            self._a_sp = _casadi_sparsity(qp.A)
+            opts: dict[str, Any] = {"error_on_fail": False, "verbose": False}
+            if st.qp == "piqp":
+                opts["piqp"] = {"max_iter": st.max_iter, "eps_abs": st.eps, "eps_rel": st.eps,
+                                "verbose": False}
+            elif st.qp == "hpipm":
+                opts["hpipm"] = {"iter_max": st.max_iter, "tol_stat": st.eps,
+                                 "tol_eq": st.eps, "tol_ineq": st.eps, "tol_comp": st.eps}
+            opts.update(st.solver_options)
+            self._backend = ca.conic("ltv_qp", st.qp, {"h": self._h_sp, "a": self._a_sp},
+                                     opts)
+        hv = qp.P.data[self._h_from_p]
+        lba, uba = qp.l, qp.u
+        t0 = time.perf_counter()
+        sol = self._backend(h=ca.DM(self._h_sp, hv), g=qp.q, a=ca.DM(self._a_sp, qp.A.data),
+                            lba=lba, uba=uba, lbx=-np.inf, ubx=np.inf)
+        dt = time.perf_counter() - t0
+        stats = self._backend.stats()
+        text = str(stats.get("return_status", ""))
+        ok = bool(stats.get("success", False))
+        z = np.asarray(sol["x"], float).ravel()
+        Az = qp.A @ z
+        pres = float(np.max(np.maximum(np.maximum(lba - Az, Az - uba), 0.0)))
+        status = Status.SUCCESS if ok else (Status.MAX_ITERATIONS if "iter" in text.lower()
+                                            else Status.NOT_CONVERGED)
+        out = SolveOutcome(status, int(stats.get("iter_count", stats.get("iter", -1)) or -1),
+                           dt, pres, float("nan"), text, text)
+        if ok:
+            self.last_qp["z"] = z
+            self.last_qp["y"] = np.asarray(sol["lam_a"], float).ravel()
+        return out, (z if ok else None)
+
+
+def _casadi_sparsity(M: sp.csc_matrix) -> ca.Sparsity:
+    return ca.Sparsity(M.shape[0], M.shape[1], M.indptr.tolist(), M.indices.tolist())
+
+
+def _upper_to_full_map(P: sp.csc_matrix, H: sp.csc_matrix) -> np.ndarray:
+    """For each entry of the full symmetric H, the index of its value in P.data."""
+    Pc = P.tocoo()
+    where = {(int(i), int(j)): k for k, (i, j) in enumerate(zip(Pc.row, Pc.col, strict=True))}
+    # P.tocoo() keeps CSC data order
+    Hc = H.tocoo()
+    return np.array([where[(min(i, j), max(i, j))] for i, j in zip(Hc.row, Hc.col,
+                                                                      strict=True)])
+
+
+def rk4_jac_structure(dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Structural sparsity (bool arrays) of ``dF/dx`` and ``dF/du`` of the discrete model:
+    every entry that can be non-zero anywhere (CasADi's sparsity of the symbolic Jacobian,
+    not the values at one point)."""
+    F = discrete_step(ModelForm.ORIGINAL, dt, 30.0, "rk4")
+    x, u, p = ca.SX.sym("x", _NX), ca.SX.sym("u", _NU), ca.SX.sym("p", F.size1_in(2))
+    xn = F(x, u, p)
+    ja = ca.jacobian(xn, x).sparsity()
+    jb = ca.jacobian(xn, u).sparsity()
+    A = np.array(ca.DM(ja, 1)).astype(bool)
+    B = np.array(ca.DM(jb, 1)).astype(bool)
+    return A, B

@@ -1,0 +1,468 @@
+"""The stability region as a constraint set: a validated ``delta_max(Tb, vx)`` table.
+
+The region connected to straight-line driving at speed ``vx`` is
+``{(delta, Tb): |delta| < delta_max(Tb, vx)}`` (:mod:`vehstab.region.stability`). A
+controller needs it at every speed a stop passes through and as a smooth function, so
+:class:`RegionTable` holds ``delta_max`` on a grid of speeds (default 3 to 50 m/s) and
+torques (default 0 to 1000 N m), built from :func:`vehstab.region.first_loss` scans, the
+region's own definition (each grid value is an exact located fold, Hopf or wheel-lock point,
+so the table never relies on interpolation across a change of boundary kind).
+
+From the table:
+
+* ``eroded`` values: at each grid point the smallest exact value over it and its
+  neighbours in Tb, so that an interpolant between grid points does not reach over
+  a sharp drop (wheel lock near 825 N m falls from 0.017 rad to 0 within 10 N m);
+* an interpolant (CasADi, bilinear by default) of the eroded values, shifted down by
+  an **inner margin**: the largest amount by which the interpolant exceeds exact first-loss
+  scans at held-out points (the midpoints of the grid cells in Tb, at every grid speed and
+  at the midpoints between grid speeds), plus ``margin_pad``. ``inner(Tb, vx) =
+  max(spline - margin, 0)`` is below every exact value checked; the margin and its check
+  are stored with the table;
+* where nothing bounds the region up to the scan limit, the bound is ``delta_cap`` (the
+  actuator limit by default): "unbounded" and "outside the table" are told apart.
+
+Tables are cached on disk (plain JSON, never pickle) in the user's cache folder
+(``$VEHSTAB_CACHE`` or ``$XDG_CACHE_HOME/vehstab`` or ``~/.cache/vehstab``), keyed by the
+vehicle's parameters and the table settings; a file that does not parse, does not match
+its key or fails its checks is ignored with a warning and recomputed. Writes go through a
+temporary file and an atomic rename, so two processes writing at once are safe.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import warnings
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from vehstab._settings import check_keys
+from vehstab.models import Vehicle, paper_vehicle
+
+__all__ = ["TableSettings", "RegionTable", "region_table", "cache_dir", "DEFAULT_SPEEDS",
+           "half_planes"]
+
+#: Speeds [m/s] of the default table: dense where the region changes fastest (low speed).
+DEFAULT_SPEEDS = (3.0, 4.0, 5.0, 6.5, 8.0, 10.0, 12.5, 15.0, 17.5, 20.0, 23.0, 26.0, 30.0,
+                  35.0, 40.0, 45.0, 50.0)
+
+_SCHEMA = "vehstab.region_table/1"
+
+
+@dataclass(frozen=True)
+class TableSettings:
+    """How a :class:`RegionTable` is computed.
+
+    Attributes
+    ----------
+    speeds : tuple of float
+        Grid speeds [m/s], increasing, at least 2.
+    tb_max : float
+        Largest braking torque [N m] of the grid (from 0).
+    tb_step : float
+        Grid step in Tb [N m].
+    delta_scan : float
+        Largest steering angle [rad] a first-loss scan goes to; beyond it the region counts
+        as unbounded.
+    delta_cap : float
+        Bound [rad] used where the region is unbounded up to ``delta_scan`` (the actuator
+        limit of the controllers by default).
+    margin_pad : float
+        Added to the validated margin [rad].
+    interpolation : {"linear", "bspline"}
+        CasADi interpolant between grid points: ``linear`` (bilinear: never above its data,
+        continuous, piecewise-smooth) or ``bspline`` (cubic, smooth, but it rings at the
+        region's sharp steps: a margin 10-40x larger).
+    """
+
+    speeds: tuple[float, ...] = DEFAULT_SPEEDS
+    tb_max: float = 1000.0
+    tb_step: float = 10.0
+    delta_scan: float = 0.15
+    delta_cap: float = 0.1
+    margin_pad: float = 2e-4
+    interpolation: str = "linear"
+
+    def __post_init__(self) -> None:
+        sp = tuple(float(v) for v in self.speeds)
+        if len(sp) < 2 or any(not (np.isfinite(v) and v > 0) for v in sp) or \
+                np.any(np.diff(sp) <= 0):
+            raise ValueError(f"speeds = {self.speeds!r} must be >= 2 increasing positive "
+                             "speeds [m/s]")
+        object.__setattr__(self, "speeds", sp)
+        if not (np.isfinite(self.tb_max) and self.tb_max > 0):
+            raise ValueError(f"tb_max = {self.tb_max!r} N m is outside the allowed range (0, inf)")
+        if not (np.isfinite(self.tb_step) and 0 < self.tb_step <= self.tb_max / 2):
+            raise ValueError(f"tb_step = {self.tb_step!r} N m is outside the allowed range "
+                             f"(0, tb_max/2]")
+        if not (0 < self.delta_scan < np.pi / 2):
+            raise ValueError(f"delta_scan = {self.delta_scan!r} rad is outside (0, pi/2)")
+        if not (0 < self.delta_cap <= self.delta_scan):
+            raise ValueError(f"delta_cap = {self.delta_cap!r} rad is outside (0, delta_scan]")
+        if self.interpolation not in ("linear", "bspline"):
+            raise ValueError(f"interpolation = {self.interpolation!r} must be 'linear' or "
+                             "'bspline'")
+        if not (0 <= self.margin_pad < 0.01):
+            raise ValueError(f"margin_pad = {self.margin_pad!r} rad is outside [0, 0.01)")
+
+    @property
+    def tb_grid(self) -> np.ndarray:
+        n = int(round(self.tb_max / self.tb_step))
+        return np.linspace(0.0, n * self.tb_step, n + 1)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["speeds"] = list(self.speeds)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TableSettings:
+        d = check_keys(cls, d, "region table")
+        if "speeds" in d:
+            d["speeds"] = tuple(d["speeds"])
+        return cls(**d)
+
+
+def cache_dir() -> Path:
+    """The folder of cached tables: ``$VEHSTAB_CACHE``, else ``$XDG_CACHE_HOME/vehstab``,
+    else ``~/.cache/vehstab``."""
+    env = os.environ.get("VEHSTAB_CACHE")
+    if env:
+        return Path(env)
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    return (Path(xdg) if xdg else Path.home() / ".cache") / "vehstab"
+
+
+def _key(vehicle: Vehicle, settings: TableSettings) -> str:
+    blob = json.dumps({"schema": _SCHEMA, "vehicle": vehicle.to_dict(),
+                       "settings": settings.to_dict()}, sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()[:24]
+
+
+def _scan(job: tuple[dict[str, Any], float, tuple[float, ...], float]) -> list[float]:
+    """First-loss ``delta`` [rad] at one speed for each Tb (NaN: unbounded to the scan)."""
+    from vehstab.region import RegionSettings, first_loss
+
+    vdict, vx, tbs, dscan = job
+    v = Vehicle.from_dict(vdict)
+    st = RegionSettings(tb_range=(0.0, max(max(tbs), 1.0)), delta_limit=dscan)
+    out = []
+    for tb in tbs:
+        fl, _ = first_loss(vx, float(tb), v, st)
+        out.append(float(fl.delta))
+    return out
+
+
+@dataclass(frozen=True)
+class RegionTable:
+    """``delta_max(Tb, vx)`` on a grid, with a smooth validated inner approximation.
+
+    Attributes
+    ----------
+    speeds : ndarray (nv,)
+        [m/s].
+    tb : ndarray (nt,)
+        [N m].
+    exact : ndarray (nv, nt)
+        First-loss ``delta`` [rad] at each grid point (NaN: unbounded to ``delta_scan``;
+        0: straight running itself is unstable).
+    check_exact : ndarray (nv2, nt - 1)
+        Exact values at the held-out points (cell midpoints in Tb at every grid speed,
+        then at the midpoints between grid speeds), for the margin.
+    margin : float
+        Inner margin [rad] (validated overshoot plus ``margin_pad``).
+    max_violation : float
+        Largest ``inner - exact`` over all held-out and grid points [rad] (<= 0: the inner
+        approximation is inside everywhere it was checked).
+    settings : TableSettings
+    vehicle : dict
+    key : str
+    """
+
+    speeds: np.ndarray
+    tb: np.ndarray
+    exact: np.ndarray
+    check_exact: np.ndarray
+    margin: float
+    max_violation: float
+    settings: TableSettings = field(default_factory=TableSettings)
+    vehicle: dict[str, Any] = field(default_factory=dict)
+    key: str = ""
+
+    # ----------------------------------------------------------------- construction
+    @classmethod
+    def compute(cls, vehicle: Vehicle | None = None, settings: TableSettings | None = None,
+                *, executor: Any = None, progress: bool = False) -> RegionTable:
+        """Scan the grid and the held-out points, fit, validate (no cache)."""
+        from vehstab.region.speed import parallel_map
+
+        vehicle = vehicle or paper_vehicle()
+        if not isinstance(vehicle, Vehicle):
+            raise TypeError(f"vehicle must be a Vehicle, got {type(vehicle).__name__}")
+        st = settings or TableSettings()
+        tb = st.tb_grid
+        tb_mid = 0.5 * (tb[:-1] + tb[1:])
+        sp = np.array(st.speeds)
+        sp_mid = 0.5 * (sp[:-1] + sp[1:])
+        vd = vehicle.to_dict()
+        jobs = ([(vd, float(v), tuple(tb), st.delta_scan) for v in sp]
+                + [(vd, float(v), tuple(tb_mid), st.delta_scan) for v in sp]
+                + [(vd, float(v), tuple(tb_mid), st.delta_scan) for v in sp_mid])
+        res = parallel_map(_scan, jobs, executor, progress, desc="region table")
+        nv = sp.size
+        exact = np.array(res[:nv], float)
+        check = np.array(res[nv:], float)
+        base = cls(sp, tb, exact, check, 0.0, float("nan"), st, vd, _key(vehicle, st))
+        over = base._overshoot()
+        margin = max(over, 0.0) + st.margin_pad
+        tab = dataclasses.replace(base, margin=float(margin))
+        return dataclasses.replace(tab, max_violation=float(tab._overshoot(inner=True)))
+
+    # ----------------------------------------------------------------- values
+    def _capped(self, a: np.ndarray) -> np.ndarray:
+        return np.minimum(np.where(np.isnan(a), self.settings.delta_cap, a),
+                          self.settings.delta_cap)
+
+    @cached_property
+    def eroded(self) -> np.ndarray:
+        """Grid values after erosion along Tb: the smallest capped exact value over each
+        point, its two neighbours in Tb and the held-out midpoints next to it [rad]
+        and, at each cell whose centre the bilinear interpolant puts above the exact value
+        between two speeds, the cell's corners lowered by the excess."""
+        e = self._capped(self.exact)
+        nv, nt = e.shape
+        mid = self._capped(self.check_exact[:nv])  # (nv, nt-1) at the grid speeds
+        pad = np.pad(e, ((0, 0), (1, 1)), mode="edge")
+        out = np.minimum(np.minimum(pad[:, :-2], pad[:, 1:-1]), pad[:, 2:])
+        out[:, 1:] = np.minimum(out[:, 1:], mid)
+        out[:, :-1] = np.minimum(out[:, :-1], mid)
+        if self.check_exact.shape[0] > nv:
+            # between speeds: lower the four corners of every cell whose centre the
+            # bilinear interpolant puts above the exact value there
+            between = self._capped(self.check_exact[nv:])
+            for _ in range(6):
+                centre = 0.25 * (out[:-1, :-1] + out[:-1, 1:] + out[1:, :-1] + out[1:, 1:])
+                over = np.maximum(centre - between, 0.0)
+                if not np.any(over > 0):
+                    break
+                for a, b in ((0, 0), (0, 1), (1, 0), (1, 1)):
+                    sl = (slice(a, nv - 1 + a), slice(b, nt - 1 + b))
+                    out[sl] = np.minimum(out[sl], out[sl] - over)
+            out = np.maximum(out, 0.0)
+        return out
+
+    @cached_property
+    def spline(self) -> ca.Function:
+        """CasADi interpolant ``(Tb [N m], vx [m/s]) -> delta [rad]`` of the eroded values
+        (no margin; see :meth:`function`)."""
+        vals = self.eroded.T.ravel(order="F")  # first grid dimension (Tb) fastest
+        return ca.interpolant("delta_max_table", self.settings.interpolation,
+                              [self.tb.tolist(),
+                               self.speeds.tolist()], vals.tolist())
+
+    def function(self) -> ca.Function:
+        """``(Tb, vx) -> delta_max`` [rad] of the inner approximation as a CasADi Function
+        (MX): ``max(spline - margin, 0)`` smoothed at 0, with Tb clipped to the grid
+        and vx to the table's speeds (below the lowest speed the lowest speed's bound
+        holds)."""
+        cached = self.__dict__.get("_fun")
+        if cached is not None:
+            return cached
+        tb = ca.MX.sym("Tb")
+        vx = ca.MX.sym("vx")
+        tbc = ca.fmin(ca.fmax(tb, float(self.tb[0])), float(self.tb[-1]))
+        vxc = ca.fmin(ca.fmax(vx, float(self.speeds[0])), float(self.speeds[-1]))
+        s = self.spline(ca.vertcat(tbc, vxc)) - self.margin
+        eps = 1e-4
+        val = 0.5 * (s + ca.sqrt(s * s + eps * eps)) - 0.5 * eps  # smooth max(s, 0), <= s+
+        fn = ca.Function("delta_max_inner", [tb, vx], [ca.fmin(val, self.settings.delta_cap)],
+                         ["Tb", "vx"], ["delta_max"])
+        object.__setattr__(self, "_fun", fn)
+        return fn
+
+    def __call__(self, Tb: Any, vx: Any) -> np.ndarray:
+        """Inner bound ``delta_max`` [rad] at ``Tb`` [N m] and ``vx`` [m/s] (broadcast)."""
+        Tb, vx = np.broadcast_arrays(np.asarray(Tb, float), np.asarray(vx, float))
+        fm = self.__dict__.get("_map")
+        if fm is None or fm[0] != Tb.size:
+            fm = (Tb.size, self.function().map(max(Tb.size, 1)))
+            object.__setattr__(self, "_map", fm)
+        out = np.asarray(fm[1](Tb.ravel()[None, :], vx.ravel()[None, :])).ravel()
+        return out.reshape(Tb.shape)
+
+    def slope(self, Tb: Any, vx: Any) -> np.ndarray:
+        """``d delta_max / d Tb`` [rad/(N m)] of the inner bound (broadcast)."""
+        Tb, vx = np.broadcast_arrays(np.asarray(Tb, float), np.asarray(vx, float))
+        d = self.__dict__.get("_dfun")
+        if d is None:
+            f = self.function()
+            tb, v = ca.MX.sym("Tb"), ca.MX.sym("vx")
+            d = ca.Function("ddelta_max_dTb", [tb, v], [ca.jacobian(f(tb, v), tb)])
+            object.__setattr__(self, "_dfun", d)
+        out = [float(d(a, b)) for a, b in zip(Tb.ravel(), vx.ravel(), strict=True)]
+        return np.array(out).reshape(Tb.shape)
+
+    def exact_at(self, Tb: float, vx: float, vehicle: Vehicle | None = None) -> float:
+        """An exact first-loss value [rad] at one point (capped: unbounded gives
+        ``delta_cap``), for checks."""
+        v = vehicle or Vehicle.from_dict(self.vehicle)
+        d = _scan((v.to_dict(), float(vx), (float(Tb),), self.settings.delta_scan))[0]
+        return float(self._capped(np.array([d]))[0])
+
+    def _overshoot(self, inner: bool = False) -> float:
+        """Largest ``approximation - exact`` over grid and held-out points [rad]."""
+        f = self if inner else (lambda T, V: np.asarray(
+            self.spline(np.vstack([np.ravel(T), np.ravel(V)]))).ravel().reshape(np.shape(T)))
+        nv = self.speeds.size
+        tb_mid = 0.5 * (self.tb[:-1] + self.tb[1:])
+        T, V = np.meshgrid(self.tb, self.speeds)
+        worst = float(np.max(f(T, V) - self._capped(self.exact)))
+        T2, V2 = np.meshgrid(tb_mid, self.speeds)
+        worst = max(worst, float(np.max(f(T2, V2) - self._capped(self.check_exact[:nv]))))
+        if self.check_exact.shape[0] > nv:
+            sm = 0.5 * (self.speeds[:-1] + self.speeds[1:])
+            T3, V3 = np.meshgrid(tb_mid, sm)
+            worst = max(worst, float(np.max(f(T3, V3) - self._capped(self.check_exact[nv:]))))
+        return worst
+
+    # ----------------------------------------------------------------- I/O
+    def to_dict(self) -> dict[str, Any]:
+        def enc(a: np.ndarray) -> list[Any]:
+            return [[None if np.isnan(x) else float(x) for x in row] for row in a]
+
+        return {"schema": _SCHEMA, "key": self.key, "speeds": self.speeds.tolist(),
+                "tb": self.tb.tolist(), "exact": enc(self.exact),
+                "check_exact": enc(self.check_exact), "margin": self.margin,
+                "max_violation": self.max_violation, "settings": self.settings.to_dict(),
+                "vehicle": self.vehicle,
+                "null_means": "unbounded up to settings.delta_scan (the bound is delta_cap)"}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> RegionTable:
+        if d.get("schema") != _SCHEMA:
+            raise ValueError(f"not a region table (schema {d.get('schema')!r})")
+
+        def dec(a: Any) -> np.ndarray:
+            return np.array([[np.nan if x is None else x for x in row] for row in a], float)
+
+        t = cls(np.asarray(d["speeds"], float), np.asarray(d["tb"], float), dec(d["exact"]),
+                dec(d["check_exact"]), float(d["margin"]), float(d["max_violation"]),
+                TableSettings.from_dict(d["settings"]), dict(d["vehicle"]), str(d["key"]))
+        nv, nt = t.speeds.size, t.tb.size
+        if t.exact.shape != (nv, nt) or t.check_exact.shape != (2 * nv - 1, nt - 1):
+            raise ValueError("region table arrays have the wrong shapes")
+        if not (np.isfinite(t.margin) and t.margin >= 0 and t.max_violation <= 1e-12):
+            raise ValueError("region table margin check failed")
+        return t
+
+    def save(self, path: str | Path) -> Path:
+        from vehstab._io import result_metadata, write_json
+
+        return write_json(path, {"metadata": result_metadata(), **self.to_dict()})
+
+
+def region_table(vehicle: Vehicle | None = None, settings: TableSettings | None = None, *,
+                 cache: bool | str | Path = True, executor: Any = None,
+                 progress: bool = False) -> RegionTable:
+    """The region table of ``vehicle``, from the disk cache when it holds a valid one.
+
+    Parameters
+    ----------
+    vehicle : Vehicle, optional
+    settings : TableSettings, optional
+    cache : bool or path
+        ``True``: :func:`cache_dir`; a path: that folder; ``False``: always compute.
+    executor : None, concurrent.futures executor or dask Client
+        Where the scans run when the table is computed.
+    progress : bool
+        Progress bar while computing.
+    """
+    vehicle = vehicle or paper_vehicle()
+    if not isinstance(vehicle, Vehicle):
+        raise TypeError(f"vehicle must be a Vehicle, got {type(vehicle).__name__}")
+    st = settings or TableSettings()
+    if cache is False:
+        return RegionTable.compute(vehicle, st, executor=executor, progress=progress)
+    folder = cache_dir() if cache is True else Path(cache)
+    key = _key(vehicle, st)
+    path = folder / f"region_table_{key}.json"
+    if path.exists():
+        try:
+            d = json.loads(path.read_text(encoding="utf-8"))
+            t = RegionTable.from_dict(d)
+            if t.key != key or t.vehicle != vehicle.to_dict() or t.settings != st:
+                raise ValueError("its key does not match this vehicle and these settings")
+            return t
+        except (ValueError, KeyError, TypeError, json.JSONDecodeError, UnicodeDecodeError) as e:
+            warnings.warn(f"ignoring the cached region table {path} ({e}); recomputing",
+                          RuntimeWarning, stacklevel=2)
+    t = RegionTable.compute(vehicle, st, executor=executor, progress=progress)
+    try:
+        t.save(path)
+    except OSError as e:  # a read-only cache is not an error
+        warnings.warn(f"could not write the region table cache {path} ({e})", RuntimeWarning,
+                      stacklevel=2)
+    return t
+
+
+def _lower_hull(T: np.ndarray, D: np.ndarray) -> list[int]:
+    """Indices of the lower convex hull of the points (T, D), T increasing."""
+    hull: list[int] = []
+    for i in range(T.size):
+        while len(hull) >= 2:
+            j, k = hull[-2], hull[-1]
+            if (D[k] - D[j]) * (T[i] - T[j]) >= (D[i] - D[j]) * (T[k] - T[j]):
+                hull.pop()
+            else:
+                break
+        hull.append(i)
+    return hull
+
+
+def half_planes(table: RegionTable, Tb_bar: np.ndarray, vx_bar: np.ndarray, window: float,
+                n: int = 41) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-stage half-planes ``|delta| <= c + a (Tb - Tb_bar)`` valid on the Tb window.
+
+    The line is the best supporting line of the inner bound at the planned ``Tb_bar``
+    [N m] (speed ``vx_bar`` [m/s]) over ``[Tb_bar - window, Tb_bar + window]`` (clipped to
+    the table), sampled at ``n`` points: the lower convex envelope of the bound there,
+    evaluated at ``Tb_bar``. Where the bound is convex in Tb (the fold-bounded part) this is
+    its tangent; across a drop (a change of boundary kind, wheel lock) it is the chord
+    under it. It lies below the bound at every sample of the window. Returns ``(c [rad],
+    a [rad/(N m)], area [rad N m])``, ``area`` the area between bound and line over the
+    window (what the stage gives up).
+    """
+    Tb_bar = np.asarray(Tb_bar, float).ravel()
+    vx_bar = np.asarray(vx_bar, float).ravel()
+    off = np.linspace(-window, window, n)
+    T = np.clip(Tb_bar[:, None] + off[None, :], table.tb[0], table.tb[-1])
+    T = np.sort(np.c_[T, np.clip(Tb_bar, table.tb[0], table.tb[-1])[:, None]], axis=1)
+    D = table(T, np.broadcast_to(vx_bar[:, None], T.shape))
+    c = np.zeros(Tb_bar.size)
+    a = np.zeros(Tb_bar.size)
+    area = np.zeros(Tb_bar.size)
+    for k in range(Tb_bar.size):
+        t, d = T[k], D[k]
+        keep = np.r_[True, np.diff(t) > 1e-12]
+        t, d = t[keep], d[keep]
+        tb = float(np.clip(Tb_bar[k], t[0], t[-1]))
+        if t.size == 1:
+            c[k], a[k] = d[0], 0.0
+            continue
+        h = _lower_hull(t, d)
+        j = int(np.clip(np.searchsorted(t[h], tb, side="right") - 1, 0, len(h) - 2))
+        i0, i1 = h[j], h[j + 1]
+        a[k] = (d[i1] - d[i0]) / (t[i1] - t[i0])
+        c[k] = d[i0] + a[k] * (Tb_bar[k] - t[i0])
+        line = c[k] + a[k] * (t - Tb_bar[k])
+        c[k] -= max(float(np.max(line - d)), 0.0)  # round-off: stay below every sample
+        area[k] = float(np.trapezoid(d - (c[k] + a[k] * (t - Tb_bar[k])), t))
+    return c, a, area

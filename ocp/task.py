@@ -1,0 +1,318 @@
+"""The control task shared by every controller: reference, weights, limits, settings,
+the driver's request, and the result records of a step.
+
+Task
+----
+The driver asks for a steering angle ``delta_d`` [rad] and a braking torque ``Tb_d`` [N m].
+The yaw-rate reference is the single-track steady-state response to ``delta_d``,
+
+    r_ref = vx delta_d / (L (1 + K vx^2)),   K = m (lr / Cf - lf / Cr) / L^2
+
+(``Cf, Cr = B C D`` of the lateral tyres, scaled by mu), limited to
+``|r_ref| <= 0.85 a_max / vx`` with ``a_max = mu (Dy_front + Dy_rear) / m`` (about 0.29 g
+for the paper vehicle, whose tyre peaks do not scale with load). The stage cost is
+
+    (r - r_ref)^2 / s_r^2 + sideslip^2 / s_b^2 + (delta - delta_d)^2 / s_d^2
+      + (Tb - Tb_d)^2 / s_T^2 + (d delta)^2 / s_dd^2 + (d Tb)^2 / s_dT^2
+
+with ``sideslip = vy / vx`` and ``d`` the change over one control step; the ``s_*`` are
+:class:`Weights` (scales: an error of one scale costs 1). The controller may brake harder
+(or less) than asked, at the cost of the ``Tb`` term, as ESC does.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from vehstab._settings import check_keys
+from vehstab.models import Vehicle
+from vehstab.status import Status
+
+__all__ = ["Limits", "Weights", "MPCSettings", "DriverRequest", "SolveOutcome", "StepInfo",
+           "yaw_rate_reference", "understeer_gradient", "max_lateral_acceleration"]
+
+
+def _positive(owner: str, name: str, v: Any, allow_zero: bool = False) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{owner}.{name} must be a number, got {v!r}")
+    ok = np.isfinite(v) and (v >= 0 if allow_zero else v > 0)
+    if not ok:
+        rng = "[0, inf)" if allow_zero else "(0, inf)"
+        raise ValueError(f"{owner}.{name} = {v!r} is outside the allowed range {rng}")
+    return float(v)
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Actuator limits.
+
+    Attributes
+    ----------
+    delta : float
+        Largest |steering angle| [rad] (default 0.1).
+    delta_rate : float
+        Largest |d delta / dt| [rad/s] (default 0.5).
+    tb_max : float
+        Largest braking torque [N m] (default 1000; the smallest is 0).
+    tb_rate : float
+        Largest |d Tb / dt| [N m/s] (default 5000).
+    """
+
+    delta: float = 0.1
+    delta_rate: float = 0.5
+    tb_max: float = 1000.0
+    tb_rate: float = 5000.0
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            _positive("Limits", f.name, getattr(self, f.name))
+        if self.delta >= np.pi / 2:
+            raise ValueError(f"Limits.delta = {self.delta!r} rad is outside (0, pi/2)")
+
+
+@dataclass(frozen=True)
+class Weights:
+    """Scales of the stage cost (an error of one scale costs 1 per stage).
+
+    Attributes
+    ----------
+    yaw_rate : float
+        [rad/s] (default 0.02).
+    sideslip : float
+        [rad] (default 0.03).
+    delta : float
+        Deviation from the driver's steering [rad] (default 0.02).
+    tb : float
+        Deviation from the driver's braking [N m] (default 150).
+    delta_rate : float
+        Steering change per control step [rad] (default 0.004).
+    tb_rate : float
+        Torque change per control step [N m] (default 60).
+    slack : float
+        Exact-penalty weight [1/rad] on the region slack, per stage: the cost of leaving
+        the region by ``s`` rad is ``slack * s``. It must exceed the multiplier of the hard
+        constraint for the penalty to be exact (the default 2e4 is about 20x the largest
+        multiplier seen on the scenarios; the tests check exactness).
+    """
+
+    yaw_rate: float = 0.02
+    sideslip: float = 0.03
+    delta: float = 0.02
+    tb: float = 150.0
+    delta_rate: float = 0.004
+    tb_rate: float = 60.0
+    slack: float = 2e4
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            _positive("Weights", f.name, getattr(self, f.name))
+
+
+@dataclass(frozen=True)
+class MPCSettings:
+    """Settings of the MPC controllers.
+
+    Attributes
+    ----------
+    horizon : int
+        Stages N (default 30).
+    dt : float
+        Control step [s] (default 0.02, 50 Hz).
+    limits : Limits
+    weights : Weights
+    region : bool
+        Constrain ``|delta| <= delta_max(Tb, vx)`` (the stability region; ``False`` gives
+        the ``ltv-noregion`` controller).
+    tb_window : float
+        LTV-MPC: half-width [N m] of the trust window of Tb around the linearisation plan,
+        over which each stage's region half-planes are made valid.
+    qp : {"osqp", "piqp", "hpipm"}
+        LTV-MPC QP back-end (OSQP directly; piqp and hpipm through CasADi's ``conic``).
+    max_iter : int
+        Iteration cap of the QP / NLP solver (budgets are iterations, never wall-clock).
+    eps : float
+        Tolerance (OSQP ``eps_abs`` and ``eps_rel``; Ipopt ``tol``).
+    nlp : {"ipopt", "sqp"}
+        NMPC solver: Ipopt (warm-started) or CasADi's ``sqpmethod`` with a QP back-end.
+    discretization : {"rk4", "collocation"}
+    solver_options : dict
+        Passed unchanged to the back-end (OSQP settings, CasADi conic / nlpsol options).
+    """
+
+    horizon: int = 30
+    dt: float = 0.02
+    limits: Limits = field(default_factory=Limits)
+    weights: Weights = field(default_factory=Weights)
+    region: bool = True
+    tb_window: float = 150.0
+    qp: str = "osqp"
+    max_iter: int = 4000
+    eps: float = 1e-5
+    nlp: str = "ipopt"
+    discretization: str = "rk4"
+    solver_options: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if isinstance(self.horizon, bool) or not isinstance(self.horizon, (int, np.integer)) \
+                or not 1 <= self.horizon <= 500:
+            raise ValueError(f"MPCSettings.horizon = {self.horizon!r} must be an integer in "
+                             "[1, 500]")
+        _positive("MPCSettings", "dt", self.dt)
+        if self.dt > 1.0:
+            raise ValueError(f"MPCSettings.dt = {self.dt!r} s is outside (0, 1]")
+        _positive("MPCSettings", "tb_window", self.tb_window)
+        if self.qp not in ("osqp", "piqp", "hpipm"):
+            raise ValueError(f"MPCSettings.qp = {self.qp!r} must be 'osqp', 'piqp' or 'hpipm' "
+                             "(superscs is not offered: it reports success on wrong answers)")
+        if self.nlp not in ("ipopt", "sqp"):
+            raise ValueError(f"MPCSettings.nlp = {self.nlp!r} must be 'ipopt' or 'sqp'")
+        if self.discretization not in ("rk4", "collocation"):
+            raise ValueError(f"MPCSettings.discretization = {self.discretization!r} must be "
+                             "'rk4' or 'collocation'")
+        if isinstance(self.max_iter, bool) or not isinstance(self.max_iter, (int, np.integer)) \
+                or self.max_iter < 1:
+            raise ValueError(f"MPCSettings.max_iter = {self.max_iter!r} must be an integer >= 1")
+        _positive("MPCSettings", "eps", self.eps)
+        if not isinstance(self.limits, Limits):
+            raise ValueError("MPCSettings.limits must be a Limits")
+        if not isinstance(self.weights, Weights):
+            raise ValueError("MPCSettings.weights must be a Weights")
+        if not isinstance(self.solver_options, dict):
+            raise ValueError("MPCSettings.solver_options must be a dict")
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> MPCSettings:
+        d = check_keys(cls, d, "MPC")
+        if isinstance(d.get("limits"), dict):
+            d["limits"] = Limits(**check_keys(Limits, d["limits"], "limits"))
+        if isinstance(d.get("weights"), dict):
+            d["weights"] = Weights(**check_keys(Weights, d["weights"], "weights"))
+        return cls(**d)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+@dataclass(frozen=True)
+class DriverRequest:
+    """What the driver asks for now and over the horizon.
+
+    Attributes
+    ----------
+    delta, Tb : float
+        Current steering angle [rad] and braking torque [N m].
+    delta_preview, Tb_preview : ndarray (N,), optional
+        The request at the next N control steps (default: held constant).
+    """
+
+    delta: float
+    Tb: float
+    delta_preview: np.ndarray | None = None
+    Tb_preview: np.ndarray | None = None
+
+    def preview(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(delta, Tb)`` request for stages 0..n-1."""
+        d = np.full(n, float(self.delta)) if self.delta_preview is None else \
+            np.resize(np.asarray(self.delta_preview, float), n)
+        t = np.full(n, float(self.Tb)) if self.Tb_preview is None else \
+            np.resize(np.asarray(self.Tb_preview, float), n)
+        d[0], t[0] = self.delta, self.Tb
+        return d, np.maximum(t, 0.0)
+
+
+@dataclass(frozen=True)
+class SolveOutcome:
+    """One solve's outcome, the same for every back-end.
+
+    Attributes
+    ----------
+    status : Status
+    iterations : int
+    solve_time_s : float
+        The back-end's own solve time [s].
+    primal_residual, dual_residual : float
+    message : str
+    backend_status : str
+        The back-end's own status text.
+    """
+
+    status: Status
+    iterations: int
+    solve_time_s: float
+    primal_residual: float
+    dual_residual: float
+    message: str
+    backend_status: str
+
+    @property
+    def ok(self) -> bool:
+        return self.status is Status.SUCCESS
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["status"] = self.status.value
+        return d
+
+
+@dataclass(frozen=True)
+class StepInfo:
+    """What a controller's ``step`` did.
+
+    Attributes
+    ----------
+    outcome : SolveOutcome or None
+        ``None`` for controllers without a solver (the driver).
+    fallback : str
+        ``""`` (the solution was used), ``"shifted_plan"`` or ``"safe_input"``.
+    region_bound : float
+        The region's inner bound ``delta_max`` [rad] at the applied Tb and current speed
+        (NaN without the region).
+    slack : ndarray (N,)
+        Region slack [rad] per stage (0 without the region).
+    r_ref : float
+        Yaw-rate reference at stage 0 [rad/s].
+    area_given_up : ndarray (N,)
+        LTV-MPC: area [rad N m] between the region's bound and a stage's half-plane over
+        its Tb window.
+    step_time_s : float
+        Wall time of the whole ``step`` [s] (linearisation included).
+    plan_u : ndarray (N, 2)
+    """
+
+    outcome: SolveOutcome | None
+    fallback: str
+    region_bound: float
+    slack: np.ndarray
+    r_ref: float
+    area_given_up: np.ndarray
+    step_time_s: float
+    plan_u: np.ndarray
+
+
+def understeer_gradient(vehicle: Vehicle) -> float:
+    """``K = m (lr / Cf - lf / Cr) / L^2`` [s^2/m^2] with ``C = mu B C D`` (lateral)."""
+    L = vehicle.lf + vehicle.lr
+    cf = vehicle.mu * vehicle.front.cornering_stiffness
+    cr = vehicle.mu * vehicle.rear.cornering_stiffness
+    return vehicle.m * (vehicle.lr / cf - vehicle.lf / cr) / L**2
+
+
+def max_lateral_acceleration(vehicle: Vehicle) -> float:
+    """``a_max = mu (Dy_front + Dy_rear) / m`` [m/s^2] (about 0.29 g for the paper car)."""
+    return vehicle.mu * (vehicle.front.Dy + vehicle.rear.Dy) / vehicle.m
+
+
+def yaw_rate_reference(delta: Any, vx: Any, vehicle: Vehicle, share: float = 0.85
+                       ) -> np.ndarray:
+    """Steady-state yaw rate [rad/s] for steering ``delta`` [rad] at ``vx`` [m/s], limited to
+    ``share * a_max / vx``."""
+    delta, vx = np.broadcast_arrays(np.asarray(delta, float), np.asarray(vx, float))
+    v = np.maximum(vx, 0.5)
+    L = vehicle.lf + vehicle.lr
+    r = v * delta / (L * (1.0 + understeer_gradient(vehicle) * v**2))
+    lim = share * max_lateral_acceleration(vehicle) / v
+    return np.clip(r, -lim, lim)
