@@ -42,6 +42,8 @@ __all__ = ["LTVMPC", "QPData"]
 _NX, _NU = 5, 2
 _SLACK_SCALE = 0.01  # rad per unit of scaled slack
 _SLACK_QUAD = 1.0    # quadratic weight on the scaled slack
+_REGION_TOL = 1e-5   # rad: half-planes tightened by the QP's tolerance, so applied inputs
+#                      lie inside the region, not on it within the solver's precision
 
 
 class QPData:
@@ -371,7 +373,7 @@ class LTVMPC:
                 a_vals.append(np.array([sgn * us[0], -a[k] * us[1], -_SLACK_SCALE]))
                 rr = r0 + 2 * k + (0 if sgn > 0 else 1)
                 lo[rr] = -np.inf
-                hi[rr] = c[k] - a[k] * ub[k, 1]
+                hi[rr] = c[k] - a[k] * ub[k, 1] - _REGION_TOL
         r0 += 2 * N
         a_vals.append(np.ones(N))
         lo[r0:r0 + N] = 0.0

@@ -1,0 +1,348 @@
+"""Closed-loop runs on the nonlinear hybrid plant, and their metrics.
+
+The plant is the original 5-state system with wheel lock (speed falling), stepped by
+:class:`~vehstab.models.HybridPlant` with the controller's input held over each control
+step (zero-order hold), with the pose and a spin stop at |sideslip| = 0.5 rad. The
+controller sees the plant's state; its model may use other parameters (``--set`` is the
+controller's belief, ``--plant-set`` the road).
+
+**Stability criterion** (one definition, used everywhere): a run is *stable* when
+``max |sideslip| <= 0.15 rad`` over the run and it ends by stopping or by reaching its end
+time, not by the spin stop. Sideslip is ``atan2(vy, vx)``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from vehstab.models import HybridPlant, SimulationSettings, Vehicle, paper_vehicle
+
+from .region_table import RegionTable
+from .scenarios import PathFollower, Scenario
+from .task import DriverRequest, StepInfo, yaw_rate_reference
+
+__all__ = ["Controller", "DriverController", "ClosedLoopResult", "run_closed_loop",
+           "is_stable", "STABLE_SIDESLIP", "SPIN_SIDESLIP", "RUN_COLUMNS"]
+
+#: Largest |sideslip| [rad] of a stable run.
+STABLE_SIDESLIP = 0.15
+#: |sideslip| [rad] at which the plant stops the run as a spin.
+SPIN_SIDESLIP = 0.5
+
+#: Columns of ``run.csv``: the trajectory's columns first, as in ``vehstab simulate``.
+RUN_COLUMNS = ("t", "vx", "vy", "r", "wf", "wr", "delta", "Tb", "X", "Y", "psi",
+               "delta_driver", "Tb_driver", "r_ref", "sideslip", "region_bound", "slack",
+               "solve_time_ms", "status", "fallback")
+
+
+class Controller(Protocol):
+    """What the closed loop needs of a controller."""
+
+    name: str
+    n_fallbacks: int
+    n_nonconverged: int
+
+    def step(self, t: float, x: Any, request: DriverRequest) -> tuple[np.ndarray, StepInfo]:
+        ...
+
+    def reset(self) -> None:
+        ...
+
+
+class DriverController:
+    """The driver's own inputs, open loop (for comparison)."""
+
+    name = "driver"
+
+    def __init__(self, vehicle: Vehicle | None = None, table: RegionTable | None = None
+                 ) -> None:
+        self.vehicle = vehicle or paper_vehicle()
+        self.table = table
+        self.n_fallbacks = 0
+        self.n_nonconverged = 0
+
+    def reset(self) -> None:
+        pass
+
+    def step(self, t: float, x: Any, request: DriverRequest) -> tuple[np.ndarray, StepInfo]:
+        import time
+
+        t0 = time.perf_counter()
+        x = np.asarray(x, float)
+        u = np.array([request.delta, max(request.Tb, 0.0)])
+        bound = float(self.table(u[1], x[0])) if self.table is not None else float("nan")
+        r_ref = float(yaw_rate_reference(request.delta, x[0], self.vehicle))
+        return u, StepInfo(None, "", bound, np.zeros(1), r_ref, np.zeros(1),
+                           time.perf_counter() - t0, u[None, :])
+
+
+def is_stable(max_sideslip: float, stopped_by: str) -> bool:
+    """The stability criterion of the closed loop (module docstring)."""
+    return bool(max_sideslip <= STABLE_SIDESLIP and stopped_by in ("", "low_speed"))
+
+
+@dataclass(frozen=True)
+class ClosedLoopResult:
+    """One closed-loop run: per control step, and its metrics.
+
+    Attributes
+    ----------
+    scenario, controller : str
+    vx0 : float [m/s]
+    t : ndarray (K,)
+        Start of each control step [s] (and one row at the end).
+    x : ndarray (K, 5)
+        Plant state at ``t`` (vx, vy [m/s], r [rad/s], wf, wr [rad/s]).
+    pose : ndarray (K, 3)
+        X, Y [m], psi [rad].
+    u : ndarray (K, 2)
+        Applied input over the step from ``t`` (the last row repeats).
+    driver : ndarray (K, 2)
+        The driver's request.
+    r_ref, region_bound, slack, solve_time_s : ndarray (K,)
+    step_status, fallback : tuple of str
+    stopped_by : str
+        ``""`` (end time), ``"low_speed"``, ``"spin"`` or ``"failed"``.
+    message : str
+    events : tuple of dict
+        Wheel lock / release and stop events of the plant.
+    metrics : dict
+    """
+
+    scenario: str
+    controller: str
+    vx0: float
+    t: np.ndarray
+    x: np.ndarray
+    pose: np.ndarray
+    u: np.ndarray
+    driver: np.ndarray
+    r_ref: np.ndarray
+    region_bound: np.ndarray
+    slack: np.ndarray
+    solve_time_s: np.ndarray
+    step_status: tuple[str, ...]
+    fallback: tuple[str, ...]
+    stopped_by: str
+    message: str
+    events: tuple[dict[str, Any], ...]
+    metrics: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def sideslip(self) -> np.ndarray:
+        return np.arctan2(self.x[:, 1], self.x[:, 0])
+
+    def columns(self) -> dict[str, np.ndarray]:
+        return {"t": self.t, "vx": self.x[:, 0], "vy": self.x[:, 1], "r": self.x[:, 2],
+                "wf": self.x[:, 3], "wr": self.x[:, 4], "delta": self.u[:, 0],
+                "Tb": self.u[:, 1], "X": self.pose[:, 0], "Y": self.pose[:, 1],
+                "psi": self.pose[:, 2], "delta_driver": self.driver[:, 0],
+                "Tb_driver": self.driver[:, 1], "r_ref": self.r_ref, "sideslip": self.sideslip,
+                "region_bound": self.region_bound, "slack": self.slack,
+                "solve_time_ms": 1e3 * self.solve_time_s}
+
+    def to_csv_text(self) -> str:
+        cols = self.columns()
+        buf = io.StringIO()
+        buf.write(",".join(RUN_COLUMNS) + "\n")
+        arr = np.column_stack(list(cols.values()))
+        for i in range(arr.shape[0]):
+            vals = ["" if np.isnan(v) else f"{v:.10g}" for v in arr[i]]
+            buf.write(",".join(vals + [self.step_status[i], self.fallback[i]]) + "\n")
+        return buf.getvalue()
+
+    def to_dict(self) -> dict[str, Any]:
+        def enc(a: np.ndarray) -> Any:
+            return np.where(np.isnan(a), None, a).tolist() if a.dtype.kind == "f" else a.tolist()
+
+        return {"scenario": self.scenario, "controller": self.controller, "vx0": self.vx0,
+                "t": self.t.tolist(), "x": self.x.tolist(), "pose": self.pose.tolist(),
+                "u": self.u.tolist(), "driver": self.driver.tolist(), "r_ref": enc(self.r_ref),
+                "region_bound": enc(self.region_bound), "slack": enc(self.slack),
+                "solve_time_s": self.solve_time_s.tolist(),
+                "step_status": list(self.step_status), "fallback": list(self.fallback),
+                "stopped_by": self.stopped_by, "message": self.message,
+                "events": list(self.events), "metrics": self.metrics}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ClosedLoopResult:
+        def dec(a: Any) -> np.ndarray:
+            return np.array([np.nan if v is None else v for v in a], float)
+
+        return cls(d["scenario"], d["controller"], float(d["vx0"]), np.asarray(d["t"], float),
+                   np.asarray(d["x"], float), np.asarray(d["pose"], float),
+                   np.asarray(d["u"], float), np.asarray(d["driver"], float), dec(d["r_ref"]),
+                   dec(d["region_bound"]), dec(d["slack"]),
+                   np.asarray(d["solve_time_s"], float), tuple(d["step_status"]),
+                   tuple(d["fallback"]), d["stopped_by"], d["message"], tuple(d["events"]),
+                   dict(d["metrics"]))
+
+
+def run_closed_loop(sc: Scenario, controller: Controller, plant_vehicle: Vehicle | None = None,
+                    *, dt: float | None = None, horizon: int | None = None,
+                    table: RegionTable | None = None, plant_table: RegionTable | None = None,
+                    settings: SimulationSettings | None = None) -> ClosedLoopResult:
+    """Run scenario ``sc`` with ``controller`` on the plant ``plant_vehicle``.
+
+    Parameters
+    ----------
+    sc : Scenario
+    controller : Controller
+        ``step(t, x, request) -> (u, info)``.
+    plant_vehicle : Vehicle, optional
+        The road and car the plant simulates (default the paper vehicle).
+    dt : float, optional
+        Control step [s] (default: the controller's ``settings.dt``, else 0.02).
+    horizon : int, optional
+        Steps of the driver's preview (default: the controller's horizon, else 30).
+    table : RegionTable, optional
+        The controller's region, for the metrics (time outside, margin).
+    plant_table : RegionTable, optional
+        The plant's true region (road mismatch): time outside it is reported too.
+    settings : SimulationSettings, optional
+        Plant integrator settings (the pose and the spin stop are always on).
+    """
+    plant_vehicle = plant_vehicle or paper_vehicle()
+    cs = getattr(controller, "settings", None)
+    dt = dt or (cs.dt if cs is not None else 0.02)
+    n = horizon or (cs.horizon if cs is not None else 30)
+    base = settings or SimulationSettings()
+    st = dataclasses.replace(base, pose=True, max_sideslip=SPIN_SIDESLIP)
+    plant = HybridPlant(plant_vehicle, settings=st)
+    s = plant.initial_state(sc.x0)
+    controller.reset()
+    follower = PathFollower(sc.course, sc.wheelbase) if sc.course is not None else None
+    K = int(round(sc.t_final / dt))
+    rows_t, rows_x, rows_u, rows_d = [], [], [], []
+    r_ref, bound, slack, times, sstat, fb = [], [], [], [], [], []
+    events: list[dict[str, Any]] = []
+    message = f"reached t = {sc.t_final:g} s"
+    for k in range(K):
+        t = k * dt
+        req = sc.request(t, s.xa, dt, n, follower)
+        u, info = controller.step(t, s.xa[:5], req)
+        u = np.asarray(u, float).copy()
+        rows_t.append(t)
+        rows_x.append(s.xa.copy())
+        rows_u.append(u)
+        rows_d.append([req.delta, req.Tb])
+        r_ref.append(info.r_ref)
+        bound.append(info.region_bound)
+        slack.append(float(np.max(info.slack)) if info.slack.size else 0.0)
+        times.append(info.step_time_s)
+        sstat.append(info.outcome.status.value if info.outcome is not None else "")
+        fb.append(info.fallback)
+        res = plant.advance(s, u, (k + 1) * dt)
+        events.extend(e.to_dict() for e in res.events)
+        s = res.state
+        if not s.running:
+            message = res.message
+            break
+    # the final state
+    rows_t.append(s.t)
+    rows_x.append(s.xa.copy())
+    rows_u.append(rows_u[-1])
+    rows_d.append(rows_d[-1])
+    for lst in (r_ref, bound, slack):
+        lst.append(lst[-1])
+    times.append(float("nan"))
+    sstat.append("")
+    fb.append("")
+    X = np.array(rows_x)
+    res_obj = ClosedLoopResult(
+        sc.name, getattr(controller, "name", type(controller).__name__), sc.vx0,
+        np.array(rows_t), X[:, :5], X[:, 5:8], np.array(rows_u), np.array(rows_d),
+        np.array(r_ref, float), np.array(bound, float), np.array(slack, float),
+        np.array(times, float), tuple(sstat), tuple(fb), s.stopped, message, tuple(events))
+    m = metrics(res_obj, controller, sc, table, plant_table)
+    return dataclasses.replace(res_obj, metrics=m)
+
+
+def _outside_time(res: ClosedLoopResult, table: RegionTable | None, dt: np.ndarray) -> float:
+    if table is None:
+        return float("nan")
+    b = table(res.u[:-1, 1], res.x[:-1, 0])
+    return float(np.sum(dt[np.abs(res.u[:-1, 0]) > b + 1e-9]))
+
+
+def metrics(res: ClosedLoopResult, controller: Any, sc: Scenario,
+            table: RegionTable | None = None, plant_table: RegionTable | None = None
+            ) -> dict[str, Any]:
+    """The run's metrics (see the README's list); NaN-free JSON (null where undefined)."""
+    beta = np.abs(res.sideslip)
+    dts = np.diff(res.t)
+    max_beta = float(np.max(beta))
+    err = res.x[:-1, 2] - res.r_ref[:-1]
+    st = res.solve_time_s[1:-1] * 1e3  # first call excluded
+    st = st[np.isfinite(st)]
+    speed = np.hypot(res.x[:, 0], res.x[:, 1])
+    seg = np.hypot(np.diff(res.pose[:, 0]), np.diff(res.pose[:, 1]))
+    braking = np.flatnonzero(res.driver[:-1, 1] > 0)
+    i0 = int(braking[0]) if braking.size else 0
+    stop_dist = float(np.sum(seg[i0:]))
+    lim = getattr(getattr(controller, "settings", None), "limits", None)
+    sat = 0.0
+    if lim is not None:
+        du = np.abs(np.diff(res.u[:, 0])) / np.maximum(dts, 1e-12)
+        dT = np.abs(np.diff(res.u[:, 1])) / np.maximum(dts, 1e-12)
+        at = ((np.abs(res.u[:-1, 0]) >= 0.999 * lim.delta) | (res.u[:-1, 1] >= 0.999 *
+              lim.tb_max) | (du >= 0.999 * lim.delta_rate) | (dT >= 0.999 * lim.tb_rate))
+        sat = float(np.sum(dts[at]))
+    margin = None
+    if table is not None:
+        b = table(res.u[:-1, 1], res.x[:-1, 0])
+        margin = float(np.min(b - np.abs(res.u[:-1, 0])))
+    path_dev = None
+    if sc.course is not None:
+        path_dev = float(np.max(np.abs(res.pose[:, 1] - sc.course.y(res.pose[:, 0]))))
+
+    def q(a: np.ndarray, p: float) -> float | None:
+        return float(np.percentile(a, p)) if a.size else None
+
+    m: dict[str, Any] = {
+        "stable": is_stable(max_beta, res.stopped_by),
+        "stopped_by": res.stopped_by or "end_time",
+        "max_sideslip_rad": max_beta,
+        "yaw_rate_rms_error": float(np.sqrt(np.mean(err**2))) if err.size else None,
+        "time_outside_region_s": _outside_time(res, table, dts) if table is not None else None,
+        "time_outside_plant_region_s": (_outside_time(res, plant_table, dts)
+                                        if plant_table is not None else None),
+        "stopping_distance_m": stop_dist,
+        "final_speed_mps": float(speed[-1]),
+        "duration_s": float(res.t[-1]),
+        "solve_time_ms": {"median": q(st, 50), "p90": q(st, 90), "p99": q(st, 99),
+                          "max": float(np.max(st)) if st.size else None},
+        "failed_steps": int(sum(1 for f in res.fallback if f)),
+        "nonconverged_solves": int(getattr(controller, "n_nonconverged", 0)),
+        "path_deviation_m": path_dev,
+        "saturation_time_s": sat,
+        "min_region_margin_rad": margin,
+        "wheel_lock": any(e.get("kind") == "lock" for e in res.events),
+        "max_slack": float(np.nanmax(res.slack)) if res.slack.size else 0.0,
+        "stage_cost": stage_cost(res, controller),
+    }
+    return m
+
+
+def stage_cost(res: ClosedLoopResult, controller: Any) -> float | None:
+    """The task's stage cost summed over the plant's trajectory (per control step)."""
+    cs = getattr(controller, "settings", None)
+    if cs is None:
+        from .task import MPCSettings
+
+        cs = MPCSettings()
+    W = cs.weights
+    x, u, d = res.x[:-1], res.u[:-1], res.driver[:-1]
+    if x.shape[0] < 2:
+        return None
+    beta = x[:, 1] / np.maximum(np.abs(x[:, 0]), 1.0)
+    du = np.diff(np.vstack([u[:1], u]), axis=0)
+    c = (((x[:, 2] - res.r_ref[:-1]) / W.yaw_rate) ** 2 + (beta / W.sideslip) ** 2
+         + ((u[:, 0] - d[:, 0]) / W.delta) ** 2 + ((u[:, 1] - d[:, 1]) / W.tb) ** 2
+         + (du[:, 0] / W.delta_rate) ** 2 + (du[:, 1] / W.tb_rate) ** 2)
+    return float(np.sum(c))

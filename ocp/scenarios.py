@@ -1,0 +1,239 @@
+"""Closed-loop scenarios: the driver's requests and the start state, scaled to the car's grip.
+
+The paper vehicle has about 0.29 g of grip (its tyre peaks do not scale with load), so the
+manoeuvres are scaled to it:
+
+``brake-in-turn``
+    From the stable steady turn at ``0.7 delta_max(vx0, 0)`` without braking, a brake ramp
+    to 300 N m over 1 s from t = 1 s; from t = 2 s the driver steers (in 0.2 s) to
+    ``1.5 delta_max(vx0, 300)`` and holds. Open loop, the car spins at 30, 40 and 50 m/s.
+``step-steer-brake``
+    Straight running; 300 N m braking from t = 0.5 s (a step); a steering step (ISO 7401
+    style, 0.1 s ramp) to ``1.5 delta_max(vx0, 300)`` at t = 1 s.
+``lane-change-brake``
+    A double lane change shaped like ISO 3888-1 (entry lane, offset lane, exit lane)
+    stretched so that a cosine transition asks for at most 0.2 g at vx0 (transition length
+    ``pi vx0 sqrt(h / (2 a))``, offset h = 3.5 m), braking at 200 N m from the start; the
+    driver is a preview (pure-pursuit) path follower on the pose.
+
+Every scenario runs until the car stops or 8 s. ``delta_max`` here is the exact first loss
+of stability (:func:`vehstab.region.first_loss`) of the scenario's vehicle.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+
+from vehstab.models import Vehicle, paper_vehicle
+
+from .task import DriverRequest
+
+__all__ = ["Scenario", "scenario", "SCENARIOS", "LaneChangeCourse", "exact_delta_max",
+           "PathFollower"]
+
+SCENARIOS: dict[str, str] = {
+    "brake-in-turn": "steady turn at 0.7 delta_max(vx0, 0), brake ramp to 300 N m from 1 s, "
+                     "steer to 1.5 delta_max(vx0, 300) from 2 s",
+    "step-steer-brake": "straight, 300 N m from 0.5 s, steering step to "
+                        "1.5 delta_max(vx0, 300) at 1 s (ISO 7401 style)",
+    "lane-change-brake": "ISO 3888-1-shaped double lane change stretched to 0.2 g, 200 N m "
+                         "braking from the start, preview path-following driver",
+}
+
+
+@lru_cache(maxsize=256)
+def _exact_dmax(vdict_key: str, vx: float, Tb: float) -> float:
+    import json
+
+    from vehstab.region import RegionSettings, first_loss
+
+    v = Vehicle.from_dict(json.loads(vdict_key))
+    fl, _ = first_loss(vx, Tb, v, RegionSettings(tb_range=(0.0, max(Tb, 1.0)),
+                                                 delta_limit=0.2))
+    if np.isnan(fl.delta) or fl.delta <= 0:
+        raise ValueError(f"no finite steering bound at vx = {vx:g} m/s, Tb = {Tb:g} N m "
+                         f"({fl.kind}): the scenario is not defined there")
+    return float(fl.delta)
+
+
+def exact_delta_max(vehicle: Vehicle, vx: float, Tb: float) -> float:
+    """Exact first loss of stability [rad] at ``vx`` [m/s], ``Tb`` [N m] (cached)."""
+    import json
+
+    return _exact_dmax(json.dumps(vehicle.to_dict(), sort_keys=True), float(vx), float(Tb))
+
+
+def _ramp(t: Any, t0: float, t1: float, a: float, b: float) -> np.ndarray:
+    s = np.clip((np.asarray(t, float) - t0) / max(t1 - t0, 1e-12), 0.0, 1.0)
+    return a + (b - a) * s
+
+
+@dataclass(frozen=True)
+class LaneChangeCourse:
+    """Centre line of the stretched double lane change.
+
+    Attributes
+    ----------
+    x0 : float
+        Start of the first transition [m].
+    length : float
+        Length of each transition [m].
+    hold : float
+        Length of the offset lane [m].
+    offset : float
+        Lateral offset h [m].
+    """
+
+    x0: float
+    length: float
+    hold: float
+    offset: float = 3.5
+
+    @classmethod
+    def for_speed(cls, vx: float, a_lat: float = 0.2 * 9.81, offset: float = 3.5
+                  ) -> LaneChangeCourse:
+        L = np.pi * vx * np.sqrt(offset / (2 * a_lat))
+        return cls(x0=15.0, length=float(L), hold=max(25.0, 0.5 * vx), offset=offset)
+
+    @property
+    def total_length(self) -> float:
+        return self.x0 + 2 * self.length + self.hold + 15.0
+
+    def y(self, X: Any) -> np.ndarray:
+        """Centre line Y [m] at ground position X [m]."""
+        X = np.asarray(X, float)
+        a, L, H, h = self.x0, self.length, self.hold, self.offset
+        up = h * 0.5 * (1 - np.cos(np.pi * np.clip((X - a) / L, 0, 1)))
+        down = h * 0.5 * (1 - np.cos(np.pi * np.clip((X - a - L - H) / L, 0, 1)))
+        return up - down
+
+    def gates(self) -> list[tuple[float, float, float]]:
+        """Gates ``(X [m], Y_low [m], Y_high [m])``: entry, offset and exit lanes (1.5 m
+        either side of the centre line)."""
+        a, L, H, h = self.x0, self.length, self.hold, self.offset
+        w = 1.5
+        return [(0.0, -w, w), (a, -w, w), (a + L, h - w, h + w), (a + L + H, h - w, h + w),
+                (a + 2 * L + H, -w, w), (a + 2 * L + H + 15.0, -w, w)]
+
+    def max_lateral_acceleration(self, vx: float) -> float:
+        """Peak lateral acceleration [m/s^2] of following the centre line at ``vx``."""
+        return 0.5 * self.offset * (np.pi * vx / self.length) ** 2
+
+
+@dataclass
+class PathFollower:
+    """Preview (pure-pursuit) driver on the pose: steers toward the centre line's point a
+    look-ahead distance ahead.
+
+    Attributes
+    ----------
+    course : LaneChangeCourse
+    wheelbase : float [m]
+    preview_time : float [s]
+        Look-ahead distance = max(preview_time * speed, 8 m).
+    gain : float
+        Multiplies the geometric pure-pursuit angle (>1 makes up for understeer).
+    """
+
+    course: LaneChangeCourse
+    wheelbase: float
+    preview_time: float = 0.9
+    gain: float = 1.15
+
+    def steer(self, xa: np.ndarray) -> float:
+        vx, vy = xa[0], xa[1]
+        X, Y, psi = xa[5], xa[6], xa[7]
+        V = np.hypot(vx, vy)
+        Ld = max(self.preview_time * V, 8.0)
+        Xp = X + Ld * np.cos(psi)
+        Yp = float(self.course.y(Xp))
+        ang = np.arctan2(Yp - Y, Xp - X) - psi
+        return float(self.gain * np.arctan2(2 * self.wheelbase * np.sin(ang), Ld))
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A closed-loop scenario.
+
+    Attributes
+    ----------
+    name : str
+    vx0 : float
+        Initial speed [m/s].
+    x0 : ndarray (5,)
+        Initial state (vx, vy, r, wf, wr).
+    t_final : float
+        End time [s].
+    params : dict
+        The scenario's defining numbers (delta levels [rad], torques [N m], times [s]).
+    course : LaneChangeCourse or None
+    """
+
+    name: str
+    vx0: float
+    x0: np.ndarray
+    t_final: float
+    params: dict[str, float] = field(default_factory=dict)
+    course: LaneChangeCourse | None = None
+    wheelbase: float = 2.5
+
+    def open_loop(self, t: Any) -> tuple[np.ndarray, np.ndarray]:
+        """The driver's open-loop ``(delta [rad], Tb [N m])`` at times ``t`` (not for the
+        lane change, whose steering closes the loop on the pose)."""
+        P = self.params
+        t = np.asarray(t, float)
+        if self.name == "brake-in-turn":
+            tb = _ramp(t, 1.0, 2.0, 0.0, P["tb"])
+            d = _ramp(t, 2.0, 2.2, P["delta0"], P["delta1"])
+            return d, tb
+        if self.name == "step-steer-brake":
+            tb = np.where(t >= 0.5, P["tb"], 0.0)
+            d = _ramp(t, 1.0, 1.1, 0.0, P["delta1"])
+            return d, tb
+        if self.name == "lane-change-brake":
+            return np.zeros_like(t), np.full_like(t, P["tb"])
+        raise ValueError(f"unknown scenario {self.name!r}")
+
+    def request(self, t: float, xa: np.ndarray, dt: float, n: int,
+                follower: PathFollower | None = None) -> DriverRequest:
+        """The driver's request at time ``t`` [s] from the plant state ``xa`` (with pose),
+        with its preview over ``n`` steps of ``dt`` [s]."""
+        tt = t + dt * np.arange(n)
+        d, tb = self.open_loop(tt)
+        if self.name == "lane-change-brake":
+            fol = follower or PathFollower(self.course, self.wheelbase)  # type: ignore[arg-type]
+            d = np.full(n, fol.steer(xa))
+        return DriverRequest(float(d[0]), float(tb[0]), d, tb)
+
+
+def scenario(name: str, vx0: float, vehicle: Vehicle | None = None, t_final: float = 8.0
+             ) -> Scenario:
+    """Build scenario ``name`` at initial speed ``vx0`` [m/s] for ``vehicle`` (the
+    nominal car: its exact region defines the steering levels)."""
+    vehicle = vehicle or paper_vehicle()
+    if name not in SCENARIOS:
+        raise ValueError(f"scenario = {name!r} is not one of {', '.join(SCENARIOS)}")
+    if not (np.isfinite(vx0) and 3.0 <= vx0 <= 60.0):
+        raise ValueError(f"vx0 = {vx0!r} m/s is outside the allowed range [3, 60]")
+    w = vx0 / vehicle.Re
+    L = vehicle.lf + vehicle.lr
+    if name == "brake-in-turn":
+        from vehstab.region import solve_equilibrium
+
+        d0 = 0.7 * exact_delta_max(vehicle, vx0, 0.0)
+        d1 = 1.5 * exact_delta_max(vehicle, vx0, 300.0)
+        e = solve_equilibrium(vx0, d0, 0.0, vehicle, guess=[0.0, 0.3 * vx0 * d0 / L, w, w])
+        if not e.stable:
+            raise RuntimeError(f"brake-in-turn: the steady turn at {d0:.5f} rad is not stable")
+        return Scenario(name, float(vx0), np.asarray(e.x, float), t_final,
+                        {"delta0": d0, "delta1": d1, "tb": 300.0}, None, L)
+    x0 = np.array([vx0, 0.0, 0.0, w, w])
+    if name == "step-steer-brake":
+        d1 = 1.5 * exact_delta_max(vehicle, vx0, 300.0)
+        return Scenario(name, float(vx0), x0, t_final, {"delta1": d1, "tb": 300.0}, None, L)
+    course = LaneChangeCourse.for_speed(vx0)
+    return Scenario(name, float(vx0), x0, t_final, {"tb": 200.0}, course, L)
