@@ -1,0 +1,180 @@
+"""NMPC: the same task and constraints as the LTV-MPC on the nonlinear model.
+
+Multiple shooting (:class:`~vehstab.ocp.transcription.MultipleShootingOCP`) over the 5-state
+model discretised by RK4 with sub-steps for the lowest speed of the horizon (one NLP per
+sub-step count, built on first use), the smooth region constraint
+``|delta_k| <= delta_max(Tb_k, vx_k)`` as a CasADi expression of the region table with an
+exact L1 slack, Ipopt warm-started from the shifted previous solution (or CasADi's SQP
+method with a QP back-end). If the solver does not converge within its iteration cap the
+controller falls back to the shifted previous plan, then to a safe input, and counts it.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from vehstab.models import ModelForm, Vehicle, paper_vehicle
+
+from .discretize import collocation_step, rk4_step, substeps
+from .region_table import RegionTable
+from .task import DriverRequest, MPCSettings, StepInfo, yaw_rate_reference
+from .transcription import MultipleShootingOCP, OCPSolver
+
+__all__ = ["NMPC"]
+
+_REGION_TOL = 1e-5
+
+
+class NMPC:
+    """Region-constrained NMPC (see the module docstring).
+
+    Parameters
+    ----------
+    vehicle : Vehicle, optional
+        The controller's model (its belief).
+    table : RegionTable, optional
+        Required when ``settings.region`` is true.
+    settings : MPCSettings, optional
+    """
+
+    name = "nmpc"
+
+    def __init__(self, vehicle: Vehicle | None = None, table: RegionTable | None = None,
+                 settings: MPCSettings | None = None) -> None:
+        self.vehicle = vehicle or paper_vehicle()
+        if not isinstance(self.vehicle, Vehicle):
+            raise TypeError(f"vehicle must be a Vehicle, got {type(self.vehicle).__name__}")
+        self.settings = settings or MPCSettings()
+        if self.settings.region and table is None:
+            raise ValueError("table: the region-constrained NMPC needs a RegionTable "
+                             "(or settings.region = False)")
+        self.table = table
+        self.p = self.vehicle.to_vector()
+        self._solvers: dict[int, OCPSolver] = {}
+        self._active: int | None = None
+        self.n_fallbacks = 0
+        self.n_nonconverged = 0
+        self._plan_u: np.ndarray | None = None
+        self._plan_x: np.ndarray | None = None
+        self._u_prev: np.ndarray | None = None
+
+    def reset(self) -> None:
+        self._plan_u = self._plan_x = self._u_prev = None
+        self.n_fallbacks = self.n_nonconverged = 0
+        for s in self._solvers.values():
+            s.reset()
+
+    # ----------------------------------------------------------------- the NLP
+    def build(self, n_sub: int) -> OCPSolver:
+        """The NLP for ``n_sub`` RK4 sub-steps (cached)."""
+        if n_sub in self._solvers:
+            return self._solvers[n_sub]
+        st, N, lim, W = self.settings, self.settings.horizon, self.settings.limits, \
+            self.settings.weights
+        if st.discretization == "collocation":
+            F = collocation_step(ModelForm.ORIGINAL, float(st.dt))
+        else:
+            F = rk4_step(ModelForm.ORIGINAL, float(st.dt), n_sub)
+        w = 30.0 / self.vehicle.Re
+        ocp = MultipleShootingOCP(F, N, x_scale=[30.0, 1.0, 0.5, w, w],
+                                  u_scale=[lim.delta, lim.tb_max])
+        r_ref = ocp.parameter("r_ref", N)
+        d_req = ocp.parameter("delta_req", N)
+        t_req = ocp.parameter("Tb_req", N)
+
+        def cost(x: Any, u: Any, k: int) -> Any:
+            xn = ocp.x(k + 1)  # cost on the state at the end of the stage
+            beta = xn[1] / ca.fmax(xn[0], 1.0)
+            prev = ocp.u(k - 1) if k > 0 else ocp._uprev
+            du = u - prev
+            return (((xn[2] - r_ref[k]) / W.yaw_rate) ** 2 + (beta / W.sideslip) ** 2
+                    + ((u[0] - d_req[k]) / W.delta) ** 2 + ((u[1] - t_req[k]) / W.tb) ** 2
+                    + (du[0] / W.delta_rate) ** 2 + (du[1] / W.tb_rate) ** 2)
+
+        ocp.stage_cost(cost)
+        ocp.bounds(u_lb=[-lim.delta, 0.0], u_ub=[lim.delta, lim.tb_max],
+                   x_lb=[0.5, -np.inf, -np.inf, 0.0, 0.0])
+        ocp.rate_limit([lim.delta_rate * st.dt, lim.tb_rate * st.dt])
+        if st.region and self.table is not None:
+            fn = self.table.function()
+            # |delta| <= bound, as two smooth inequalities; slack costs W.slack per rad
+            ocp.path_constraint(lambda x, u, k: ca.vertcat(
+                u[0] - fn(u[1], x[0]) + _REGION_TOL, -u[0] - fn(u[1], x[0]) + _REGION_TOL),
+                -np.inf, 0.0, soft=W.slack)
+        opts: dict[str, Any] = {"expand": True}  # SX graph: 2-3x faster than MX here
+        opts.update(st.solver_options)
+        solver = ocp.build("ipopt" if st.nlp == "ipopt" else "sqp", opts,
+                           max_iter=st.max_iter if st.nlp == "sqp" else min(st.max_iter, 200),
+                           tol=max(st.eps, 1e-8), qp="osqp" if st.qp == "osqp" else st.qp)
+        self._solvers[n_sub] = solver
+        return solver
+
+    # ----------------------------------------------------------------- one step
+    def step(self, t: float, x: Any, request: DriverRequest) -> tuple[np.ndarray, StepInfo]:
+        """Control input ``u = (delta [rad], Tb [N m])`` for state ``x`` at ``t`` [s]."""
+        t0 = time.perf_counter()
+        st, N, lim = self.settings, self.settings.horizon, self.settings.limits
+        x = np.asarray(x, float).ravel()
+        if x.size != 5 or not np.all(np.isfinite(x)):
+            raise ValueError(f"x must be 5 finite numbers (vx, vy, r, wf, wr), got {x!r}")
+        d_req, t_req = request.preview(N)
+        u_prev = self._u_prev if self._u_prev is not None else np.array([request.delta,
+                                                                         request.Tb])
+        n_sub = substeps(st.dt, max(x[0] - 2.0 * N * st.dt, 1.0))
+        solver = self.build(n_sub)
+        if self._active is not None and self._active != n_sub:
+            solver.reset()
+        self._active = n_sub
+        vx_plan = (self._plan_x[1:, 0] if self._plan_x is not None
+                   else np.full(N, x[0]))
+        r_ref = yaw_rate_reference(d_req, vx_plan, self.vehicle)
+        params = {"r_ref": r_ref, "delta_req": d_req, "Tb_req": t_req}
+        guess = None
+        if solver._last is None:
+            ug = np.column_stack([np.clip(d_req, -lim.delta, lim.delta),
+                                  np.clip(t_req, 0, lim.tb_max)])
+            if st.region and self.table is not None:
+                b = self.table(ug[:, 1], np.full(N, x[0]))
+                ug[:, 0] = np.clip(ug[:, 0], -0.9 * b, 0.9 * b)
+            guess = (np.tile(x, (N + 1, 1)), ug)
+        sol = solver.solve(x, self.p, u_prev, params, guess)
+        fallback = ""
+        slack = np.zeros(N)
+        if sol.outcome.ok:
+            self._plan_u, self._plan_x = sol.u.copy(), sol.x.copy()
+            u = sol.u[0].copy()
+            if sol.slack.size:
+                slack = np.max(sol.slack, axis=1)
+        else:
+            self.n_nonconverged += 1
+            self.n_fallbacks += 1
+            if self._plan_u is not None:
+                fallback = "shifted_plan"
+                u = self._plan_u[min(1, N - 1)].copy()
+                self._plan_u = np.vstack([self._plan_u[1:], self._plan_u[-1:]])
+            else:
+                fallback = "safe_input"
+                u = np.array([request.delta, request.Tb])
+                self._plan_u = np.tile(u, (N, 1))
+            u[0] = np.clip(u[0], u_prev[0] - lim.delta_rate * st.dt,
+                           u_prev[0] + lim.delta_rate * st.dt)
+            u[1] = np.clip(u[1], u_prev[1] - lim.tb_rate * st.dt,
+                           u_prev[1] + lim.tb_rate * st.dt)
+            u = np.array([np.clip(u[0], -lim.delta, lim.delta), np.clip(u[1], 0, lim.tb_max)])
+            if st.region and self.table is not None:
+                b = 0.9 * float(self.table(u[1], x[0]))
+                u[0] = float(np.clip(u[0], -b, b))
+            solver.reset()
+        u[0] = float(np.clip(u[0], -lim.delta, lim.delta))
+        u[1] = float(np.clip(u[1], 0.0, lim.tb_max))
+        self._u_prev = u.copy()
+        bound = float(self.table(u[1], x[0])) if (st.region and self.table is not None) \
+            else float("nan")
+        info = StepInfo(sol.outcome, fallback, bound, np.maximum(slack, 0.0),
+                        float(yaw_rate_reference(request.delta, x[0], self.vehicle)),
+                        np.zeros(N), time.perf_counter() - t0, self._plan_u.copy())
+        return u, info

@@ -1,0 +1,370 @@
+"""A multiple-shooting OCP builder on CasADi: build once, solve many times.
+
+Decision variables are the scaled states ``X_0..X_N``, inputs ``U_0..U_{N-1}`` and, for each
+soft path constraint, one slack per stage (exact L1 penalty). ``X_0`` is fixed to the
+measured state through its bounds. Problem data that change between solves (the measured
+state, the previous input, references, speeds) are OCP *parameters*, so the NLP is built
+once and each solve only passes numbers; solves are warm-started from the previous solution
+shifted by one stage.
+
+A user's own OCP on the vehicle in ten lines (run as a test)::
+
+    from vehstab.ocp import MultipleShootingOCP, rk4_step
+    from vehstab.models import paper_vehicle
+    F = rk4_step("original", 0.05, 1)
+    ocp = MultipleShootingOCP(F, horizon=20, x_scale=[30, 1, 0.5, 134, 134],
+                              u_scale=[0.1, 1000])
+    ocp.stage_cost(lambda x, u, k: (x[2] - 0.1) ** 2 / 0.01 + u[1] ** 2 / 1e6)
+    ocp.bounds(u_lb=[-0.1, 0], u_ub=[0.1, 1000])
+    ocp.rate_limit([0.5 * 0.05, 5000 * 0.05])
+    ocp.path_constraint(lambda x, u, k: x[1] / x[0], -0.05, 0.05, soft=1e3)
+    solver = ocp.build("ipopt")
+    sol = solver.solve(x0=[30, 0, 0, 134, 134], p=paper_vehicle().to_vector())
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from vehstab.status import Status
+
+from .task import SolveOutcome
+
+__all__ = ["MultipleShootingOCP", "OCPSolver", "OCPSolution"]
+
+_IPOPT_STATUS = {
+    "Solve_Succeeded": Status.SUCCESS,
+    "Solved_To_Acceptable_Level": Status.SUCCESS,
+    "Maximum_Iterations_Exceeded": Status.MAX_ITERATIONS,
+    "Infeasible_Problem_Detected": Status.INFEASIBLE,
+    "Restoration_Failed": Status.NOT_CONVERGED,
+    "Maximum_CpuTime_Exceeded": Status.MAX_ITERATIONS,
+}
+
+
+@dataclass(frozen=True)
+class OCPSolution:
+    """A solve's result.
+
+    Attributes
+    ----------
+    x : ndarray (N+1, nx)
+        State plan (physical units).
+    u : ndarray (N, nu)
+        Input plan.
+    slack : ndarray (N, n_soft)
+        Slacks of the soft path constraints (0: the constraint holds).
+    cost : float
+    outcome : SolveOutcome
+    """
+
+    x: np.ndarray
+    u: np.ndarray
+    slack: np.ndarray
+    cost: float
+    outcome: SolveOutcome
+
+
+class MultipleShootingOCP:
+    """Builder of a multiple-shooting OCP (see the module docstring).
+
+    Parameters
+    ----------
+    step : casadi.Function
+        The discrete model ``(x, u, p) -> x_next``.
+    horizon : int
+        Stages N >= 1.
+    x_scale, u_scale : sequence of float
+        Typical sizes of states and inputs (physical units): the NLP works on
+        ``x / x_scale`` and ``u / u_scale``.
+    """
+
+    def __init__(self, step: ca.Function, horizon: int, x_scale: Sequence[float] | None = None,
+                 u_scale: Sequence[float] | None = None) -> None:
+        if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or \
+                horizon < 1:
+            raise ValueError(f"horizon = {horizon!r} must be an integer >= 1")
+        self.F = step
+        self.N = int(horizon)
+        self.nx, self.nu, self.np_ = step.size1_in(0), step.size1_in(1), step.size1_in(2)
+        self.xs = np.ones(self.nx) if x_scale is None else np.asarray(x_scale, float)
+        self.us = np.ones(self.nu) if u_scale is None else np.asarray(u_scale, float)
+        if self.xs.shape != (self.nx,) or self.us.shape != (self.nu,) or \
+                np.any(self.xs <= 0) or np.any(self.us <= 0):
+            raise ValueError("x_scale / u_scale must be positive, one per state / input")
+        N = self.N
+        self._X = ca.MX.sym("X", self.nx, N + 1)
+        self._U = ca.MX.sym("U", self.nu, N)
+        self._p = ca.MX.sym("p", self.np_)
+        self._x0 = ca.MX.sym("x0", self.nx)
+        self._uprev = ca.MX.sym("u_prev", self.nu)
+        self._params: dict[str, ca.MX] = {}
+        self._stage: list[Callable[..., Any]] = []
+        self._terminal: list[Callable[..., Any]] = []
+        self._paths: list[tuple[Callable[..., Any], Any, Any, float | None]] = []
+        self._u_lb = np.full(self.nu, -np.inf)
+        self._u_ub = np.full(self.nu, np.inf)
+        self._x_lb = np.full(self.nx, -np.inf)
+        self._x_ub = np.full(self.nx, np.inf)
+        self._rate: np.ndarray | None = None
+
+    # ----------------------------------------------------------------- problem
+    def parameter(self, name: str, rows: int = 1, cols: int = 1) -> ca.MX:
+        """A named parameter (set at each solve by ``solve(..., params={name: value})``)."""
+        if name in self._params or name in ("p", "x0", "u_prev"):
+            raise ValueError(f"parameter {name!r} exists already")
+        sym = ca.MX.sym(name, rows, cols)
+        self._params[name] = sym
+        return sym
+
+    def x(self, k: int) -> ca.MX:
+        """State at stage ``k`` (physical units)."""
+        return self._X[:, k] * self.xs
+
+    def u(self, k: int) -> ca.MX:
+        """Input at stage ``k`` (physical units)."""
+        return self._U[:, k] * self.us
+
+    @property
+    def p(self) -> ca.MX:
+        """The model's parameter vector (symbol)."""
+        return self._p
+
+    def stage_cost(self, fn: Callable[[ca.MX, ca.MX, int], Any]) -> MultipleShootingOCP:
+        """Add ``sum_k fn(x_k, u_k, k)`` for k = 0..N-1 (physical units)."""
+        self._stage.append(fn)
+        return self
+
+    def terminal_cost(self, fn: Callable[[ca.MX], Any]) -> MultipleShootingOCP:
+        """Add ``fn(x_N)``."""
+        self._terminal.append(fn)
+        return self
+
+    def bounds(self, *, u_lb: Any = None, u_ub: Any = None, x_lb: Any = None,
+               x_ub: Any = None) -> MultipleShootingOCP:
+        """Box bounds on inputs and on the states x_1..x_N (physical units)."""
+        for name, val, attr in (("u_lb", u_lb, "_u_lb"), ("u_ub", u_ub, "_u_ub"),
+                                ("x_lb", x_lb, "_x_lb"), ("x_ub", x_ub, "_x_ub")):
+            if val is not None:
+                arr = np.asarray(val, float).ravel()
+                n = self.nu if name.startswith("u") else self.nx
+                if arr.size != n:
+                    raise ValueError(f"{name} must have {n} entries, got {arr.size}")
+                setattr(self, attr, arr)
+        if np.any(self._u_lb > self._u_ub) or np.any(self._x_lb > self._x_ub):
+            raise ValueError("bounds: a lower bound exceeds its upper bound")
+        return self
+
+    def rate_limit(self, du_max: Any) -> MultipleShootingOCP:
+        """``|u_k - u_{k-1}| <= du_max`` per stage (``u_{-1}``: the ``u_prev`` of a solve)."""
+        d = np.asarray(du_max, float).ravel()
+        if d.size != self.nu or np.any(d <= 0):
+            raise ValueError(f"du_max must be {self.nu} positive numbers, got {du_max!r}")
+        self._rate = d
+        return self
+
+    def path_constraint(self, fn: Callable[[ca.MX, ca.MX, int], Any], lb: Any, ub: Any,
+                        soft: float | None = None) -> MultipleShootingOCP:
+        """``lb <= fn(x_k, u_k, k) <= ub`` at every stage; ``soft=w``: relaxed by a slack
+        ``s_k >= 0`` (``lb - s <= g <= ub + s``) costing ``w * s_k`` (exact L1 penalty:
+        equal to the hard constraint whenever that is feasible and ``w`` exceeds its
+        multiplier)."""
+        if soft is not None and not (np.isfinite(soft) and soft > 0):
+            raise ValueError(f"soft = {soft!r} must be a positive weight or None")
+        self._paths.append((fn, lb, ub, soft))
+        return self
+
+    # ----------------------------------------------------------------- build
+    def build(self, solver: str = "ipopt", options: dict[str, Any] | None = None, *,
+              max_iter: int = 100, tol: float = 1e-6, qp: str = "osqp") -> OCPSolver:
+        """The NLP solver: ``"ipopt"`` or ``"sqp"`` (CasADi ``sqpmethod`` with the QP
+        back-end ``qp``). ``options`` are passed through to ``nlpsol``."""
+        if solver not in ("ipopt", "sqp"):
+            raise ValueError(f"solver = {solver!r} must be 'ipopt' or 'sqp'")
+        N, X, U = self.N, self._X, self._U
+        n_soft = sum(1 for *_, s in self._paths if s is not None)
+        S = ca.MX.sym("S", max(n_soft, 1), N) if n_soft else ca.MX(0, N)
+        g, lbg, ubg = [], [], []
+        J = 0
+        for k in range(N):
+            xk, uk = self.x(k), self.u(k)
+            xn = self.F(xk, uk, self._p)
+            g.append(X[:, k + 1] - xn / self.xs)
+            lbg.append(np.zeros(self.nx))
+            ubg.append(np.zeros(self.nx))
+            for fn in self._stage:
+                J = J + fn(xk, uk, k)
+            if self._rate is not None:
+                prev = self.u(k - 1) if k > 0 else self._uprev
+                g.append((uk - prev) / self.us)
+                lbg.append(-self._rate / self.us)
+                ubg.append(self._rate / self.us)
+            j = 0
+            for fn, lb, ub, soft in self._paths:
+                e = ca.vertcat(fn(xk, uk, k))
+                lbv = np.broadcast_to(np.asarray(lb, float), (e.numel(),))
+                ubv = np.broadcast_to(np.asarray(ub, float), (e.numel(),))
+                if soft is None:
+                    g.append(e)
+                    lbg.append(lbv)
+                    ubg.append(ubv)
+                else:
+                    s = S[j, k]
+                    g.append(ca.vertcat(e + s, e - s))
+                    lbg.append(np.r_[lbv, np.full(e.numel(), -np.inf)])
+                    ubg.append(np.r_[np.full(e.numel(), np.inf), ubv])
+                    J = J + soft * s
+                    j += 1
+        for fn in self._terminal:
+            J = J + fn(self.x(N))
+        w = ca.vertcat(ca.vec(X), ca.vec(U), ca.vec(S))
+        pars = [self._p, self._x0, self._uprev, *self._params.values()]
+        P = ca.vertcat(*[ca.vec(q) for q in pars])
+        nlp = {"x": w, "f": J, "g": ca.vertcat(*g), "p": P}
+        opts: dict[str, Any] = {"error_on_fail": False}
+        if solver == "ipopt":
+            opts.update({"print_time": False, "ipopt": {
+                "print_level": 0, "max_iter": int(max_iter), "tol": tol,
+                "acceptable_tol": 10 * tol, "warm_start_init_point": "yes",
+                "warm_start_bound_push": 1e-8, "warm_start_mult_bound_push": 1e-8,
+                "mu_init": 1e-3, "sb": "yes", "linear_solver": "mumps"}})
+            name = "ipopt"
+        else:
+            qp_opts: dict[str, Any] = {"error_on_fail": False}
+            if qp == "osqp":
+                qp_opts["osqp"] = {"verbose": False, "eps_abs": tol, "eps_rel": tol,
+                                   "max_iter": 4000, "polish": True}
+            opts.update({"qpsol": qp, "qpsol_options": qp_opts, "max_iter": int(max_iter),
+                         "print_header": False, "print_iteration": False,
+                         "print_status": False, "print_time": False, "tol_pr": tol,
+                         "tol_du": tol, "hessian_approximation": "exact"})
+            name = "sqpmethod"
+        if options:
+            _merge(opts, options)
+        nl = ca.nlpsol("nmpc", name, nlp, opts)
+        lbw = np.r_[np.tile(np.r_[np.zeros(self.nx)], 1),
+                    np.tile(self._x_lb / self.xs, N),
+                    np.tile(self._u_lb / self.us, N), np.zeros(n_soft * N)]
+        ubw = np.r_[np.zeros(self.nx), np.tile(self._x_ub / self.xs, N),
+                    np.tile(self._u_ub / self.us, N), np.full(n_soft * N, np.inf)]
+        sizes = [(k, q.numel()) for k, q in zip(["p", "x0", "u_prev", *self._params], pars,
+                                               strict=True)]
+        return OCPSolver(nl, self, lbw, ubw, np.concatenate(lbg), np.concatenate(ubg),
+                         n_soft, sizes, solver)
+
+
+def _merge(a: dict[str, Any], b: dict[str, Any]) -> None:
+    for k, v in b.items():
+        if isinstance(v, dict) and isinstance(a.get(k), dict):
+            _merge(a[k], v)
+        else:
+            a[k] = v
+
+
+class OCPSolver:
+    """A built OCP: ``solve`` passes numbers only, warm-started from the last solution."""
+
+    def __init__(self, nlp: ca.Function, ocp: MultipleShootingOCP, lbw: np.ndarray,
+                 ubw: np.ndarray, lbg: np.ndarray, ubg: np.ndarray, n_soft: int,
+                 sizes: list[tuple[str, int]], kind: str) -> None:
+        self.nlp, self.ocp = nlp, ocp
+        self.lbw, self.ubw, self.lbg, self.ubg = lbw, ubw, lbg, ubg
+        self.n_soft, self.sizes, self.kind = n_soft, sizes, kind
+        self._last: dict[str, np.ndarray] | None = None
+
+    def reset(self) -> None:
+        self._last = None
+
+    def _pack(self, p: Any, x0: np.ndarray, u_prev: np.ndarray, params: dict[str, Any]
+              ) -> np.ndarray:
+        vals = {"p": p, "x0": x0, "u_prev": u_prev, **params}
+        out = []
+        for name, n in self.sizes:
+            if name not in vals:
+                raise ValueError(f"params: the value of {name!r} is missing")
+            v = np.asarray(vals[name], float).ravel(order="F")
+            if v.size != n:
+                raise ValueError(f"params: {name!r} needs {n} numbers, got {v.size}")
+            out.append(v)
+        unknown = set(params) - {n for n, _ in self.sizes}
+        if unknown:
+            raise ValueError(f"params: unknown name(s) {sorted(unknown)}")
+        return np.concatenate(out)
+
+    def solve(self, x0: Any, p: Any, u_prev: Any = None, params: dict[str, Any] | None = None,
+              guess: tuple[np.ndarray, np.ndarray] | None = None) -> OCPSolution:
+        """Solve from the measured state ``x0`` with model parameters ``p``.
+
+        ``guess = (x_plan (N+1, nx), u_plan (N, nu))`` overrides the warm start (default:
+        the previous solution shifted by one stage; at the first solve, ``x0`` held)."""
+        o, N = self.ocp, self.ocp.N
+        x0 = np.asarray(x0, float).ravel()
+        u_prev = np.zeros(o.nu) if u_prev is None else np.asarray(u_prev, float).ravel()
+        P = self._pack(p, x0, u_prev, params or {})
+        lbw, ubw = self.lbw.copy(), self.ubw.copy()
+        lbw[:o.nx] = ubw[:o.nx] = x0 / o.xs
+        nw = lbw.size
+        if guess is not None:
+            xg, ug = guess
+            w0 = np.r_[(np.asarray(xg, float) / o.xs).ravel(),
+                       (np.asarray(ug, float) / o.us).ravel(), np.zeros(self.n_soft * N)]
+            lam_x0, lam_g0 = np.zeros(nw), np.zeros(self.lbg.size)
+        elif self._last is not None:
+            w0, lam_x0, lam_g0 = self._shift()
+            w0[:o.nx] = x0 / o.xs
+        else:
+            w0 = np.r_[np.tile(x0 / o.xs, N + 1), np.tile(np.clip(u_prev, o._u_lb, o._u_ub) /
+                                                         o.us, N), np.zeros(self.n_soft * N)]
+            lam_x0, lam_g0 = np.zeros(nw), np.zeros(self.lbg.size)
+        w0 = np.clip(w0, lbw, ubw)
+        t0 = time.perf_counter()
+        r = self.nlp(x0=w0, p=P, lbx=lbw, ubx=ubw, lbg=self.lbg, ubg=self.ubg,
+                     lam_x0=lam_x0, lam_g0=lam_g0)
+        dt = time.perf_counter() - t0
+        st = self.nlp.stats()
+        text = str(st.get("return_status", ""))
+        w = np.asarray(r["x"], float).ravel()
+        gval = np.asarray(r["g"], float).ravel()
+        pres = float(np.max(np.maximum(np.maximum(self.lbg - gval, gval - self.ubg), 0.0),
+                            initial=0.0))
+        if self.kind == "ipopt":
+            status = _IPOPT_STATUS.get(text, Status.FAILED if not st.get("success")
+                                       else Status.SUCCESS)
+            iters = int(st.get("iter_count", -1))
+        else:
+            status = Status.SUCCESS if st.get("success") else (
+                Status.MAX_ITERATIONS if "iter" in text.lower() else Status.NOT_CONVERGED)
+            iters = int(st.get("iter_count", -1))
+        if status is Status.SUCCESS and pres > 1e-4:
+            status = Status.NOT_CONVERGED
+        lam_g = np.asarray(r["lam_g"], float).ravel()
+        grad = st.get("iterations", {}) if isinstance(st.get("iterations"), dict) else {}
+        dres = float(grad.get("inf_du", [np.nan])[-1]) if grad.get("inf_du") else float("nan")
+        out = SolveOutcome(status, iters, dt, pres, dres, text, text)
+        self._last = {"w": w, "lam_x": np.asarray(r["lam_x"], float).ravel(), "lam_g": lam_g}
+        nx, nu = o.nx, o.nu
+        X = w[:nx * (N + 1)].reshape(N + 1, nx) * o.xs
+        U = w[nx * (N + 1):nx * (N + 1) + nu * N].reshape(N, nu) * o.us
+        Sl = w[nx * (N + 1) + nu * N:].reshape(N, self.n_soft) if self.n_soft else \
+            np.zeros((N, 0))
+        return OCPSolution(X, U, Sl, float(r["f"]), out)
+
+    def _shift(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        o, N, last = self.ocp, self.ocp.N, self._last
+        assert last is not None
+        nx, nu, ns = o.nx, o.nu, self.n_soft
+
+        def sh(v: np.ndarray) -> np.ndarray:
+            a = v[:nx * (N + 1)].reshape(N + 1, nx)
+            b = v[nx * (N + 1):nx * (N + 1) + nu * N].reshape(N, nu)
+            c = v[nx * (N + 1) + nu * N:].reshape(N, ns) if ns else np.zeros((N, 0))
+            return np.r_[np.vstack([a[1:], a[-1:]]).ravel(), np.vstack([b[1:], b[-1:]]).ravel(),
+                         np.vstack([c[1:], c[-1:]]).ravel() if ns else np.zeros(0)]
+
+        return sh(last["w"]), sh(last["lam_x"]), last["lam_g"].copy()
