@@ -86,16 +86,16 @@ class NMPC:
         d_req = ocp.parameter("delta_req", N)
         t_req = ocp.parameter("Tb_req", N)
 
-        def cost(x: Any, u: Any, k: int) -> Any:
+        def residuals(x: Any, u: Any, k: int) -> Any:
             xn = ocp.x(k + 1)  # cost on the state at the end of the stage
             beta = xn[1] / ca.fmax(xn[0], 1.0)
             prev = ocp.u(k - 1) if k > 0 else ocp._uprev
             du = u - prev
-            return (((xn[2] - r_ref[k]) / W.yaw_rate) ** 2 + (beta / W.sideslip) ** 2
-                    + ((u[0] - d_req[k]) / W.delta) ** 2 + ((u[1] - t_req[k]) / W.tb) ** 2
-                    + (du[0] / W.delta_rate) ** 2 + (du[1] / W.tb_rate) ** 2)
+            return ca.vertcat((xn[2] - r_ref[k]) / W.yaw_rate, beta / W.sideslip,
+                              (u[0] - d_req[k]) / W.delta, (u[1] - t_req[k]) / W.tb,
+                              du[0] / W.delta_rate, du[1] / W.tb_rate)
 
-        ocp.stage_cost(cost)
+        ocp.least_squares(residuals)
         ocp.bounds(u_lb=[-lim.delta, 0.0], u_ub=[lim.delta, lim.tb_max],
                    x_lb=[0.5, -np.inf, -np.inf, 0.0, 0.0])
         ocp.rate_limit([lim.delta_rate * st.dt, lim.tb_rate * st.dt])
@@ -109,7 +109,8 @@ class NMPC:
         opts.update(st.solver_options)
         solver = ocp.build("ipopt" if st.nlp == "ipopt" else "sqp", opts,
                            max_iter=st.max_iter if st.nlp == "sqp" else min(st.max_iter, 200),
-                           tol=max(st.eps, 1e-8), qp="osqp" if st.qp == "osqp" else st.qp)
+                           tol=max(st.eps, 1e-8), qp="osqp" if st.qp == "osqp" else st.qp,
+                           hessian=st.hessian)
         self._solvers[n_sub] = solver
         return solver
 

@@ -139,6 +139,9 @@ class MPCSettings:
     nlp : {"ipopt", "sqp"}
         NMPC solver: Ipopt (warm-started) or CasADi's ``sqpmethod`` with a QP back-end.
     discretization : {"rk4", "collocation"}
+    hessian : {"gauss-newton", "exact"}
+        NMPC Hessian of the Lagrangian: Gauss-Newton of the least-squares cost (first
+        derivatives only; default) or exact (second derivatives of the dynamics too).
     solver_options : dict
         Passed unchanged to the back-end (OSQP settings, CasADi conic / nlpsol options).
     """
@@ -154,6 +157,7 @@ class MPCSettings:
     eps: float = 1e-5
     nlp: str = "ipopt"
     discretization: str = "rk4"
+    hessian: str = "gauss-newton"
     solver_options: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -173,6 +177,9 @@ class MPCSettings:
         if self.discretization not in ("rk4", "collocation"):
             raise ValueError(f"MPCSettings.discretization = {self.discretization!r} must be "
                              "'rk4' or 'collocation'")
+        if self.hessian not in ("gauss-newton", "exact"):
+            raise ValueError(f"MPCSettings.hessian = {self.hessian!r} must be 'gauss-newton' "
+                             "or 'exact'")
         if isinstance(self.max_iter, bool) or not isinstance(self.max_iter, (int, np.integer)) \
                 or self.max_iter < 1:
             raise ValueError(f"MPCSettings.max_iter = {self.max_iter!r} must be an integer >= 1")

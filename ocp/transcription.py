@@ -106,6 +106,7 @@ class MultipleShootingOCP:
         self._uprev = ca.MX.sym("u_prev", self.nu)
         self._params: dict[str, ca.MX] = {}
         self._stage: list[Callable[..., Any]] = []
+        self._lsq: list[Callable[..., Any]] = []
         self._terminal: list[Callable[..., Any]] = []
         self._paths: list[tuple[Callable[..., Any], Any, Any, float | None]] = []
         self._u_lb = np.full(self.nu, -np.inf)
@@ -139,6 +140,12 @@ class MultipleShootingOCP:
     def stage_cost(self, fn: Callable[[ca.MX, ca.MX, int], Any]) -> MultipleShootingOCP:
         """Add ``sum_k fn(x_k, u_k, k)`` for k = 0..N-1 (physical units)."""
         self._stage.append(fn)
+        return self
+
+    def least_squares(self, fn: Callable[[ca.MX, ca.MX, int], Any]) -> MultipleShootingOCP:
+        """Add ``sum_k |fn(x_k, u_k, k)|^2`` (a residual vector per stage). With
+        ``build(hessian="gauss-newton")`` these terms enter the Hessian as ``2 J'J``."""
+        self._lsq.append(fn)
         return self
 
     def terminal_cost(self, fn: Callable[[ca.MX], Any]) -> MultipleShootingOCP:
@@ -182,29 +189,49 @@ class MultipleShootingOCP:
 
     # ----------------------------------------------------------------- build
     def build(self, solver: str = "ipopt", options: dict[str, Any] | None = None, *,
-              max_iter: int = 100, tol: float = 1e-6, qp: str = "osqp") -> OCPSolver:
+              max_iter: int = 100, tol: float = 1e-6, qp: str = "osqp",
+              hessian: str = "exact") -> OCPSolver:
         """The NLP solver: ``"ipopt"`` or ``"sqp"`` (CasADi ``sqpmethod`` with the QP
-        back-end ``qp``). ``options`` are passed through to ``nlpsol``."""
+        back-end ``qp``). ``options`` are passed through to ``nlpsol``.
+
+        ``hessian="gauss-newton"``: the Hessian of the Lagrangian is ``2 J'J`` of the
+        least-squares residuals plus the exact Hessians of the other costs and the path
+        constraints, without the curvature of the dynamics (it stays positive
+        semi-definite and costs first derivatives only; the solution, a KKT point of the
+        same NLP, is the same)."""
         if solver not in ("ipopt", "sqp"):
             raise ValueError(f"solver = {solver!r} must be 'ipopt' or 'sqp'")
+        if hessian not in ("exact", "gauss-newton"):
+            raise ValueError(f"hessian = {hessian!r} must be 'exact' or 'gauss-newton'")
         N, X, U = self.N, self._X, self._U
         n_soft = sum(1 for *_, s in self._paths if s is not None)
         S = ca.MX.sym("S", max(n_soft, 1), N) if n_soft else ca.MX(0, N)
         g, lbg, ubg = [], [], []
+        is_dyn: list[bool] = []
         J = 0
+        J_other = 0
+        resid: list[Any] = []
         for k in range(N):
             xk, uk = self.x(k), self.u(k)
             xn = self.F(xk, uk, self._p)
             g.append(X[:, k + 1] - xn / self.xs)
             lbg.append(np.zeros(self.nx))
             ubg.append(np.zeros(self.nx))
+            is_dyn.append(True)
             for fn in self._stage:
-                J = J + fn(xk, uk, k)
+                c = fn(xk, uk, k)
+                J = J + c
+                J_other = J_other + c
+            for fn in self._lsq:
+                r = ca.vertcat(fn(xk, uk, k))
+                resid.append(r)
+                J = J + ca.sumsqr(r)
             if self._rate is not None:
                 prev = self.u(k - 1) if k > 0 else self._uprev
                 g.append((uk - prev) / self.us)
                 lbg.append(-self._rate / self.us)
                 ubg.append(self._rate / self.us)
+                is_dyn.append(False)
             j = 0
             for fn, lb, ub, soft in self._paths:
                 e = ca.vertcat(fn(xk, uk, k))
@@ -220,20 +247,42 @@ class MultipleShootingOCP:
                     lbg.append(np.r_[lbv, np.full(e.numel(), -np.inf)])
                     ubg.append(np.r_[np.full(e.numel(), np.inf), ubv])
                     J = J + soft * s
+                    J_other = J_other + soft * s
                     j += 1
+                is_dyn.append(False)
         for fn in self._terminal:
-            J = J + fn(self.x(N))
+            c = fn(self.x(N))
+            J = J + c
+            J_other = J_other + c
         w = ca.vertcat(ca.vec(X), ca.vec(U), ca.vec(S))
         pars = [self._p, self._x0, self._uprev, *self._params.values()]
         P = ca.vertcat(*[ca.vec(q) for q in pars])
-        nlp = {"x": w, "f": J, "g": ca.vertcat(*g), "p": P}
+        G = ca.vertcat(*g)
+        nlp = {"x": w, "f": J, "g": G, "p": P}
         opts: dict[str, Any] = {"error_on_fail": False}
+        if hessian == "gauss-newton":
+            lam_f = ca.MX.sym("lam_f")
+            lam_g = ca.MX.sym("lam_g", G.numel())
+            # multipliers of the dynamics rows are left out (their curvature is dropped)
+            mask = np.concatenate([np.full(gi.numel(), 0.0 if d else 1.0)
+                                   for gi, d in zip(g, is_dyn, strict=True)])
+            Rv = ca.vertcat(*resid) if resid else ca.MX(0, 1)
+            Jr = ca.jacobian(Rv, w)
+            H = lam_f * 2 * ca.mtimes(Jr.T, Jr)
+            other = lam_f * J_other + ca.dot(lam_g * mask, G)
+            if not (isinstance(other, (int, float)) or ca.MX(other).is_zero()):
+                H = H + ca.hessian(other, w)[0]
+            H = H + ca.MX(ca.Sparsity.diag(w.numel()), 0)  # a structural diagonal
+            opts["hess_lag"] = ca.Function("nlp_hess_l", [w, P, lam_f, lam_g], [ca.triu(H)],
+                                           ["x", "p", "lam_f", "lam_g"],
+                                           ["triu_hess_gamma_x_x"]).expand()
         if solver == "ipopt":
             opts.update({"print_time": False, "ipopt": {
                 "print_level": 0, "max_iter": int(max_iter), "tol": tol,
                 "acceptable_tol": 10 * tol, "warm_start_init_point": "yes",
                 "warm_start_bound_push": 1e-8, "warm_start_mult_bound_push": 1e-8,
-                "mu_init": 1e-3, "sb": "yes", "linear_solver": "mumps"}})
+                "mu_init": 1e-3, "mu_strategy": "adaptive", "sb": "yes",
+                "linear_solver": "mumps"}})
             name = "ipopt"
         else:
             qp_opts: dict[str, Any] = {"error_on_fail": False}
