@@ -11,16 +11,15 @@ from typing import Any
 __all__ = ["COMMANDS"]
 
 
-def _agg() -> None:
-    from vehstab.cli import _agg as agg
+from vehstab._cli_common import UserError, add_vehicle_args, agg, positive, vehicle_from_args
 
+
+def _agg() -> None:
     agg()
 
 
 def _vehicle_args(p: argparse.ArgumentParser) -> None:
-    from vehstab.cli import _add_vehicle_args
-
-    _add_vehicle_args(p)
+    add_vehicle_args(p)
 
 
 def _eq_dict(e: Any) -> dict[str, Any]:
@@ -31,10 +30,9 @@ def _eq_dict(e: Any) -> dict[str, Any]:
 
 
 def _cmd_equilibria(args: argparse.Namespace) -> int:
-    from vehstab.cli import _vehicle
     from vehstab.region import find_equilibria
 
-    vehicle = _vehicle(args)
+    vehicle = vehicle_from_args(args)
     eqs = find_equilibria(args.vx, args.delta, args.tb, vehicle)
     params = {"vx": args.vx, "delta": args.delta, "Tb": args.tb, "vehicle": vehicle.to_dict()}
     if args.json:
@@ -55,10 +53,9 @@ def _cmd_equilibria(args: argparse.Namespace) -> int:
 def _cmd_bifurcation(args: argparse.Namespace) -> int:
     _agg()
     from vehstab._io import atomic_write_text, result_metadata, save_figure, write_json
-    from vehstab.cli import UserError, _vehicle
     from vehstab.region import bifurcation_diagram, theta_index
 
-    vehicle = _vehicle(args)
+    vehicle = vehicle_from_args(args)
     theta_index(args.param)
     lo, hi = args.range
     if not lo < hi:
@@ -118,10 +115,9 @@ def _cmd_bifurcation(args: argparse.Namespace) -> int:
 def _cmd_phase(args: argparse.Namespace) -> int:
     _agg()
     from vehstab._io import result_metadata, save_figure, write_json
-    from vehstab.cli import _vehicle
     from vehstab.region import phase_portrait
 
-    vehicle = _vehicle(args)
+    vehicle = vehicle_from_args(args)
     P = phase_portrait(args.vx, args.delta, args.tb, vehicle, vy_range=tuple(args.vy_range),
                        r_range=tuple(args.r_range))
     out = Path(args.out)
@@ -150,10 +146,9 @@ def _cmd_region(args: argparse.Namespace) -> int:
 
     _agg()
     from vehstab._io import save_figure
-    from vehstab.cli import UserError, _vehicle
     from vehstab.region import RegionSettings, region_over_speed
 
-    vehicle = _vehicle(args)
+    vehicle = vehicle_from_args(args)
     speeds = args.vx if args.vx else [float(v) for v in range(30, 51)]
     if any(v <= 0 for v in speeds):
         raise UserError("--vx: speeds must be > 0 m/s")
@@ -232,10 +227,9 @@ def _fmt(x: Any) -> str:
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
     from vehstab._io import atomic_write_text
-    from vehstab.cli import UserError, _vehicle
     from vehstab.region import RegionSettings, sweep
 
-    vehicle = _vehicle(args)
+    vehicle = vehicle_from_args(args)
     grid: dict[str, list[float]] = {}
     for item in args.grid:
         if "=" not in item:
@@ -278,12 +272,11 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def _register(sub: Any) -> None:
-    from vehstab.cli import _positive
 
     p = sub.add_parser("equilibria", help="all equilibria of the equivalent system",
                        description="All equilibria of the frozen-speed equivalent system in "
                                    "the physical box, with residual, eigenvalues and type.")
-    p.add_argument("--vx", type=_positive("--vx"), required=True, help="speed [m/s]")
+    p.add_argument("--vx", type=positive("--vx"), required=True, help="speed [m/s]")
     p.add_argument("--delta", type=float, required=True, help="steering angle [rad]")
     p.add_argument("--tb", type=float, required=True, help="total braking torque [N m]")
     p.add_argument("--json", action="store_true", help="print JSON")
@@ -297,7 +290,7 @@ def _register(sub: Any) -> None:
     p.add_argument("--param", default="Tb",
                    help="continuation parameter: Tb, delta, vx or any --set name (default Tb)")
     p.add_argument("--range", type=float, nargs=2, metavar=("LO", "HI"), required=True)
-    p.add_argument("--vx", type=_positive("--vx"), default=30.0, help="speed [m/s] (30)")
+    p.add_argument("--vx", type=positive("--vx"), default=30.0, help="speed [m/s] (30)")
     p.add_argument("--delta", type=float, default=0.015, help="steering angle [rad] (0.015)")
     p.add_argument("--tb", type=float, default=0.0, help="braking torque [N m] (0)")
     p.add_argument("--n-seeds", type=int, default=5, help="parameter values seeding branches")
@@ -312,11 +305,11 @@ def _register(sub: Any) -> None:
                                    "(delta, Tb) at each speed, its boundary traced exactly, the "
                                    "3-D region over speed fitted; writes region.json, "
                                    "boundary_vx{speed}.csv and PNGs into --out.")
-    p.add_argument("--vx", type=_positive("--vx"), nargs="+",
+    p.add_argument("--vx", type=positive("--vx"), nargs="+",
                    help="speed(s) [m/s] (default 30 to 50 step 1)")
     p.add_argument("--tb-range", type=float, nargs=2, default=(0.0, 900.0), metavar=("LO", "HI"),
                    help="braking torques [N m] (default 0 900)")
-    p.add_argument("--delta-max", type=_positive("--delta-max"), default=0.2,
+    p.add_argument("--delta-max", type=positive("--delta-max"), default=0.2,
                    help="largest steering angle considered [rad] (default 0.2)")
     p.add_argument("--n-tb", type=int, default=19, help="first-loss scans per speed (19)")
     p.add_argument("--workers", type=int, default=0, help="processes (default: cores, max 4)")
@@ -337,9 +330,9 @@ def _register(sub: Any) -> None:
                                    "; writes sweep.json and sweep.csv.")
     p.add_argument("--grid", action="append", required=True, metavar="NAME=V1,V2,...",
                    help="a vehicle parameter and its values, e.g. --grid mu=0.8,1.0")
-    p.add_argument("--vx", type=_positive("--vx"), nargs="+", help="speeds [m/s] (30 40 50)")
+    p.add_argument("--vx", type=positive("--vx"), nargs="+", help="speeds [m/s] (30 40 50)")
     p.add_argument("--tb-range", type=float, nargs=2, default=(0.0, 900.0), metavar=("LO", "HI"))
-    p.add_argument("--delta-max", type=_positive("--delta-max"), default=0.2)
+    p.add_argument("--delta-max", type=positive("--delta-max"), default=0.2)
     p.add_argument("--n-tb", type=int, default=19)
     p.add_argument("--scheduler", metavar="ADDRESS", help="an existing Dask scheduler")
     p.add_argument("--workers", type=int, default=2, help="local cluster workers (2)")
@@ -350,7 +343,7 @@ def _register(sub: Any) -> None:
     p.set_defaults(func=_cmd_sweep)
 
     p = sub.add_parser("phase", help="phase portrait in (vy, r)")
-    p.add_argument("--vx", type=_positive("--vx"), default=30.0)
+    p.add_argument("--vx", type=positive("--vx"), default=30.0)
     p.add_argument("--delta", type=float, default=0.015)
     p.add_argument("--tb", type=float, default=400.0)
     p.add_argument("--vy-range", type=float, nargs=2, default=(-4.0, 4.0))

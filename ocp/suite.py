@@ -1,0 +1,223 @@
+"""Scenario x controller x speed suites, summaries and the road-mismatch study.
+
+Runs are independent and deterministic (no randomness; the same inputs give the same
+metrics, solve times aside), so they are spread over processes (or a Dask client) with
+:func:`vehstab.region.speed.parallel_map`. Each worker loads the region tables from the
+disk cache the parent filled.
+"""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from vehstab.models import Vehicle, paper_vehicle
+
+from .closed_loop import ClosedLoopResult, DriverController, run_closed_loop
+from .ltv import LTVMPC
+from .nmpc import NMPC
+from .region_table import RegionTable, TableSettings, region_table
+from .scenarios import SCENARIOS, scenario
+from .task import MPCSettings
+
+__all__ = ["CONTROLLERS", "make_controller", "run_one", "run_suite", "summary_rows",
+           "summary_csv", "summary_markdown", "SUMMARY_KEYS", "mismatch_study"]
+
+#: Controller names, one line each.
+CONTROLLERS: dict[str, str] = {
+    "driver": "the driver's own inputs, open loop",
+    "ltv-noregion": "LTV-MPC without the region constraint",
+    "ltv": "region-constrained LTV-MPC (OSQP by default)",
+    "nmpc": "region-constrained NMPC (Ipopt, Gauss-Newton Hessian, warm-started)",
+}
+
+#: Columns of the summary (after scenario, controller, vx).
+SUMMARY_KEYS = ("stable", "stopped_by", "max_sideslip_rad", "yaw_rate_rms_error",
+                "time_outside_region_s", "time_outside_plant_region_s", "stopping_distance_m",
+                "path_deviation_m", "saturation_time_s", "min_region_margin_rad", "wheel_lock",
+                "max_slack", "failed_steps", "nonconverged_solves", "stage_cost",
+                "solve_time_ms_median", "solve_time_ms_p99", "solve_time_ms_max")
+
+
+def make_controller(name: str, vehicle: Vehicle, table: RegionTable | None,
+                    settings: MPCSettings | None = None) -> Any:
+    """A controller by name (:data:`CONTROLLERS`) with the controller's vehicle model."""
+    st = settings or MPCSettings()
+    if name == "driver":
+        return DriverController(vehicle, table)
+    if name == "ltv":
+        return LTVMPC(vehicle, table, _replace(st, region=True))
+    if name == "ltv-noregion":
+        c = LTVMPC(vehicle, table, _replace(st, region=False))
+        c.name = "ltv-noregion"
+        return c
+    if name == "nmpc":
+        return NMPC(vehicle, table, _replace(st, region=True))
+    raise ValueError(f"controller = {name!r} is not one of {', '.join(CONTROLLERS)}")
+
+
+def _replace(st: MPCSettings, **kw: Any) -> MPCSettings:
+    import dataclasses
+
+    return dataclasses.replace(st, **kw)
+
+
+def run_one(job: dict[str, Any]) -> dict[str, Any]:
+    """One run from plain data (for worker processes): keys ``scenario``, ``vx``,
+    ``controller``, ``vehicle``, ``plant_vehicle`` (dicts), ``settings`` (MPCSettings
+    dict), ``table_settings``, ``cache`` (folder or True). Returns the result's dict."""
+    vehicle = Vehicle.from_dict(job["vehicle"])
+    plant = Vehicle.from_dict(job["plant_vehicle"])
+    ts = TableSettings.from_dict(job["table_settings"])
+    cache = job.get("cache", True)
+    table = region_table(vehicle, ts, cache=cache)
+    plant_table = table if plant == vehicle else region_table(plant, ts, cache=cache)
+    st = MPCSettings.from_dict(job["settings"])
+    ctrl = make_controller(job["controller"], vehicle, table, st)
+    sc = scenario(job["scenario"], float(job["vx"]), vehicle, float(job.get("t_final", 8.0)))
+    res = run_closed_loop(sc, ctrl, plant, table=table, plant_table=plant_table)
+    d = res.to_dict()
+    d["metrics"]["belief_mu"] = vehicle.mu
+    d["metrics"]["plant_mu"] = plant.mu
+    return d
+
+
+def run_suite(scenarios: Sequence[str], controllers: Sequence[str], speeds: Sequence[float],
+              vehicle: Vehicle | None = None, plant_vehicle: Vehicle | None = None,
+              settings: MPCSettings | None = None, table_settings: TableSettings | None = None,
+              *, cache: bool | str | Path = True, executor: Any = None,
+              progress: bool = False, t_final: float = 8.0) -> list[ClosedLoopResult]:
+    """Every scenario x controller x speed, in input order. The region tables of the
+    controller's and the plant's vehicle are computed (or loaded) first, here."""
+    vehicle = vehicle or paper_vehicle()
+    plant_vehicle = plant_vehicle or vehicle
+    st = settings or MPCSettings()
+    ts = table_settings or TableSettings()
+    for s in scenarios:
+        if s not in SCENARIOS:
+            raise ValueError(f"scenario = {s!r} is not one of {', '.join(SCENARIOS)}")
+    for c in controllers:
+        if c not in CONTROLLERS:
+            raise ValueError(f"controller = {c!r} is not one of {', '.join(CONTROLLERS)}")
+    region_table(vehicle, ts, cache=cache, executor=executor, progress=progress)
+    if plant_vehicle != vehicle:
+        region_table(plant_vehicle, ts, cache=cache, executor=executor, progress=progress)
+    jobs = [{"scenario": s, "vx": float(v), "controller": c, "vehicle": vehicle.to_dict(),
+             "plant_vehicle": plant_vehicle.to_dict(), "settings": st.to_dict(),
+             "table_settings": ts.to_dict(), "cache": str(cache) if not isinstance(cache, bool)
+             else cache, "t_final": t_final}
+            for s in scenarios for v in speeds for c in controllers]
+    from vehstab.region.speed import parallel_map
+
+    out = parallel_map(run_one, jobs, executor, progress, desc="closed-loop runs")
+    return [ClosedLoopResult.from_dict(d) for d in out]
+
+
+def summary_rows(results: Sequence[ClosedLoopResult]) -> list[dict[str, Any]]:
+    """One flat row per run: scenario, controller, vx and :data:`SUMMARY_KEYS`."""
+    rows = []
+    for r in results:
+        m = r.metrics
+        row: dict[str, Any] = {"scenario": r.scenario, "controller": r.controller,
+                               "vx": r.vx0}
+        for k in SUMMARY_KEYS:
+            if k.startswith("solve_time_ms_"):
+                row[k] = m["solve_time_ms"].get(k.rsplit("_", 1)[1])
+            else:
+                row[k] = m.get(k)
+        for k in ("belief_mu", "plant_mu"):
+            if k in m:
+                row[k] = m[k]
+        rows.append(row)
+    return rows
+
+
+def _fmt(v: Any) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    return str(v)
+
+
+def summary_csv(rows: Sequence[dict[str, Any]]) -> str:
+    if not rows:
+        return ""
+    keys = list(rows[0])
+    buf = io.StringIO()
+    buf.write(",".join(keys) + "\n")
+    for r in rows:
+        buf.write(",".join("" if r.get(k) is None else (str(int(r[k])) if isinstance(r[k], bool)
+                                                         else f"{r[k]}") for k in keys) + "\n")
+    return buf.getvalue()
+
+
+def summary_markdown(rows: Sequence[dict[str, Any]],
+                     keys: Sequence[str] = ("scenario", "vx", "controller", "stable",
+                                            "max_sideslip_rad", "yaw_rate_rms_error",
+                                            "time_outside_region_s", "path_deviation_m",
+                                            "failed_steps", "max_slack",
+                                            "solve_time_ms_median", "solve_time_ms_p99")
+                     ) -> str:
+    """A Markdown table of the chosen columns (units in the header)."""
+    units = {"vx": "vx [m/s]", "max_sideslip_rad": "max abs sideslip [rad]",
+             "yaw_rate_rms_error": "yaw-rate rms error [rad/s]",
+             "time_outside_region_s": "time outside region [s]",
+             "time_outside_plant_region_s": "time outside plant's region [s]",
+             "path_deviation_m": "path deviation [m]", "max_slack": "max slack [rad]",
+             "solve_time_ms_median": "step time median [ms]",
+             "solve_time_ms_p99": "step time p99 [ms]", "failed_steps": "fallback steps",
+             "plant_mu": "road mu", "belief_mu": "controller mu"}
+    head = "| " + " | ".join(units.get(k, k) for k in keys) + " |"
+    sep = "|" + "|".join("---" for _ in keys) + "|"
+    lines = [head, sep]
+    for r in rows:
+        lines.append("| " + " | ".join(_fmt(r.get(k)) for k in keys) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def mismatch_study(scenario_name: str, vx: float, controllers: Sequence[str] = ("ltv", "nmpc"),
+                   plant_mus: Sequence[float] = (0.9, 0.8, 0.7), vehicle: Vehicle | None = None,
+                   settings: MPCSettings | None = None,
+                   table_settings: TableSettings | None = None, *,
+                   cache: bool | str | Path = True, executor: Any = None,
+                   progress: bool = False) -> list[dict[str, Any]]:
+    """Road mismatch: the plant at each ``plant_mus``; the controller believing the
+    vehicle's own mu (1.0 by default), and believing the plant's mu. One row per run with
+    ``controller``, ``belief`` (``"nominal"`` / ``"matched"``), ``plant_mu``, ``belief_mu``,
+    ``stable``, ``max_sideslip_rad``, ``time_outside_region_s`` (the controller's region),
+    ``time_outside_plant_region_s`` (the plant's true region)."""
+    vehicle = vehicle or paper_vehicle()
+    st = settings or MPCSettings()
+    ts = table_settings or TableSettings()
+    from vehstab.region.speed import parallel_map
+
+    jobs = []
+    tags = []
+    for mu in plant_mus:
+        plant = vehicle.with_values({"mu": float(mu)})
+        region_table(plant, ts, cache=cache, executor=executor, progress=progress)
+        for c in controllers:
+            for belief, model in (("nominal", vehicle), ("matched", plant)):
+                jobs.append({"scenario": scenario_name, "vx": float(vx), "controller": c,
+                             "vehicle": model.to_dict(), "plant_vehicle": plant.to_dict(),
+                             "settings": st.to_dict(), "table_settings": ts.to_dict(),
+                             "cache": str(cache) if not isinstance(cache, bool) else cache})
+                tags.append((c, belief, float(mu), model.mu))
+    region_table(vehicle, ts, cache=cache, executor=executor, progress=progress)
+    out = parallel_map(run_one, jobs, executor, progress, desc="road mismatch")
+    rows = []
+    for (c, belief, mu, bmu), d in zip(tags, out, strict=True):
+        m = d["metrics"]
+        rows.append({"scenario": scenario_name, "vx": float(vx), "controller": c,
+                     "belief": belief, "plant_mu": mu, "belief_mu": bmu,
+                     "stable": m["stable"], "max_sideslip_rad": m["max_sideslip_rad"],
+                     "time_outside_region_s": m["time_outside_region_s"],
+                     "time_outside_plant_region_s": m["time_outside_plant_region_s"],
+                     "yaw_rate_rms_error": m["yaw_rate_rms_error"],
+                     "stopping_distance_m": m["stopping_distance_m"]})
+    return rows

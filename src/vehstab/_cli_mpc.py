@@ -1,0 +1,217 @@
+"""``vehstab mpc``: closed-loop runs of the region-constrained controllers."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from vehstab._cli_common import UserError, add_vehicle_args, agg, positive, vehicle_from_args
+
+__all__ = ["COMMANDS"]
+
+_EPILOG = """examples:
+  vehstab mpc --list
+  vehstab mpc --scenario brake-in-turn --vx 40 --controller ltv --out out/mpc
+  vehstab mpc --scenario brake-in-turn --vx 40 --controller nmpc --set mu=1.0 \\
+      --plant-set mu=0.8 --out out/mismatch_run
+  vehstab mpc --scenario all --out out/suite          (36 runs: 3 x 4 controllers x 3 speeds)
+  vehstab mpc --mismatch --scenario brake-in-turn --vx 40 --out out/mismatch
+"""
+
+
+def _jobs_executor(args: argparse.Namespace) -> Any:
+    if args.serial or args.workers == 1:
+        return None
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    return ProcessPoolExecutor(max_workers=args.workers, mp_context=mp.get_context("spawn"))
+
+
+def _write_run(folder: Path, res: Any, table: Any, sc: Any, meta: dict[str, Any],
+               plot: bool) -> list[str]:
+    from vehstab._io import atomic_write_text, save_figure, write_json
+
+    folder.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(folder / "run.csv", res.to_csv_text())
+    write_json(folder / "metrics.json", {"metadata": meta, "scenario": res.scenario,
+                                         "controller": res.controller, "vx": res.vx0,
+                                         "metrics": res.metrics, "message": res.message,
+                                         "events": list(res.events)})
+    files = ["run.csv", "metrics.json"]
+    if plot:
+        from vehstab.ocp.plots import plot_ground_path, plot_region_path, plot_run
+
+        save_figure(plot_run(res, table), folder / "timeseries.png")
+        save_figure(plot_region_path(res, table), folder / "region_path.png")
+        save_figure(plot_ground_path(res, sc.course), folder / "ground_path.png")
+        files += ["timeseries.png", "region_path.png", "ground_path.png"]
+    return files
+
+
+def _cmd_mpc(args: argparse.Namespace) -> int:
+    from vehstab.ocp.scenarios import SCENARIOS
+    from vehstab.ocp.suite import CONTROLLERS
+
+    if args.list:
+        print("scenarios:")
+        for k, v in SCENARIOS.items():
+            print(f"  {k:18s} {v}")
+        print("controllers:")
+        for k, v in CONTROLLERS.items():
+            print(f"  {k:18s} {v}")
+        return 0
+    from vehstab._io import fresh_output_dir, result_metadata, write_json
+    from vehstab.ocp import MPCSettings, TableSettings, region_table, scenario
+    from vehstab.ocp.suite import (
+        mismatch_study,
+        run_suite,
+        summary_csv,
+        summary_markdown,
+        summary_rows,
+    )
+
+    if not 1 <= args.workers <= 64:
+        raise UserError(f"--workers {args.workers} is outside the allowed range [1, 64]")
+    if not 1 <= args.horizon <= 500:
+        raise UserError(f"--horizon {args.horizon} is outside the allowed range [1, 500]")
+    if args.plot:
+        agg()
+    vehicle = vehicle_from_args(args)
+    plant_args = argparse.Namespace(params=args.plant_params or args.params,
+                                    set=[*(args.set or []), *(args.plant_set or [])])
+    plant = vehicle_from_args(plant_args)
+    scen = list(SCENARIOS) if args.scenario == "all" else [args.scenario]
+    ctrls = args.controller or (list(CONTROLLERS) if args.scenario == "all" else ["ltv"])
+    if "all" in ctrls:
+        ctrls = list(CONTROLLERS)
+    speeds = args.vx or ([30.0, 40.0, 50.0] if args.scenario == "all" else [40.0])
+    if len(set(speeds)) != len(speeds):
+        raise UserError(f"--vx: repeated speed in {speeds}")
+    for v in speeds:
+        if not 3.0 <= v <= 60.0:
+            raise UserError(f"--vx {v:g} is outside the allowed range [3, 60] m/s")
+    st = MPCSettings(horizon=args.horizon, dt=args.dt, qp=args.qp, nlp=args.nlp)
+    ts = TableSettings()
+    cache: Any = args.cache if args.cache else True
+    settings_meta = {"mpc": st.to_dict(), "table": ts.to_dict(), "scenarios": scen,
+                     "controllers": ctrls, "speeds": speeds, "t_final": args.t_final}
+    meta = result_metadata(vehicle, command="mpc", **settings_meta)
+    meta["plant_vehicle"] = plant.to_dict()
+    out = fresh_output_dir(args.out)  # checks --out before any computation
+    executor = _jobs_executor(args)
+    try:
+        with out as tmp:
+            if args.mismatch:
+                rows = mismatch_study(scen[0], speeds[0], [c for c in ctrls if c != "driver"]
+                                      or ["ltv"], args.plant_mu, vehicle, st, ts, cache=cache,
+                                      executor=executor, progress=not args.json)
+                write_json(tmp / "mismatch.json", {"metadata": meta, "runs": rows})
+                (tmp / "mismatch.csv").write_text(summary_csv(rows))
+                (tmp / "mismatch.md").write_text(summary_markdown(
+                    rows, ("controller", "belief", "belief_mu", "plant_mu", "stable",
+                           "max_sideslip_rad", "time_outside_region_s",
+                           "time_outside_plant_region_s")))
+                if args.plot:
+                    from vehstab._io import save_figure
+                    from vehstab.ocp.plots import plot_mismatch
+
+                    save_figure(plot_mismatch(rows), tmp / "mismatch.png")
+                if args.json:
+                    print(json.dumps({"runs": rows}, indent=2))
+                else:
+                    sys.stdout.write(summary_markdown(
+                        rows, ("controller", "belief", "plant_mu", "stable",
+                               "max_sideslip_rad", "time_outside_region_s",
+                               "time_outside_plant_region_s")))
+                    print(f"wrote {args.out}/mismatch.csv, .md, .json"
+                          + (", .png" if args.plot else ""))
+                return 0
+            results = run_suite(scen, ctrls, speeds, vehicle, plant, st, ts, cache=cache,
+                                executor=executor, progress=not args.json,
+                                t_final=args.t_final)
+            table = region_table(vehicle, ts, cache=cache)
+            single = len(results) == 1
+            failed = []
+            for r in results:
+                sc = scenario(r.scenario, r.vx0, vehicle, args.t_final)
+                folder = tmp if single else tmp / r.scenario / f"{r.controller}_vx{r.vx0:g}"
+                _write_run(folder, r, table, sc, meta, args.plot)
+                if r.stopped_by == "failed":
+                    failed.append(f"{r.scenario} {r.controller} {r.vx0:g} m/s: {r.message}")
+            rows = summary_rows(results)
+            write_json(tmp / "summary.json", {"metadata": meta, "runs": rows})
+            (tmp / "summary.csv").write_text(summary_csv(rows))
+            (tmp / "summary.md").write_text(summary_markdown(rows))
+    finally:
+        if executor is not None:
+            executor.shutdown(cancel_futures=True)
+    if args.json:
+        print(json.dumps({"runs": rows} if not single else
+                         {"runs": rows, "metrics": results[0].metrics}, indent=2))
+    else:
+        sys.stdout.write(summary_markdown(rows))
+        print(f"wrote {args.out}/summary.csv, summary.md, summary.json and "
+              f"{'run.csv, metrics.json' if single else 'one folder per run'}"
+              + (" with figures" if args.plot else ""))
+    if failed:
+        print(f"vehstab mpc: {len(failed)} run(s) failed: {failed[0]}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _register(sub: Any) -> None:
+    from vehstab.ocp.scenarios import SCENARIOS
+    from vehstab.ocp.suite import CONTROLLERS
+
+    p = sub.add_parser(
+        "mpc", help="closed-loop runs of the region-constrained MPC",
+        description="Run scenario(s) in closed loop on the nonlinear plant (speed falling, "
+                    "wheel lock) and write run.csv, metrics.json and figures; several runs "
+                    "go to one folder each, with summary.csv/.md/.json.",
+        epilog=_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--list", action="store_true", help="list the scenarios and controllers")
+    p.add_argument("--scenario", default="brake-in-turn", choices=[*SCENARIOS, "all"],
+                   help="scenario, or all of them (default brake-in-turn)")
+    p.add_argument("--vx", type=positive("--vx"), nargs="+",
+                   help="initial speed(s) [m/s], 3 to 60 (default 40; 30 40 50 with --scenario "
+                        "all)")
+    p.add_argument("--controller", nargs="+", choices=[*CONTROLLERS, "all"],
+                   help="controller(s) (default ltv; all four with --scenario all)")
+    p.add_argument("--qp", default="osqp", choices=("osqp", "piqp"),
+                   help="QP back-end of the LTV-MPC (default osqp)")
+    p.add_argument("--nlp", default="ipopt", choices=("ipopt", "sqp"),
+                   help="NLP solver of the NMPC (default ipopt)")
+    p.add_argument("--horizon", type=int, default=30, help="MPC horizon [steps] (default 30)")
+    p.add_argument("--dt", type=positive("--dt"), default=0.02,
+                   help="control step [s] (default 0.02, 50 Hz)")
+    p.add_argument("--t-final", type=positive("--t-final"), default=8.0,
+                   help="end time [s] unless the car stops first (default 8)")
+    p.add_argument("--plant-set", metavar="NAME=VALUE", action="append",
+                   help="plant (road) parameter where it differs from the controller's model, "
+                        "e.g. --plant-set mu=0.8")
+    p.add_argument("--plant-params", metavar="FILE",
+                   help="plant parameters file (default: the controller's --params)")
+    p.add_argument("--mismatch", action="store_true",
+                   help="road-mismatch study: plant at each --plant-mu, controller at its own "
+                        "mu and at the plant's")
+    p.add_argument("--plant-mu", type=positive("--plant-mu"), nargs="+",
+                   default=[0.9, 0.8, 0.7], help="road mu values of --mismatch "
+                                                  "(default 0.9 0.8 0.7)")
+    p.add_argument("--workers", type=int, default=2,
+                   help="worker processes for several runs (default 2)")
+    p.add_argument("--serial", action="store_true", help="run here, one after another")
+    p.add_argument("--cache", metavar="DIR",
+                   help="region-table cache folder (default $VEHSTAB_CACHE or ~/.cache/vehstab)")
+    p.add_argument("--no-plot", dest="plot", action="store_false", help="write no figures")
+    p.add_argument("--out", default="out", metavar="DIR",
+                   help="output folder, replaced whole by this run's files (default out)")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    add_vehicle_args(p)
+    p.set_defaults(func=_cmd_mpc)
+
+
+COMMANDS = [_register]
