@@ -405,7 +405,8 @@ class LTVMPC:
         q[os_:] = W.slack * _SLACK_SCALE if st.region else 0.0
         self.qp.set_values(np.array(p_vals), np.concatenate(a_vals))
         self.qp.q, self.qp.l, self.qp.u = q, lo, hi
-        self.last_qp.update(A_k=A_k, B_k=B_k, F=Fv, xb=xb, ub=ub, x0=x0, xs=xs, us=us,
+        self.last_qp.update(A_k=A_k, B_k=B_k, F=Fv, xb=xb, xb_next=xb_next, ub=ub, x0=x0,
+                            xs=xs, us=us,
                             r_ref=r_ref, u_prev=u_prev, d_req=d_req, t_req=t_req)
 
     # ----------------------------------------------------------------- back-ends
@@ -430,7 +431,7 @@ class LTVMPC:
             zprev = self.last_qp.get("z")
             if zprev is not None:  # the previous solution shifted by one stage
                 self._backend.warm_start(x=self._shift(zprev))
-        res = self._backend.solve()
+        res = self._backend.solve(raise_error=False)
         info = res.info
         text = str(info.status)
         solved = text in ("solved",)

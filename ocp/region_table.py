@@ -433,10 +433,11 @@ def half_planes(table: RegionTable, Tb_bar: np.ndarray, vx_bar: np.ndarray, wind
 
     The line is the best supporting line of the inner bound at the planned ``Tb_bar``
     [N m] (speed ``vx_bar`` [m/s]) over ``[Tb_bar - window, Tb_bar + window]`` (clipped to
-    the table), sampled at ``n`` points: the lower convex envelope of the bound there,
+    the table): the lower convex envelope of the bound over the window's ends, the table's
+    Tb nodes inside it (where the piecewise-linear bound kinks) and ``n`` uniform points,
     evaluated at ``Tb_bar``. Where the bound is convex in Tb (the fold-bounded part) this is
     its tangent; across a drop (a change of boundary kind, wheel lock) it is the chord
-    under it. It lies below the bound at every sample of the window. Returns ``(c [rad],
+    under it. It lies below the bound on the whole window. Returns ``(c [rad],
     a [rad/(N m)], area [rad N m])``, ``area`` the area between bound and line over the
     window (what the stage gives up).
     """
@@ -444,7 +445,12 @@ def half_planes(table: RegionTable, Tb_bar: np.ndarray, vx_bar: np.ndarray, wind
     vx_bar = np.asarray(vx_bar, float).ravel()
     off = np.linspace(-window, window, n)
     T = np.clip(Tb_bar[:, None] + off[None, :], table.tb[0], table.tb[-1])
-    T = np.sort(np.c_[T, np.clip(Tb_bar, table.tb[0], table.tb[-1])[:, None]], axis=1)
+    # the table's nodes in each window: along Tb the bound is piecewise linear with kinks
+    # only there, so a line below it at the nodes and the window's ends is below it on the
+    # whole window
+    nodes = np.where((table.tb[None, :] >= T[:, :1]) & (table.tb[None, :] <= T[:, -1:]),
+                     table.tb[None, :], T[:, :1])
+    T = np.sort(np.c_[T, nodes, np.clip(Tb_bar, table.tb[0], table.tb[-1])[:, None]], axis=1)
     D = table(T, np.broadcast_to(vx_bar[:, None], T.shape))
     c = np.zeros(Tb_bar.size)
     a = np.zeros(Tb_bar.size)

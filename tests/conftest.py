@@ -30,3 +30,19 @@ def central_jacobian(fun, z, h=1e-6):
         zm[j] -= step
         J[:, j] = (np.asarray(fun(zp)).ravel() - np.asarray(fun(zm)).ravel()) / (2 * step)
     return J
+
+
+#: Coarse region-table grid for the tests (the default grid takes ~30 s on 2 cores).
+TEST_TABLE = {"speeds": (10.0, 20.0, 30.0, 40.0, 50.0), "tb_step": 25.0}
+
+
+@pytest.fixture(scope="session")
+def table_cache(tmp_path_factory):
+    return tmp_path_factory.mktemp("region_cache")
+
+
+@pytest.fixture(scope="session")
+def table(table_cache):
+    from vehstab.ocp import TableSettings, region_table
+
+    return region_table(settings=TableSettings(**TEST_TABLE), cache=table_cache)

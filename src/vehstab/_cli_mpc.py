@@ -95,7 +95,8 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
         if not 3.0 <= v <= 60.0:
             raise UserError(f"--vx {v:g} is outside the allowed range [3, 60] m/s")
     st = MPCSettings(horizon=args.horizon, dt=args.dt, qp=args.qp, nlp=args.nlp)
-    ts = TableSettings()
+    ts = TableSettings(**({"speeds": tuple(args.table_speeds)} if args.table_speeds else {}),
+                       tb_step=args.table_tb_step)
     cache: Any = args.cache if args.cache else True
     settings_meta = {"mpc": st.to_dict(), "table": ts.to_dict(), "scenarios": scen,
                      "controllers": ctrls, "speeds": speeds, "t_final": args.t_final}
@@ -204,6 +205,11 @@ def _register(sub: Any) -> None:
     p.add_argument("--workers", type=int, default=2,
                    help="worker processes for several runs (default 2)")
     p.add_argument("--serial", action="store_true", help="run here, one after another")
+    p.add_argument("--table-speeds", type=positive("--table-speeds"), nargs="+",
+                   help="speeds [m/s] of the region table's grid (default 3 ... 50 m/s, 17 "
+                        "speeds)")
+    p.add_argument("--table-tb-step", type=positive("--table-tb-step"), default=10.0,
+                   help="Tb step [N m] of the region table's grid (default 10)")
     p.add_argument("--cache", metavar="DIR",
                    help="region-table cache folder (default $VEHSTAB_CACHE or ~/.cache/vehstab)")
     p.add_argument("--no-plot", dest="plot", action="store_false", help="write no figures")
