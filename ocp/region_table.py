@@ -291,12 +291,37 @@ class RegionTable:
     def __call__(self, Tb: Any, vx: Any) -> np.ndarray:
         """Inner bound ``delta_max`` [rad] at ``Tb`` [N m] and ``vx`` [m/s] (broadcast)."""
         Tb, vx = np.broadcast_arrays(np.asarray(Tb, float), np.asarray(vx, float))
-        fm = self.__dict__.get("_map")
-        if fm is None or fm[0] != Tb.size:
-            fm = (Tb.size, self.function().map(max(Tb.size, 1)))
-            object.__setattr__(self, "_map", fm)
-        out = np.asarray(fm[1](Tb.ravel()[None, :], vx.ravel()[None, :])).ravel()
+        maps = self.__dict__.get("_maps")
+        if maps is None:
+            maps = {}
+            object.__setattr__(self, "_maps", maps)
+        n = max(Tb.size, 1)
+        fm = maps.get(n)
+        if fm is None:  # one mapped Function per call size (building one costs ~1 ms)
+            if len(maps) > 64:
+                maps.clear()
+            fm = maps[n] = self.function().map(n)
+        out = np.asarray(fm(Tb.ravel()[None, :], vx.ravel()[None, :])).ravel()
         return out.reshape(Tb.shape)
+
+    def evaluate(self, Tb: Any, vx: Any) -> np.ndarray:
+        """The inner bound [rad] in numpy (the same bilinear formula as :meth:`function`,
+        tested equal to it; no CasADi call, for the LTV-MPC's per-step half-planes)."""
+        Tb, vx = np.broadcast_arrays(np.asarray(Tb, float), np.asarray(vx, float))
+        tb, sp_ = self.tb, self.speeds
+        T = np.clip(Tb, tb[0], tb[-1])
+        V = np.clip(vx, sp_[0], sp_[-1])
+        i = np.clip(np.searchsorted(sp_, V, side="right") - 1, 0, sp_.size - 2)
+        j = np.clip(np.searchsorted(tb, T, side="right") - 1, 0, tb.size - 2)
+        wv = (V - sp_[i]) / (sp_[i + 1] - sp_[i])
+        wt = (T - tb[j]) / (tb[j + 1] - tb[j])
+        E = self.eroded
+        val = ((1 - wv) * ((1 - wt) * E[i, j] + wt * E[i, j + 1])
+               + wv * ((1 - wt) * E[i + 1, j] + wt * E[i + 1, j + 1]))
+        s = val - self.margin
+        eps = 1e-4
+        out = 0.5 * (s + np.sqrt(s * s + eps * eps)) - 0.5 * eps
+        return np.minimum(out, self.settings.delta_cap)
 
     def slope(self, Tb: Any, vx: Any) -> np.ndarray:
         """``d delta_max / d Tb`` [rad/(N m)] of the inner bound (broadcast)."""
@@ -413,62 +438,59 @@ def region_table(vehicle: Vehicle | None = None, settings: TableSettings | None 
     return t
 
 
-def _lower_hull(T: np.ndarray, D: np.ndarray) -> list[int]:
-    """Indices of the lower convex hull of the points (T, D), T increasing."""
-    hull: list[int] = []
-    for i in range(T.size):
-        while len(hull) >= 2:
-            j, k = hull[-2], hull[-1]
-            if (D[k] - D[j]) * (T[i] - T[j]) >= (D[i] - D[j]) * (T[k] - T[j]):
-                hull.pop()
-            else:
-                break
-        hull.append(i)
-    return hull
-
-
-def half_planes(table: RegionTable, Tb_bar: np.ndarray, vx_bar: np.ndarray, window: float,
-                n: int = 41) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def half_planes(table: RegionTable, Tb_bar: np.ndarray, vx_bar: np.ndarray, window: float
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-stage half-planes ``|delta| <= c + a (Tb - Tb_bar)`` valid on the Tb window.
 
     The line is the best supporting line of the inner bound at the planned ``Tb_bar``
     [N m] (speed ``vx_bar`` [m/s]) over ``[Tb_bar - window, Tb_bar + window]`` (clipped to
-    the table): the lower convex envelope of the bound over the window's ends, the table's
-    Tb nodes inside it (where the piecewise-linear bound kinks) and ``n`` uniform points,
-    evaluated at ``Tb_bar``. Where the bound is convex in Tb (the fold-bounded part) this is
-    its tangent; across a drop (a change of boundary kind, wheel lock) it is the chord
-    under it. It lies below the bound on the whole window. Returns ``(c [rad],
-    a [rad/(N m)], area [rad N m])``, ``area`` the area between bound and line over the
-    window (what the stage gives up).
+    the table). Along Tb the bound is piecewise linear with kinks only at the table's Tb
+    nodes, so it is enough to look at the window's ends, the nodes inside it and
+    ``Tb_bar``: ``c`` is the lower convex envelope of those points at ``Tb_bar`` (the
+    smallest chord value over pairs bracketing it), ``a`` a slope in the interval of
+    supporting slopes there (its middle). Where the bound is convex in Tb (the
+    fold-bounded part) this is the tangent; across a drop (a change of boundary kind, wheel
+    lock) it is the chord under it. The line lies below the bound on the whole window.
+    Returns ``(c [rad], a [rad/(N m)], area [rad N m])``, ``area`` the area between bound
+    and line over the window (what the stage gives up).
     """
     Tb_bar = np.asarray(Tb_bar, float).ravel()
     vx_bar = np.asarray(vx_bar, float).ravel()
-    off = np.linspace(-window, window, n)
-    T = np.clip(Tb_bar[:, None] + off[None, :], table.tb[0], table.tb[-1])
-    # the table's nodes in each window: along Tb the bound is piecewise linear with kinks
-    # only there, so a line below it at the nodes and the window's ends is below it on the
-    # whole window
-    nodes = np.where((table.tb[None, :] >= T[:, :1]) & (table.tb[None, :] <= T[:, -1:]),
-                     table.tb[None, :], T[:, :1])
-    T = np.sort(np.c_[T, nodes, np.clip(Tb_bar, table.tb[0], table.tb[-1])[:, None]], axis=1)
-    D = table(T, np.broadcast_to(vx_bar[:, None], T.shape))
-    c = np.zeros(Tb_bar.size)
-    a = np.zeros(Tb_bar.size)
-    area = np.zeros(Tb_bar.size)
-    for k in range(Tb_bar.size):
-        t, d = T[k], D[k]
-        keep = np.r_[True, np.diff(t) > 1e-12]
-        t, d = t[keep], d[keep]
-        tb = float(np.clip(Tb_bar[k], t[0], t[-1]))
-        if t.size == 1:
-            c[k], a[k] = d[0], 0.0
-            continue
-        h = _lower_hull(t, d)
-        j = int(np.clip(np.searchsorted(t[h], tb, side="right") - 1, 0, len(h) - 2))
-        i0, i1 = h[j], h[j + 1]
-        a[k] = (d[i1] - d[i0]) / (t[i1] - t[i0])
-        c[k] = d[i0] + a[k] * (Tb_bar[k] - t[i0])
-        line = c[k] + a[k] * (t - Tb_bar[k])
-        c[k] -= max(float(np.max(line - d)), 0.0)  # round-off: stay below every sample
-        area[k] = float(np.trapezoid(d - (c[k] + a[k] * (t - Tb_bar[k])), t))
+    tb = table.tb
+    lo = np.clip(Tb_bar - window, tb[0], tb[-1])
+    hi = np.clip(Tb_bar + window, tb[0], tb[-1])
+    tbar = np.clip(Tb_bar, tb[0], tb[-1])
+    # the nodes strictly inside each window (a fixed count per stage; extra slots repeat
+    # the planned Tb)
+    k = int(np.ceil(2 * window / float(np.min(np.diff(tb))))) + 2
+    j0 = np.searchsorted(tb, lo, side="right")
+    idx = np.clip(j0[:, None] + np.arange(k)[None, :], 0, tb.size - 1)
+    cand = tb[idx]
+    nodes = np.where((cand > lo[:, None]) & (cand < hi[:, None]), cand, tbar[:, None])
+    T = np.sort(np.c_[lo, nodes, tbar, hi], axis=1)           # (N, M)
+    D = table.evaluate(T, np.broadcast_to(vx_bar[:, None], T.shape))
+    t0 = tbar[:, None]
+    d0 = table.evaluate(tbar, vx_bar)
+    left = T < t0 - 1e-9
+    right = T > t0 + 1e-9
+    # smallest chord value at tbar over (left, right) pairs
+    Ti, Tj = T[:, :, None], T[:, None, :]
+    Di, Dj = D[:, :, None], D[:, None, :]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        chord = Di + (Dj - Di) * (t0[:, :, None] - Ti) / (Tj - Ti)
+    ok = left[:, :, None] & right[:, None, :]
+    c = np.minimum(d0, np.min(np.where(ok, chord, np.inf), axis=(1, 2)))
+    # supporting slopes at (tbar, c): between the steepest from the left and the flattest
+    # to the right
+    with np.errstate(invalid="ignore", divide="ignore"):
+        sl_left = np.where(left, (c[:, None] - D) / (t0 - T), -np.inf).max(axis=1)
+        sl_right = np.where(right, (D - c[:, None]) / (T - t0), np.inf).min(axis=1)
+    a = np.where(np.isfinite(sl_left) & np.isfinite(sl_right), 0.5 * (sl_left + sl_right),
+                 np.where(np.isfinite(sl_left), sl_left,
+                          np.where(np.isfinite(sl_right), sl_right, 0.0)))
+    line = c[:, None] + a[:, None] * (T - t0)
+    c = c - np.maximum(np.max(line - D, axis=1), 0.0)  # round-off: below every point
+    c = c + a * (Tb_bar - tbar)  # written about the (unclipped) planned Tb_bar
+    gap = D - (c[:, None] + a[:, None] * (T - Tb_bar[:, None]))
+    area = np.trapezoid(gap, T, axis=1)
     return c, a, area

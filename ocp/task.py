@@ -137,7 +137,9 @@ class MPCSettings:
     eps : float
         Tolerance (OSQP ``eps_abs`` and ``eps_rel``; Ipopt ``tol``).
     nlp : {"ipopt", "sqp"}
-        NMPC solver: Ipopt (warm-started) or CasADi's ``sqpmethod`` with a QP back-end.
+        NMPC solver: Ipopt (warm-started) or CasADi's ``sqpmethod`` with a QP back-end
+        (piqp, or ``qp`` when that is piqp or hpipm: OSQP inside ``sqpmethod`` does not
+        converge on these QPs, measured at 20 SQP iterations and 1.3 s per step).
     discretization : {"rk4", "collocation"}
     hessian : {"gauss-newton", "exact"}
         NMPC Hessian of the Lagrangian: Gauss-Newton of the least-squares cost (first

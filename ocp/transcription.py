@@ -243,12 +243,24 @@ class MultipleShootingOCP:
                     ubg.append(ubv)
                 else:
                     s = S[j, k]
-                    g.append(ca.vertcat(e + s, e - s))
-                    lbg.append(np.r_[lbv, np.full(e.numel(), -np.inf)])
-                    ubg.append(np.r_[np.full(e.numel(), np.inf), ubv])
+                    lo_rows = np.isfinite(lbv)  # only the sides that bound something
+                    hi_rows = np.isfinite(ubv)
+                    if lo_rows.any():
+                        idx = np.flatnonzero(lo_rows).tolist()
+                        g.append(e[idx] + s)
+                        lbg.append(lbv[lo_rows])
+                        ubg.append(np.full(int(lo_rows.sum()), np.inf))
+                        is_dyn.append(False)
+                    if hi_rows.any():
+                        idx = np.flatnonzero(hi_rows).tolist()
+                        g.append(e[idx] - s)
+                        lbg.append(np.full(int(hi_rows.sum()), -np.inf))
+                        ubg.append(ubv[hi_rows])
+                        is_dyn.append(False)
                     J = J + soft * s
                     J_other = J_other + soft * s
                     j += 1
+                    continue
                 is_dyn.append(False)
         for fn in self._terminal:
             c = fn(self.x(N))
@@ -273,9 +285,11 @@ class MultipleShootingOCP:
             if not (isinstance(other, (int, float)) or ca.MX(other).is_zero()):
                 H = H + ca.hessian(other, w)[0]
             H = H + ca.MX(ca.Sparsity.diag(w.numel()), 0)  # a structural diagonal
-            opts["hess_lag"] = ca.Function("nlp_hess_l", [w, P, lam_f, lam_g], [ca.triu(H)],
-                                           ["x", "p", "lam_f", "lam_g"],
-                                           ["triu_hess_gamma_x_x"]).expand()
+            # Ipopt takes the upper triangle, sqpmethod the full symmetric matrix
+            Hout = ca.triu(H) if solver == "ipopt" else H
+            opts["hess_lag"] = ca.Function(
+                "nlp_hess_l", [w, P, lam_f, lam_g], [Hout], ["x", "p", "lam_f", "lam_g"],
+                ["triu_hess_gamma_x_x" if solver == "ipopt" else "hess_gamma_x_x"]).expand()
         if solver == "ipopt":
             opts.update({"print_time": False, "ipopt": {
                 "print_level": 0, "max_iter": int(max_iter), "tol": tol,

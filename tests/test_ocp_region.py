@@ -31,6 +31,17 @@ def test_inner_bound_below_exact_first_loss_at_fresh_points(table):
     assert 0 < _exact(30.0, 0.0) - float(table(0.0, 30.0)) < 2e-3
 
 
+def test_numpy_and_casadi_bounds_agree(table):
+    rng = np.random.default_rng(11)
+    T = rng.uniform(-50, 1050, 200)
+    V = rng.uniform(5, 55, 200)
+    assert np.abs(table.evaluate(T, V) - table(T, V)).max() < 1e-12
+    # the slope of the CasADi function (its exact derivative) against finite differences
+    for tb, vx in ((312.0, 33.0), (555.0, 47.0)):
+        fd = (table.evaluate(tb + 1e-3, vx) - table.evaluate(tb - 1e-3, vx)) / 2e-3
+        assert float(table.slope(tb, vx)) == pytest.approx(float(fd), rel=1e-6, abs=1e-12)
+
+
 def test_unbounded_gets_the_cap_and_past_lock_is_zero(table):
     # 30 m/s, 650 N m: no loss of stability up to the scan limit
     assert np.isnan(table.exact[2, int(650 / 25)])
