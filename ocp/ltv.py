@@ -30,11 +30,12 @@ import casadi as ca
 import numpy as np
 import scipy.sparse as sp
 
-from vehstab.models import ModelForm, Vehicle, build_model, paper_vehicle
+from vehstab.models import ModelForm, Vehicle, build_model
 from vehstab.status import Status
 
 from .discretize import discrete_step, substeps
 from .region_table import RegionTable, half_planes
+from .safety import as_state, controller_arguments, fallback_input, safe_input
 from .task import DriverRequest, MPCSettings, SolveOutcome, StepInfo, yaw_rate_reference
 
 __all__ = ["LTVMPC", "QPData"]
@@ -104,14 +105,8 @@ class LTVMPC:
 
     def __init__(self, vehicle: Vehicle | None = None, table: RegionTable | None = None,
                  settings: MPCSettings | None = None) -> None:
-        self.vehicle = vehicle or paper_vehicle()
-        if not isinstance(self.vehicle, Vehicle):
-            raise TypeError(f"vehicle must be a Vehicle, got {type(self.vehicle).__name__}")
-        self.settings = settings or MPCSettings()
-        if self.settings.region and table is None:
-            raise ValueError("table: the region-constrained LTV-MPC needs a RegionTable "
-                             "(or settings.region = False)")
-        self.table = table
+        self.vehicle, self.table, self.settings = controller_arguments(vehicle, table, settings,
+                                                                       "LTV-MPC")
         self.p = self.vehicle.to_vector()
         self.model = build_model(ModelForm.ORIGINAL)
         N = self.settings.horizon
@@ -231,9 +226,7 @@ class LTVMPC:
         """Control input ``u = (delta [rad], Tb [N m])`` for state ``x`` at time ``t`` [s]."""
         t0 = time.perf_counter()
         st, N, lim = self.settings, self.settings.horizon, self.settings.limits
-        x = np.asarray(x, float).ravel()
-        if x.size != _NX or not np.all(np.isfinite(x)):
-            raise ValueError(f"x must be 5 finite numbers (vx, vy, r, wf, wr), got {x!r}")
+        x = as_state(x)
         d_req, t_req = request.preview(N)
         u_prev = self._u_prev if self._u_prev is not None else np.array([request.delta,
                                                                          request.Tb])
@@ -262,19 +255,8 @@ class LTVMPC:
             self.n_nonconverged += 1
             self.n_fallbacks += 1
             S = np.zeros(N)
-            if self._plan_u is not None:
-                fallback = "shifted_plan"
-                u = self._plan_u[min(1, N - 1)].copy()
-                self._plan_u = np.vstack([self._plan_u[1:], self._plan_u[-1:]])
-            else:
-                fallback = "safe_input"
-                u = self.safe_input(x, request, u_prev)
-                self._plan_u = np.tile(u, (N, 1))
-            # the fallback respects the rate limits and, with the region, its bound
-            u = self._rate_limit(u, u_prev)
-            if st.region and self.table is not None:
-                b = float(self.table(u[1], x[0]))
-                u[0] = float(np.clip(u[0], -b, b))
+            u, self._plan_u, fallback = fallback_input(self._plan_u, x, request, u_prev, st,
+                                                       self.table)
         self._u_prev = u.copy()
         bound = float(self.table(u[1], x[0])) if (st.region and self.table is not None) \
             else float("nan")
@@ -283,24 +265,10 @@ class LTVMPC:
                         time.perf_counter() - t0, self._plan_u.copy())
         return u, info
 
-    def _rate_limit(self, u: np.ndarray, u_prev: np.ndarray) -> np.ndarray:
-        lim, dt = self.settings.limits, self.settings.dt
-        out = u.copy()
-        out[0] = np.clip(out[0], u_prev[0] - lim.delta_rate * dt, u_prev[0] + lim.delta_rate * dt)
-        out[1] = np.clip(out[1], u_prev[1] - lim.tb_rate * dt, u_prev[1] + lim.tb_rate * dt)
-        out[0] = np.clip(out[0], -lim.delta, lim.delta)
-        out[1] = np.clip(out[1], 0.0, lim.tb_max)
-        return out
-
     def safe_input(self, x: np.ndarray, request: DriverRequest, u_prev: np.ndarray
                    ) -> np.ndarray:
-        """A safe input inside the region: the driver's torque (rate-limited), and the
-        driver's steering clipped to 90 % of the region's bound at that torque."""
-        u = self._rate_limit(np.array([request.delta, request.Tb]), u_prev)
-        if self.settings.region and self.table is not None:
-            b = 0.9 * float(self.table(u[1], x[0]))
-            u[0] = float(np.clip(u[0], -b, b))
-        return u
+        """A safe input inside the region (see :func:`vehstab.ocp.safety.safe_input`)."""
+        return safe_input(x, request, u_prev, self.settings, self.table)
 
     # ----------------------------------------------------------------- QP values
     def _scales(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

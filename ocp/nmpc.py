@@ -17,10 +17,11 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from vehstab.models import ModelForm, Vehicle, paper_vehicle
+from vehstab.models import ModelForm, Vehicle
 
 from .discretize import collocation_step, rk4_step, substeps
 from .region_table import RegionTable
+from .safety import as_state, controller_arguments, fallback_input
 from .task import DriverRequest, MPCSettings, StepInfo, yaw_rate_reference
 from .transcription import MultipleShootingOCP, OCPSolver
 
@@ -45,14 +46,8 @@ class NMPC:
 
     def __init__(self, vehicle: Vehicle | None = None, table: RegionTable | None = None,
                  settings: MPCSettings | None = None) -> None:
-        self.vehicle = vehicle or paper_vehicle()
-        if not isinstance(self.vehicle, Vehicle):
-            raise TypeError(f"vehicle must be a Vehicle, got {type(self.vehicle).__name__}")
-        self.settings = settings or MPCSettings()
-        if self.settings.region and table is None:
-            raise ValueError("table: the region-constrained NMPC needs a RegionTable "
-                             "(or settings.region = False)")
-        self.table = table
+        self.vehicle, self.table, self.settings = controller_arguments(vehicle, table, settings,
+                                                                       "NMPC")
         self.p = self.vehicle.to_vector()
         self._solvers: dict[int, OCPSolver] = {}
         self._active: int | None = None
@@ -119,9 +114,7 @@ class NMPC:
         """Control input ``u = (delta [rad], Tb [N m])`` for state ``x`` at ``t`` [s]."""
         t0 = time.perf_counter()
         st, N, lim = self.settings, self.settings.horizon, self.settings.limits
-        x = np.asarray(x, float).ravel()
-        if x.size != 5 or not np.all(np.isfinite(x)):
-            raise ValueError(f"x must be 5 finite numbers (vx, vy, r, wf, wr), got {x!r}")
+        x = as_state(x)
         d_req, t_req = request.preview(N)
         u_prev = self._u_prev if self._u_prev is not None else np.array([request.delta,
                                                                          request.Tb])
@@ -153,22 +146,8 @@ class NMPC:
         else:
             self.n_nonconverged += 1
             self.n_fallbacks += 1
-            if self._plan_u is not None:
-                fallback = "shifted_plan"
-                u = self._plan_u[min(1, N - 1)].copy()
-                self._plan_u = np.vstack([self._plan_u[1:], self._plan_u[-1:]])
-            else:
-                fallback = "safe_input"
-                u = np.array([request.delta, request.Tb])
-                self._plan_u = np.tile(u, (N, 1))
-            u[0] = np.clip(u[0], u_prev[0] - lim.delta_rate * st.dt,
-                           u_prev[0] + lim.delta_rate * st.dt)
-            u[1] = np.clip(u[1], u_prev[1] - lim.tb_rate * st.dt,
-                           u_prev[1] + lim.tb_rate * st.dt)
-            u = np.array([np.clip(u[0], -lim.delta, lim.delta), np.clip(u[1], 0, lim.tb_max)])
-            if st.region and self.table is not None:
-                b = 0.9 * float(self.table(u[1], x[0]))
-                u[0] = float(np.clip(u[0], -b, b))
+            u, self._plan_u, fallback = fallback_input(self._plan_u, x, request, u_prev, st,
+                                                       self.table)
             solver.reset()
         u[0] = float(np.clip(u[0], -lim.delta, lim.delta))
         u[1] = float(np.clip(u[1], 0.0, lim.tb_max))

@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 from typing import Any
 
 from vehstab._cli_common import UserError, add_vehicle_args, agg, positive, vehicle_from_args
+from vehstab._io import dumps as _dumps
 
 __all__ = ["COMMANDS"]
 
@@ -29,8 +29,10 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     out = Path(args.out)
     runs: list[tuple[str, Any, Any]] = []
     if args.case:
-        if any(v is not None for v in (args.vx, args.vy, args.r, args.delta, args.tb)):
-            raise UserError("give either --case or --vx/--vy/--r/--delta/--tb, not both")
+        if any(v is not None for v in (args.vx, args.vy, args.r, args.delta, args.tb,
+                                       args.wf, args.wr)):
+            raise UserError("give either --case or --vx/--vy/--r/--delta/--tb/--wf/--wr, "
+                            "not both")
         for c in args.case:
             x0, u = paper_case(c, vehicle)
             runs.append((f"case{c}", x0, u))
@@ -63,7 +65,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         if not args.json:
             print(f"{label}: {traj.message}; wrote {folder / 'trajectory.csv'} and .png")
     if args.json:
-        print(json.dumps({"runs": results}, indent=2))
+        print(_dumps({"runs": results}))
     return 0 if all(r["status"] in ("success", "event_stop") for r in results) else 1
 
 

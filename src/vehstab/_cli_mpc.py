@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 from typing import Any
 
 from vehstab._cli_common import UserError, add_vehicle_args, agg, positive, vehicle_from_args
+from vehstab._io import dumps as _dumps
 
 __all__ = ["COMMANDS"]
 
@@ -122,7 +122,7 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
 
                     save_figure(plot_mismatch(rows), tmp / "mismatch.png")
                 if args.json:
-                    print(json.dumps({"runs": rows}, indent=2))
+                    print(_dumps({"runs": rows}))
                 else:
                     sys.stdout.write(summary_markdown(
                         rows, ("controller", "belief", "plant_mu", "stable",
@@ -151,8 +151,8 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
         if executor is not None:
             executor.shutdown(cancel_futures=True)
     if args.json:
-        print(json.dumps({"runs": rows} if not single else
-                         {"runs": rows, "metrics": results[0].metrics}, indent=2))
+        print(_dumps({"runs": rows} if not single else
+                         {"runs": rows, "metrics": results[0].metrics}))
     else:
         sys.stdout.write(summary_markdown(rows))
         print(f"wrote {args.out}/summary.csv, summary.md, summary.json and "

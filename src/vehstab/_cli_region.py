@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 from typing import Any
 
@@ -12,6 +11,7 @@ __all__ = ["COMMANDS"]
 
 
 from vehstab._cli_common import UserError, add_vehicle_args, agg, positive, vehicle_from_args
+from vehstab._io import dumps as _dumps
 
 
 def _agg() -> None:
@@ -36,8 +36,7 @@ def _cmd_equilibria(args: argparse.Namespace) -> int:
     eqs = find_equilibria(args.vx, args.delta, args.tb, vehicle)
     params = {"vx": args.vx, "delta": args.delta, "Tb": args.tb, "vehicle": vehicle.to_dict()}
     if args.json:
-        print(json.dumps({"equilibria": [_eq_dict(e) for e in eqs], "parameters": params},
-                         indent=2))
+        print(_dumps({"equilibria": [_eq_dict(e) for e in eqs], "parameters": params}))
         return 0
     print(f"{len(eqs)} equilibria at vx = {args.vx:g} m/s, delta = {args.delta:g} rad, "
           f"Tb = {args.tb:g} N m")
@@ -101,7 +100,7 @@ def _cmd_bifurcation(args: argparse.Namespace) -> int:
     fig = d.plot(state=args.state)
     save_figure(fig, out / "bifurcation.png")
     if args.json:
-        print(json.dumps(summary, indent=2))
+        print(_dumps(summary))
     else:
         print(f"{len(d.branches)} branches, {len(d.special_points)} special points; "
               f"wrote {out / 'bifurcation.png'}, branches.csv, special_points.csv, "
@@ -197,7 +196,7 @@ def _cmd_region(args: argparse.Namespace) -> int:
         "files": sorted(p.name for p in out.iterdir()),
     }
     if args.json:
-        print(json.dumps(summary, indent=2))
+        print(_dumps(summary))
     else:
         print(f"stability regions at {len(R.regions)} speed(s) -> {out}/region.json, "
               f"boundary_vx*.csv, PNGs")
@@ -264,8 +263,8 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
             lines.append(",".join(cells))
     atomic_write_text(out / "sweep.csv", "\n".join(lines) + "\n")
     if args.json:
-        print(json.dumps({"names": names, "values": [v.tolist() for v in res.values],
-                          "speeds": res.speeds.tolist(), "area": res.area.tolist()}, indent=2))
+        print(_dumps({"names": names, "values": [v.tolist() for v in res.values],
+                      "speeds": res.speeds.tolist(), "area": res.area.tolist()}))
     else:
         print(f"{len(res.regions)} regions -> {out}/sweep.json, sweep.csv")
     return 0

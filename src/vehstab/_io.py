@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 __all__ = ["atomic_write_text", "atomic_write_bytes", "result_metadata", "write_json",
-           "save_figure", "fresh_output_dir"]
+           "save_figure", "fresh_output_dir", "dumps", "strict"]
 
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
@@ -86,9 +86,27 @@ def _default(o: Any) -> Any:
     raise TypeError(f"cannot serialise {type(o).__name__}")
 
 
+def strict(obj: Any) -> Any:
+    """``obj`` with numpy values, enums and result objects converted and every NaN or
+    infinity replaced by ``None`` (JSON ``null``): strict JSON that any parser reads. What a
+    ``null`` means is said where the field is documented (e.g. a region's ``delta_max``:
+    stable up to the scan's limit)."""
+    import math
+
+    if isinstance(obj, dict):
+        return {str(k): strict(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [strict(v) for v in obj]
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, (str, int, bool)) or obj is None:
+        return obj
+    return strict(_default(obj))
+
+
 def dumps(obj: Any) -> str:
-    """JSON text with numpy arrays, enums and result objects converted."""
-    return json.dumps(obj, indent=2, default=_default, allow_nan=True)
+    """Strict JSON text (:func:`strict`): no bare ``NaN`` or ``Infinity``."""
+    return json.dumps(strict(obj), indent=2, allow_nan=False)
 
 
 def write_json(path: str | Path, obj: Any) -> Path:
