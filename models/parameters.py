@@ -98,6 +98,15 @@ class TyreAxle:
 
 _TYRE_FIELDS = ("Bx", "Cx", "Dx", "Ex", "By", "Cy", "Dy", "Ey")
 
+
+def _replace_axle(tyre: TyreAxle, axle: str, changes: Mapping[str, Any]) -> TyreAxle:
+    """``tyre`` with ``changes``; a bad value's message names the axle (``front.Bx``)."""
+    try:
+        return dataclasses.replace(tyre, **changes)
+    except ValueError as e:
+        msg = str(e)
+        raise ValueError(msg.replace("tyre.", f"{axle}.", 1)) from None
+
 _VEHICLE_RANGES: dict[str, tuple[float, float, bool]] = {
     "m": _POS, "Iz": _POS, "lf": _POS, "lr": _POS, "J": _POS, "Re": _POS,
     "Cair_x": _NONNEG, "Cair_y": _NONNEG, "AL_x": _NONNEG, "AL_y": _NONNEG, "rho": _NONNEG,
@@ -224,7 +233,7 @@ class Vehicle:
                 top[name] = value
         for axle, ch in tyres.items():
             if ch:
-                top[axle] = dataclasses.replace(getattr(self, axle), **ch)
+                top[axle] = _replace_axle(getattr(self, axle), axle, ch)
         return dataclasses.replace(self, **top)
 
     def to_vector(self) -> np.ndarray:
@@ -267,7 +276,7 @@ class Vehicle:
                     names = sorted(f"{axle}.{b}" for b in bad)
                     raise ValueError(f"unknown tyre parameter(s) {names}; "
                                      f"allowed: {', '.join(_TYRE_FIELDS)}")
-                d[axle] = dataclasses.replace(getattr(base, axle), **sub)
+                d[axle] = _replace_axle(getattr(base, axle), axle, sub)
         return dataclasses.replace(base, **d)
 
 

@@ -55,7 +55,8 @@ def _param_function(k: int) -> ca.Function:
     lam = ca.SX.sym("lam")
     q = ca.SX.sym("q", len(THETA_NAMES))
     th = ca.vertcat(q[:k], lam, q[k + 1:]) if k + 1 < len(THETA_NAMES) else ca.vertcat(q[:k], lam)
-    return ca.Function(f"F_{THETA_NAMES[k]}", [z, lam, q], [F(z, th)])
+    # CasADi names allow [A-Za-z0-9_] only: "front.Dy" -> "F_front_Dy"
+    return ca.Function("F_" + THETA_NAMES[k].replace(".", "_"), [z, lam, q], [F(z, th)])
 
 
 _PROBLEMS: dict[tuple[int, int, tuple[float, ...]], ContinuationProblem] = {}

@@ -115,3 +115,18 @@ def test_bifurcation_user_errors(capsys, tmp_path):
 def test_phase_portrait_command(tmp_path, capsys):
     assert main(["phase", "--tb", "400", "--out", str(tmp_path)]) == 0
     assert (tmp_path / "phase.png").exists() and (tmp_path / "phase.json").exists()
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["region", "--vx", "30", "30"], "repeated speed"),
+    (["region", "--vx", "30", "--workers", "-1"], "--workers -1"),
+    (["sweep", "--grid", "mu=0.8", "--grid", "mu=0.9", "--serial"], "given twice"),
+    (["sweep", "--grid", "mu=0.8", "--workers", "-1"], "--workers -1"),
+    (["phase", "--vx", "30", "--delta", "0.015", "--tb", "400", "--vy-range", "4", "-4"],
+     "--vy-range 4 -4"),
+])
+def test_refused_inputs_name_the_option(argv, needle, tmp_path, capsys):
+    """Trust issue: these used to run (or fail later) without naming what was wrong."""
+    rc = main([*argv, "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert rc == 2 and needle in err and "Traceback" not in err

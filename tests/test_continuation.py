@@ -192,3 +192,20 @@ def test_continuation_in_vx_and_mu(vehicle):
     assert lock.value == pytest.approx(vehicle.beta * 300.0 / (vehicle.Re * fx1), rel=1e-5)
     rolling = straight.z[:, 2] > 0.95 * 30.0 / vehicle.Re  # slip above -0.05: rising side
     assert straight.stable[rolling & (straight.lam > fold.value + 1e-3)].all()
+
+
+def test_continuation_in_a_tyre_parameter():
+    """Trust item 7: a dotted name ("front.Dy") used to break the CasADi Function name.
+    The fold it finds is checked independently: the equilibrium count changes by two
+    across it."""
+    from vehstab.models import paper_vehicle
+    from vehstab.region import bifurcation_diagram, find_equilibria
+
+    d = bifurcation_diagram(30.0, 0.015, 300.0, "front.Dy", (2000.0, 3000.0))
+    folds = [s.value for s in d.special_points if s.kind == "fold"]
+    assert folds
+    car = paper_vehicle()
+    f = folds[0]
+    n_lo = len(find_equilibria(30.0, 0.015, 300.0, car.with_values({"front.Dy": f - 10})))
+    n_hi = len(find_equilibria(30.0, 0.015, 300.0, car.with_values({"front.Dy": f + 10})))
+    assert abs(n_lo - n_hi) == 2

@@ -29,8 +29,8 @@ def test_paper_values_and_derived(vehicle):
         ("J", math.nan, "J"),
         ("Re", math.inf, "Re"),
         ("Cair_x", -0.1, "Cair_x"),
-        ("front.Dy", -5.0, "tyre.Dy"),
-        ("rear.Ex", 1.5, "tyre.Ex"),
+        ("front.Dy", -5.0, "front.Dy"),
+        ("rear.Ex", 1.5, "rear.Ex"),
     ],
 )
 def test_invalid_values_name_the_field(vehicle, name, value, fragment):
@@ -93,3 +93,12 @@ def test_frozen(vehicle):
     with pytest.raises(AttributeError):
         vehicle.m = 3.0  # type: ignore[misc]
     assert np.isfinite(vehicle.to_vector()).all()
+
+
+def test_tyre_errors_name_the_axle():
+    from vehstab.models import Vehicle, paper_vehicle
+
+    with pytest.raises(ValueError, match=r"front\.Bx = -1"):
+        paper_vehicle().with_values({"front.Bx": -1})
+    with pytest.raises(ValueError, match=r"rear\.Dy = 0"):
+        Vehicle.from_dict({"rear": {"Dy": 0}})

@@ -117,6 +117,9 @@ def _cmd_phase(args: argparse.Namespace) -> int:
     from vehstab.region import phase_portrait
 
     vehicle = vehicle_from_args(args)
+    for opt, (lo, hi) in (("--vy-range", args.vy_range), ("--r-range", args.r_range)):
+        if not lo < hi:
+            raise UserError(f"{opt} {lo:g} {hi:g}: LOW must be below HIGH")
     P = phase_portrait(args.vx, args.delta, args.tb, vehicle, vy_range=tuple(args.vy_range),
                        r_range=tuple(args.r_range))
     out = Path(args.out)
@@ -151,6 +154,11 @@ def _cmd_region(args: argparse.Namespace) -> int:
     speeds = args.vx if args.vx else [float(v) for v in range(30, 51)]
     if any(v <= 0 for v in speeds):
         raise UserError("--vx: speeds must be > 0 m/s")
+    if len(set(speeds)) != len(speeds):
+        raise UserError(f"--vx: repeated speed in {speeds}")
+    if not 0 <= args.workers <= 64:
+        raise UserError(f"--workers {args.workers} is outside the allowed range [0, 64] "
+                        "(0: one per core, at most 4)")
     settings = RegionSettings(tb_range=tuple(args.tb_range), delta_limit=args.delta_max,
                               n_tb=args.n_tb, components=args.components)
     workers = args.workers or min(os.cpu_count() or 1, 4)
@@ -234,12 +242,18 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         if "=" not in item:
             raise UserError(f"--grid expects NAME=V1,V2,..., got {item!r}")
         name, vals = item.split("=", 1)
+        if name.strip() in grid:
+            raise UserError(f"--grid {name.strip()}: given twice (give one --grid per name)")
         try:
             grid[name.strip()] = [float(v) for v in vals.split(",") if v.strip()]
         except ValueError:
             raise UserError(f"--grid {name}: values must be numbers, got {vals!r}") from None
         if not grid[name.strip()]:
             raise UserError(f"--grid {name}: give at least one value")
+    if args.vx and len(set(args.vx)) != len(args.vx):
+        raise UserError(f"--vx: repeated speed in {args.vx}")
+    if args.workers is not None and not 1 <= args.workers <= 64:
+        raise UserError(f"--workers {args.workers} is outside the allowed range [1, 64]")
     settings = RegionSettings(tb_range=tuple(args.tb_range), delta_limit=args.delta_max,
                               n_tb=args.n_tb)
     kw: dict[str, Any] = {"executor": "serial"} if args.serial else {
