@@ -218,7 +218,7 @@ class Region3D:
     @property
     def status(self) -> Status:
         return (Status.SUCCESS if all(r.status.ok for r in self.regions)
-                else Status.NOT_CONVERGED)
+                else Status.PARTIAL)
 
     def delta_max(self, vx: Any, Tb: Any) -> np.ndarray:
         """Linear interpolation in speed between the computed regions [rad]."""

@@ -238,6 +238,10 @@ class StabilityRegion:
         of the located point bounding the stable stretch, or ``range``).
     vehicle : dict
     status : Status
+        ``SUCCESS``, or ``PARTIAL`` when a boundary piece could not be traced (the boundary
+        there comes from the first-loss samples alone; :attr:`failures` names the piece).
+    failures : tuple of str
+        One line per failed piece: its kind, Tb interval [N m] and what failed.
     """
 
     vx: float
@@ -250,6 +254,7 @@ class StabilityRegion:
     components: tuple[dict[str, Any], ...] = ()
     vehicle: dict[str, Any] = field(default_factory=dict)
     status: Status = Status.SUCCESS
+    failures: tuple[str, ...] = ()
 
     # ----------------------------------------------------------------- queries
     def delta_max(self, Tb: Any) -> np.ndarray:
@@ -370,7 +375,7 @@ class StabilityRegion:
                                        for d in self.boundary_delta],
                          "kind": list(self.boundary_kind)},
             "components": list(self.components), "vehicle": self.vehicle,
-            "status": self.status.value, "area": self.area,
+            "status": self.status.value, "failures": list(self.failures), "area": self.area,
         }
 
     @classmethod
@@ -383,7 +388,8 @@ class StabilityRegion:
             boundary_tb=np.asarray(b["Tb"], float),
             boundary_delta=np.array([np.nan if x is None else x for x in b["delta_max"]], float),
             boundary_kind=tuple(b["kind"]), components=tuple(d.get("components", ())),
-            vehicle=d.get("vehicle", {}), status=Status(d.get("status", "success")))
+            vehicle=d.get("vehicle", {}), status=Status(d.get("status", "success")),
+            failures=tuple(d.get("failures", ())))
 
     def plot(self, ax: Any = None, **kw: Any) -> Any:
         from .plots import plot_region
@@ -559,6 +565,7 @@ def stability_region(vx: float, vehicle: Vehicle | None = None,
     spacing = tbs[1] - tbs[0]
     curves: list[BoundaryCurve] = []
     pieces: list[tuple[str, np.ndarray, np.ndarray]] = []
+    failures: list[str] = []
     # runs of samples bounded by the same kind of traced curve
     i = 0
     while i < len(samples):
@@ -574,13 +581,18 @@ def stability_region(vx: float, vehicle: Vehicle | None = None,
         tb_lo = max(st.tb_range[0], run[0].Tb - spacing)
         tb_hi = min(st.tb_range[1], run[-1].Tb + spacing)
         th = theta_vector(vehicle, vx, s.delta, s.Tb)
+        piece = f"{kind} curve for Tb in [{run[0].Tb:g}, {run[-1].Tb:g}] N m at vx = {vx:g} m/s"
         try:
             c = trace_curve("hopf" if kind == "hopf" else "fold", th, s.z, s.delta, s.Tb,
                             (tb_lo, tb_hi), p1_range=(0.0, st.delta_limit), box=st.box,
                             settings=ContinuationSettings(detect=(), h_max=0.1))
-        except (np.linalg.LinAlgError, ValueError):
+        except (np.linalg.LinAlgError, ValueError) as exc:
+            failures.append(f"{piece}: tracing failed ({type(exc).__name__}: {exc})")
             i = j + 1
             continue
+        if not (c.n_points >= 2 and c.status.ok):
+            failures.append(f"{piece}: tracing stopped ({c.status.value}: {c.stop_reason}, "
+                            f"{c.n_points} points)")
         if c.n_points >= 2 and c.status.ok:
             idx = _curve_piece(c, run, tb_lo, tb_hi)
             # the piece must pass through every sample of the run (the same curve) ...
@@ -611,7 +623,8 @@ def stability_region(vx: float, vehicle: Vehicle | None = None,
     return StabilityRegion(
         vx=float(vx), settings=st, samples=tuple(samples), curves=tuple(curves),
         boundary_tb=btb, boundary_delta=bdelta, boundary_kind=bkind, components=components,
-        vehicle=vehicle.to_dict())
+        vehicle=vehicle.to_dict(), status=Status.PARTIAL if failures else Status.SUCCESS,
+        failures=tuple(failures))
 
 
 def _refine_switches(vx: float, vehicle: Vehicle, st: RegionSettings, tb: np.ndarray,

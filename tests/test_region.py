@@ -291,3 +291,30 @@ def test_rear_braking_makes_straight_running_unstable(vehicle):
     assert kinds[250.0] == ("fold", 0.0) and kinds[350.0] == ("fold", 0.0)
     tb_rear_lock = v.Re * v.rear.Dx / (1 - v.beta)
     assert 350.0 < tb_rear_lock < 400.0 and kinds[400.0][0] == "wheel_lock"
+
+
+def test_failed_boundary_piece_is_reported_not_dropped(monkeypatch, tmp_path, capsys):
+    """Trust item 4: a curve that cannot be traced used to vanish with status SUCCESS."""
+    import json
+
+    import vehstab.region.stability as stab
+    from vehstab.cli import main
+    from vehstab.status import Status
+
+    def broken(*a, **k):
+        raise np.linalg.LinAlgError("singular matrix (injected)")
+
+    monkeypatch.setattr(stab, "trace_curve", broken)
+    r = stab.stability_region(30.0, settings=stab.RegionSettings(tb_range=(0.0, 500.0),
+                                                                  n_tb=6))
+    assert r.status is Status.PARTIAL and not r.status.ok
+    assert r.failures and "fold curve" in r.failures[0] and "injected" in r.failures[0]
+    back = stab.StabilityRegion.from_dict(json.loads(json.dumps(r.to_dict())))
+    assert back.status is Status.PARTIAL and back.failures == r.failures
+    out = tmp_path / "o"
+    rc = main(["region", "--vx", "30", "--tb-range", "0", "500", "--n-tb", "6", "--no-fit",
+               "--workers", "1", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 1 and "failed" in err and "fold curve" in err
+    data = json.loads((out / "region.json").read_text())
+    assert data["region"]["regions"][0]["status"] == "partial"

@@ -219,6 +219,13 @@ def _cmd_region(args: argparse.Namespace) -> int:
                   f"{f.rms:.2e} rad, max {f.max_error:.2e} rad; inner margin {f.margin:.2e} rad "
                   f"(validation at {', '.join(f'{v:g}' for v in f.validation_speeds)} m/s: "
                   f"worst {f.validation_max_violation:+.1e} rad)")
+    failed = [(r.vx, m) for r in R.regions for m in r.failures]
+    if failed:
+        import sys
+
+        print(f"vehstab region: {len(failed)} boundary piece(s) failed (results written, status "
+              f"partial in region.json): {failed[0][1]}", file=sys.stderr)
+        return 1
     return 0
 
 

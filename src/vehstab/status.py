@@ -15,6 +15,7 @@ class Status(str, enum.Enum):
     ``NOT_CONVERGED``    a solver stopped without meeting its tolerance.
     ``MAX_ITERATIONS``   an iteration or step limit was hit.
     ``INFEASIBLE``       the problem has no solution in the allowed set.
+    ``PARTIAL``          a composite result with a failed piece (its ``failures`` say which).
     ``FAILED``           anything else (the message says what).
     """
 
@@ -23,6 +24,7 @@ class Status(str, enum.Enum):
     NOT_CONVERGED = "not_converged"
     MAX_ITERATIONS = "max_iterations"
     INFEASIBLE = "infeasible"
+    PARTIAL = "partial"
     FAILED = "failed"
 
     @property
