@@ -104,7 +104,7 @@ class NMPC:
         opts.update(st.solver_options)
         solver = ocp.build("ipopt" if st.nlp == "ipopt" else "sqp", opts,
                            max_iter=st.max_iter if st.nlp == "sqp" else min(st.max_iter, 200),
-                           tol=max(st.eps, 1e-8), qp="piqp" if st.qp == "osqp" else st.qp,
+                           tol=max(st.nlp_tol, 1e-10), qp="piqp" if st.qp == "osqp" else st.qp,
                            hessian=st.hessian)
         self._solvers[n_sub] = solver
         return solver

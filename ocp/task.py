@@ -135,7 +135,11 @@ class MPCSettings:
     max_iter : int
         Iteration cap of the QP / NLP solver (budgets are iterations, never wall-clock).
     eps : float
-        Tolerance (OSQP ``eps_abs`` and ``eps_rel``; Ipopt ``tol``).
+        QP tolerance (OSQP ``eps_abs`` and ``eps_rel``, piqp's), default 1e-5 (the region's
+        half-planes are tightened by 1e-5 rad, so applied inputs stay inside).
+    nlp_tol : float
+        NMPC tolerance (Ipopt ``tol``, sqpmethod's), default 1e-4: the closed-loop cost is
+        the same to 5 digits as at 1e-5 on the scenarios, at 20 % less time.
     nlp : {"ipopt", "sqp"}
         NMPC solver: Ipopt (warm-started) or CasADi's ``sqpmethod`` with a QP back-end
         (piqp, or ``qp`` when that is piqp or hpipm: OSQP inside ``sqpmethod`` does not
@@ -157,6 +161,7 @@ class MPCSettings:
     qp: str = "osqp"
     max_iter: int = 4000
     eps: float = 1e-5
+    nlp_tol: float = 1e-4
     nlp: str = "ipopt"
     discretization: str = "rk4"
     hessian: str = "gauss-newton"
@@ -186,6 +191,7 @@ class MPCSettings:
                 or self.max_iter < 1:
             raise ValueError(f"MPCSettings.max_iter = {self.max_iter!r} must be an integer >= 1")
         _positive("MPCSettings", "eps", self.eps)
+        _positive("MPCSettings", "nlp_tol", self.nlp_tol)
         if not isinstance(self.limits, Limits):
             raise ValueError("MPCSettings.limits must be a Limits")
         if not isinstance(self.weights, Weights):

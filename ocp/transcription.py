@@ -211,7 +211,9 @@ class MultipleShootingOCP:
         J = 0
         J_other = 0
         resid: list[Any] = []
+        stage_rows: list[int] = []
         for k in range(N):
+            rows0 = sum(int(np.size(b)) for b in lbg)
             xk, uk = self.x(k), self.u(k)
             xn = self.F(xk, uk, self._p)
             g.append(X[:, k + 1] - xn / self.xs)
@@ -262,6 +264,7 @@ class MultipleShootingOCP:
                     j += 1
                     continue
                 is_dyn.append(False)
+            stage_rows.append(sum(int(np.size(b)) for b in lbg) - rows0)
         for fn in self._terminal:
             c = fn(self.x(N))
             J = J + c
@@ -318,8 +321,9 @@ class MultipleShootingOCP:
                     np.tile(self._u_ub / self.us, N), np.full(n_soft * N, np.inf)]
         sizes = [(k, q.numel()) for k, q in zip(["p", "x0", "u_prev", *self._params], pars,
                                                strict=True)]
+        block = stage_rows[0] if len(set(stage_rows)) == 1 else None
         return OCPSolver(nl, self, lbw, ubw, np.concatenate(lbg), np.concatenate(ubg),
-                         n_soft, sizes, solver)
+                         n_soft, sizes, solver, block)
 
 
 def _merge(a: dict[str, Any], b: dict[str, Any]) -> None:
@@ -335,8 +339,9 @@ class OCPSolver:
 
     def __init__(self, nlp: ca.Function, ocp: MultipleShootingOCP, lbw: np.ndarray,
                  ubw: np.ndarray, lbg: np.ndarray, ubg: np.ndarray, n_soft: int,
-                 sizes: list[tuple[str, int]], kind: str) -> None:
+                 sizes: list[tuple[str, int]], kind: str, block: int | None = None) -> None:
         self.nlp, self.ocp = nlp, ocp
+        self.block = block  # constraint rows per stage (None: stages differ)
         self.lbw, self.ubw, self.lbg, self.ubg = lbw, ubw, lbg, ubg
         self.n_soft, self.sizes, self.kind = n_soft, sizes, kind
         self._last: dict[str, np.ndarray] | None = None
@@ -430,4 +435,8 @@ class OCPSolver:
             return np.r_[np.vstack([a[1:], a[-1:]]).ravel(), np.vstack([b[1:], b[-1:]]).ravel(),
                          np.vstack([c[1:], c[-1:]]).ravel() if ns else np.zeros(0)]
 
-        return sh(last["w"]), sh(last["lam_x"]), last["lam_g"].copy()
+        lam_g = last["lam_g"].copy()
+        if self.block is not None and lam_g.size == self.block * N:
+            g = lam_g.reshape(N, self.block)
+            lam_g = np.vstack([g[1:], g[-1:]]).ravel()
+        return sh(last["w"]), sh(last["lam_x"]), lam_g

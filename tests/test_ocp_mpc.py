@@ -294,7 +294,7 @@ def test_nmpc_exact_and_gauss_newton_hessians_agree(table):
     x = [40.0, -0.3, 0.04, w, w]
     us = []
     for h in ("gauss-newton", "exact"):
-        n = NMPC(table=table, settings=MPCSettings(horizon=10, hessian=h, eps=1e-9))
+        n = NMPC(table=table, settings=MPCSettings(horizon=10, hessian=h, nlp_tol=1e-9))
         u, info = n.step(0.0, x, DriverRequest(0.03, 300.0))
         assert info.outcome.ok
         us.append(u)
