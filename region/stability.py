@@ -89,7 +89,14 @@ class RegionSettings:
         Bisection steps (first-loss scans) that locate in Tb where the kind of the boundary
         changes between two table points (each halves the uncertainty).
     solver_options : dict
-        Passed to :class:`~vehstab.region.ContinuationSettings` (keys of its fields).
+        Passed to :class:`~vehstab.region.ContinuationSettings` of the first-loss scans
+        (keys of its fields).
+    equilibrium : EquilibriumSettings
+        How equilibria are solved (straight running, the other-components search); its
+        ``box`` is replaced by :attr:`box`, so one box reaches every solver.
+    curve_options : dict
+        Passed to the :class:`~vehstab.region.ContinuationSettings` of the fold / Hopf
+        curve tracing, on top of its defaults ``detect=()``, ``h_max=0.1``.
     """
 
     tb_range: tuple[float, float] = (0.0, 900.0)
@@ -100,6 +107,8 @@ class RegionSettings:
     wheel_share: float = 0.9
     refine: int = 4
     solver_options: dict[str, Any] = field(default_factory=dict)
+    equilibrium: EquilibriumSettings = field(default_factory=EquilibriumSettings)
+    curve_options: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if not (isinstance(self.refine, int) and 0 <= self.refine <= 20):
@@ -114,6 +123,9 @@ class RegionSettings:
         if not (0 < self.wheel_share < 1):
             raise ValueError(f"wheel_share = {self.wheel_share!r} is outside (0, 1)")
         ContinuationSettings.from_dict(dict(self.solver_options))  # rejects unknown keys
+        if not isinstance(self.equilibrium, EquilibriumSettings):
+            raise ValueError("equilibrium must be an EquilibriumSettings")
+        self.curve_settings()  # rejects unknown keys
         object.__setattr__(self, "tb_range", (float(lo), float(hi)))
 
     @classmethod
@@ -121,6 +133,8 @@ class RegionSettings:
         d = check_keys(cls, d, "region")
         if isinstance(d.get("box"), dict):
             d["box"] = SearchBox(**d["box"])
+        if isinstance(d.get("equilibrium"), dict):
+            d["equilibrium"] = EquilibriumSettings.from_dict(d["equilibrium"])
         if "tb_range" in d:
             d["tb_range"] = tuple(d["tb_range"])
         return cls(**d)
@@ -129,6 +143,16 @@ class RegionSettings:
         d = dataclasses.asdict(self)
         d["tb_range"] = list(self.tb_range)
         return d
+
+    def equilibrium_settings(self, **changes: Any) -> EquilibriumSettings:
+        """The equilibrium settings with this region's box (and ``changes``)."""
+        return dataclasses.replace(self.equilibrium, box=self.box, **changes)
+
+    def curve_settings(self) -> ContinuationSettings:
+        """Continuation settings of the fold / Hopf curve tracing."""
+        base: dict[str, Any] = {"detect": (), "h_max": 0.1}
+        base.update(self.curve_options)
+        return ContinuationSettings.from_dict(base)
 
     def continuation(self) -> ContinuationSettings:
         base = {"h_max": 0.5, "h0": 0.05}
@@ -449,7 +473,7 @@ def first_loss(vx: float, Tb: float, vehicle: Vehicle | None = None,
     th = theta_vector(vehicle, vx, 0.0, Tb)
     w = vx / vehicle.Re
     try:
-        e = _solve_theta(th, np.array([0.0, 0.0, 0.97 * w, 0.97 * w]), EquilibriumSettings())
+        e = _solve_theta(th, np.array([0.0, 0.0, 0.97 * w, 0.97 * w]), st.equilibrium_settings())
     except NotConvergedError:
         return FirstLoss(Tb, 0.0, "wheel_lock", np.full(4, np.nan), (), "no_rolling_state"), None
     if e.slips[0] < -0.5 or e.slips[1] < -0.5:
@@ -585,7 +609,7 @@ def stability_region(vx: float, vehicle: Vehicle | None = None,
         try:
             c = trace_curve("hopf" if kind == "hopf" else "fold", th, s.z, s.delta, s.Tb,
                             (tb_lo, tb_hi), p1_range=(0.0, st.delta_limit), box=st.box,
-                            settings=ContinuationSettings(detect=(), h_max=0.1))
+                            settings=st.curve_settings())
         except (np.linalg.LinAlgError, ValueError) as exc:
             failures.append(f"{piece}: tracing failed ({type(exc).__name__}: {exc})")
             i = j + 1
@@ -664,7 +688,7 @@ def _other_components(vx: float, vehicle: Vehicle, st: RegionSettings,
         seen: list[tuple[float, float]] = []
         for d0 in (0.5 * st.delta_limit, st.delta_limit):
             th = theta_vector(vehicle, vx, d0, s.Tb)
-            for e in _find_theta(th, EquilibriumSettings(n_vy=11, n_r=11)):
+            for e in _find_theta(th, st.equilibrium_settings(n_vy=11, n_r=11)):
                 if not e.stable or d0 < dmax:
                     continue
                 prob = vehicle_problem(th, "delta", st.box)

@@ -318,3 +318,33 @@ def test_failed_boundary_piece_is_reported_not_dropped(monkeypatch, tmp_path, ca
     assert rc == 1 and "failed" in err and "fold curve" in err
     data = json.loads((out / "region.json").read_text())
     assert data["region"]["regions"][0]["status"] == "partial"
+
+
+def test_settings_reach_the_solvers(monkeypatch):
+    """Trust item 5: hard-coded ContinuationSettings / EquilibriumSettings inside
+    stability.py ignored the user's box and options."""
+    import vehstab.region.stability as stab
+    from vehstab.region import SearchBox
+
+    seen = {"eq": [], "curve": []}
+    real_solve, real_trace = stab._solve_theta, stab.trace_curve
+
+    def solve(th, z, settings):
+        seen["eq"].append(settings)
+        return real_solve(th, z, settings)
+
+    def trace(*a, **k):
+        seen["curve"].append(k["settings"])
+        return real_trace(*a, **k)
+
+    monkeypatch.setattr(stab, "_solve_theta", solve)
+    monkeypatch.setattr(stab, "trace_curve", trace)
+    box = SearchBox(vy_max=8.0, r_max=0.9)
+    st = stab.RegionSettings(tb_range=(0.0, 400.0), n_tb=4, box=box,
+                             equilibrium=stab.EquilibriumSettings(tol=1e-11),
+                             curve_options={"h_max": 0.05})
+    stab.stability_region(30.0, settings=st)
+    assert seen["eq"] and all(s.box == box and s.tol == 1e-11 for s in seen["eq"])
+    assert seen["curve"] and all(s.h_max == 0.05 and s.detect == () for s in seen["curve"])
+    with pytest.raises(ValueError, match="unknown"):
+        stab.RegionSettings(curve_options={"hmax": 0.1})
