@@ -71,6 +71,9 @@ class SimulationSettings:
         (``None``: no spin stop; the closed loop uses 0.5 rad).
     pose : bool
         Also integrate the ground pose X, Y [m] and heading psi [rad].
+    energy : bool
+        Also integrate the work of every power of the energy budget
+        (:mod:`vehstab.models.energy`; 5-state forms).
     max_switches : int
         Mode switches allowed in one run or interval before it is declared chattering.
     solver_options : dict
@@ -85,6 +88,7 @@ class SimulationSettings:
     lock_band: float = 1.0
     max_sideslip: float | None = None
     pose: bool = False
+    energy: bool = False
     max_switches: int = 2000
     solver_options: dict[str, Any] = field(default_factory=dict)
 
@@ -102,8 +106,9 @@ class SimulationSettings:
         if self.max_sideslip is not None and not (0 < self.max_sideslip <= np.pi / 2):
             raise ValueError(f"max_sideslip = {self.max_sideslip!r} rad is outside the allowed "
                              "range (0, pi/2] (or None)")
-        if not isinstance(self.pose, bool):
-            raise ValueError(f"pose must be True or False, got {self.pose!r}")
+        for name in ("pose", "energy"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be True or False, got {getattr(self, name)!r}")
         if not (isinstance(self.max_switches, int) and self.max_switches >= 1):
             raise ValueError(f"max_switches = {self.max_switches!r} must be an integer >= 1")
         bad = set(self.solver_options) - _SOLVER_OPTION_KEYS
@@ -141,7 +146,7 @@ class PlantState:
         Time [s].
     xa : ndarray
         Model states (the form's ``x_names``), followed by ``X, Y [m], psi [rad]`` when the
-        plant integrates the pose.
+        plant integrates the pose, then the 10 accumulated works [J] with ``energy``.
     locked : (bool, bool)
         Front / rear wheel locked.
     stopped : str
@@ -199,19 +204,29 @@ def pose_rates(x: Any, psi: Any, vx: Any = None) -> Any:
 
 
 @cache
-def _augmented(form: ModelForm) -> tuple[ca.Function, ca.Function]:
-    """``(xa, u, p) -> xa_dot`` and its Jacobian, xa = (x, X, Y, psi)."""
+def _augmented(form: ModelForm, pose: bool, energy: bool) -> tuple[ca.Function, ca.Function]:
+    """``(xa, u, p) -> xa_dot`` and its Jacobian, ``xa = (x, [X, Y, psi], [work])``: the
+    model, the ground pose and the accumulated work of each power of
+    :data:`~vehstab.models.energy.POWER_NAMES`."""
+    from .energy import POWER_NAMES, power_function
+
     model = build_model(form)
     n = model.n_x
-    xa = ca.SX.sym("xa", n + 3)
+    na = n + (3 if pose else 0) + (len(POWER_NAMES) if energy else 0)
+    xa = ca.SX.sym("xa", na)
     u = ca.SX.sym("u", 2)
     p = ca.SX.sym("p", model.n_p)
     x = xa[:n]
-    vx = p[model.n_p - 1] if form is ModelForm.EQUIVALENT else None
-    rhs = ca.vertcat(model.f(x, u, p), pose_rates(x, xa[n + 2], vx))
-    f = ca.Function(f"fa_{form.value}", [xa, u, p], [ca.densify(rhs)], ["xa", "u", "p"],
-                    ["xadot"])
-    jac = ca.Function(f"ja_{form.value}", [xa, u, p], [ca.densify(ca.jacobian(rhs, xa))],
+    parts = [model.f(x, u, p)]
+    if pose:
+        vx = p[model.n_p - 1] if form is ModelForm.EQUIVALENT else None
+        parts.append(pose_rates(x, xa[n + 2], vx))
+    if energy:
+        parts.append(power_function(form)(x, u, p))
+    rhs = ca.vertcat(*parts)
+    tag = f"{form.value}_{int(pose)}{int(energy)}"
+    f = ca.Function(f"fa_{tag}", [xa, u, p], [ca.densify(rhs)], ["xa", "u", "p"], ["xadot"])
+    jac = ca.Function(f"ja_{tag}", [xa, u, p], [ca.densify(ca.jacobian(rhs, xa))],
                       ["xa", "u", "p"], ["A"])
     return f, jac
 
@@ -254,13 +269,17 @@ class HybridPlant:
         self.p = self.model.p(self.vehicle, vx=vx, vx0=vx0)
         self.has_vx = self.model.form is not ModelForm.EQUIVALENT
         self._lock = FastFunction(self.model.lock)
-        if self.settings.pose:
-            fa, ja = _augmented(self.model.form)
+        st = self.settings
+        if st.energy and not self.has_vx:
+            raise ValueError("settings.energy: the energy budget needs a 5-state form "
+                             "(original or paper)")
+        if st.pose or st.energy:
+            fa, ja = _augmented(self.model.form, st.pose, st.energy)
             self._f, self._jac = FastFunction(fa), FastFunction(ja)
         else:
             self._f, self._jac = FastFunction(self.model.f), FastFunction(self.model.jac)
         self._n = self.model.n_x
-        self._na = self._n + (3 if self.settings.pose else 0)
+        self._na = self._n + (3 if st.pose else 0) + (10 if st.energy else 0)
 
     # ----------------------------------------------------------------- state
     def initial_state(self, x0: Any, t0: float = 0.0, pose0: Any = (0.0, 0.0, 0.0)
@@ -287,6 +306,8 @@ class HybridPlant:
             if pz.size != 3 or not np.all(np.isfinite(pz)):
                 raise ValueError(f"pose0 must be (X, Y, psi), finite, got {pose0!r}")
             x = np.r_[x, pz]
+        if self.settings.energy:
+            x = np.r_[x, np.zeros(10)]
         return PlantState(float(t0), x, (False, False), "")
 
     # ----------------------------------------------------------------- one interval

@@ -24,6 +24,7 @@ import numpy as np
 from vehstab.status import Status
 
 from .dynamics import OUTPUT_NAMES, ModelForm
+from .energy import EnergyBudget, kinetic_energies
 from .parameters import Vehicle, paper_vehicle
 from .plant import MAX_OUTPUT_POINTS, HybridPlant, PlantState, SimEvent, SimulationSettings
 
@@ -121,6 +122,9 @@ class Trajectory:
         Right-hand-side evaluations.
     pose : array (N, 3) or None
         Ground position X, Y [m] and heading psi [rad] (``SimulationSettings(pose=True)``).
+    work : array (N, 10) or None
+        Accumulated work [J] of the energy budget's powers
+        (``SimulationSettings(energy=True)``; see :meth:`energy`).
     """
 
     t: np.ndarray
@@ -136,10 +140,18 @@ class Trajectory:
     p: np.ndarray
     n_rhs: int = 0
     pose: np.ndarray | None = None
+    work: np.ndarray | None = None
 
     @property
     def success(self) -> bool:
         return self.status.ok
+
+    def energy(self) -> EnergyBudget:
+        """The energy budget: kinetic energies at every sample and the accumulated work of
+        each power (needs ``SimulationSettings(energy=True)``; 5-state forms)."""
+        if self.work is None:
+            raise ValueError("energy(): simulate with SimulationSettings(energy=True)")
+        return EnergyBudget(self.t, kinetic_energies(self.x, self.p), self.work)
 
     def columns(self) -> dict[str, np.ndarray]:
         """Every series by name: t, states, inputs, outputs, ``locked_f``, ``locked_r``."""
@@ -184,6 +196,7 @@ class Trajectory:
             "events": [e.to_dict() for e in self.events], "form": self.form.value,
             "x_names": list(self.x_names), "p": self.p.tolist(), "n_rhs": self.n_rhs,
             "pose": None if self.pose is None else self.pose.tolist(),
+            "work": None if self.work is None else self.work.tolist(),
         }
 
     @classmethod
@@ -196,6 +209,7 @@ class Trajectory:
             form=ModelForm(d["form"]), x_names=tuple(d["x_names"]),
             p=np.asarray(d["p"], float), n_rhs=int(d.get("n_rhs", 0)),
             pose=None if d.get("pose") is None else np.asarray(d["pose"], float),
+            work=None if d.get("work") is None else np.asarray(d["work"], float),
         )
 
     def plot(self, fig: Any = None) -> Any:
@@ -326,9 +340,12 @@ def simulate(
     U = np.array([ufun(tt) for tt in T])
     Y = np.asarray(plant.model.outputs(X.T, U.T, plant.p)).T.reshape(len(T), -1)
     L = _lock_flags(T, X, plant.model.wheel_index, events)
-    pose = XA[:, plant.model.n_x:].copy() if plant.settings.pose else None
+    n = plant.model.n_x
+    pose = XA[:, n:n + 3].copy() if plant.settings.pose else None
+    k = n + (3 if plant.settings.pose else 0)
+    work = XA[:, k:k + 10].copy() if plant.settings.energy else None
     return Trajectory(T, X, U, Y, L, status, message, tuple(events), plant.model.form,
-                      plant.model.x_names, plant.p, n_rhs, pose)
+                      plant.model.x_names, plant.p, n_rhs, pose, work)
 
 
 def _lock_flags(T: np.ndarray, X: np.ndarray, iw: tuple[int, int],
