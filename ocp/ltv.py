@@ -35,7 +35,7 @@ from vehstab.status import Status
 
 from .discretize import discrete_step, substeps
 from .region_table import RegionTable, half_planes
-from .safety import as_state, controller_arguments, fallback_input, safe_input
+from .safety import controller_arguments, fallback_input, safe_input, step_inputs
 from .task import DriverRequest, MPCSettings, SolveOutcome, StepInfo, yaw_rate_reference
 
 __all__ = ["LTVMPC", "QPData"]
@@ -226,16 +226,12 @@ class LTVMPC:
         """Control input ``u = (delta [rad], Tb [N m])`` for state ``x`` at time ``t`` [s]."""
         t0 = time.perf_counter()
         st, N, lim = self.settings, self.settings.horizon, self.settings.limits
-        x = as_state(x)
-        d_req, t_req = request.preview(N)
-        u_prev = self._u_prev if self._u_prev is not None else np.array([request.delta,
-                                                                         request.Tb])
+        x, d_req, t_req, u_prev, vx_low = step_inputs(x, request, self._u_prev, st)
         if self._plan_u is None:
             ub = np.column_stack([np.clip(d_req, -lim.delta, lim.delta),
                                   np.clip(t_req, 0, lim.tb_max)])
         else:
             ub = np.vstack([self._plan_u[1:], self._plan_u[-1:]])
-        vx_low = max(min(x[0], x[0] - 2.0 * N * st.dt), 1.0)
         roll, lin = self._functions(substeps(st.dt, vx_low))
         xb_next = np.asarray(roll(x, ub.T, self.p))          # (5, N): xb_1..xb_N
         xb = np.column_stack([x, xb_next[:, :-1]])             # xb_0..xb_{N-1}

@@ -21,7 +21,7 @@ from vehstab.models import ModelForm, Vehicle
 
 from .discretize import collocation_step, rk4_step, substeps
 from .region_table import RegionTable
-from .safety import as_state, controller_arguments, fallback_input
+from .safety import controller_arguments, fallback_input, step_inputs
 from .task import DriverRequest, MPCSettings, StepInfo, yaw_rate_reference
 from .transcription import MultipleShootingOCP, OCPSolver
 
@@ -114,11 +114,8 @@ class NMPC:
         """Control input ``u = (delta [rad], Tb [N m])`` for state ``x`` at ``t`` [s]."""
         t0 = time.perf_counter()
         st, N, lim = self.settings, self.settings.horizon, self.settings.limits
-        x = as_state(x)
-        d_req, t_req = request.preview(N)
-        u_prev = self._u_prev if self._u_prev is not None else np.array([request.delta,
-                                                                         request.Tb])
-        n_sub = substeps(st.dt, max(x[0] - 2.0 * N * st.dt, 1.0))
+        x, d_req, t_req, u_prev, vx_low = step_inputs(x, request, self._u_prev, st)
+        n_sub = substeps(st.dt, vx_low)
         solver = self.build(n_sub)
         if self._active is not None and self._active != n_sub:
             solver.reset()

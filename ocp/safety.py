@@ -12,7 +12,8 @@ from vehstab.models import Vehicle, paper_vehicle
 from .region_table import RegionTable
 from .task import DriverRequest, Limits, MPCSettings
 
-__all__ = ["controller_arguments", "rate_limit", "safe_input", "fallback_input", "as_state"]
+__all__ = ["controller_arguments", "rate_limit", "safe_input", "fallback_input", "as_state",
+           "step_inputs"]
 
 
 def controller_arguments(vehicle: Vehicle | None, table: RegionTable | None,
@@ -75,6 +76,21 @@ def fallback_input(plan_u: np.ndarray | None, x: np.ndarray, request: DriverRequ
         b = float(table(u[1], x[0]))
         u[0] = float(np.clip(u[0], -b, b))
     return u, plan, kind
+
+
+def step_inputs(x: Any, request: DriverRequest, u_prev: np.ndarray | None,
+                settings: MPCSettings
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
+    """What every controller's ``step`` starts from: the checked state, the driver's
+    request over the horizon (delta [rad], Tb [N m]), the previous applied input (the
+    request at the first step) and the lowest speed [m/s] the horizon can reach (braking
+    at 2 m/s^2 at most, not below 1 m/s), which sets the RK4 sub-steps."""
+    x = as_state(x)
+    N = settings.horizon
+    d_req, t_req = request.preview(N)
+    up = np.array([request.delta, request.Tb]) if u_prev is None else u_prev
+    vx_low = max(x[0] - 2.0 * N * settings.dt, 1.0)
+    return x, d_req, t_req, up, vx_low
 
 
 def as_state(x: Any) -> np.ndarray:
