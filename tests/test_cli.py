@@ -130,3 +130,17 @@ def test_refused_inputs_name_the_option(argv, needle, tmp_path, capsys):
     rc = main([*argv, "--out", str(tmp_path / "o")])
     err = capsys.readouterr().err
     assert rc == 2 and needle in err and "Traceback" not in err
+
+
+def test_every_option_has_help():
+    """Usability issue: a subcommand option without a help line fails this test."""
+    import argparse
+
+    from vehstab.cli import build_parser
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    missing = [f"{name} {a.option_strings[0]}" for name, sp in sub.choices.items()
+               for a in sp._actions if a.option_strings and a.dest != "help" and not a.help]
+    no_desc = [name for name, sp in sub.choices.items() if not sp.description]
+    assert not missing and not no_desc, (missing, no_desc)

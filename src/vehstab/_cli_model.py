@@ -71,7 +71,9 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _register(sub: Any) -> None:
-    p = sub.add_parser("params", help="print the vehicle parameters as TOML")
+    p = sub.add_parser("params", help="print the vehicle parameters as TOML",
+                       description="Print the current parameter set (the paper vehicle, "
+                                   "--params and --set applied) as TOML.")
     add_vehicle_args(p)
     p.set_defaults(func=_cmd_params)
 

@@ -309,13 +309,15 @@ def _register(sub: Any) -> None:
                                    "points and wheel lock located.")
     p.add_argument("--param", default="Tb",
                    help="continuation parameter: Tb, delta, vx or any --set name (default Tb)")
-    p.add_argument("--range", type=float, nargs=2, metavar=("LO", "HI"), required=True)
+    p.add_argument("--range", type=float, nargs=2, metavar=("LO", "HI"), required=True,
+                   help="range of the continuation parameter, in its unit (Tb [N m], delta "
+                        "[rad], vx [m/s], or the --set name's)")
     p.add_argument("--vx", type=positive("--vx"), default=30.0, help="speed [m/s] (30)")
     p.add_argument("--delta", type=float, default=0.015, help="steering angle [rad] (0.015)")
     p.add_argument("--tb", type=float, default=0.0, help="braking torque [N m] (0)")
     p.add_argument("--n-seeds", type=int, default=5, help="parameter values seeding branches")
     p.add_argument("--state", default="vy", choices=("vy", "r", "wf", "wr"), help="plotted state")
-    p.add_argument("--out", default="out", metavar="DIR")
+    p.add_argument("--out", default="out", metavar="DIR", help="output folder (default out)")
     p.add_argument("--json", action="store_true", help="print special points and branches")
     _vehicle_args(p)
     p.set_defaults(func=_cmd_bifurcation)
@@ -339,7 +341,7 @@ def _register(sub: Any) -> None:
     p.add_argument("--components", action="store_true",
                    help="also search stable equilibria not connected to straight running")
     p.add_argument("--no-fit", action="store_true", help="skip the fit over speed")
-    p.add_argument("--out", default="out", metavar="DIR")
+    p.add_argument("--out", default="out", metavar="DIR", help="output folder (default out)")
     p.add_argument("--json", action="store_true", help="print a JSON summary")
     _vehicle_args(p)
     p.set_defaults(func=_cmd_region)
@@ -351,24 +353,34 @@ def _register(sub: Any) -> None:
     p.add_argument("--grid", action="append", required=True, metavar="NAME=V1,V2,...",
                    help="a vehicle parameter and its values, e.g. --grid mu=0.8,1.0")
     p.add_argument("--vx", type=positive("--vx"), nargs="+", help="speeds [m/s] (30 40 50)")
-    p.add_argument("--tb-range", type=float, nargs=2, default=(0.0, 900.0), metavar=("LO", "HI"))
-    p.add_argument("--delta-max", type=positive("--delta-max"), default=0.2)
-    p.add_argument("--n-tb", type=int, default=19)
+    p.add_argument("--tb-range", type=float, nargs=2, default=(0.0, 900.0), metavar=("LO", "HI"),
+                   help="braking torques covered [N m] (default 0 900)")
+    p.add_argument("--delta-max", type=positive("--delta-max"), default=0.2,
+                   help="largest steering angle considered [rad] (default 0.2)")
+    p.add_argument("--n-tb", type=int, default=19,
+                   help="first-loss scans per speed, >= 2 (default 19)")
     p.add_argument("--scheduler", metavar="ADDRESS", help="an existing Dask scheduler")
     p.add_argument("--workers", type=int, default=2, help="local cluster workers (2)")
     p.add_argument("--serial", action="store_true", help="run here, without Dask")
-    p.add_argument("--out", default="out", metavar="DIR")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--out", default="out", metavar="DIR", help="output folder (default out)")
+    p.add_argument("--json", action="store_true", help="print a JSON summary")
     _vehicle_args(p)
     p.set_defaults(func=_cmd_sweep)
 
-    p = sub.add_parser("phase", help="phase portrait in (vy, r)")
-    p.add_argument("--vx", type=positive("--vx"), default=30.0)
-    p.add_argument("--delta", type=float, default=0.015)
-    p.add_argument("--tb", type=float, default=400.0)
-    p.add_argument("--vy-range", type=float, nargs=2, default=(-4.0, 4.0))
-    p.add_argument("--r-range", type=float, nargs=2, default=(-0.3, 0.3))
-    p.add_argument("--out", default="out", metavar="DIR")
+    p = sub.add_parser("phase", help="phase portrait in (vy, r)",
+                       description="Phase portrait of the equivalent system in (vy, r) with "
+                                   "its equilibria and trajectories; writes phase.png and "
+                                   "phase.json into --out.")
+    p.add_argument("--vx", type=positive("--vx"), default=30.0, help="speed [m/s] (default 30)")
+    p.add_argument("--delta", type=float, default=0.015,
+                   help="steering angle [rad] (default 0.015)")
+    p.add_argument("--tb", type=float, default=400.0,
+                   help="total braking torque [N m] (default 400)")
+    p.add_argument("--vy-range", type=float, nargs=2, default=(-4.0, 4.0), metavar=("LO", "HI"),
+                   help="lateral speed window [m/s] (default -4 4)")
+    p.add_argument("--r-range", type=float, nargs=2, default=(-0.3, 0.3), metavar=("LO", "HI"),
+                   help="yaw-rate window [rad/s] (default -0.3 0.3)")
+    p.add_argument("--out", default="out", metavar="DIR", help="output folder (default out)")
     _vehicle_args(p)
     p.set_defaults(func=_cmd_phase)
 
