@@ -24,13 +24,14 @@ QP variables ``z = (X_1..X_N, U_0..U_{N-1}, S_0..S_{N-1})`` (scaled states, inpu
 from __future__ import annotations
 
 import time
+from functools import cache
 from typing import Any
 
 import casadi as ca
 import numpy as np
 import scipy.sparse as sp
 
-from vehstab.models import ModelForm, Vehicle, build_model
+from vehstab.models import ModelForm, Vehicle
 from vehstab.status import Status
 
 from .discretize import discrete_step, substeps
@@ -108,13 +109,11 @@ class LTVMPC:
         self.vehicle, self.table, self.settings = controller_arguments(vehicle, table, settings,
                                                                        "LTV-MPC")
         self.p = self.vehicle.to_vector()
-        self.model = build_model(ModelForm.ORIGINAL)
         N = self.settings.horizon
         self.n_fallbacks = 0
         self.n_nonconverged = 0
         self._plan_u: np.ndarray | None = None
         self._u_prev: np.ndarray | None = None
-        self._dual: tuple[np.ndarray, np.ndarray] | None = None
         self._funcs: dict[int, tuple[ca.Function, ca.Function]] = {}
         self._build_pattern(N)
         self._backend: Any = None
@@ -216,7 +215,6 @@ class LTVMPC:
         """Forget the plan, the warm start and the counters."""
         self._plan_u = None
         self._u_prev = None
-        self._dual = None
         self.n_fallbacks = 0
         self.n_nonconverged = 0
         if self.settings.qp == "osqp":
@@ -479,6 +477,7 @@ def _upper_to_full_map(P: sp.csc_matrix, H: sp.csc_matrix) -> np.ndarray:
                                                                       strict=True)])
 
 
+@cache
 def rk4_jac_structure(dt: float) -> tuple[np.ndarray, np.ndarray]:
     """Structural sparsity (bool arrays) of ``dF/dx`` and ``dF/du`` of the discrete model:
     every entry that can be non-zero anywhere (CasADi's sparsity of the symbolic Jacobian,

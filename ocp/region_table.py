@@ -260,7 +260,7 @@ class RegionTable:
         return out
 
     @cached_property
-    def spline(self) -> ca.Function:
+    def interpolant(self) -> ca.Function:
         """CasADi interpolant ``(Tb [N m], vx [m/s]) -> delta [rad]`` of the eroded values
         (no margin; see :meth:`function`)."""
         vals = self.eroded.T.ravel(order="F")  # first grid dimension (Tb) fastest
@@ -280,7 +280,7 @@ class RegionTable:
         vx = ca.MX.sym("vx")
         tbc = ca.fmin(ca.fmax(tb, float(self.tb[0])), float(self.tb[-1]))
         vxc = ca.fmin(ca.fmax(vx, float(self.speeds[0])), float(self.speeds[-1]))
-        s = self.spline(ca.vertcat(tbc, vxc)) - self.margin
+        s = self.interpolant(ca.vertcat(tbc, vxc)) - self.margin
         eps = 1e-4
         val = 0.5 * (s + ca.sqrt(s * s + eps * eps)) - 0.5 * eps  # smooth max(s, 0), <= s+
         fn = ca.Function("delta_max_inner", [tb, vx], [ca.fmin(val, self.settings.delta_cap)],
@@ -289,24 +289,13 @@ class RegionTable:
         return fn
 
     def __call__(self, Tb: Any, vx: Any) -> np.ndarray:
-        """Inner bound ``delta_max`` [rad] at ``Tb`` [N m] and ``vx`` [m/s] (broadcast)."""
-        Tb, vx = np.broadcast_arrays(np.asarray(Tb, float), np.asarray(vx, float))
-        maps = self.__dict__.get("_maps")
-        if maps is None:
-            maps = {}
-            object.__setattr__(self, "_maps", maps)
-        n = max(Tb.size, 1)
-        fm = maps.get(n)
-        if fm is None:  # one mapped Function per call size (building one costs ~1 ms)
-            if len(maps) > 64:
-                maps.clear()
-            fm = maps[n] = self.function().map(n)
-        out = np.asarray(fm(Tb.ravel()[None, :], vx.ravel()[None, :])).ravel()
-        return out.reshape(Tb.shape)
+        """Inner bound ``delta_max`` [rad] at ``Tb`` [N m] and ``vx`` [m/s] (broadcast; the
+        numpy evaluation of :meth:`function`)."""
+        return self.evaluate(Tb, vx)
 
     def evaluate(self, Tb: Any, vx: Any) -> np.ndarray:
-        """The inner bound [rad] in numpy (the same bilinear formula as :meth:`function`,
-        tested equal to it; no CasADi call, for the LTV-MPC's per-step half-planes)."""
+        """The inner bound [rad] in numpy: the same bilinear formula as :meth:`function`
+        (tested equal to it), without a CasADi call."""
         Tb, vx = np.broadcast_arrays(np.asarray(Tb, float), np.asarray(vx, float))
         tb, sp_ = self.tb, self.speeds
         T = np.clip(Tb, tb[0], tb[-1])
@@ -335,17 +324,10 @@ class RegionTable:
         out = [float(d(a, b)) for a, b in zip(Tb.ravel(), vx.ravel(), strict=True)]
         return np.array(out).reshape(Tb.shape)
 
-    def exact_at(self, Tb: float, vx: float, vehicle: Vehicle | None = None) -> float:
-        """An exact first-loss value [rad] at one point (capped: unbounded gives
-        ``delta_cap``), for checks."""
-        v = vehicle or Vehicle.from_dict(self.vehicle)
-        d = _scan((v.to_dict(), float(vx), (float(Tb),), self.settings.delta_scan))[0]
-        return float(self._capped(np.array([d]))[0])
-
     def _overshoot(self, inner: bool = False) -> float:
         """Largest ``approximation - exact`` over grid and held-out points [rad]."""
         f = self if inner else (lambda T, V: np.asarray(
-            self.spline(np.vstack([np.ravel(T), np.ravel(V)]))).ravel().reshape(np.shape(T)))
+            self.interpolant(np.vstack([np.ravel(T), np.ravel(V)]))).ravel().reshape(np.shape(T)))
         nv = self.speeds.size
         tb_mid = 0.5 * (self.tb[:-1] + self.tb[1:])
         T, V = np.meshgrid(self.tb, self.speeds)

@@ -35,7 +35,9 @@ def test_numpy_and_casadi_bounds_agree(table):
     rng = np.random.default_rng(11)
     T = rng.uniform(-50, 1050, 200)
     V = rng.uniform(5, 55, 200)
-    assert np.abs(table.evaluate(T, V) - table(T, V)).max() < 1e-12
+    fn = table.function().map(T.size)
+    assert np.abs(table.evaluate(T, V) - np.asarray(fn(T[None, :], V[None, :])).ravel()
+                  ).max() < 1e-12
     # the slope of the CasADi function (its exact derivative) against finite differences
     for tb, vx in ((312.0, 33.0), (555.0, 47.0)):
         fd = (table.evaluate(tb + 1e-3, vx) - table.evaluate(tb - 1e-3, vx)) / 2e-3
