@@ -41,6 +41,7 @@ from .stability import (
 )
 from .sweep import SweepResult, sweep
 from .system import THETA_NAMES, Z_NAMES, theta_index, theta_vector
+from .verify import EnergyMap, Verification, energy_map, verify_region
 
 __all__ = [
     "BifurcationDiagram", "bifurcation_diagram", "vehicle_problem",
@@ -56,4 +57,5 @@ __all__ = [
     "stability_region",
     "BoundarySensitivity", "boundary_sensitivity", "SweepResult", "sweep",
     "THETA_NAMES", "Z_NAMES", "theta_index", "theta_vector",
+    "EnergyMap", "Verification", "energy_map", "verify_region",
 ]

@@ -1,0 +1,279 @@
+"""Verification of the stability region by the energy method, with and without the
+inertia force.
+
+Each cell of a (delta, Tb) grid is simulated from the paper's initial state
+``(vx, 0.1, 0.1, vx/Re, vx/Re)`` with the energy budget (:mod:`vehstab.models.energy`)
+and a spin stop at 0.5 rad, in the original system (speed falling) and in the paper's
+inertia-force system (``FI = Tb/Re + Fwx(vx0)``, speed nearly held). Two criteria classify
+the trajectory from its energies alone:
+
+``paper``
+    The paper's test: stable when the lateral-plus-yaw kinetic energy at the end is at most
+    that at the start. It misclassifies stable turns: a steady turn *needs* lateral and yaw
+    energy (cases 1 and 2 settle while it rises from 22.5 J to 63 J and 164 J), so it calls
+    most of the region unstable.
+``energy_share`` (the criterion used)
+    The share of the translational kinetic energy that is lateral,
+    ``xi = E_lat / (E_long + E_lat) = sin^2(sideslip)``. A steady turn holds it small and
+    nearly constant; in a spin the body-frame exchange term ``m vx vy r`` pumps
+    longitudinal energy into lateral motion and ``xi`` grows towards 1. Stable when the run
+    is not stopped as a spin and ``xi`` stays below ``sin^2(0.15 rad)`` over the last fifth
+    of the run (0.15 rad is the closed-loop stability criterion's sideslip limit: one
+    threshold for the project, not tuned to the region).
+
+The maps are compared with the bifurcation region: the region connected to straight
+driving (:meth:`StabilityRegion.contains`) and all stable components found (the energy
+method cannot tell components apart). Every disagreeing cell gets a reason:
+
+* ``outside_basin``: a stable equilibrium exists (region) but the run from the fixed start
+  spins: the start lies outside its basin (near the fold a saddle sits close to the stable
+  focus);
+* ``slow_divergence``: the region says unstable but the run has not left the threshold by
+  its end (a weakly unstable equilibrium, or the speed falling during the run);
+* ``transient``: the region says stable, the run does not spin, but its energy share is
+  still above the threshold at the end.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from vehstab.models import SimulationSettings, Vehicle, paper_vehicle, simulate
+
+from .stability import RegionSettings, StabilityRegion, stability_region
+
+__all__ = ["CRITERIA", "energy_share_stable", "paper_stable", "EnergyMap", "energy_map",
+           "Verification", "verify_region", "SHARE_LIMIT", "plot_verification"]
+
+#: Largest lateral share of translational kinetic energy of a stable run: sin^2(0.15 rad).
+SHARE_LIMIT = float(np.sin(0.15) ** 2)
+CRITERIA = ("energy_share", "paper")
+
+
+def paper_stable(budget: Any) -> bool:
+    """The paper's test: lateral-plus-yaw kinetic energy at the end <= at the start."""
+    ly = budget.lateral_yaw
+    return bool(ly[-1] <= ly[0])
+
+
+def energy_share_stable(budget: Any, spun: bool) -> bool:
+    """The energy-share criterion (module docstring)."""
+    if spun:
+        return False
+    k = budget.kinetic
+    xi = k[:, 1] / np.maximum(k[:, 0] + k[:, 1], 1e-300)
+    tail = budget.t >= budget.t[0] + 0.8 * (budget.t[-1] - budget.t[0])
+    return bool(np.max(xi[tail]) < SHARE_LIMIT)
+
+
+def _row(job: tuple[dict[str, Any], float, float, tuple[float, ...], str, float, float]
+         ) -> list[tuple[bool, bool, bool, float, float]]:
+    """One row of a map (fixed delta): per Tb (energy_share, paper, spun, share at the
+    end, budget closure error)."""
+    vdict, vx, delta, tbs, form, t_final, rtol = job
+    v = Vehicle.from_dict(vdict)
+    st = SimulationSettings(energy=True, rtol=rtol, atol=rtol * 1e-1, max_sideslip=0.5)
+    w = vx / v.Re
+    out = []
+    for tb in tbs:
+        kw: dict[str, Any] = {"form": "paper", "vx0": vx} if form == "paper" else {}
+        tr = simulate([vx, 0.1, 0.1, w, w], [delta, tb], t_final, v, dt=0.05, settings=st,
+                      **kw)
+        E = tr.energy()
+        spun = bool(tr.events) and tr.events[-1].kind == "spin"
+        k = E.kinetic
+        xi_end = float(k[-1, 1] / max(k[-1, 0] + k[-1, 1], 1e-300))
+        out.append((energy_share_stable(E, spun), paper_stable(E), spun, xi_end,
+                    E.max_relative_error))
+    return out
+
+
+@dataclass(frozen=True)
+class EnergyMap:
+    """Energy-method classification over a (delta, Tb) grid at one initial speed.
+
+    Attributes
+    ----------
+    vx : float [m/s]
+    form : {"original", "paper"}
+    delta : ndarray (nd,) [rad]
+    Tb : ndarray (nt,) [N m]
+    stable : ndarray (nd, nt) bool
+        The energy-share criterion.
+    paper : ndarray (nd, nt) bool
+        The paper's criterion.
+    spun : ndarray (nd, nt) bool
+        The run ended by the spin stop.
+    share_end : ndarray (nd, nt)
+        Lateral share of translational kinetic energy at the end.
+    budget_error : ndarray (nd, nt)
+        Energy budget closure, relative to the initial kinetic energy.
+    """
+
+    vx: float
+    form: str
+    delta: np.ndarray
+    Tb: np.ndarray
+    stable: np.ndarray
+    paper: np.ndarray
+    spun: np.ndarray
+    share_end: np.ndarray
+    budget_error: np.ndarray
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: (v.tolist() if isinstance(v, np.ndarray) else v)
+                for k, v in dataclasses.asdict(self).items()}
+
+
+def energy_map(vx: float, delta: Sequence[float], Tb: Sequence[float],
+               vehicle: Vehicle | None = None, *, form: str = "original",
+               t_final: float = 5.0, rtol: float = 1e-7, executor: Any = None,
+               progress: bool = False) -> EnergyMap:
+    """Simulate every (delta [rad], Tb [N m]) cell from the paper's initial state at ``vx``
+    [m/s] and classify it (module docstring). ``executor``: processes or a Dask client
+    (one job per delta row)."""
+    from .speed import parallel_map
+
+    if form not in ("original", "paper"):
+        raise ValueError(f"form = {form!r} must be 'original' or 'paper' (inertia force)")
+    if not (np.isfinite(vx) and vx > 1.0):
+        raise ValueError(f"vx = {vx!r} m/s is outside the allowed range (1, inf)")
+    vehicle = vehicle or paper_vehicle()
+    d = np.asarray(delta, float)
+    t = np.asarray(Tb, float)
+    if np.any(t < 0):
+        raise ValueError("Tb: braking torques must be >= 0 N m")
+    jobs = [(vehicle.to_dict(), float(vx), float(di), tuple(map(float, t)), form,
+             float(t_final), float(rtol)) for di in d]
+    rows = parallel_map(_row, jobs, executor, progress, desc=f"energy map ({form})")
+    a = np.array(rows, dtype=object)
+    return EnergyMap(float(vx), form, d, t, a[:, :, 0].astype(bool), a[:, :, 1].astype(bool),
+                     a[:, :, 2].astype(bool), a[:, :, 3].astype(float),
+                     a[:, :, 4].astype(float))
+
+
+def _components_contain(region: StabilityRegion, delta: float, Tb: float) -> bool:
+    """Inside a stable component found beside the connected region (at the nearest
+    sampled Tb, within half a sample spacing)."""
+    comps = region.components
+    if not comps:
+        return False
+    tbs = np.array(sorted({c["Tb"] for c in comps}))
+    k = float(tbs[np.argmin(np.abs(tbs - Tb))])
+    lo, hi = region.settings.tb_range
+    if abs(k - Tb) > 0.5 * (hi - lo) / max(region.settings.n_tb - 1, 1):
+        return False
+    return any(c["delta_lo"] <= abs(delta) <= c["delta_hi"] for c in comps if c["Tb"] == k)
+
+
+@dataclass(frozen=True)
+class Verification:
+    """Energy maps against the bifurcation region at one speed.
+
+    Attributes
+    ----------
+    maps : dict of EnergyMap
+        ``"original"`` and ``"paper"`` (inertia force).
+    region_connected, region_all : ndarray (nd, nt) bool
+        The region connected to straight driving, and with all stable components.
+    summary : dict
+        ``agreement``, ``iou`` (energy-share criterion, original system, against the
+        connected region), ``agreement_equivalent``, ``iou_equivalent`` (inertia-force
+        system), the same against all components (``*_all``), the paper criterion's
+        agreement, the largest budget closure error, and the disagreement reasons.
+    reasons : dict of ndarray (nd, nt) str
+        Per system, why a cell disagrees ("" where it agrees).
+    """
+
+    maps: dict[str, EnergyMap]
+    region_connected: np.ndarray
+    region_all: np.ndarray
+    summary: dict[str, Any]
+    reasons: dict[str, np.ndarray]
+
+
+def _agree_iou(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+    inter = np.sum(a & b)
+    union = np.sum(a | b)
+    return float(np.mean(a == b)), float(inter / union) if union else 1.0
+
+
+def verify_region(vx: float, delta: Sequence[float] | None = None,
+                  Tb: Sequence[float] | None = None, vehicle: Vehicle | None = None, *,
+                  region: StabilityRegion | None = None, t_final: float = 5.0,
+                  executor: Any = None, progress: bool = False) -> Verification:
+    """Energy maps (original and inertia-force systems) against the bifurcation region at
+    ``vx`` [m/s]; default grid 30 x 30 over delta 0..0.05 rad, Tb 0..800 N m."""
+    vehicle = vehicle or paper_vehicle()
+    d = np.linspace(0.0, 0.05, 30) if delta is None else np.asarray(delta, float)
+    t = np.linspace(0.0, 800.0, 30) if Tb is None else np.asarray(Tb, float)
+    if region is None:
+        region = stability_region(vx, vehicle, RegionSettings(
+            tb_range=(0.0, max(900.0, float(t.max()))), components=True))
+    conn = np.array([[bool(region.contains(di, ti)) for ti in t] for di in d])
+    allc = conn | np.array([[_components_contain(region, di, ti) for ti in t] for di in d])
+    maps = {f: energy_map(vx, d, t, vehicle, form=f, t_final=t_final, executor=executor,
+                          progress=progress) for f in ("original", "paper")}
+    summary: dict[str, Any] = {"vx": float(vx), "grid": [int(d.size), int(t.size)],
+                               "t_final": t_final, "criterion": "energy_share",
+                               "share_limit": SHARE_LIMIT}
+    reasons = {}
+    for f, tag in (("original", ""), ("paper", "_equivalent")):
+        m = maps[f]
+        summary["agreement" + tag], summary["iou" + tag] = _agree_iou(m.stable, conn)
+        summary["agreement_all" + tag], summary["iou_all" + tag] = _agree_iou(m.stable, allc)
+        summary["paper_criterion_agreement" + tag] = _agree_iou(m.paper, conn)[0]
+        r = np.full(m.stable.shape, "", dtype=object)
+        r[conn & ~m.stable & m.spun] = "outside_basin"
+        r[conn & ~m.stable & ~m.spun] = "transient"
+        r[~conn & m.stable] = "slow_divergence"
+        reasons[f] = r
+        summary["disagreement" + tag] = {k: int(np.sum(r == k)) for k in
+                                         ("outside_basin", "transient", "slow_divergence")}
+    summary["budget_max_rel_error"] = float(max(np.max(m.budget_error)
+                                                for m in maps.values()))
+    summary["n_runs"] = int(2 * d.size * t.size)
+    return Verification(maps, conn, allc, summary, reasons)
+
+
+def plot_verification(v: Verification, fig: Any = None) -> Any:
+    """The energy maps of both systems with the region's boundary drawn over them; cells
+    coloured by the criterion, disagreements marked by reason."""
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import ListedColormap
+
+    fig = fig or plt.figure(figsize=(12, 5))
+    axes = fig.subplots(1, 2, sharey=True)
+    cmap = ListedColormap(["#e9a3a3", "#a3d9a5"])
+    marks = {"outside_basin": ("x", "k"), "transient": ("+", "tab:blue"),
+             "slow_divergence": ("o", "tab:purple")}
+    for ax, (f, title) in zip(axes, (("original", "original system (speed falling)"),
+                                     ("paper", "with the inertia force (paper form)")),
+                              strict=True):
+        m = v.maps[f]
+        im = ax.pcolormesh(m.delta, m.Tb, m.stable.T.astype(float), cmap=cmap, vmin=0, vmax=1,
+                           shading="nearest")
+        ax.contour(m.delta, m.Tb, v.region_connected.T.astype(float), levels=[0.5],
+                   colors="k", linewidths=1.5)
+        ax.plot([], [], "k-", label="bifurcation region boundary (connected)")
+        for reason, (mk, col) in marks.items():
+            ij = np.argwhere(v.reasons[f] == reason)
+            ax.plot(m.delta[ij[:, 0]], m.Tb[ij[:, 1]], mk, color=col, ms=4, ls="",
+                    label=f"disagrees: {reason.replace('_', ' ')} ({len(ij)})")
+        tag = "" if f == "original" else "_equivalent"
+        ax.set_title(f"{title}: agreement {v.summary['agreement' + tag]:.3f}, "
+                     f"IoU {v.summary['iou' + tag]:.3f}", fontsize=9)
+        ax.set_xlabel("steering angle delta [rad]")
+        ax.legend(fontsize=7, loc="upper left")
+    axes[0].set_ylabel("braking torque Tb [N m]")
+    cb = fig.colorbar(im, ax=axes, ticks=[0.25, 0.75])
+    cb.ax.set_yticklabels(["unstable (energy share)", "stable (energy share)"])
+    fig.suptitle(f"Energy-method verification at vx = {v.summary['vx']:g} m/s, start "
+                 f"(vx, 0.1 m/s, 0.1 rad/s, vx/Re, vx/Re), {v.summary['t_final']:g} s",
+                 fontsize=10)
+    return fig

@@ -1,0 +1,121 @@
+"""``vehstab verify``: the stability region checked by the energy method."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from vehstab._cli_common import UserError, add_vehicle_args, agg, positive, vehicle_from_args
+from vehstab._io import dumps as _dumps
+
+__all__ = ["COMMANDS"]
+
+
+def _grid(s: str) -> tuple[int, int]:
+    try:
+        a, b = (int(v) for v in s.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--grid expects NDxNT, e.g. 50x50, got {s!r}") \
+            from None
+    if not (2 <= a <= 400 and 2 <= b <= 400):
+        raise argparse.ArgumentTypeError(f"--grid {s}: each size must be in [2, 400]")
+    return a, b
+
+
+def _cmd_verify(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from vehstab._io import atomic_write_text, fresh_output_dir, result_metadata, write_json
+    from vehstab.region import verify_region
+    from vehstab.region.verify import plot_verification
+
+    if not 1 <= args.workers <= 64:
+        raise UserError(f"--workers {args.workers} is outside the allowed range [1, 64]")
+    if args.plot:
+        agg()
+    vehicle = vehicle_from_args(args)
+    nd, nt = args.grid
+    delta = np.linspace(0.0, args.delta_max, nd)
+    tb = np.linspace(0.0, args.tb_max, nt)
+    out = fresh_output_dir(args.out)
+    ex = None
+    if args.workers > 1:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        ex = ProcessPoolExecutor(args.workers, mp_context=mp.get_context("spawn"))
+    try:
+        with out as tmp:
+            v = verify_region(args.vx, delta, tb, vehicle, t_final=args.t_final, executor=ex,
+                              progress=not args.json)
+            meta = result_metadata(vehicle, command="verify", vx=args.vx, grid=[nd, nt],
+                                   delta_max=args.delta_max, tb_max=args.tb_max,
+                                   t_final=args.t_final)
+            write_json(tmp / "summary.json", {"metadata": meta, **v.summary})
+            write_json(tmp / "maps.json", {"metadata": meta,
+                                           "maps": {k: m.to_dict() for k, m in v.maps.items()},
+                                           "region_connected": v.region_connected.tolist(),
+                                           "region_all": v.region_all.tolist()})
+            lines = ["delta_rad,Tb_Nm,region,stable_original,stable_inertia,paper_original,"
+                     "paper_inertia,spun_original,reason_original,reason_inertia"]
+            mo, mp_ = v.maps["original"], v.maps["paper"]
+            for i, d in enumerate(delta):
+                for j, t in enumerate(tb):
+                    lines.append(f"{d:.6g},{t:.6g},{int(v.region_connected[i, j])},"
+                                 f"{int(mo.stable[i, j])},{int(mp_.stable[i, j])},"
+                                 f"{int(mo.paper[i, j])},{int(mp_.paper[i, j])},"
+                                 f"{int(mo.spun[i, j])},{v.reasons['original'][i, j]},"
+                                 f"{v.reasons['paper'][i, j]}")
+            atomic_write_text(tmp / "maps.csv", "\n".join(lines) + "\n")
+            if args.plot:
+                from vehstab._io import save_figure
+
+                save_figure(plot_verification(v), tmp / f"verify_vx{args.vx:g}.png")
+    finally:
+        if ex is not None:
+            ex.shutdown(cancel_futures=True)
+    s = v.summary
+    if args.json:
+        print(_dumps(s))
+    else:
+        print(f"vx = {args.vx:g} m/s, {nd} x {nt} grid: agreement {s['agreement']:.3f} "
+              f"(IoU {s['iou']:.3f}); with the inertia force {s['agreement_equivalent']:.3f} "
+              f"(IoU {s['iou_equivalent']:.3f}); the paper's criterion "
+              f"{s['paper_criterion_agreement']:.3f}; budget closure "
+              f"{s['budget_max_rel_error']:.1e}")
+        print(f"disagreements (original): {s['disagreement']}")
+        print(f"wrote {args.out}/summary.json, maps.json, maps.csv"
+              + (f", verify_vx{args.vx:g}.png" if args.plot else ""))
+    return 0
+
+
+def _register(sub: Any) -> None:
+    p = sub.add_parser(
+        "verify", help="check the stability region by the energy method",
+        description="Simulate every (delta, Tb) cell from (vx, 0.1, 0.1, vx/Re, vx/Re) in the "
+                    "original and the inertia-force system with the energy budget, classify "
+                    "each run by its energies, and compare with the bifurcation region: "
+                    "summary.json (agreement, iou, agreement_equivalent, iou_equivalent, "
+                    "budget_max_rel_error), maps.csv/.json and a figure.",
+        epilog="example:\n  vehstab verify --vx 30 --grid 50x50 --out out/verify",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--vx", type=positive("--vx"), default=30.0,
+                   help="initial speed [m/s] (default 30)")
+    p.add_argument("--grid", type=_grid, default=(30, 30),
+                   help="cells NDxNT in (delta, Tb), each 2..400 (default 30x30)")
+    p.add_argument("--delta-max", type=positive("--delta-max"), default=0.05,
+                   help="largest steering angle of the grid [rad] (default 0.05)")
+    p.add_argument("--tb-max", type=positive("--tb-max"), default=800.0,
+                   help="largest braking torque of the grid [N m] (default 800)")
+    p.add_argument("--t-final", type=positive("--t-final"), default=5.0,
+                   help="simulated time per cell [s] (default 5)")
+    p.add_argument("--workers", type=int, default=2, help="worker processes, 1..64 (default 2)")
+    p.add_argument("--no-plot", dest="plot", action="store_false", help="write no figure")
+    p.add_argument("--out", default="out", metavar="DIR",
+                   help="output folder, replaced whole by this run's files (default out)")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    add_vehicle_args(p)
+    p.set_defaults(func=_cmd_verify)
+
+
+COMMANDS = [_register]
