@@ -46,3 +46,19 @@ def table(table_cache):
     from vehstab.ocp import TableSettings, region_table
 
     return region_table(settings=TableSettings(**TEST_TABLE), cache=table_cache)
+
+
+@pytest.fixture(scope="session")
+def augmented_fold():
+    """The fold at 30 m/s, 0.015 rad from the augmented system (F = 0, F_z v = 0), started
+    from an equilibrium that find_equilibria finds at 280 N m: independent of the
+    continuation's own fold location. Returns (Tb [N m], z)."""
+    from vehstab.models import paper_vehicle
+    from vehstab.region import find_equilibria, solve_fold, theta_vector, vehicle_problem
+
+    car = paper_vehicle()
+    eqs = [e for e in find_equilibria(30.0, 0.015, 280.0, car) if e.vy < 0]
+    start = max(eqs, key=lambda e: max(e.eigenvalues.real))  # the saddle of the new pair
+    prob = vehicle_problem(theta_vector(car, 30.0, 0.015, 280.0), "Tb")
+    z, lam, _ = solve_fold(prob, start.z, 280.0)
+    return float(lam), np.asarray(z)

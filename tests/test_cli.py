@@ -85,7 +85,7 @@ def test_equilibria_table(capsys):
 
 
 @pytest.mark.slow
-def test_bifurcation_writes_files(tmp_path, capsys):
+def test_bifurcation_writes_files(tmp_path, capsys, augmented_fold):
     rc = main(["bifurcation", "--vx", "30", "--delta", "0.015", "--param", "Tb", "--range", "0",
                "800", "--out", str(tmp_path), "--json"])
     assert rc == 0
@@ -95,7 +95,8 @@ def test_bifurcation_writes_files(tmp_path, capsys):
     assert set(kinds) <= {"fold", "hopf", "branch_point", "wheel_lock"}
     assert {s["kind"] for s in out["other_points"]} <= {"left_box", "neutral_saddle"}
     fold = [s for s in out["special_points"] if s["kind"] == "fold"][0]
-    assert 200 < fold["value"] < 272 and fold["parameter"] == "Tb" and fold["vx"] == 30
+    assert abs(fold["value"] - augmented_fold[0]) < 1e-6
+    assert fold["parameter"] == "Tb" and fold["vx"] == 30
     assert all({"n_points", "stop_reason"} <= set(b) for b in out["branches"])
     for f in ("bifurcation.png", "branches.csv", "special_points.csv", "bifurcation.json"):
         assert (tmp_path / f).exists()

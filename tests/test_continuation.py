@@ -84,12 +84,13 @@ def paper_diagram():
     return bifurcation_diagram(30, 0.015, 0.0, "Tb", (0.0, 800.0), paper_vehicle())
 
 
-def test_paper_diagram_counts_and_fold(paper_diagram):
+def test_paper_diagram_counts_and_fold(paper_diagram, augmented_fold):
     d = paper_diagram
     folds = [s for s in d.special_points if s.kind == "fold" and s.value < 400]
     assert len(folds) == 1
     tb_fold = folds[0].value
-    assert 200 < tb_fold < 272  # the paper: "somewhere below 272 N m"
+    assert abs(tb_fold - augmented_fold[0]) < 1e-8 * tb_fold  # independent augmented system
+    assert tb_fold < 272  # the paper: "somewhere below 272 N m"
     assert np.all(d.count([0, 100, tb_fold - 1]) == 1)
     assert np.all(d.count([tb_fold + 1, 400, 550]) == 3)
     # a zero eigenvalue at the fold (certificate)
@@ -102,13 +103,15 @@ def test_diagram_counts_match_direct_search(paper_diagram):
         assert paper_diagram.count(tb)[0] == len(find_equilibria(30, 0.015, tb)), tb
 
 
-def test_fold_agrees_with_augmented_system(vehicle, paper_diagram):
+def test_fold_agrees_with_augmented_system(vehicle, paper_diagram, augmented_fold):
+    """The augmented system is started at an equilibrium found at 280 N m (conftest), not
+    at the continuation's answer."""
     fold = [s for s in paper_diagram.special_points if s.kind == "fold" and s.value < 400][0]
+    lam0, z0 = augmented_fold
+    assert abs(lam0 - fold.value) < 1e-8 * fold.value
+    assert np.allclose(z0, fold.z, atol=1e-6)
     th = theta_vector(vehicle, 30, 0.015, fold.value)
-    prob = vehicle_problem(th, "Tb")
-    z, lam, v = solve_fold(prob, fold.z + [1e-3, -1e-4, 0.05, 0.05], fold.value + 2.0)
-    assert abs(lam - fold.value) < 1e-8 * fold.value
-    assert np.allclose(z, fold.z, atol=1e-6)
+    z, lam, v = solve_fold(vehicle_problem(th, "Tb"), z0, lam0)  # the null vector there
     assert np.allclose(v / np.linalg.norm(v) * np.sign(v[0] * fold.null_vector[0]),
                        fold.null_vector, atol=1e-6)
 

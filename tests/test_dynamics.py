@@ -111,7 +111,7 @@ def test_paper_table_satisfies_the_equations(vehicle, row):
         # yaw equation: violated, by the paper's own printed residual
         assert ratio[1] > 5.0
         assert f[2] == pytest.approx(row["dr"], abs=2e-4)
-        assert np.all(ratio[[0, 2, 3]] < 1.0) or np.all(np.abs(f[[1, 3, 4]]) < 5e-3)
+        assert np.all(ratio[[0, 2, 3]] < 1.0)  # the other equations hold to their rounding
     else:
         assert np.all(ratio < 1.0), (f, bound)
     # the paper-form inertia force reproduces the printed dvx column

@@ -11,7 +11,7 @@ NOTEBOOKS = sorted((Path(__file__).resolve().parents[1] / "notebooks").glob("*.i
 
 @pytest.mark.slow
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
-def test_notebook_runs(path, tmp_path, monkeypatch):
+def test_notebook_runs(path, tmp_path, monkeypatch, augmented_fold):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -30,7 +30,7 @@ def test_notebook_runs(path, tmp_path, monkeypatch):
     if path.name == "paper_reproduction.ipynb":
         # the notebook's results are the paper's findings, recomputed
         folds = [s.value for s in ns["d"].special_points if s.kind == "fold"]
-        assert any(200 < v < 272 for v in folds)
+        assert any(abs(v - augmented_fold[0]) < 1e-6 for v in folds)
         assert ns["R"].fit.validation_max_violation <= 0
         assert ns["r30"].pieces == 1
 
