@@ -7,7 +7,8 @@ import argparse
 from collections.abc import Callable
 from typing import Any
 
-__all__ = ["UserError", "vehicle_from_args", "add_vehicle_args", "agg", "positive"]
+__all__ = ["UserError", "vehicle_from_args", "add_vehicle_args", "agg", "positive",
+           "process_pool"]
 
 
 class UserError(Exception):
@@ -59,3 +60,17 @@ def positive(name: str) -> Callable[[str], float]:
         return v
 
     return conv
+
+
+def process_pool(workers: int, serial: bool = False) -> Any:
+    """A process pool for ``--workers`` (spawned processes: no state inherited), or None
+    to run here (``--serial`` or one worker). ``--workers`` outside [1, 64] is a user
+    error."""
+    if not 1 <= workers <= 64:
+        raise UserError(f"--workers {workers} is outside the allowed range [1, 64]")
+    if serial or workers == 1:
+        return None
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    return ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"))

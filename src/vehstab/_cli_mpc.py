@@ -7,7 +7,14 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from vehstab._cli_common import UserError, add_vehicle_args, agg, positive, vehicle_from_args
+from vehstab._cli_common import (
+    UserError,
+    add_vehicle_args,
+    agg,
+    positive,
+    process_pool,
+    vehicle_from_args,
+)
 from vehstab._io import dumps as _dumps
 
 __all__ = ["COMMANDS"]
@@ -20,15 +27,6 @@ _EPILOG = """examples:
   vehstab mpc --scenario all --out out/suite          (36 runs: 3 x 4 controllers x 3 speeds)
   vehstab mpc --mismatch --scenario brake-in-turn --vx 40 --out out/mismatch
 """
-
-
-def _jobs_executor(args: argparse.Namespace) -> Any:
-    if args.serial or args.workers == 1:
-        return None
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor
-
-    return ProcessPoolExecutor(max_workers=args.workers, mp_context=mp.get_context("spawn"))
 
 
 def _write_run(folder: Path, res: Any, table: Any, sc: Any, meta: dict[str, Any],
@@ -103,7 +101,7 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
     meta = result_metadata(vehicle, command="mpc", **settings_meta)
     meta["plant_vehicle"] = plant.to_dict()
     out = fresh_output_dir(args.out)  # checks --out before any computation
-    executor = _jobs_executor(args)
+    executor = process_pool(args.workers, args.serial)
     try:
         with out as tmp:
             if args.mismatch:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from vehstab._cli_common import UserError, add_vehicle_args, agg, positive, vehicle_from_args
+from vehstab._cli_common import add_vehicle_args, agg, positive, process_pool, vehicle_from_args
 from vehstab._io import dumps as _dumps
 
 __all__ = ["COMMANDS"]
@@ -29,8 +29,6 @@ def _cmd_verify(args: argparse.Namespace) -> int:
     from vehstab.region import verify_region
     from vehstab.region.verify import plot_verification
 
-    if not 1 <= args.workers <= 64:
-        raise UserError(f"--workers {args.workers} is outside the allowed range [1, 64]")
     if args.plot:
         agg()
     vehicle = vehicle_from_args(args)
@@ -38,12 +36,7 @@ def _cmd_verify(args: argparse.Namespace) -> int:
     delta = np.linspace(0.0, args.delta_max, nd)
     tb = np.linspace(0.0, args.tb_max, nt)
     out = fresh_output_dir(args.out)
-    ex = None
-    if args.workers > 1:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
-
-        ex = ProcessPoolExecutor(args.workers, mp_context=mp.get_context("spawn"))
+    ex = process_pool(args.workers)
     try:
         with out as tmp:
             v = verify_region(args.vx, delta, tb, vehicle, t_final=args.t_final, executor=ex,
