@@ -36,7 +36,7 @@ from vehstab.status import Status
 
 from .discretize import discrete_step, substeps
 from .region_table import RegionTable, half_planes
-from .safety import controller_arguments, fallback_input, safe_input, step_inputs
+from .safety import controller_arguments, fallback_input, step_inputs
 from .task import DriverRequest, MPCSettings, SolveOutcome, StepInfo, yaw_rate_reference
 
 __all__ = ["LTVMPC", "QPData"]
@@ -108,6 +108,9 @@ class LTVMPC:
                  settings: MPCSettings | None = None) -> None:
         self.vehicle, self.table, self.settings = controller_arguments(vehicle, table, settings,
                                                                        "LTV-MPC")
+        if self.settings.discretization != "rk4":
+            raise ValueError(f"MPCSettings.discretization = {self.settings.discretization!r}: "
+                             "the LTV-MPC linearises the RK4 map; collocation is for the NMPC")
         self.p = self.vehicle.to_vector()
         N = self.settings.horizon
         self.n_fallbacks = 0
@@ -258,11 +261,6 @@ class LTVMPC:
         info = StepInfo(outcome, fallback, bound, np.maximum(S, 0.0), r_ref, info_area,
                         time.perf_counter() - t0, self._plan_u.copy())
         return u, info
-
-    def safe_input(self, x: np.ndarray, request: DriverRequest, u_prev: np.ndarray
-                   ) -> np.ndarray:
-        """A safe input inside the region (see :func:`vehstab.ocp.safety.safe_input`)."""
-        return safe_input(x, request, u_prev, self.settings, self.table)
 
     # ----------------------------------------------------------------- QP values
     def _scales(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -435,9 +433,6 @@ class LTVMPC:
             if st.qp == "piqp":
                 opts["piqp"] = {"max_iter": st.max_iter, "eps_abs": st.eps, "eps_rel": st.eps,
                                 "verbose": False}
-            elif st.qp == "hpipm":
-                opts["hpipm"] = {"iter_max": st.max_iter, "tol_stat": st.eps,
-                                 "tol_eq": st.eps, "tol_ineq": st.eps, "tol_comp": st.eps}
             opts.update(st.solver_options)
             self._backend = ca.conic("ltv_qp", st.qp, {"h": self._h_sp, "a": self._a_sp},
                                      opts)

@@ -103,8 +103,8 @@ class NMPC:
         opts: dict[str, Any] = {"expand": True}  # SX graph: 2-3x faster than MX here
         opts.update(st.solver_options)
         solver = ocp.build("ipopt" if st.nlp == "ipopt" else "sqp", opts,
-                           max_iter=st.max_iter if st.nlp == "sqp" else min(st.max_iter, 200),
-                           tol=max(st.nlp_tol, 1e-10), qp="piqp" if st.qp == "osqp" else st.qp,
+                           max_iter=st.nlp_max_iter,
+                           tol=max(st.nlp_tol, 1e-10), qp="piqp",
                            hessian=st.hessian)
         self._solvers[n_sub] = solver
         return solver

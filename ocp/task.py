@@ -130,10 +130,14 @@ class MPCSettings:
     tb_window : float
         LTV-MPC: half-width [N m] of the trust window of Tb around the linearisation plan,
         over which each stage's region half-planes are made valid.
-    qp : {"osqp", "piqp", "hpipm"}
-        LTV-MPC QP back-end (OSQP directly; piqp and hpipm through CasADi's ``conic``).
+    qp : {"osqp", "piqp"}
+        LTV-MPC QP back-end (OSQP directly; piqp through CasADi's ``conic``). hpipm is not
+        offered: CasADi's interface needs stage-interleaved variables, and this QP's rate
+        rows couple neighbouring inputs; superscs never (success on wrong answers).
     max_iter : int
-        Iteration cap of the QP / NLP solver (budgets are iterations, never wall-clock).
+        Iteration cap of the QP solver (budgets are iterations, never wall-clock).
+    nlp_max_iter : int
+        Iteration cap of the NMPC's NLP solver (Ipopt iterations or SQP steps), default 200.
     eps : float
         QP tolerance (OSQP ``eps_abs`` and ``eps_rel``, piqp's), default 1e-5 (the region's
         half-planes are tightened by 1e-5 rad, so applied inputs stay inside).
@@ -141,10 +145,12 @@ class MPCSettings:
         NMPC tolerance (Ipopt ``tol``, sqpmethod's), default 1e-4: the closed-loop cost is
         the same to 5 digits as at 1e-5 on the scenarios, at 20 % less time.
     nlp : {"ipopt", "sqp"}
-        NMPC solver: Ipopt (warm-started) or CasADi's ``sqpmethod`` with a QP back-end
-        (piqp, or ``qp`` when that is piqp or hpipm: OSQP inside ``sqpmethod`` does not
-        converge on these QPs, measured at 20 SQP iterations and 1.3 s per step).
+        NMPC solver: Ipopt (warm-started) or CasADi's ``sqpmethod`` with piqp as its QP
+        back-end (OSQP inside ``sqpmethod`` does not converge on these QPs, measured at 20
+        SQP iterations and 1.3 s per step).
     discretization : {"rk4", "collocation"}
+        NMPC transcription of a step (the LTV-MPC linearises the RK4 map and refuses
+        ``collocation``).
     hessian : {"gauss-newton", "exact"}
         NMPC Hessian of the Lagrangian: Gauss-Newton of the least-squares cost (first
         derivatives only; default) or exact (second derivatives of the dynamics too).
@@ -160,6 +166,7 @@ class MPCSettings:
     tb_window: float = 150.0
     qp: str = "osqp"
     max_iter: int = 4000
+    nlp_max_iter: int = 200
     eps: float = 1e-5
     nlp_tol: float = 1e-4
     nlp: str = "ipopt"
@@ -176,9 +183,10 @@ class MPCSettings:
         if self.dt > 1.0:
             raise ValueError(f"MPCSettings.dt = {self.dt!r} s is outside (0, 1]")
         _positive("MPCSettings", "tb_window", self.tb_window)
-        if self.qp not in ("osqp", "piqp", "hpipm"):
-            raise ValueError(f"MPCSettings.qp = {self.qp!r} must be 'osqp', 'piqp' or 'hpipm' "
-                             "(superscs is not offered: it reports success on wrong answers)")
+        if self.qp not in ("osqp", "piqp"):
+            raise ValueError(f"MPCSettings.qp = {self.qp!r} must be 'osqp' or 'piqp' (hpipm "
+                             "needs stage-interleaved variables this QP does not have; "
+                             "superscs reports success on wrong answers)")
         if self.nlp not in ("ipopt", "sqp"):
             raise ValueError(f"MPCSettings.nlp = {self.nlp!r} must be 'ipopt' or 'sqp'")
         if self.discretization not in ("rk4", "collocation"):
@@ -190,6 +198,11 @@ class MPCSettings:
         if isinstance(self.max_iter, bool) or not isinstance(self.max_iter, (int, np.integer)) \
                 or self.max_iter < 1:
             raise ValueError(f"MPCSettings.max_iter = {self.max_iter!r} must be an integer >= 1")
+        if isinstance(self.nlp_max_iter, bool) or not isinstance(self.nlp_max_iter,
+                                                                 (int, np.integer)) \
+                or self.nlp_max_iter < 1:
+            raise ValueError(f"MPCSettings.nlp_max_iter = {self.nlp_max_iter!r} must be an "
+                             "integer >= 1")
         _positive("MPCSettings", "eps", self.eps)
         _positive("MPCSettings", "nlp_tol", self.nlp_tol)
         if not isinstance(self.limits, Limits):

@@ -47,12 +47,11 @@ from vehstab.models import SimulationSettings, Vehicle, paper_vehicle, simulate
 
 from .stability import RegionSettings, StabilityRegion, stability_region
 
-__all__ = ["CRITERIA", "energy_share_stable", "paper_stable", "EnergyMap", "energy_map",
+__all__ = ["energy_share_stable", "paper_stable", "EnergyMap", "energy_map",
            "Verification", "verify_region", "SHARE_LIMIT", "plot_verification"]
 
 #: Largest lateral share of translational kinetic energy of a stable run: sin^2(0.15 rad).
 SHARE_LIMIT = float(np.sin(0.15) ** 2)
-CRITERIA = ("energy_share", "paper")
 
 
 def paper_stable(budget: Any) -> bool:
@@ -72,9 +71,9 @@ def energy_share_stable(budget: Any, spun: bool) -> bool:
 
 
 def _row(job: tuple[dict[str, Any], float, float, tuple[float, ...], str, float, float]
-         ) -> list[tuple[bool, bool, bool, float, float]]:
+         ) -> list[tuple[bool, bool, bool, float, float, bool]]:
     """One row of a map (fixed delta): per Tb (energy_share, paper, spun, share at the
-    end, budget closure error)."""
+    end, budget closure error, failed)."""
     vdict, vx, delta, tbs, form, t_final, rtol = job
     v = Vehicle.from_dict(vdict)
     st = SimulationSettings(energy=True, rtol=rtol, atol=rtol * 1e-1, max_sideslip=0.5)
@@ -86,10 +85,11 @@ def _row(job: tuple[dict[str, Any], float, float, tuple[float, ...], str, float,
                       **kw)
         E = tr.energy()
         spun = bool(tr.events) and tr.events[-1].kind == "spin"
+        failed = not tr.status.ok
         k = E.kinetic
         xi_end = float(k[-1, 1] / max(k[-1, 0] + k[-1, 1], 1e-300))
-        out.append((energy_share_stable(E, spun), paper_stable(E), spun, xi_end,
-                    E.max_relative_error))
+        out.append((energy_share_stable(E, spun) and not failed, paper_stable(E), spun,
+                    xi_end, E.max_relative_error, failed))
     return out
 
 
@@ -113,6 +113,9 @@ class EnergyMap:
         Lateral share of translational kinetic energy at the end.
     budget_error : ndarray (nd, nt)
         Energy budget closure, relative to the initial kinetic energy.
+    failed : ndarray (nd, nt) bool
+        The simulation failed (integrator or chattering): never counted as stable, and
+        reported in the summary's ``failed_runs``.
     """
 
     vx: float
@@ -124,6 +127,7 @@ class EnergyMap:
     spun: np.ndarray
     share_end: np.ndarray
     budget_error: np.ndarray
+    failed: np.ndarray
 
     def to_dict(self) -> dict[str, Any]:
         return {k: (v.tolist() if isinstance(v, np.ndarray) else v)
@@ -154,7 +158,7 @@ def energy_map(vx: float, delta: Sequence[float], Tb: Sequence[float],
     a = np.array(rows, dtype=object)
     return EnergyMap(float(vx), form, d, t, a[:, :, 0].astype(bool), a[:, :, 1].astype(bool),
                      a[:, :, 2].astype(bool), a[:, :, 3].astype(float),
-                     a[:, :, 4].astype(float))
+                     a[:, :, 4].astype(float), a[:, :, 5].astype(bool))
 
 
 def _components_contain(region: StabilityRegion, delta: float, Tb: float) -> bool:
@@ -232,12 +236,15 @@ def verify_region(vx: float, delta: Sequence[float] | None = None,
         r[conn & ~m.stable & m.spun] = "outside_basin"
         r[conn & ~m.stable & ~m.spun] = "transient"
         r[~conn & m.stable] = "slow_divergence"
+        r[conn & m.failed] = "failed_run"
         reasons[f] = r
         summary["disagreement" + tag] = {k: int(np.sum(r == k)) for k in
-                                         ("outside_basin", "transient", "slow_divergence")}
+                                         ("outside_basin", "transient", "slow_divergence",
+                                          "failed_run")}
     summary["budget_max_rel_error"] = float(max(np.max(m.budget_error)
                                                 for m in maps.values()))
     summary["n_runs"] = int(2 * d.size * t.size)
+    summary["failed_runs"] = int(sum(int(np.sum(m.failed)) for m in maps.values()))
     return Verification(maps, conn, allc, summary, reasons)
 
 

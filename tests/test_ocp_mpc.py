@@ -358,12 +358,29 @@ def test_yaw_reference_analytic():
 
 @pytest.mark.parametrize("kw,field", [
     ({"horizon": 0}, "horizon"), ({"qp": "superscs"}, "qp"), ({"qp": "mosek"}, "qp"),
-    ({"dt": -0.1}, "dt"), ({"nlp": "snopt"}, "nlp"), ({"hessian": "bfgs"}, "hessian"),
+    ({"dt": -0.1}, "dt"), ({"qp": "hpipm"}, "hpipm"),
+    ({"nlp_max_iter": 0}, "nlp_max_iter"), ({"nlp": "snopt"}, "nlp"),
+    ({"hessian": "bfgs"}, "hessian"),
     ({"max_iter": 0}, "max_iter"), ({"tb_window": 0}, "tb_window"),
 ])
 def test_bad_settings_named(kw, field):
     with pytest.raises(ValueError, match=field):
         MPCSettings(**kw)
+
+
+def test_nmpc_iteration_cap_reaches_the_solver(table):
+    """nlp_max_iter is Ipopt's cap (it was silently min(max_iter, 200))."""
+    car = paper_vehicle()
+    w = 40 / car.Re
+    n = NMPC(table=table, settings=MPCSettings(horizon=10, nlp_max_iter=1))
+    u, info = n.step(0.0, [40.0, -0.3, 0.04, w, w], DriverRequest(0.03, 300.0))
+    assert info.outcome.status is Status.MAX_ITERATIONS and info.outcome.iterations == 1
+    assert info.fallback == "safe_input" and n.n_fallbacks == 1
+
+
+def test_ltv_refuses_a_discretisation_it_does_not_use(table):
+    with pytest.raises(ValueError, match="discretization"):
+        LTVMPC(table=table, settings=MPCSettings(discretization="collocation"))
 
 
 def test_bad_weights_limits_and_keys():

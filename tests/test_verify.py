@@ -66,6 +66,7 @@ def test_verify_small_grid_is_consistent():
         # a spin is never called stable
         assert not np.any(m.stable & m.spun)
     assert s["budget_max_rel_error"] < 1e-6
+    assert s["failed_runs"] == 0 and not any(m.failed.any() for m in v.maps.values())
     assert s["agreement"] > 0.8 and s["paper_criterion_agreement"] < s["agreement"]
 
 
