@@ -158,6 +158,10 @@ def main() -> None:
     runs = [("LTV-MPC, OSQP", lambda: LTVMPC(car, table, st)),
             ("LTV-MPC, piqp", lambda: LTVMPC(car, table, MPCSettings(qp="piqp"))),
             ("NMPC, Ipopt (Gauss-Newton)", lambda: NMPC(car, table, st)),
+            ("NMPC, Ipopt (GN, expanded SX)", lambda: NMPC(car, table, MPCSettings(
+                nlp_functions="expanded"))),
+            ("NMPC, Ipopt (GN, interpreted)", lambda: NMPC(car, table, MPCSettings(
+                nlp_functions="interpreted"))),
             ("NMPC, Ipopt (exact Hessian)", lambda: NMPC(car, table,
                                                            MPCSettings(hessian="exact"))),
             ("NMPC, SQP + piqp", lambda: NMPC(car, table, MPCSettings(nlp="sqp")))]
@@ -177,7 +181,7 @@ def main() -> None:
           f"({'cache' if t_table < 5 else 'computed'})")
     print(f"scenario: brake-in-turn at {args.vx:g} m/s, {args.t_final:g} s, 50 Hz, horizon "
           f"{st.horizon}")
-    hdr = (f"{'controller':32s} {'build s':>8s} {'median':>8s} {'p90':>8s} {'p99':>8s} "
+    hdr = (f"{'controller':32s} {'first s':>8s} {'median':>8s} {'p90':>8s} {'p99':>8s} "
            f"{'max':>8s} {'>20ms':>6s} {'fallb':>5s} {'nonconv':>7s} {'stable':>6s} "
            f"{'cost':>9s} {'rate hit':>8s}")
     print(hdr)
@@ -196,7 +200,8 @@ def main() -> None:
                               (dT >= 0.999 * st.limits.tb_rate)))
         over = float(np.mean(stt > 20.0))
         res[name] = (np.median(stt), np.percentile(stt, 99), m["stage_cost"])
-        print(f"{name:32s} {build:8.2f} {np.median(stt):8.2f} {np.percentile(stt, 90):8.2f} "
+        first = build + float(r.solve_time_s[0])  # construction + first step (NLP set-up)
+        print(f"{name:32s} {first:8.2f} {np.median(stt):8.2f} {np.percentile(stt, 90):8.2f} "
               f"{np.percentile(stt, 99):8.2f} {np.max(stt):8.2f} {over:6.1%} "
               f"{m['failed_steps']:5d} {m['nonconverged_solves']:7d} "
               f"{'yes' if m['stable'] else 'no':>6s} {m['stage_cost']:9.2f} {rate_hit:8d}",
@@ -212,7 +217,11 @@ def main() -> None:
         print(f"do-mpc warm median / NMPC median:               {dw[0] / nm[0]:.1f}x "
               f"(floor >= 5x)")
         print(f"NMPC closed-loop cost / do-mpc warm cost:       {nm[2] / dw[2]:.4f} "
-              f"(equal within 2 %)")
+              f"(floor: at most 1.02)")
+        ex = res.get("NMPC, Ipopt (GN, expanded SX)")
+        if ex is not None:
+            print(f"NMPC expanded SX median / compiled stages median: {ex[0] / nm[0]:.2f}x, "
+                  f"cost ratio {nm[2] / ex[2]:.7f}")
 
 
 if __name__ == "__main__":

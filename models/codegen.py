@@ -33,7 +33,8 @@ def cache_dir() -> Path:
 _LOADED: dict[str, ca.Function] = {}
 
 
-def compile_function(fn: ca.Function, opt: str = "-O2") -> ca.Function:
+def compile_function(fn: ca.Function, opt: str = "-O2", *,
+                     with_jacobian: bool = False) -> ca.Function:
     """Generate C for ``fn``, compile it into a shared library (cached by content), load it.
 
     Parameters
@@ -41,6 +42,10 @@ def compile_function(fn: ca.Function, opt: str = "-O2") -> ca.Function:
     fn : casadi.Function
     opt : str
         Optimisation flag for the compiler.
+    with_jacobian : bool
+        Also generate ``fn.jacobian()`` into the library, so the loaded Function has
+        first derivatives (CasADi finds ``jac_<name>`` there; second derivatives are not
+        available from it).
 
     Returns
     -------
@@ -57,6 +62,8 @@ def compile_function(fn: ca.Function, opt: str = "-O2") -> ca.Function:
     with tempfile.TemporaryDirectory() as tmp:
         cg = ca.CodeGenerator(f"{name}.c", {"with_header": False})
         cg.add(fn)
+        if with_jacobian:
+            cg.add(fn.jacobian())
         src_path = Path(cg.generate(tmp + os.sep))
         src = src_path.read_text()
         key = hashlib.sha256((src + opt + ca.__version__).encode()).hexdigest()[:16]

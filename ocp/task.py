@@ -154,6 +154,15 @@ class MPCSettings:
     hessian : {"gauss-newton", "exact"}
         NMPC Hessian of the Lagrangian: Gauss-Newton of the least-squares cost (first
         derivatives only; default) or exact (second derivatives of the dynamics too).
+    nlp_functions : {"auto", "compiled", "interpreted", "expanded"}
+        How the NMPC evaluates its NLP. ``auto`` (default): ``compiled`` with the
+        Gauss-Newton Hessian and RK4, ``expanded`` otherwise. ``compiled``: one stage Function
+        (dynamics, rate and region rows, residuals) generated as C with its Jacobian,
+        compiled once (cached on disk by content) and mapped over the horizon; its
+        Gauss-Newton Hessian leaves out the region rows' curvature too (the same KKT
+        points). ``interpreted``: the same stage Function in CasADi's virtual machine (no
+        compiler needed). ``expanded``: the whole NLP as one SX graph (required by
+        ``hessian="exact"`` and ``discretization="collocation"``).
     solver_options : dict
         Passed unchanged to the back-end (OSQP settings, CasADi conic / nlpsol options).
     """
@@ -172,6 +181,7 @@ class MPCSettings:
     nlp: str = "ipopt"
     discretization: str = "rk4"
     hessian: str = "gauss-newton"
+    nlp_functions: str = "auto"
     solver_options: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -195,6 +205,14 @@ class MPCSettings:
         if self.hessian not in ("gauss-newton", "exact"):
             raise ValueError(f"MPCSettings.hessian = {self.hessian!r} must be 'gauss-newton' "
                              "or 'exact'")
+        if self.nlp_functions not in ("auto", "compiled", "interpreted", "expanded"):
+            raise ValueError(f"MPCSettings.nlp_functions = {self.nlp_functions!r} must be "
+                             "'auto', 'compiled', 'interpreted' or 'expanded'")
+        if self.nlp_functions in ("compiled", "interpreted") and (self.hessian == "exact" or
+                                                 self.discretization == "collocation"):
+            raise ValueError(f"MPCSettings.nlp_functions = {self.nlp_functions!r} serves the "
+                             "Gauss-Newton Hessian with RK4 only; hessian='exact' and "
+                             "discretization='collocation' need nlp_functions='expanded'")
         if isinstance(self.max_iter, bool) or not isinstance(self.max_iter, (int, np.integer)) \
                 or self.max_iter < 1:
             raise ValueError(f"MPCSettings.max_iter = {self.max_iter!r} must be an integer >= 1")

@@ -278,13 +278,19 @@ class MultipleShootingOCP:
         if hessian == "gauss-newton":
             lam_f = ca.MX.sym("lam_f")
             lam_g = ca.MX.sym("lam_g", G.numel())
-            # multipliers of the dynamics rows are left out (their curvature is dropped)
-            mask = np.concatenate([np.full(gi.numel(), 0.0 if d else 1.0)
-                                   for gi, d in zip(g, is_dyn, strict=True)])
+            # the dynamics rows are left out (their curvature is dropped), structurally: no
+            # second derivative of the step function is ever formed, so a compiled step
+            # with first derivatives only serves
+            rows = np.cumsum([0] + [gi.numel() for gi in g])
+            keep = [(gi, list(range(int(rows[i]), int(rows[i + 1]))))
+                    for i, (gi, d) in enumerate(zip(g, is_dyn, strict=True)) if not d]
             Rv = ca.vertcat(*resid) if resid else ca.MX(0, 1)
             Jr = ca.jacobian(Rv, w)
             H = lam_f * 2 * ca.mtimes(Jr.T, Jr)
-            other = lam_f * J_other + ca.dot(lam_g * mask, G)
+            other = lam_f * J_other
+            if keep:
+                idx = [i for _, ix in keep for i in ix]
+                other = other + ca.dot(lam_g[idx], ca.vertcat(*[gi for gi, _ in keep]))
             if not (isinstance(other, (int, float)) or ca.MX(other).is_zero()):
                 H = H + ca.hessian(other, w)[0]
             H = H + ca.MX(ca.Sparsity.diag(w.numel()), 0)  # a structural diagonal
@@ -293,6 +299,16 @@ class MultipleShootingOCP:
             opts["hess_lag"] = ca.Function(
                 "nlp_hess_l", [w, P, lam_f, lam_g], [Hout], ["x", "p", "lam_f", "lam_g"],
                 ["triu_hess_gamma_x_x" if solver == "ipopt" else "hess_gamma_x_x"]).expand()
+        return self._finish(nlp, opts, solver, options, max_iter, tol, qp,
+                            np.concatenate(lbg), np.concatenate(ubg), n_soft, pars,
+                            stage_rows[0] if len(set(stage_rows)) == 1 else None)
+
+    def _finish(self, nlp: dict[str, Any], opts: dict[str, Any], solver: str,
+                options: dict[str, Any] | None, max_iter: int, tol: float, qp: str,
+                lbg: np.ndarray, ubg: np.ndarray, n_soft: int, pars: list[Any],
+                block: int | None) -> OCPSolver:
+        """The nlpsol of ``nlp`` with the solver's options, wrapped in an OCPSolver."""
+        N = self.N
         if solver == "ipopt":
             opts.update({"print_time": False, "ipopt": {
                 "print_level": 0, "max_iter": int(max_iter), "tol": tol,
@@ -314,16 +330,163 @@ class MultipleShootingOCP:
         if options:
             _merge(opts, options)
         nl = ca.nlpsol("nmpc", name, nlp, opts)
-        lbw = np.r_[np.tile(np.r_[np.zeros(self.nx)], 1),
-                    np.tile(self._x_lb / self.xs, N),
+        lbw = np.r_[np.zeros(self.nx), np.tile(self._x_lb / self.xs, N),
                     np.tile(self._u_lb / self.us, N), np.zeros(n_soft * N)]
         ubw = np.r_[np.zeros(self.nx), np.tile(self._x_ub / self.xs, N),
                     np.tile(self._u_ub / self.us, N), np.full(n_soft * N, np.inf)]
         sizes = [(k, q.numel()) for k, q in zip(["p", "x0", "u_prev", *self._params], pars,
                                                strict=True)]
-        block = stage_rows[0] if len(set(stage_rows)) == 1 else None
-        return OCPSolver(nl, self, lbw, ubw, np.concatenate(lbg), np.concatenate(ubg),
-                         n_soft, sizes, solver, block)
+        return OCPSolver(nl, self, lbw, ubw, lbg, ubg, n_soft, sizes, solver, block)
+
+    def build_stagewise(self, stage: ca.Function, stage_params: Sequence[str],
+                        lbg: Any, ubg: Any, solver: str = "ipopt",
+                        options: dict[str, Any] | None = None, *, max_iter: int = 100,
+                        tol: float = 1e-6, qp: str = "osqp", slack_weight: float = 0.0,
+                        n_soft: int = 0, compile: bool = True) -> OCPSolver:
+        """The same NLP layout as :meth:`build`, its stages all given by one Function,
+        with every derivative formed per stage and assembled by fixed sparse maps.
+
+        ``stage(x, u, x_next, u_prev, p, q, s) -> (g, r)`` (an SX Function, or one that
+        expands to SX) maps one stage's scaled state, input, next state and previous input
+        (``u_prev`` of the solve at k = 0), the model parameters, the stage's parameters
+        ``q`` (the k-th entries of the named parameters ``stage_params``, each of length
+        N) and its ``n_soft`` slacks to its constraint rows ``g`` (bounds ``lbg <= g <=
+        ubg``, the same at every stage) and least-squares residuals ``r``. The cost is
+        ``sum |r|^2 + slack_weight * sum s``; the Hessian is Gauss-Newton, ``2 J'J`` of the
+        residuals (the curvature of the constraints is left out: first derivatives only,
+        the same KKT points). The bounds and scales set on this builder bound the
+        variables; the stage Function encodes rate rows and path constraints itself.
+
+        One stage's value, constraint Jacobian, cost gradient and Gauss-Newton block are
+        generated from the stage's SX graph as C and compiled once (``compile=True``;
+        cached on disk by content, see :func:`vehstab.models.codegen.compile_function`),
+        evaluated over the horizon in one mapped call, and scattered into the NLP's
+        sparse Jacobian, gradient and Hessian by constant sparse matrices: no automatic
+        differentiation through the horizon at solve time.
+        """
+        if solver not in ("ipopt", "sqp"):
+            raise ValueError(f"solver = {solver!r} must be 'ipopt' or 'sqp'")
+        if not stage.is_a("SXFunction"):
+            stage = stage.expand()
+        N, nx, nu, ns = self.N, self.nx, self.nu, int(n_soft)
+        if stage.size1_in(6) != ns:
+            raise ValueError(f"stage: its slack input has {stage.size1_in(6)} entries, "
+                             f"n_soft = {ns}")
+        # ---- one stage's derivatives, from its SX graph
+        ins = stage.sx_in()
+        gs, rs = stage(*ins)
+        z = ca.vertcat(ins[0], ins[1], ins[2], ins[3], ins[6])
+        nz = z.numel()
+        cost = ca.sumsqr(rs) + (slack_weight * ca.sum1(ins[6]) if ns else 0)
+        Jg = ca.jacobian(gs, z)
+        Jr = ca.jacobian(rs, z)
+        grad = ca.gradient(cost, z)
+        Hz = ca.triu(2 * ca.mtimes(Jr.T, Jr))
+        sp_J, sp_H = Jg.sparsity(), Hz.sparsity()
+        names = ["x", "u", "x_next", "u_prev", "p", "q", "s"]
+        f_val = ca.Function(f"{stage.name()}_fg", ins, [gs, cost], names, ["g", "c"])
+        f_der = ca.Function(f"{stage.name()}_der", ins,
+                            [gs, cost, grad, ca.vertcat(*Jg.nonzeros()),
+                             ca.vertcat(*Hz.nonzeros())], names, ["g", "c", "grad", "jac", "hess"])
+        if compile:
+            from vehstab.models.codegen import compile_function
+
+            # with its Jacobian: CasADi builds the NLP's Lagrangian gradient from it at set-up
+            f_val = compile_function(f_val, "-O1", with_jacobian=True)
+            f_der = compile_function(f_der, "-O1")
+        # ---- where each stage entry goes in the NLP's vectors and matrices
+        nX, nU = nx * (N + 1), nu * N
+        nw = nX + nU + ns * N
+
+        def col(k: int, i: int) -> int | None:
+            if i < nx:
+                return nx * k + i
+            i -= nx
+            if i < nu:
+                return nX + nu * k + i
+            i -= nu
+            if i < nx:
+                return nx * (k + 1) + i
+            i -= nx
+            if i < nu:
+                return nX + nu * (k - 1) + i if k > 0 else None  # u_prev: a parameter
+            return nX + nU + ns * k + (i - nu)
+
+        ng = gs.numel()
+        jr, jc = sp_J.get_triplet()
+        hr, hc = sp_H.get_triplet()
+        J_rows, J_cols, J_src = [], [], []
+        H_ent: dict[tuple[int, int], list[int]] = {}
+        G_rows, G_src = [], []
+        for k in range(N):
+            for e, (r_, c_) in enumerate(zip(jr, jc, strict=True)):
+                cc = col(k, c_)
+                if cc is not None:
+                    J_rows.append(k * ng + r_)
+                    J_cols.append(cc)
+                    J_src.append(k * len(jr) + e)
+            for e, (r_, c_) in enumerate(zip(hr, hc, strict=True)):
+                a, b = col(k, r_), col(k, c_)
+                if a is not None and b is not None:
+                    H_ent.setdefault((min(a, b), max(a, b)), []).append(k * len(hr) + e)
+            for i in range(nz):
+                cc = col(k, i)
+                if cc is not None:
+                    G_rows.append(cc)
+                    G_src.append(k * nz + i)
+        spJ = ca.Sparsity.triplet(N * ng, nw, J_rows, J_cols)
+        # nonzero j of the NLP Jacobian takes stage entry J_src[order[j]]
+        order = np.asarray(ca.DM.triplet(J_rows, J_cols, ca.DM(np.arange(1, len(J_rows) + 1)),
+                                         N * ng, nw).nonzeros(), int) - 1
+        MJ = ca.DM.triplet(list(range(len(order))), [J_src[o] for o in order],
+                           ca.DM.ones(len(order)), len(order), N * len(jr))
+        keys = list(H_ent) + [(i, i) for i in range(nw) if (i, i) not in H_ent]
+        spH = ca.Sparsity.triplet(nw, nw, [k_[0] for k_ in keys], [k_[1] for k_ in keys])
+        pos = {rc: j for j, rc in enumerate(zip(*spH.get_triplet(), strict=True))}
+        h_r, h_c = [], []
+        for rc, srcs in H_ent.items():
+            for src in srcs:
+                h_r.append(pos[rc])
+                h_c.append(src)
+        MH = ca.DM.triplet(h_r, h_c, ca.DM.ones(len(h_r)), spH.nnz(), N * len(hr))
+        MG = ca.DM.triplet(G_rows, G_src, ca.DM.ones(len(G_rows)), nw, N * nz)
+        # ---- the NLP's functions: one mapped stage call each, then fixed sparse maps
+        X, U = self._X, self._U
+        S = ca.MX.sym("S", ns, N) if ns else ca.MX(0, N)
+        q = [self._params[nm] for nm in stage_params]
+        Q = ca.horzcat(*q).T if q else ca.MX(0, N)
+        Up = ca.horzcat(self._uprev / self.us, U[:, :N - 1])
+        args = (X[:, :N], U, X[:, 1:], Up, ca.repmat(self._p, 1, N), Q, S)
+        w = ca.vertcat(ca.vec(X), ca.vec(U), ca.vec(S))
+        pars = [self._p, self._x0, self._uprev, *self._params.values()]
+        P = ca.vertcat(*[ca.vec(v) for v in pars])
+        Gm, Cm = f_val.map(N)(*args)
+        nlp = {"x": w, "f": ca.sum2(Cm), "g": ca.vec(Gm), "p": P}
+        Gd, Cd, Dg, Dj, Dh = f_der.map(N)(*args)
+        lam_f = ca.MX.sym("lam_f")
+        lam_g = ca.MX.sym("lam_g", Gm.numel())
+        hess = lam_f * ca.MX(spH, ca.mtimes(MH, ca.vec(Dh)))
+        if solver != "ipopt":  # sqpmethod takes the full symmetric matrix
+            hess = hess + hess.T - ca.diag(ca.diag(hess))
+        fopts = {"error_on_fail": False}
+        opts: dict[str, Any] = {
+            "error_on_fail": False, "calc_lam_p": False,  # lam_p would need AD of the stage
+            "grad_f": ca.Function("nlp_grad_f", [w, P], [ca.sum2(Cd), ca.mtimes(MG, ca.vec(Dg))],
+                                  ["x", "p"], ["f", "grad_f_x"], fopts),
+            "jac_g": ca.Function("nlp_jac_g", [w, P],
+                                 [ca.vec(Gd), ca.MX(spJ, ca.mtimes(MJ, ca.vec(Dj)))],
+                                 ["x", "p"], ["g", "jac_g_x"], fopts),
+            "hess_lag": ca.Function(
+                "nlp_hess_l", [w, P, lam_f, lam_g], [hess], ["x", "p", "lam_f", "lam_g"],
+                ["triu_hess_gamma_x_x" if solver == "ipopt" else "hess_gamma_x_x"], fopts)}
+        if solver != "ipopt":
+            # sqpmethod takes no custom gradient or Jacobian: it differentiates the mapped
+            # stage itself (through the compiled Jacobian)
+            del opts["grad_f"], opts["jac_g"]
+        lbs = np.broadcast_to(np.asarray(lbg, float), (ng,))
+        ubs = np.broadcast_to(np.asarray(ubg, float), (ng,))
+        return self._finish(nlp, opts, solver, options, max_iter, tol, qp, np.tile(lbs, N),
+                            np.tile(ubs, N), ns, pars, ng)
 
 
 def _merge(a: dict[str, Any], b: dict[str, Any]) -> None:

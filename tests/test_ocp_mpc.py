@@ -6,6 +6,7 @@ import dataclasses
 import numpy as np
 import osqp
 import pytest
+from conftest import central_jacobian
 
 from vehstab.models import SimulationSettings, paper_vehicle, simulate
 from vehstab.ocp import (
@@ -299,6 +300,93 @@ def test_nmpc_exact_and_gauss_newton_hessians_agree(table):
         assert info.outcome.ok
         us.append(u)
     assert np.abs(us[0] - us[1]).max() < 1e-5 * 1000
+
+
+def _nlp_point(solver, rng):
+    """A random NLP point (scaled variables near a 30-45 m/s turn) and its parameters."""
+    o, N = solver.ocp, solver.ocp.N
+    car = paper_vehicle()
+    vx = rng.uniform(30, 45, N + 1)
+    wheel = vx / car.Re * rng.uniform(0.9, 1.0, (2, N + 1))
+    X = np.column_stack([vx, rng.normal(0, 0.5, N + 1), rng.normal(0, 0.1, N + 1),
+                         wheel.T]) / o.xs
+    U = np.column_stack([rng.uniform(-0.05, 0.05, N), rng.uniform(0, 800, N)]) / o.us
+    S = rng.uniform(0, 1e-3, N * solver.n_soft)
+    w = np.r_[X.ravel(), U.ravel(), S]
+    P = solver._pack(car.to_vector(), X[0] * o.xs, [0.01, 200.0],
+                     {"r_ref": rng.normal(0, 0.1, N), "delta_req": rng.normal(0, 0.03, N),
+                      "Tb_req": rng.uniform(0, 600, N)})
+    return w, P
+
+
+def test_nmpc_stagewise_nlp_equals_the_expanded_one(table, rng):
+    """The stage-wise NLP (one compiled stage, derivatives scattered by fixed sparse maps)
+    has the value, constraint Jacobian, gradient and Gauss-Newton Hessian of the NLP the
+    generic builder writes stage by stage and CasADi differentiates (1e-9)."""
+    st = MPCSettings(horizon=8)
+    solvers = {m: NMPC(table=table, settings=dataclasses.replace(st, nlp_functions=m)).build(1)
+               for m in ("compiled", "interpreted", "expanded")}
+    ref = solvers["expanded"].nlp
+    for _ in range(3):
+        w, P = _nlp_point(solvers["expanded"], rng)
+        f0, g0 = (np.array(v, float) for v in ref.get_function("nlp_jac_g")(w, P))
+        gf0 = [np.array(v, float) for v in ref.get_function("nlp_grad_f")(w, P)]
+        # with lam_g = 0 the expanded Gauss-Newton Hessian is 2 lam_f J'J as well
+        h0 = np.array(ref.get_function("nlp_hess_l")(w, P, 1.7, np.zeros(f0.size)), float)
+        for mode in ("compiled", "interpreted"):
+            nl = solvers[mode].nlp
+            f1, g1 = (np.array(v, float) for v in nl.get_function("nlp_jac_g")(w, P))
+            assert np.abs(f1 - f0).max() < 1e-9
+            assert np.abs(g1 - g0).max() < 1e-9 * max(1.0, np.abs(g0).max())
+            gf1 = [np.array(v, float) for v in nl.get_function("nlp_grad_f")(w, P)]
+            assert abs(gf1[0].item() - gf0[0].item()) < 1e-9 * max(1.0, abs(gf0[0].item()))
+            assert np.abs(gf1[1] - gf0[1]).max() < 1e-9 * max(1.0, np.abs(gf0[1]).max())
+            h1 = np.array(nl.get_function("nlp_hess_l")(w, P, 1.7, np.zeros(f0.size)), float)
+            assert np.abs(np.triu(h1) - np.triu(h0)).max() < 1e-9 * np.abs(h0).max()
+
+
+def test_nmpc_stagewise_gradient_against_finite_differences(table, rng):
+    """The scattered gradient and Jacobian are the derivatives of the stage-wise NLP's own
+    f and g (central differences), independently of the expanded build."""
+    solver = NMPC(table=table, settings=MPCSettings(horizon=5)).build(1)
+    w, P = _nlp_point(solver, rng)
+    nl = solver.nlp
+    fg = nl.get_function("nlp_jac_g")
+    g_of = lambda v: np.array(fg(v, P)[0], float).ravel()  # noqa: E731
+    J_fd = central_jacobian(g_of, w, 1e-6)
+    J = np.array(fg(w, P)[1], float)
+    assert np.abs(J - J_fd).max() < 1e-5 * max(1.0, np.abs(J).max())
+    gf = nl.get_function("nlp_grad_f")
+    f_of = lambda v: np.array([float(gf(v, P)[0])])  # noqa: E731
+    g_fd = central_jacobian(f_of, w, 1e-6).ravel()
+    assert np.abs(np.array(gf(w, P)[1], float).ravel() - g_fd).max() < \
+        1e-5 * max(1.0, np.abs(g_fd).max())
+
+
+def test_nmpc_modes_give_the_same_input(table):
+    """compiled, interpreted and expanded NLP functions reach the same KKT point."""
+    car = paper_vehicle()
+    w = 40 / car.Re
+    x = [40.0, -0.3, 0.04, w, w]
+    us = {}
+    for m in ("compiled", "interpreted", "expanded"):
+        n = NMPC(table=table, settings=MPCSettings(horizon=10, nlp_functions=m, nlp_tol=1e-9))
+        u, info = n.step(0.0, x, DriverRequest(0.03, 300.0))
+        assert info.outcome.ok, m
+        us[m] = u
+    for m in ("compiled", "interpreted"):
+        assert abs(us[m][0] - us["expanded"][0]) < 1e-6
+        assert abs(us[m][1] - us["expanded"][1]) < 1e-3
+
+
+def test_nmpc_stagewise_refuses_what_it_cannot_serve():
+    with pytest.raises(ValueError, match="nlp_functions"):
+        MPCSettings(nlp_functions="jit")
+    with pytest.raises(ValueError, match="expanded"):
+        MPCSettings(nlp_functions="compiled", hessian="exact")
+    with pytest.raises(ValueError, match="expanded"):
+        MPCSettings(nlp_functions="interpreted", discretization="collocation")
+    assert MPCSettings(hessian="exact").nlp_functions == "auto"  # auto: expanded there
 
 
 def test_ocp_builder_ten_lines_docstring_example():
