@@ -201,7 +201,8 @@ def bifurcation_diagram(
     vehicle : Vehicle, optional
     n_seeds : int
         Parameter values (evenly spaced, ends included) at which all equilibria are
-        sought to seed branches.
+        sought to seed branches; for ``Tb`` over the range below the torque at which no
+        wheel can roll (:func:`~vehstab.region.boundary.rolling_torque_limit`).
     """
     vehicle = vehicle or paper_vehicle()
     eq_settings = eq_settings or EquilibriumSettings()
@@ -215,7 +216,15 @@ def bifurcation_diagram(
     _check_param_range(param, lo, hi)
     theta0 = theta_vector(vehicle, vx, delta, Tb)
     branches: list[Branch] = []
-    for lam in np.linspace(lo, hi, n_seeds):
+    seed_hi = hi
+    if param == "Tb":
+        # above the rolling limit no wheel rolls: seeds there find nothing, and a range of
+        # 1e7 N m would leave the seeds that matter out (the result may not depend on the
+        # range beyond what it covers)
+        from .boundary import rolling_torque_limit
+
+        seed_hi = float(min(hi, max(lo, 1.02 * rolling_torque_limit(vehicle))))
+    for lam in np.linspace(lo, seed_hi, n_seeds):
         th = theta0.copy()
         th[k] = lam
         prob = vehicle_problem(th, param, eq_settings.box)
@@ -239,8 +248,15 @@ def _check_param_range(param: str, lo: float, hi: float) -> None:
         raise ValueError("delta range must lie in (-pi/2, pi/2) rad")
     if param == "beta" and (lo < 0 or hi > 1):
         raise ValueError(f"beta range [{lo:g}, {hi:g}] must lie in [0, 1]")
-    if param == "mu" and lo <= 0:
-        raise ValueError(f"mu range [{lo:g}, {hi:g}] must lie in (0, inf)")
+    from vehstab.models.parameters import PARAMETER_RANGES
+
+    name = param.split(".", 1)[1] if param.startswith(("front.", "rear.")) else param
+    if name in PARAMETER_RANGES:
+        plo, phi, incl, unit, why = PARAMETER_RANGES[name]
+        if (lo < plo or (lo == plo and not incl)) or hi > phi:
+            u = "" if unit == "-" else f" {unit}"
+            raise ValueError(f"{param} range [{lo:g}, {hi:g}]{u} must lie in "
+                             f"{'[' if incl else '('}{plo:g}, {phi:g}]{u} ({why})")
 
 
 def _dedupe(sps: list[SpecialPoint]) -> list[SpecialPoint]:

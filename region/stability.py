@@ -35,6 +35,17 @@ from vehstab.models import Vehicle, paper_vehicle
 from vehstab.status import Status
 
 from .bifurcation import Z_SCALE, merge_halves, vehicle_problem
+from .boundary import (
+    MATCH_TOL,
+    PROBE_SPACING,
+    SWITCH_TOL,
+    BoundarySegment,
+    curve_pieces,
+    piece_problem,
+    refine_nodes,
+    rolling_torque_limit,
+    spacing_grid,
+)
 from .continuation import (
     Branch,
     ContinuationSettings,
@@ -51,7 +62,7 @@ from .equilibria import (
     _find_theta,
     _solve_theta,
 )
-from .system import polyline_distance, theta_vector
+from .system import theta_vector
 
 __all__ = [
     "RegionSettings",
@@ -63,7 +74,9 @@ __all__ = [
     "BOUNDARY_KINDS",
 ]
 
-BOUNDARY_KINDS = ("fold", "hopf", "wheel_lock", "none")
+#: Kinds of a boundary point: what is lost there, or ``delta_limit`` (no bound up to the
+#: region's delta limit; a first-loss scan says ``none`` there).
+BOUNDARY_KINDS = ("fold", "hopf", "wheel_lock", "delta_limit")
 
 
 @dataclass(frozen=True)
@@ -253,19 +266,26 @@ class StabilityRegion:
     curves : tuple of BoundaryCurve
         Traced fold / Hopf curves.
     boundary_tb, boundary_delta : ndarray
-        The boundary ``delta_max(Tb)`` as a table [N m], [rad] (NaN: unbounded up to the
-        limit), sorted by Tb; exact on traced curves.
+        The boundary ``delta_max(Tb)`` as a table [N m], [rad]: the nodes of the
+        :attr:`segments` in Tb order (a switch appears twice, once per side; "no bound up
+        to the delta limit" is the limit with kind ``delta_limit``).
     boundary_kind : tuple of str
+        Kind of each row (:data:`BOUNDARY_KINDS`).
     components : tuple of dict
         Stable equilibria not connected to straight-line driving (when searched): each with
         ``Tb``, ``delta_lo``, ``delta_hi`` [rad] and ``lower_edge``, ``upper_edge`` (the kind
         of the located point bounding the stable stretch, or ``range``).
     vehicle : dict
     status : Status
-        ``SUCCESS``, or ``PARTIAL`` when a boundary piece could not be traced (the boundary
-        there comes from the first-loss samples alone; :attr:`failures` names the piece).
+        ``SUCCESS``, or ``PARTIAL`` when a boundary piece could not be traced or corrected
+        (:attr:`failures` names it).
     failures : tuple of str
         One line per failed piece: its kind, Tb interval [N m] and what failed.
+    segments : tuple of BoundarySegment
+        The boundary by source (see :mod:`vehstab.region.boundary`), covering
+        ``tb_range`` without gaps.
+    notes : tuple of str
+        What the computation could resolve only by scans, and similar remarks.
     """
 
     vx: float
@@ -279,52 +299,51 @@ class StabilityRegion:
     vehicle: dict[str, Any] = field(default_factory=dict)
     status: Status = Status.SUCCESS
     failures: tuple[str, ...] = ()
+    segments: tuple[BoundarySegment, ...] = ()
+    notes: tuple[str, ...] = ()
 
     # ----------------------------------------------------------------- queries
     def delta_max(self, Tb: Any) -> np.ndarray:
-        """Largest |delta| [rad] of the connected region at ``Tb`` [N m] (NaN: no bound up
-        to ``delta_limit``; outside ``tb_range``: NaN too).
-
-        Between exact boundary points of one kind the boundary is a monotone cubic
-        (PCHIP) through them; across a change of kind it is linear.
-        """
+        """Largest |delta| [rad] of the connected region at ``Tb`` [N m]: the first loss
+        of stability along delta (:func:`first_loss`), from the segment holding ``Tb``
+        (the delta limit where nothing bounds the region; 0 where straight running is
+        itself unstable; NaN outside ``tb_range``). Never interpolated across a switch;
+        at a switch the smaller side holds."""
         Tb = np.asarray(Tb, float)
         lo, hi = self.settings.tb_range
-        limit = self.settings.delta_limit
-        d = np.where(np.isnan(self.boundary_delta), limit, self.boundary_delta)
-        out = np.interp(Tb, self.boundary_tb, d)
-        for a, b, f in self._smooth_runs():
-            m = (Tb >= a) & (Tb <= b)
-            if np.any(m):
-                out = np.where(m, f(np.where(m, Tb, a)), out)
-        # a sample that is unbounded on either side of Tb stays unbounded only if both are
-        j = np.clip(np.searchsorted(self.boundary_tb, Tb), 1, self.boundary_tb.size - 1)
-        unb = np.isnan(self.boundary_delta[j - 1]) & np.isnan(self.boundary_delta[j])
-        out = np.where(unb, np.nan, out)
-        return np.where((Tb < lo) | (Tb > hi), np.nan, out)
+        segs = self.segments
+        out = np.full(Tb.shape, np.nan)
+        if not segs:
+            return out
+        starts = np.array([sg.tb_lo for sg in segs])
+        flat = Tb.ravel()
+        idx = np.clip(np.searchsorted(starts, flat, side="right") - 1, 0, len(segs) - 1)
+        res = np.full(flat.shape, np.nan)
+        for i in np.unique(idx):
+            m = idx == i
+            res[m] = segs[i](flat[m])
+            # on a switch itself: the smaller of the two sides
+            if i > 0:
+                at = m & (np.abs(flat - starts[i]) <= 1e-12 * max(1.0, abs(starts[i])))
+                if np.any(at):
+                    res[at] = np.minimum(res[at], segs[i - 1](flat[at]))
+        out = res.reshape(Tb.shape)
+        return np.where((Tb < lo) | (Tb > hi) | ~np.isfinite(Tb), np.nan, out)
 
-    def _smooth_runs(self) -> list[tuple[float, float, Any]]:
-        """PCHIP interpolants on the maximal runs (>= 3 points) of one bounded kind."""
-        cached = self.__dict__.get("_runs")
-        if cached is not None:
-            return cached
-        from scipy.interpolate import PchipInterpolator
+    def kind_at(self, Tb: float) -> str:
+        """Kind of the boundary at ``Tb`` [N m] (:data:`BOUNDARY_KINDS`; ``""`` outside
+        ``tb_range``)."""
+        lo, hi = self.settings.tb_range
+        if not (lo <= Tb <= hi) or not self.segments:
+            return ""
+        starts = np.array([sg.tb_lo for sg in self.segments])
+        return self.segments[int(np.clip(np.searchsorted(starts, Tb, side="right") - 1, 0,
+                                         len(self.segments) - 1))].kind
 
-        runs = []
-        kinds, tb, dl = self.boundary_kind, self.boundary_tb, self.boundary_delta
-        i = 0
-        while i < tb.size:
-            j = i
-            while (j + 1 < tb.size and kinds[j + 1] == kinds[i] and kinds[i] != "none"
-                   and not np.isnan(dl[j + 1]) and dl[j + 1] > 0):
-                j += 1
-            ok = j - i >= 2 and not np.isnan(dl[i]) and dl[i] > 0
-            if ok and np.all(np.diff(tb[i:j + 1]) > 0):
-                runs.append((float(tb[i]), float(tb[j]), PchipInterpolator(tb[i:j + 1],
-                                                                           dl[i:j + 1])))
-            i = j + 1
-        object.__setattr__(self, "_runs", runs)  # cache: the instance is frozen
-        return runs
+    def switches(self) -> list[tuple[float, str, str]]:
+        """``(Tb [N m], kind before, kind after)`` at every change of source."""
+        return [(b.tb_lo, a.kind, b.kind) for a, b in zip(self.segments[:-1], self.segments[1:],
+                                                          strict=True)]
 
     def contains(self, delta: Any, Tb: Any) -> np.ndarray:
         """Is ``(delta [rad], Tb [N m])`` inside the connected region?"""
@@ -357,11 +376,16 @@ class StabilityRegion:
 
     @property
     def area(self) -> float:
-        """Area of the connected region [rad N m] (unbounded parts count up to the limit)."""
-        grid = np.linspace(*self.settings.tb_range, 4001)
-        dm = self.delta_max(grid)
-        dm = np.where(np.isnan(dm), self.settings.delta_limit, dm)
-        return float(np.trapezoid(2 * dm, grid))
+        """Area of the connected region [rad N m] (unbounded parts count up to the limit):
+        segment by segment, exactly on each segment's nodes plus a fine grid."""
+        total = 0.0
+        for sg in self.segments:
+            if sg.tb_hi <= sg.tb_lo:
+                continue
+            g = np.unique(np.r_[np.linspace(sg.tb_lo, sg.tb_hi, 401), sg.Tb[
+                (sg.Tb > sg.tb_lo) & (sg.Tb < sg.tb_hi)]])
+            total += float(np.trapezoid(2 * sg(g), g))
+        return total
 
     @property
     def pieces(self) -> int:
@@ -372,16 +396,17 @@ class StabilityRegion:
         return int(on[0]) + int(np.sum(on[1:] & ~on[:-1]))
 
     # ----------------------------------------------------------------- export
-    def boundary_rows(self) -> list[tuple[float, float | None, str]]:
-        """``(Tb, delta_max or None, kind)`` rows of the boundary table."""
-        return [(float(t), None if np.isnan(d) else float(d), k)
+    def boundary_rows(self) -> list[tuple[float, float, str]]:
+        """``(Tb [N m], delta_max [rad], kind)`` rows of the boundary table (every value is
+        a number: no bound is the delta limit with kind ``delta_limit``)."""
+        return [(float(t), float(d), k)
                 for t, d, k in zip(self.boundary_tb, self.boundary_delta, self.boundary_kind,
                                    strict=True)]
 
     def to_csv_text(self) -> str:
         lines = ["Tb,delta_max,kind"]
         for t, d, k in self.boundary_rows():
-            lines.append(f"{t:.10g},{'' if d is None else f'{d:.12g}'},{k}")
+            lines.append(f"{t:.12g},{d:.12g},{k}")
         return "\n".join(lines) + "\n"
 
     def to_csv(self, path: str | Path) -> Path:
@@ -395,11 +420,12 @@ class StabilityRegion:
             "samples": [s.to_dict() for s in self.samples],
             "curves": [c.to_dict() for c in self.curves],
             "boundary": {"Tb": self.boundary_tb.tolist(),
-                         "delta_max": [None if np.isnan(d) else float(d)
-                                       for d in self.boundary_delta],
+                         "delta_max": [float(d) for d in self.boundary_delta],
                          "kind": list(self.boundary_kind)},
+            "segments": [sg.to_dict() for sg in self.segments],
             "components": list(self.components), "vehicle": self.vehicle,
-            "status": self.status.value, "failures": list(self.failures), "area": self.area,
+            "status": self.status.value, "failures": list(self.failures),
+            "notes": list(self.notes), "area": self.area,
         }
 
     @classmethod
@@ -413,7 +439,9 @@ class StabilityRegion:
             boundary_delta=np.array([np.nan if x is None else x for x in b["delta_max"]], float),
             boundary_kind=tuple(b["kind"]), components=tuple(d.get("components", ())),
             vehicle=d.get("vehicle", {}), status=Status(d.get("status", "success")),
-            failures=tuple(d.get("failures", ())))
+            failures=tuple(d.get("failures", ())),
+            segments=tuple(BoundarySegment.from_dict(x) for x in d.get("segments", ())),
+            notes=tuple(d.get("notes", ())))
 
     def plot(self, ax: Any = None, **kw: Any) -> Any:
         from .plots import plot_region
@@ -501,6 +529,8 @@ def first_loss(vx: float, Tb: float, vehicle: Vehicle | None = None,
     for i in range(b.n_points - 1):
         if b.stable[i] and not b.stable[i + 1] and not any(idx == i for *_, idx in losses):
             losses.append((float(b.lam[i + 1]), "fold", b.z[i + 1], i))
+    # a loss located a hair past the limit (the last step overshoots it) is no bound
+    losses = [w for w in losses if w[0] <= st.delta_limit]
     if not losses:
         return FirstLoss(Tb, float("nan"), "none", b.z[-1], (), b.stop_reason), b
     d, kind, z, idx = min(losses, key=lambda t: t[0])
@@ -521,160 +551,336 @@ def _loses_stability(ev: np.ndarray, kind: str) -> bool:
     return bool(pair_imag and np.all(rest.real < 0))
 
 
-def _curve_piece(curve: Branch, pts: list[FirstLoss], tb_lo: float, tb_hi: float
-                 ) -> np.ndarray:
-    """Indices of the traced curve forming the boundary through the samples ``pts``: the
-    contiguous stretch through the curve points nearest the samples, extended while Tb
-    stays monotone and within [tb_lo, tb_hi]."""
-    D, T = curve.z[:, 4], curve.lam
-    near = [int(np.argmin(np.hypot((D - p.delta) / 0.01, (T - p.Tb) / 100.0))) for p in pts]
-    i0, i1 = min(near), max(near)
-    inside = (T >= tb_lo - 1e-9) & (T <= tb_hi + 1e-9)
-    # extend to the left while the curve keeps the direction it has there, and likewise
-    # to the right: a turning point in Tb ends the piece
-    lo = i0
-    if lo > 0:
-        sgn_l = np.sign(T[lo] - T[lo - 1])
-        while lo > 0 and inside[lo - 1] and np.sign(T[lo] - T[lo - 1]) == sgn_l != 0:
-            lo -= 1
-    hi = i1
-    if hi < T.size - 1:
-        sgn_r = np.sign(T[hi + 1] - T[hi])
-        while hi < T.size - 1 and inside[hi + 1] and np.sign(T[hi + 1] - T[hi]) == sgn_r != 0:
-            hi += 1
-    return np.arange(lo, hi + 1)
-
-
-def _segments(idx: np.ndarray) -> list[np.ndarray]:
-    """Split sorted indices into runs of consecutive integers."""
-    if idx.size == 0:
-        return []
-    cuts = np.flatnonzero(np.diff(idx) > 1) + 1
-    return np.split(idx, cuts)
-
-
-def _envelope(samples: list[FirstLoss], pieces: list[tuple[str, np.ndarray, np.ndarray]]
-              ) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:
-    """The boundary table: at every sample and curve-point Tb the smallest delta among the
-    curve pieces covering it (the first loss); at a sample's own Tb the sample (exact)."""
-    at_sample = {round(sm.Tb, 9): sm for sm in samples}
-    grid = sorted(set(at_sample) | {round(float(t), 9) for _, T, _ in pieces for t in T})
-    tb, dl, kd = [], [], []
-    for t in grid:
-        if t in at_sample:
-            sm = at_sample[t]
-            tb.append(t)
-            dl.append(sm.delta)
-            kd.append(sm.kind)
-            continue
-        cands = [(float(np.interp(t, T, D)), k) for k, T, D in pieces
-                 if T[0] - 1e-9 <= t <= T[-1] + 1e-9]
-        if cands:
-            d, k = min(cands)
-            tb.append(t)
-            dl.append(d)
-            kd.append(k)
-    return np.array(tb), np.array(dl, float), tuple(kd)
-
-
 def stability_region(vx: float, vehicle: Vehicle | None = None,
                      settings: RegionSettings | None = None) -> StabilityRegion:
-    """The stability region at speed ``vx`` [m/s] (see the module docstring)."""
+    """The stability region at speed ``vx`` [m/s] (see the module docstring and
+    :mod:`vehstab.region.boundary` for how the boundary is built)."""
     vehicle = vehicle or paper_vehicle()
     st = settings or RegionSettings()
+    if not (isinstance(vx, (int, float, np.integer, np.floating)) and not isinstance(vx, bool)):
+        raise TypeError(f"vx must be a number [m/s], got {type(vx).__name__}")
     if not (np.isfinite(vx) and vx > 0):
         raise ValueError(f"vx = {vx!r} m/s is outside the allowed range (0, inf)")
-    tbs = np.linspace(*st.tb_range, st.n_tb)
-    samples = [first_loss(vx, float(tb), vehicle, st)[0] for tb in tbs]
-    spacing = tbs[1] - tbs[0]
-    curves: list[BoundaryCurve] = []
-    pieces: list[tuple[str, np.ndarray, np.ndarray]] = []
-    failures: list[str] = []
-    # runs of samples bounded by the same kind of traced curve
-    i = 0
-    while i < len(samples):
-        s = samples[i]
-        kind = s.kind
-        if kind not in ("fold", "hopf", "wheel_lock") or s.delta == 0.0 or np.isnan(s.delta):
-            i += 1
-            continue
-        j = i
-        while j + 1 < len(samples) and samples[j + 1].kind == kind and samples[j + 1].delta > 0:
-            j += 1
-        run = samples[i:j + 1]
-        tb_lo = max(st.tb_range[0], run[0].Tb - spacing)
-        tb_hi = min(st.tb_range[1], run[-1].Tb + spacing)
-        th = theta_vector(vehicle, vx, s.delta, s.Tb)
-        piece = f"{kind} curve for Tb in [{run[0].Tb:g}, {run[-1].Tb:g}] N m at vx = {vx:g} m/s"
+    return _Builder(float(vx), vehicle, st).run()
+
+
+class _Builder:
+    """One region's computation: probes, curves, labels, switches, segments."""
+
+    def __init__(self, vx: float, vehicle: Vehicle, st: RegionSettings) -> None:
+        self.vx, self.vehicle, self.st = vx, vehicle, st
+        lo, hi = st.tb_range
+        self.lo, self.hi = lo, hi
+        limit = rolling_torque_limit(vehicle)
+        # above the rolling limit no wheel rolls: one probe at hi stands for all of it
+        self.hi_eff = float(min(hi, max(lo, 1.02 * limit)))
+        self._scans: dict[float, FirstLoss] = {}
+        self.curves: list[BoundaryCurve] = []
+        self._traced: list[tuple[str, Branch]] = []
+        self.pieces: list[Any] = []
+        self.failures: list[str] = []
+        self.notes: list[str] = []
+        self._labels: dict[float, tuple[Any, ...]] = {}
+
+    # -- first-loss scans, cached by Tb
+    def scan(self, tb: float) -> FirstLoss:
+        key = round(float(tb), 9)
+        hit = self._scans.get(key)
+        if hit is None:
+            hit = first_loss(self.vx, key, self.vehicle, self.st)[0]
+            self._scans[key] = hit
+        return hit
+
+    def label(self, tb: float) -> tuple[Any, ...]:
+        key = round(float(tb), 9)
+        hit = self._labels.get(key)
+        if hit is not None:
+            return hit
+        fl = self.scan(key)
+        if fl.delta == 0.0:
+            lab: tuple[Any, ...] = ("zero", fl.kind)
+        elif np.isnan(fl.delta):
+            lab = ("limit",)
+        else:
+            lab = ("scan", fl.kind)
+            want = "hopf" if fl.kind == "hopf" else "fold"
+            # pieces of the scan's own kind first (near a Bogdanov-Takens point a fold and
+            # a Hopf curve agree to the tolerance)
+            order = sorted(range(len(self.pieces)), key=lambda n: self.pieces[n].kind != want)
+            for n in order:
+                pc = self.pieces[n]
+                if pc.covers(key):
+                    x = pc.exact(key)
+                    if x is not None and abs(x[4] - fl.delta) < MATCH_TOL:
+                        lab = ("piece", n, fl.kind)
+                        break
+        self._labels[key] = lab
+        return lab
+
+    @property
+    def n_scans(self) -> int:
+        return len(self._scans)
+
+    # -- curves
+    def trace(self, kind: str, z: np.ndarray, delta: float, tb: float, seed_kind: str,
+              origin: str) -> None:
+        st = self.st
+        th = theta_vector(self.vehicle, self.vx, delta, tb)
+        what = (f"{kind} curve seeded at Tb = {tb:.6g} N m, delta = {delta:.6g} rad "
+                f"({origin}) at vx = {self.vx:g} m/s")
         try:
-            c = trace_curve("hopf" if kind == "hopf" else "fold", th, s.z, s.delta, s.Tb,
-                            (tb_lo, tb_hi), p1_range=(0.0, st.delta_limit), box=st.box,
+            c = trace_curve(kind, th, np.asarray(z, float)[:4], delta, tb,
+                            (self.lo, self.hi_eff), p1_range=(0.0, st.delta_limit), box=st.box,
                             settings=st.curve_settings())
         except (np.linalg.LinAlgError, ValueError) as exc:
-            failures.append(f"{piece}: tracing failed ({type(exc).__name__}: {exc})")
-            i = j + 1
-            continue
+            self.failures.append(f"{what}: tracing failed ({type(exc).__name__}: {exc})")
+            return
         if not (c.n_points >= 2 and c.status.ok):
-            failures.append(f"{piece}: tracing stopped ({c.status.value}: {c.stop_reason}, "
-                            f"{c.n_points} points)")
-        if c.n_points >= 2 and c.status.ok:
-            idx = _curve_piece(c, run, tb_lo, tb_hi)
-            # the piece must pass through every sample of the run (the same curve) ...
-            P = np.column_stack([c.z[idx, 4] / 0.01, c.lam[idx] / 100.0])
-            good = all(polyline_distance(P, np.array([p.delta / 0.01, p.Tb / 100.0])) < 2e-3
-                       for p in run)
-            # ... and only points where stability is really lost count: every other
-            # eigenvalue in the left half plane (and, for Hopf, a truly imaginary pair)
-            keep = np.array([_loses_stability(c.eigenvalues[k], kind) for k in idx], bool)
-            on = np.zeros(c.n_points, bool)
-            if good:
-                on[idx[keep]] = True
-                for seg in _segments(idx[keep]):
-                    order = np.argsort(c.lam[seg])
-                    pieces.append((kind, c.lam[seg][order], c.z[seg, 4][order]))
-            codim2 = tuple(sp for sp in c.special_points
-                           if sp.kind in ("cusp", "bogdanov_takens"))
-            ends = tuple(sp for sp in c.special_points if sp.kind not in ("cusp",
-                                                                         "bogdanov_takens"))
-            curves.append(BoundaryCurve(kind, c.z[:, 4].copy(), c.lam.copy(), c.z[:, :4].copy(),
-                                        codim2 + ends, on, c.stop_reason))
-        i = j + 1
-    btb, bdelta, bkind = _envelope(samples, pieces)
-    btb, bdelta, bkind = _refine_switches(vx, vehicle, st, btb, bdelta, bkind)
-    components: tuple[dict[str, Any], ...] = ()
-    if st.components:
-        components = _other_components(vx, vehicle, st, samples)
-    return StabilityRegion(
-        vx=float(vx), settings=st, samples=tuple(samples), curves=tuple(curves),
-        boundary_tb=btb, boundary_delta=bdelta, boundary_kind=bkind, components=components,
-        vehicle=vehicle.to_dict(), status=Status.PARTIAL if failures else Status.SUCCESS,
-        failures=tuple(failures))
+            self.failures.append(f"{what}: tracing stopped ({c.status.value}: "
+                                 f"{c.stop_reason}, {c.n_points} points)")
+            return
+        k = len(self._traced)
+        self._traced.append((kind, c))
+        prob = piece_problem(kind, th, st.box, st.delta_limit)
+        new = curve_pieces(c, kind, k, prob, _loses_stability)
+        self.pieces.extend(new)
+        self._labels.clear()  # labels may change with new pieces
+        on = np.zeros(c.n_points, bool)
+        for pc in new:
+            on |= np.isin(c.lam, pc.T)
+        codim2 = tuple(sp for sp in c.special_points if sp.kind in ("cusp", "bogdanov_takens"))
+        ends = tuple(sp for sp in c.special_points
+                     if sp.kind not in ("cusp", "bogdanov_takens"))
+        bkind = "wheel_lock" if seed_kind == "wheel_lock" else kind
+        self.curves.append(BoundaryCurve(bkind, c.z[:, 4].copy(), c.lam.copy(),
+                                         c.z[:, :4].copy(), codim2 + ends, on, c.stop_reason))
+        # every Bogdanov-Takens point of a fold curve seeds the Hopf curve through it
+        if kind == "fold":
+            for sp in codim2:
+                if sp.kind == "bogdanov_takens" and not self._on_traced("hopf", sp):
+                    self.trace("hopf", sp.z[:4], float(sp.z[4]), float(sp.value), "hopf",
+                               "from a Bogdanov-Takens point")
 
+    def _on_traced(self, kind: str, sp: Any) -> bool:
+        for k, c in self._traced:
+            if k != kind:
+                continue
+            d = np.hypot((c.z[:, 4] - sp.z[4]) / 0.01, (c.lam - sp.value) / 100.0)
+            if d.min() < 1e-4:
+                return True
+        return False
 
-def _refine_switches(vx: float, vehicle: Vehicle, st: RegionSettings, tb: np.ndarray,
-                     dl: np.ndarray, kd: tuple[str, ...]
-                     ) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:
-    """Where consecutive table points differ in kind, bisect in Tb with first-loss scans
-    so the switch is located to (gap / 2^refine)."""
-    rows = list(zip(tb.tolist(), dl.tolist(), kd, strict=True))
-    extra: list[tuple[float, float, str]] = []
-    for (t0, _d0, k0), (t1, _d1, k1) in zip(rows[:-1], rows[1:], strict=True):
-        if k0 == k1:
-            continue
-        a, b, ka, kb = t0, t1, k0, k1
-        for _ in range(st.refine):
-            m = 0.5 * (a + b)
-            fl = first_loss(vx, m, vehicle, st)[0]
-            extra.append((m, fl.delta, fl.kind))
-            if fl.kind == ka:
-                a = m
-            elif fl.kind == kb:
-                b = m
-            else:
+    def probes(self) -> list[float]:
+        pts = set(spacing_grid(self.lo, self.hi_eff).tolist())
+        pts |= {self.hi} | {float(t) for t in np.linspace(self.lo, self.hi, self.st.n_tb)}
+        for pc in self.pieces:
+            # a piece that no probe falls in gets one (a stretch narrower than the grid)
+            if any(pc.T[0] < t < pc.T[-1] for t in pts):
+                continue
+            t = 0.5 * (pc.T[0] + pc.T[-1])
+            if self.lo <= t <= self.hi:
+                pts.add(float(t))
+        return sorted(round(t, 9) for t in pts)
+
+    # -- the whole computation
+    def run(self) -> StabilityRegion:
+        st = self.st
+        samples = [self.scan(float(t)) for t in np.linspace(self.lo, self.hi, st.n_tb)]
+        unresolved: set[float] = set()
+        for _ in range(20):
+            seeded = False
+            for tb in self.probes():
+                lab = self.label(tb)
+                if lab[0] != "scan" or tb in unresolved:
+                    continue
+                fl = self.scan(tb)
+                kind = "hopf" if fl.kind == "hopf" else "fold"
+                self.trace(kind, fl.z, float(fl.delta), tb, fl.kind, "an untraced first loss")
+                if self.label(tb)[0] != "piece":
+                    unresolved.add(tb)
+                seeded = True
+                break  # new pieces: new probes
+            if not seeded:
                 break
-    rows = sorted(rows + extra, key=lambda r: r[0])
-    return (np.array([r[0] for r in rows]), np.array([r[1] for r in rows], float),
-            tuple(r[2] for r in rows))
+        probes = self.probes()
+        switches: list[tuple[float, float, tuple[Any, ...], tuple[Any, ...]]] = []
+
+        def locate(a: float, b: float) -> None:
+            la, lb = self.label(a), self.label(b)
+            # where the pieces say the switch is (a piece end, a codimension-2 point, two
+            # pieces crossing): two scans beside such a point shrink the bracket to it
+            for c in self._candidates(a, b, la, lb):
+                for t in (round(c - 0.4 * SWITCH_TOL, 9), round(c + 0.4 * SWITCH_TOL, 9)):
+                    if not a < t < b:
+                        continue
+                    lt = self.label(t)
+                    if lt == la:
+                        a = t
+                    elif lt == lb:
+                        b = t
+                    else:
+                        locate(a, t)
+                        locate(t, b)
+                        return
+                if b - a <= SWITCH_TOL:
+                    break
+            while b - a > SWITCH_TOL:
+                m = round(0.5 * (a + b), 9)
+                if m in (a, b):
+                    break
+                lm = self.label(m)
+                if lm == la:
+                    a = m
+                elif lm == lb:
+                    b = m
+                else:
+                    locate(a, m)
+                    locate(m, b)
+                    return
+            switches.append((a, b, la, lb))
+
+        for a, b in zip(probes[:-1], probes[1:], strict=True):
+            if self.label(a) != self.label(b):
+                locate(a, b)
+        switches.sort(key=lambda w: w[0])
+        edges = [(self.lo, self.label(self.lo))] + [(0.5 * (a + b), lb)
+                                                    for a, b, _, lb in switches]
+        segs: list[BoundarySegment] = []
+        for i, (t0, lab) in enumerate(edges):
+            t1 = edges[i + 1][0] if i + 1 < len(edges) else self.hi
+            segs.append(self._segment(lab, t0, t1))
+        segs = _merge_constant(segs)
+        tb_rows = np.concatenate([sg.Tb for sg in segs])
+        d_rows = np.concatenate([sg.delta for sg in segs])
+        k_rows = tuple(sg.kind for sg in segs for _ in range(sg.Tb.size))
+        components: tuple[dict[str, Any], ...] = ()
+        if st.components:
+            components = _other_components(self.vx, self.vehicle, st, samples)
+        return StabilityRegion(
+            vx=self.vx, settings=st, samples=tuple(samples), curves=tuple(self.curves),
+            boundary_tb=tb_rows, boundary_delta=d_rows, boundary_kind=k_rows,
+            components=components, vehicle=self.vehicle.to_dict(),
+            status=Status.PARTIAL if self.failures else Status.SUCCESS,
+            failures=tuple(self.failures), segments=tuple(segs), notes=tuple(self.notes))
+
+    def _candidates(self, a: float, b: float, la: tuple[Any, ...], lb: tuple[Any, ...]
+                    ) -> list[float]:
+        """Tb values in (a, b) where the traced pieces put a switch, nearest to the middle
+        first."""
+        cs: list[float] = []
+        pcs = [self.pieces[lab[1]] for lab in (la, lb) if lab[0] == "piece"]
+        for pc in pcs:
+            cs += [float(pc.T[0]), float(pc.T[-1])]
+        for _, c in self._traced:
+            cs += [float(sp.value) for sp in c.special_points]
+        if len(pcs) == 2 and pcs[0] is not pcs[1]:
+            cs += _crossings(pcs[0], pcs[1], a, b)
+        m = 0.5 * (a + b)
+        return sorted({c for c in cs if a < c < b}, key=lambda c: abs(c - m))
+
+    def _segment(self, lab: tuple[Any, ...], t0: float, t1: float) -> BoundarySegment:
+        limit = self.st.delta_limit
+        if lab[0] == "zero":
+            return BoundarySegment(lab[1], t0, t1, np.array([t0, t1]), np.zeros(2),
+                                   "straight running")
+        if lab[0] == "limit":
+            return BoundarySegment("delta_limit", t0, t1, np.array([t0, t1]),
+                                   np.full(2, limit), "delta limit")
+        if lab[0] == "piece":
+            pc = self.pieces[lab[1]]
+            T, D, ok = refine_nodes(pc, t0, t1)
+            if T.size == 1:
+                T, D = np.array([t0, t1]), np.r_[D, D]
+            if not ok:
+                self.failures.append(f"{lab[2]} segment on Tb in [{t0:.6g}, {t1:.6g}] N m at "
+                                     f"vx = {self.vx:g} m/s: Newton at fixed Tb did not "
+                                     "converge at an end")
+            return BoundarySegment(lab[2], t0, t1, T, D, f"{pc.kind} curve {pc.curve}")
+        # scans only: linear between scans; a sliver (narrower than a quarter of the probe
+        # grid) is made denser until the line is within MATCH_TOL of a scan at every
+        # midpoint (or the scans are 1e-4 N m apart); a wider stretch keeps its probes
+        pts = {t: self.scan(t).delta for t in self._scans
+               if t0 <= t <= t1 and self.label(t) == lab}
+        sliver = t1 - t0 < 0.25 * PROBE_SPACING
+        for t in ((t0 + 0.25 * (t1 - t0), 0.5 * (t0 + t1), t0 + 0.75 * (t1 - t0))
+                  if sliver else ()):
+            t = round(t, 9)
+            if self.label(t) == lab:
+                pts[t] = self.scan(t).delta
+        for _ in range(12 if sliver else 0):
+            T = np.array(sorted(pts))
+            added = False
+            for a_, b_ in zip(T[:-1], T[1:], strict=True):
+                m = round(0.5 * (a_ + b_), 9)
+                if b_ - a_ < 1e-4 or m in pts or self.label(m) != lab:
+                    continue
+                dm = self.scan(m).delta
+                if abs(0.5 * (pts[a_] + pts[b_]) - dm) > 0.1 * MATCH_TOL:
+                    added = True
+                pts[m] = dm
+            if not added:
+                break
+        T = np.array(sorted(pts))
+        D = np.array([pts[t] for t in T])
+        if T.size == 0:
+            T, D = np.array([t0, t1]), np.full(2, np.nan)
+        elif T.size == 1:
+            T, D = np.array([t0, t1]), np.r_[D, D]
+        else:
+            T, D = np.r_[t0, T, t1], np.r_[D[0], D, D[-1]]
+        self.notes.append(f"Tb in [{t0:.6g}, {t1:.6g}] N m: {lab[1]} boundary from "
+                          f"first-loss scans only (no traced curve passes through them"
+                          f"{'' if sliver else '; linear between scans, not exact'})")
+        return BoundarySegment(lab[1], t0, t1, T, D, "first-loss scans", exact=False)
+
+
+def _crossings(pa: Any, pb: Any, a: float, b: float) -> list[float]:
+    """Tb values [N m] in (a, b) where two pieces cross (their delta difference changes
+    sign), each refined by bisection on exact curve points to 1e-7 N m."""
+    lo, hi = max(a, pa.T[0], pb.T[0]), min(b, pa.T[-1], pb.T[-1])
+    if not hi > lo:
+        return []
+    grid = np.unique(np.r_[np.linspace(lo, hi, 41), pa.T[(pa.T > lo) & (pa.T < hi)],
+                           pb.T[(pb.T > lo) & (pb.T < hi)]])
+    diff = np.array([pa.guess(t)[4] - pb.guess(t)[4] for t in grid])
+    out = [float(t) for t, d in zip(grid[1:-1], diff[1:-1], strict=True) if d == 0.0]
+    for i in np.flatnonzero(np.sign(diff[:-1]) * np.sign(diff[1:]) < 0):
+        x0, x1 = float(grid[i]), float(grid[i + 1])
+
+        def dd(t: float) -> float:
+            xa, xb = pa.exact(t), pb.exact(t)
+            if xa is None or xb is None:
+                return float(pa.guess(t)[4] - pb.guess(t)[4])
+            return float(xa[4] - xb[4])
+
+        f0 = dd(x0)
+        for _ in range(40):
+            if x1 - x0 < 1e-7:
+                break
+            m = 0.5 * (x0 + x1)
+            fm = dd(m)
+            if np.sign(fm) == np.sign(f0):
+                x0, f0 = m, fm
+            else:
+                x1 = m
+        out.append(0.5 * (x0 + x1))
+    return out
+
+
+def _merge_constant(segs: list[BoundarySegment]) -> list[BoundarySegment]:
+    """Neighbouring constant segments of one kind and value become one."""
+    out: list[BoundarySegment] = []
+    for sg in segs:
+        prev = out[-1] if out else None
+        if (prev is not None and prev.source == sg.source and prev.kind == sg.kind
+                and sg.source in ("straight running", "delta limit")
+                and prev.delta[0] == sg.delta[0]):
+            out[-1] = BoundarySegment(sg.kind, prev.tb_lo, sg.tb_hi,
+                                      np.array([prev.tb_lo, sg.tb_hi]), prev.delta[:1].repeat(2),
+                                      sg.source)
+        else:
+            out.append(sg)
+    return out
 
 
 def _other_components(vx: float, vehicle: Vehicle, st: RegionSettings,

@@ -212,3 +212,20 @@ def test_continuation_in_a_tyre_parameter():
     n_lo = len(find_equilibria(30.0, 0.015, 300.0, car.with_values({"front.Dy": f - 10})))
     n_hi = len(find_equilibria(30.0, 0.015, 300.0, car.with_values({"front.Dy": f + 10})))
     assert abs(n_lo - n_hi) == 2
+
+
+@pytest.mark.slow
+def test_a_huge_tb_range_finds_what_the_small_one_finds(paper_diagram, augmented_fold):
+    """Trust item 3: `bifurcation --range 0 1e7` missed the main branch, its fold and the
+    wheel lock that 0..800 finds (the seeds fell where no wheel rolls)."""
+    from vehstab.region import bifurcation_diagram
+
+    big = bifurcation_diagram(30.0, 0.015, 0.0, "Tb", (0.0, 1e7))
+    for kind in ("fold", "wheel_lock"):
+        small = [s.value for s in paper_diagram.special_points if s.kind == kind]
+        found = [s.value for s in big.special_points if s.kind == kind]
+        assert small, kind
+        for v in small:
+            assert min(abs(np.array(found) - v)) < 1e-6, (kind, v, found)
+    fold = min(s.value for s in big.special_points if s.kind == "fold")
+    assert abs(fold - augmented_fold[0]) < 1e-8 * fold

@@ -6,7 +6,8 @@ import pytest
 
 from vehstab.models import InputSignal, SimulationSettings, build_model, paper_vehicle, simulate
 from vehstab.region import EqType, classify, find_equilibria, solve_equilibria, stability_region
-from vehstab.region.stability import FirstLoss, _envelope
+from vehstab.region.boundary import BoundarySegment
+from vehstab.region.stability import StabilityRegion, _crossings
 
 FOLD = 267.079421  # N m, the fold at 30 m/s, 0.015 rad (augmented system, test_continuation)
 
@@ -29,19 +30,40 @@ def test_stable_means_all_eigenvalues_in_the_left_half_plane_near_a_fold():
     assert np.array_equal(g.stable, [e.stable for e in eqs])
 
 
-def test_envelope_is_the_lower_one():
-    """Overlapping pieces: the boundary is the first loss, the smaller delta."""
-    pieces = [("fold", np.array([0.0, 100.0]), np.array([0.020, 0.030])),
-              ("hopf", np.array([50.0, 150.0]), np.array([0.010, 0.050]))]
-    samples = [FirstLoss(0.0, 0.020, "fold", np.zeros(4))]
-    tb, dl, kd = _envelope(samples, pieces)
-    # at 50 N m: fold 0.025 against hopf 0.010 -> the hopf piece bounds the region
-    j = int(np.flatnonzero(np.isclose(tb, 50.0))[0])
-    assert dl[j] == pytest.approx(0.010) and kd[j] == "hopf"
-    # at 100 N m both give 0.030 (hopf: 0.010 + 0.04 * 50/100)
-    k = int(np.flatnonzero(np.isclose(tb, 100.0))[0])
-    assert dl[k] == pytest.approx(0.030)
-    assert dl[0] == 0.020 and kd[0] == "fold"  # the sample itself at its own Tb
+class _Line:
+    """A synthetic straight piece delta = d0 + k (Tb - t0) (exact = guess)."""
+
+    def __init__(self, t0, t1, d0, k):
+        self.T = np.linspace(t0, t1, 11)
+        self.X = np.zeros((11, 5))
+        self.X[:, 4] = d0 + k * (self.T - t0)
+
+    def guess(self, tb):
+        return np.r_[np.zeros(4), np.interp(tb, self.T, self.X[:, 4])]
+
+    exact = guess
+
+
+def test_two_crossing_pieces_switch_where_they_cross():
+    """Overlapping pieces (planted bug: the upper instead of the lower one): their
+    crossing is located, and at a switch the region takes the smaller side."""
+    a, b = _Line(0.0, 200.0, 0.020, 1e-4), _Line(50.0, 150.0, 0.010, 4e-4)
+    # a: 0.025 at 50, b: 0.010 at 50; equal where 0.02 + 1e-4 t = 0.01 + 4e-4 (t - 50)
+    t_x = (0.02 - 0.01 + 0.02) / 3e-4  # 100 N m
+    (c,) = _crossings(a, b, 0.0, 150.0)
+    assert c == pytest.approx(t_x, abs=1e-6)
+    from vehstab.region import RegionSettings
+
+    st = RegionSettings(tb_range=(0.0, 150.0))
+    segs = (BoundarySegment("hopf", 0.0, 50.0, np.array([0.0, 50.0]), np.array([0.01, 0.01]),
+                            "test"),
+            BoundarySegment("fold", 50.0, 150.0, np.array([50.0, 150.0]),
+                            np.array([0.03, 0.04]), "test"))
+    r = StabilityRegion(30.0, st, (), (), np.zeros(0), np.zeros(0), (), segments=segs)
+    assert float(r.delta_max(50.0)) == pytest.approx(0.01)  # the smaller side
+    assert float(r.delta_max(49.0)) == pytest.approx(0.01)
+    assert float(r.delta_max(100.0)) == pytest.approx(0.035)
+    assert np.isnan(r.delta_max(151.0)) and r.kind_at(120.0) == "fold"
 
 
 def test_boundary_csv_tb_column_in_newton_metres(tmp_path):

@@ -178,7 +178,8 @@ def test_region_cli(tmp_path, capsys):
     lines = (tmp_path / "boundary_vx30.csv").read_text().splitlines()
     assert lines[0] == "Tb,delta_max,kind"
     rows = [ln.split(",") for ln in lines[1:]]
-    assert all(r[2] in ("fold", "hopf", "wheel_lock", "none") for r in rows)
+    assert all(r[2] in ("fold", "hopf", "wheel_lock", "delta_limit") for r in rows)
+    assert all(r[1] != "" for r in rows)  # no blanks: no bound is the limit itself
     assert float(rows[0][1]) == pytest.approx(0.009, abs=1e-4)
     assert (tmp_path / "region.json").exists() and (tmp_path / "regions_2d.png").exists()
     assert main(["region", "--tb-range", "5", "1", "--out", str(tmp_path)]) == 2

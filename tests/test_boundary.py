@@ -1,0 +1,111 @@
+"""The region's boundary against its definition, the first loss of stability along delta,
+and its independence of the sampling settings (trust issue, items 1 and 2)."""
+
+import numpy as np
+import pytest
+
+from vehstab.models import paper_vehicle
+from vehstab.region import RegionSettings, first_loss, stability_region
+from vehstab.region.boundary import SWITCH_TOL, rolling_torque_limit
+
+
+def _truth(vx, tb, st):
+    """delta_max by definition: the first loss (the limit where none, 0 where straight
+    running is unstable)."""
+    fl = first_loss(vx, float(tb), None, st)[0]
+    return st.delta_limit if np.isnan(fl.delta) else fl.delta
+
+
+def _dense_grid(r, step=10.0, near=5.0, fine=0.25, window=0.01):
+    """A coarse grid over the range, 0.25 N m steps within 5 N m of every switch and
+    segment end, outside +-0.01 N m windows around each located switch."""
+    lo, hi = r.settings.tb_range
+    pts = [np.arange(lo, hi + 1e-9, step)]
+    ends = sorted({sg.tb_lo for sg in r.segments} | {sg.tb_hi for sg in r.segments})
+    for e in ends:
+        pts.append(np.arange(e - near, e + near + 1e-9, fine))
+    g = np.unique(np.clip(np.concatenate(pts), lo, hi))
+    sw = np.array([t for t, *_ in r.switches()])
+    if sw.size:
+        g = g[np.min(np.abs(g[:, None] - sw[None, :]), axis=1) > window]
+    return g
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("vx", [30.0, 40.0, 50.0])
+def test_delta_max_equals_first_loss_on_a_dense_grid(vx):
+    """Item 1: delta_max is the first loss to 1e-6 rad everywhere outside +-0.01 N m of
+    each switch, and every switch is located to 1e-3 N m (it was 7.5e-2 rad off at 589.5
+    N m at 30 m/s, interpolated across a fold -> Hopf switch)."""
+    r = stability_region(vx)
+    assert r.status.ok and not r.failures
+    g = _dense_grid(r)
+    truth = np.array([_truth(vx, t, r.settings) for t in g])
+    err = np.abs(r.delta_max(g) - truth)
+    assert err.max() < 1e-6, (g[np.argmax(err)], err.max())
+    # every switch is a real change of source, bracketed to SWITCH_TOL by scans
+    for t, _k0, _k1 in r.switches():
+        a, b = _truth(vx, t - SWITCH_TOL, r.settings), _truth(vx, t + SWITCH_TOL, r.settings)
+        assert abs(a - float(r.delta_max(t - SWITCH_TOL))) < 1e-6
+        assert abs(b - float(r.delta_max(t + SWITCH_TOL))) < 1e-6
+
+
+@pytest.mark.slow
+def test_the_hopf_stretch_at_30_is_found_and_bounded():
+    """At 30 m/s a Hopf curve from the Bogdanov-Takens point bounds the region for about
+    1.2 N m past the fold's end: no first-loss sample falls in it."""
+    r = stability_region(30.0)
+    hopf = [sg for sg in r.segments if sg.kind == "hopf"]
+    assert len(hopf) == 1 and 1.0 < hopf[0].tb_hi - hopf[0].tb_lo < 1.5
+    assert hopf[0].source.startswith("hopf curve") and hopf[0].exact
+    assert r.kind_at(589.0) == "hopf"
+    assert float(r.delta_max(589.5)) == pytest.approx(_truth(30.0, 589.5, r.settings), abs=1e-6)
+    # the fold segment before it ends at the Bogdanov-Takens point
+    bt = [sp for c in r.curves for sp in c.special_points if sp.kind == "bogdanov_takens"]
+    assert any(abs(sp.value - hopf[0].tb_lo) < SWITCH_TOL for sp in bt)
+
+
+@pytest.mark.slow
+def test_the_region_does_not_depend_on_the_sampling():
+    """Item 2: two scans, 41 scans or a range to 1e6 N m give the default boundary to
+    1e-6 rad (n_tb=2 gave 0.062 for 0.026 at 500 N m; tb_range (0, 1e6) a third of the
+    area)."""
+    ref = stability_region(30.0)
+    g = _dense_grid(ref, step=5.0, near=2.0, fine=0.5, window=0.01)
+    d0 = ref.delta_max(g)
+    for st in (RegionSettings(n_tb=2), RegionSettings(n_tb=41),
+               RegionSettings(tb_range=(0.0, 1e6))):
+        r = stability_region(30.0, settings=st)
+        assert r.status.ok
+        err = np.abs(r.delta_max(g) - d0)
+        assert err.max() < 1e-6, (st, g[np.argmax(err)], err.max())
+        assert [k for _, k, _ in r.switches()][:4] == [k for _, k, _ in ref.switches()][:4]
+    # beyond the rolling limit straight running locks a wheel: delta_max = 0
+    big = stability_region(30.0, settings=RegionSettings(tb_range=(0.0, 1e6)))
+    assert float(big.delta_max(2e5)) == 0.0 and big.kind_at(2e5) == "wheel_lock"
+    assert big.area == pytest.approx(ref.area, rel=1e-6)
+
+
+def test_rolling_torque_limit_is_the_tyres_longitudinal_peak():
+    car = paper_vehicle()
+    lim = rolling_torque_limit(car)
+    assert lim == pytest.approx(min(car.mu * car.front.Dx * car.Re / car.beta,
+                                    car.mu * car.rear.Dx * car.Re / (1 - car.beta)))
+    # above it no rolling straight-running state exists: the first loss is at delta = 0
+    fl = first_loss(30.0, 1.05 * lim)[0]
+    assert fl.delta == 0.0 and fl.kind == "wheel_lock"
+
+
+def test_no_bound_and_outside_the_range_are_told_apart(tmp_path):
+    """No bound up to the limit is the limit with kind delta_limit (API, CSV, JSON);
+    outside the computed range the API gives NaN and nothing is written."""
+    r = stability_region(40.0, settings=RegionSettings(tb_range=(600.0, 700.0), n_tb=3))
+    assert r.kind_at(650.0) == "delta_limit"
+    assert float(r.delta_max(650.0)) == r.settings.delta_limit
+    assert np.isnan(r.delta_max(500.0)) and r.kind_at(500.0) == ""
+    rows = r.to_csv_text().splitlines()[1:]
+    assert all(row.split(",")[1] not in ("", "nan") for row in rows)
+    assert any(row.endswith(",delta_limit") for row in rows)
+    d = r.to_dict()
+    assert None not in d["boundary"]["delta_max"]
+    assert "delta_limit" in d["boundary"]["kind"]
