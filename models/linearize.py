@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import control
 import numpy as np
+
+if TYPE_CHECKING:
+    import control
 
 from .dynamics import ModelForm, build_model
 from .parameters import Vehicle, paper_vehicle
@@ -50,8 +52,16 @@ def linearize(
     if x.size != model.n_x or u.size != 2:
         raise ValueError(f"x must have {model.n_x} entries ({', '.join(model.x_names)}) "
                          f"and u 2 (delta, Tb); got {x.size} and {u.size}")
+    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(u))):
+        raise ValueError(f"x = {x.tolist()} and u = {u.tolist()} must be finite")
+    if u[1] < 0:
+        raise ValueError(f"u: Tb = {u[1]!r} N m is outside the allowed range [0, inf)")
+    if model.x_names[0] == "vx" and not x[0] > 0:
+        raise ValueError(f"x: vx = {x[0]!r} m/s is outside the allowed range (0, inf) (the "
+                         "slips divide by the speed)")
     A, B = (np.asarray(m) for m in model.jac(x, u, p))
     n = model.n_x
+    import control  # here, not at import: python-control (and scipy.signal) cost 2 s
     return control.ss(A, B, np.eye(n), np.zeros((n, 2)), states=list(model.x_names),
                       inputs=list(model.u_names), outputs=list(model.x_names),
                       name=f"vehstab_{model.form.value}")
@@ -86,7 +96,7 @@ class Modes:
 
 def modes(A: Any) -> Modes:
     """Eigenvalues, natural frequencies and damping ratios of ``A`` (array or StateSpace)."""
-    if isinstance(A, control.StateSpace):
+    if hasattr(A, "A") and not isinstance(A, np.ndarray):  # a control.StateSpace
         A = A.A
     ev = np.linalg.eigvals(np.asarray(A, float))
     ev = ev[np.lexsort((ev.imag, -ev.real))]

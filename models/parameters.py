@@ -25,6 +25,8 @@ else:  # pragma: no cover - exercised on Python 3.10 only
     import tomli as tomllib
 
 __all__ = [
+    "PARAMETER_RANGES",
+    "parameter_ranges_markdown",
     "TyreAxle",
     "Vehicle",
     "paper_vehicle",
@@ -33,23 +35,78 @@ __all__ = [
     "save_vehicle",
 ]
 
-_POS = (0.0, math.inf, False)  # (low, high, low inclusive)
-_NONNEG = (0.0, math.inf, True)
+#: Allowed physical range of every parameter: ``name -> (low, high, low inclusive, unit,
+#: reason)`` (the high end is inclusive). Enforced by :class:`Vehicle` and
+#: :class:`TyreAxle` (so by :meth:`Vehicle.with_values`, ``--set`` and parameter files),
+#: and by continuation ranges. The bounds keep the model physical and its time scales
+#: within what the integrators and solvers resolve: a wheel inertia of 1e-300 kg m^2, for
+#: instance, makes the wheel mode 1e300 times faster than the body and hangs every solver.
+PARAMETER_RANGES: dict[str, tuple[float, float, bool, str, str]] = {
+    "m": (50.0, 1e5, True, "kg", "a light quadricycle to a heavy truck"),
+    "Iz": (10.0, 1e6, True, "kg m^2", "yaw inertia of such vehicles"),
+    "lf": (0.1, 10.0, True, "m", "axle distances of road vehicles"),
+    "lr": (0.1, 10.0, True, "m", "axle distances of road vehicles"),
+    "J": (1e-2, 100.0, True, "kg m^2", "wheel spin inertia; below 1e-2 the wheel mode is "
+          "stiffer than the integrators resolve (a hang at 1e-300)"),
+    "Re": (0.1, 2.0, True, "m", "rolling radius of road wheels"),
+    "Cair_x": (0.0, 5.0, True, "-", "drag coefficients (0: no drag)"),
+    "Cair_y": (0.0, 5.0, True, "-", "drag coefficients (0: no drag)"),
+    "AL_x": (0.0, 50.0, True, "m^2", "frontal / side areas (0: no drag)"),
+    "AL_y": (0.0, 100.0, True, "m^2", "frontal / side areas (0: no drag)"),
+    "rho": (0.0, 5.0, True, "kg/m^3", "air density (0: vacuum)"),
+    "beta": (0.0, 1.0, True, "-", "front share of the braking torque"),
+    "mu": (0.05, 2.0, True, "-", "road adhesion: ice (about 0.05) to racing slicks"),
+    "g": (1.0, 30.0, True, "m/s^2", "gravity (the model does not scale the tyre peaks with "
+          "it; Earth 9.81)"),
+    "rx1": (0.0, 1e3, True, "-", "combined-slip shape coefficients (MODEL.md: 35-40)"),
+    "rx2": (0.0, 1e3, True, "-", "combined-slip shape coefficients"),
+    "ry1": (0.0, 1e3, True, "-", "combined-slip shape coefficients"),
+    "ry2": (0.0, 1e3, True, "-", "combined-slip shape coefficients"),
+    "Bx": (0.1, 100.0, True, "-", "Magic Formula stiffness factor"),
+    "By": (0.1, 100.0, True, "-", "Magic Formula stiffness factor"),
+    "Cx": (0.1, 5.0, True, "-", "Magic Formula shape factor"),
+    "Cy": (0.1, 5.0, True, "-", "Magic Formula shape factor"),
+    "Dx": (1.0, 1e6, True, "N", "peak tyre force of one axle"),
+    "Dy": (1.0, 1e6, True, "N", "peak tyre force of one axle"),
+    "Ex": (-10.0, 1.0, True, "-", "Magic Formula curvature factor (E > 1: not a tyre curve)"),
+    "Ey": (-10.0, 1.0, True, "-", "Magic Formula curvature factor (E > 1: not a tyre curve)"),
+}
+
+
+def _rng(name: str) -> tuple[float, float, bool]:
+    lo, hi, incl, _unit, _why = PARAMETER_RANGES[name]
+    return (lo, hi, incl)
+
+
+def parameter_ranges_markdown() -> str:
+    """The table of :data:`PARAMETER_RANGES` as Markdown (docs/PARAMETERS.md)."""
+    lines = ["| parameter | allowed range | unit | why |", "|---|---|---|---|"]
+    for name, (lo, hi, incl, unit, why) in PARAMETER_RANGES.items():
+        shown = f"front.{name}, rear.{name}" if name in _TYRE_RANGE_NAMES else name
+        lines.append(f"| {shown} | {'[' if incl else '('}{lo:g}, {hi:g}] | {unit} | {why} |")
+    return "\n".join(lines) + "\n"
+
+
+_TYRE_RANGE_NAMES = ("Bx", "By", "Cx", "Cy", "Dx", "Dy", "Ex", "Ey")
 
 
 def _check(owner: str, name: str, value: Any, rng: tuple[float, float, bool]) -> float:
     lo, hi, lo_incl = rng
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{owner}{name} must be a real number, got {value!r}") from None
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer,
+                                                                     np.floating)):
+        raise ValueError(f"{owner}{name} must be a real number, got {value!r}")
+    v = float(value)
     ok = math.isfinite(v) and (v >= lo if lo_incl else v > lo) and v <= hi
     if not ok:
         left = "[" if lo_incl else "("
         right = ")" if math.isinf(hi) else "]"
+        why = ""
+        if name in PARAMETER_RANGES:
+            _l, _h, _i, unit, reason = PARAMETER_RANGES[name]
+            why = f" {unit} ({reason})" if unit != "-" else f" ({reason})"
         raise ValueError(
-            f"{owner}{name} = {value!r} is outside the allowed range {left}{lo:g}, {hi:g}{right}"
-        )
+            f"{owner}{name} = {value!r} is outside the allowed range "
+            f"{left}{lo:g}, {hi:g}{right}{why}")
     return v
 
 
@@ -76,8 +133,7 @@ class TyreAxle:
     Ey: float
 
     _RANGES = {
-        "Bx": _POS, "Cx": _POS, "Dx": _POS, "Ex": (-math.inf, 1.0, True),
-        "By": _POS, "Cy": _POS, "Dy": _POS, "Ey": (-math.inf, 1.0, True),
+        k: _rng(k) for k in ("Bx", "Cx", "Dx", "Ex", "By", "Cy", "Dy", "Ey")
     }
 
     def __post_init__(self) -> None:
@@ -108,11 +164,8 @@ def _replace_axle(tyre: TyreAxle, axle: str, changes: Mapping[str, Any]) -> Tyre
         raise ValueError(msg.replace("tyre.", f"{axle}.", 1)) from None
 
 _VEHICLE_RANGES: dict[str, tuple[float, float, bool]] = {
-    "m": _POS, "Iz": _POS, "lf": _POS, "lr": _POS, "J": _POS, "Re": _POS,
-    "Cair_x": _NONNEG, "Cair_y": _NONNEG, "AL_x": _NONNEG, "AL_y": _NONNEG, "rho": _NONNEG,
-    "beta": (0.0, 1.0, True), "mu": _POS, "g": _POS,
-    "rx1": _NONNEG, "rx2": _NONNEG, "ry1": _NONNEG, "ry2": _NONNEG,
-}
+    k: _rng(k) for k in ("m", "Iz", "lf", "lr", "J", "Re", "Cair_x", "Cair_y", "AL_x", "AL_y",
+                         "rho", "beta", "mu", "g", "rx1", "rx2", "ry1", "ry2")}
 
 
 @dataclass(frozen=True)
@@ -222,6 +275,9 @@ class Vehicle:
 
     def with_values(self, values: Mapping[str, float]) -> Vehicle:
         """A copy with parameters changed by flat name, e.g. ``{"mu": 0.8, "front.Dy": 2500}``."""
+        if not isinstance(values, Mapping):
+            raise TypeError(f"values must be a mapping of parameter names to numbers, got "
+                            f"{type(values).__name__}")
         top: dict[str, Any] = {}
         tyres: dict[str, dict[str, float]] = {"front": {}, "rear": {}}
         for name, value in values.items():
@@ -313,6 +369,9 @@ def load_vehicle(path: str | Path) -> Vehicle:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ValueError(f"cannot read parameter file {str(path)!r}: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"parameter file {str(path)!r} is not UTF-8 text (byte "
+                         f"{exc.start})") from None
     try:
         if suffix == ".toml":
             data = tomllib.loads(text)
@@ -320,9 +379,15 @@ def load_vehicle(path: str | Path) -> Vehicle:
             data = json.loads(text)
     except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
         raise ValueError(f"cannot parse parameter file {str(path)!r}: {exc}") from None
+    if not isinstance(data, Mapping):
+        raise ValueError(f"parameter file {str(path)!r} must hold an object of parameter "
+                         f"names, got {type(data).__name__}")
     if "vehicle" in data and isinstance(data["vehicle"], Mapping):
         data = data["vehicle"]
-    return Vehicle.from_dict(data)
+    try:
+        return Vehicle.from_dict(data)
+    except ValueError as exc:
+        raise ValueError(f"parameter file {str(path)!r}: {exc}") from None
 
 
 def vehicle_toml(vehicle: Vehicle) -> str:

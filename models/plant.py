@@ -28,7 +28,6 @@ from typing import Any, Literal
 
 import casadi as ca
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from vehstab._settings import check_keys
 from vehstab.status import Status
@@ -402,7 +401,7 @@ class HybridPlant:
             sol, err = None, ""
             for method in dict.fromkeys((st.method, "Radau")):
                 try:
-                    sol = solve_ivp(rhs, (t, t_end), x, method=method, jac=jacobian,
+                    sol = _solve_ivp()(rhs, (t, t_end), x, method=method, jac=jacobian,
                                     t_eval=te_grid, events=evs, rtol=st.rtol, atol=st.atol,
                                     **st.solver_options)
                     break
@@ -488,3 +487,11 @@ class HybridPlant:
                 evs.append(ev_spin)
                 kinds.append(("spin", None))
         return evs, kinds
+
+
+def _solve_ivp() -> Any:
+    """scipy's solve_ivp, imported on first use (scipy.integrate costs about 1 s to import;
+    ``import vehstab.models`` should not pay it)."""
+    from scipy.integrate import solve_ivp
+
+    return solve_ivp

@@ -132,7 +132,7 @@ def batch_newton(Z0: np.ndarray, theta: np.ndarray, tol: float = 1e-10, max_iter
         f, fz = mapped(1, Z[:, idx], th(idx), pv, compiled)
         A = fz.reshape(4, 4, idx.size, order="F").transpose(2, 0, 1)
         good = np.isfinite(A).all(axis=(1, 2))
-        with np.errstate(invalid="ignore", over="ignore"):
+        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
             good &= np.abs(np.linalg.det(np.where(good[:, None, None], A, 1.0))) > 1e-300
         dz = np.zeros((4, idx.size))
         if good.any():

@@ -122,29 +122,50 @@ def plot_region(regions: Any, ax: Any = None, show_samples: bool = True,
                 symmetric: bool = True) -> Any:
     """Stability regions (one or several speeds) in the (delta, Tb) plane: the connected
     region filled, its boundary coloured by kind, traced curves thin, codimension-2 points
-    marked. Returns the figure."""
+    marked; where nothing bounds the region up to the delta limit the edge is the
+    computation's limit, drawn dotted; where straight running itself is unstable nothing is
+    filled. Several speeds share a colour bar. Returns the figure."""
     import matplotlib.pyplot as plt
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.colors import Normalize
 
+    many = len(regions) > 1
     if ax is None:
-        fig, ax = plt.subplots(figsize=(8, 6), layout="constrained")
+        fig, ax = plt.subplots(figsize=(8 if many else 11, 6), layout="constrained")
     else:
         fig = ax.figure
-    many = len(regions) > 1
     cmap = plt.get_cmap("viridis")
-    for n, reg in enumerate(regions):
-        col = cmap(n / max(len(regions) - 1, 1)) if many else "C0"
+    speeds = [r.vx for r in regions]
+    norm = Normalize(min(speeds), max(speeds) if max(speeds) > min(speeds) else min(speeds) + 1)
+    lim_drawn = False
+    for reg in regions:
+        col = cmap(norm(reg.vx)) if many else "C0"
         grid = np.linspace(*reg.settings.tb_range, 1201)
-        dm = reg.delta_max(grid)
-        d = np.where(np.isnan(dm), reg.settings.delta_limit, dm)
-        ax.fill_betweenx(grid, -d if symmetric else 0 * d, d, color=col, alpha=0.12 if many
-                         else 0.25, lw=0)
-        ax.plot(d, grid, color=col, lw=1.5, label=f"vx = {reg.vx:g} m/s" if many else None)
+        grid = np.unique(np.r_[grid, [sg.tb_lo for sg in reg.segments],
+                               [sg.tb_hi for sg in reg.segments]])
+        d = reg.delta_max(grid)
+        at_limit = np.array([reg.kind_at(t) == "delta_limit" for t in grid])
+        on = d > 0
+        ax.fill_betweenx(grid, np.where(on, -d if symmetric else 0 * d, 0), np.where(on, d, 0),
+                         where=on, color=col, alpha=0.12 if many else 0.25, lw=0,
+                         label=None if many else "connected region")
+        bounded = np.where(on & ~at_limit, d, np.nan)
+        ax.plot(bounded, grid, color=col, lw=1.5, label=None if many else "boundary")
         if symmetric:
-            ax.plot(-d, grid, color=col, lw=1.5)
+            ax.plot(-bounded, grid, color=col, lw=1.5)
+        if at_limit.any():
+            lim = np.where(at_limit, reg.settings.delta_limit, np.nan)
+            ax.plot(lim, grid, color="0.4", lw=1.0, ls=":", label=None if lim_drawn else
+                    "no bound up to the delta limit (computation edge)")
+            if symmetric:
+                ax.plot(-lim, grid, color="0.4", lw=1.0, ls=":")
+            lim_drawn = True
         if not many:
+            names = {"fold": "fold curve (traced)", "hopf": "Hopf curve (traced)",
+                     "wheel_lock": "wheel-lock fold curve (traced)"}
             for c in reg.curves:
                 ax.plot(c.delta, c.Tb, color=_KIND_STYLE.get(c.kind, ("k", "-"))[0], lw=0.7,
-                        alpha=0.6)
+                        alpha=0.6, label=names.get(c.kind, c.kind))
                 for sp in c.special_points:
                     if sp.kind in ("cusp", "bogdanov_takens"):
                         ax.plot(sp.z[4], sp.value, "*", color="m", ms=11,
@@ -159,21 +180,27 @@ def plot_region(regions: Any, ax: Any = None, show_samples: bool = True,
                                 color=_KIND_STYLE[kind][0], label=f"first loss: {kind}")
                 for s in reg.samples:
                     for a, b in s.stretches:
-                        ax.plot([a, b], [s.Tb, s.Tb], color="C2", lw=2.5, alpha=0.7)
+                        ax.plot([a, b], [s.Tb, s.Tb], color="C2", lw=2.5, alpha=0.7,
+                                label="stable beyond a Hopf gap")
             for comp in reg.components:
                 ax.plot([comp["delta_lo"], comp["delta_hi"]], [comp["Tb"]] * 2, color="C4",
-                        lw=2.5, alpha=0.7)
+                        lw=2.5, alpha=0.7, label="other stable component")
     ax.set_xlabel("steering angle delta [rad]")
     ax.set_ylabel("braking torque Tb [N m]")
     if not many:
         r = regions[0]
         ax.set_title(f"Stability region at vx = {r.vx:g} m/s (connected to straight running)")
-        ax.set_xlim(-r.settings.delta_limit if symmetric else 0, r.settings.delta_limit)
+        ax.set_xlim(-r.settings.delta_limit if symmetric else 0, r.settings.delta_limit * 1.02)
     else:
-        ax.set_title("Stability regions (connected to straight running)")
+        ax.set_title(f"Stability regions at {len(regions)} speeds, {min(speeds):g}-"
+                     f"{max(speeds):g} m/s (connected to straight running)")
+        fig.colorbar(ScalarMappable(norm=norm, cmap=cmap), ax=ax, label="speed vx [m/s]")
     handles, labels = ax.get_legend_handles_labels()
     uniq = dict(zip(labels, handles, strict=True))
-    ax.legend(uniq.values(), uniq.keys(), loc="best", fontsize="small")
+    if uniq:  # beside the axes: the region fills most of them
+        ax.legend(uniq.values(), uniq.keys(), fontsize="small",
+                  **({"loc": "upper right"} if many else
+                     {"loc": "upper left", "bbox_to_anchor": (1.01, 1.0)}))
     ax.grid(True, alpha=0.3)
     return fig
 

@@ -145,3 +145,88 @@ def test_every_option_has_help():
                for a in sp._actions if a.option_strings and a.dest != "help" and not a.help]
     no_desc = [name for name, sp in sub.choices.items() if not sp.description]
     assert not missing and not no_desc, (missing, no_desc)
+
+
+def test_every_writing_command_holds_one_run_per_folder(tmp_path, capsys):
+    """Two runs into one --out do not mix: the folder is replaced whole (trust issue)."""
+    out = tmp_path / "o"
+    assert main(["simulate", "--case", "1", "2", "--t-final", "0.2", "--out", str(out)]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["case1", "case2"]
+    assert main(["simulate", "--case", "3", "--t-final", "0.2", "--out", str(out)]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["trajectory.csv", "trajectory.meta.json",
+                                                     "trajectory.png"]
+    assert main(["phase", "--vx", "30", "--delta", "0.015", "--tb", "400",
+                 "--out", str(out)]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["phase.json", "phase.png"]
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temp left
+    capsys.readouterr()
+
+
+@pytest.mark.parametrize("cmd", [
+    ["simulate", "--case", "1"], ["phase", "--vx", "30", "--delta", "0.015", "--tb", "400"],
+    ["bifurcation", "--vx", "30", "--delta", "0.015", "--param", "Tb", "--range", "0", "100"],
+    ["region", "--vx", "30"], ["sweep", "--grid", "mu=1.0", "--vx", "30", "--serial"]])
+def test_out_that_is_a_file_is_refused_before_computing(cmd, tmp_path, capsys):
+    f = tmp_path / "file"
+    f.write_text("x")
+    import time
+
+    t0 = time.perf_counter()
+    assert main([*cmd, "--out", str(f)]) == 2
+    assert "not a folder" in capsys.readouterr().err
+    assert time.perf_counter() - t0 < 5.0  # refused at once, not after the computation
+
+
+def test_closed_pipe_exits_quietly():
+    import subprocess
+    import sys
+
+    p = subprocess.run(f"{sys.executable} -m vehstab equilibria --vx 30 --delta 0.015 --tb "
+                       "400 --json | head -c 10", shell=True, capture_output=True, text=True,
+                       timeout=120)
+    assert "Broken pipe" not in p.stderr and "Traceback" not in p.stderr, p.stderr
+
+
+@pytest.mark.slow
+def test_sigint_ends_a_region_run_at_once(tmp_path):
+    """Ctrl-C during `vehstab region` ends it within seconds (the pool used to finish every
+    queued speed first), exit 130, and leaves no output folder."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "o"
+    cmd = [sys.executable, "-m", "vehstab", "region", "--vx", *[str(v) for v in range(30, 38)],
+           "--workers", "2", "--no-fit", "--out", str(out)]
+    t0 = time.perf_counter()
+    full = subprocess.run([*cmd[:-1], str(tmp_path / "full")], capture_output=True, timeout=600)
+    t_full = time.perf_counter() - t0
+    assert full.returncode == 0, full.stderr
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    time.sleep(min(0.3 * t_full, 8.0))
+    t1 = time.perf_counter()
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=120)
+    t_stop = time.perf_counter() - t1
+    assert p.returncode == 130, err
+    assert t_stop < 0.5 * t_full, (t_stop, t_full)
+    assert not out.exists()
+
+
+def test_negative_numbers_in_exponent_form_are_values(capsys):
+    """`--delta -1.2e-07` was read as an option (found by the property-based suite)."""
+    assert main(["equilibria", "--vx", "30", "--delta", "-1.2e-07", "--tb", "0",
+                 "--json"]) == 0
+    assert '"delta": -1.2e-07' in capsys.readouterr().out
+
+
+def test_inputs_outside_the_models_validity_warn(tmp_path, capsys):
+    assert main(["equilibria", "--vx", "30", "--delta", "1.5", "--tb", "0"]) in (0, 1)
+    assert "far beyond tyre saturation" in capsys.readouterr().err
+    assert main(["simulate", "--vx", "30", "--delta", "0.01", "--tb", "2000", "--t-final",
+                 "0.2", "--out", str(tmp_path / "o")]) == 0
+    assert "locks both wheels" in capsys.readouterr().err
+    assert main(["simulate", "--vx", "30", "--delta", "0.01", "--tb", "300", "--t-final",
+                 "0.2", "--out", str(tmp_path / "p")]) == 0
+    assert "warning" not in capsys.readouterr().err

@@ -26,6 +26,8 @@ def test_notebook_runs(path, tmp_path, monkeypatch, augmented_fold):
             continue
         src = "".join(cell["source"])
         exec(compile(src, f"{path.name}[cell {i}]", "exec"), ns)  # noqa: S102
+        if "parameters" in cell.get("metadata", {}).get("tags", []):
+            ns["FAST"] = True  # the notebook's fast setting (fewer speeds), as papermill does
         plt.close("all")
     if path.name == "paper_reproduction.ipynb":
         # the notebook's results are the paper's findings, recomputed

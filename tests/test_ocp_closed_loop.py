@@ -183,8 +183,9 @@ def test_cli_mpc_list_and_errors(tmp_path, table_cache, capsys):
     assert "[3, 60]" in capsys.readouterr().err
     assert _cli(tmp_path, table_cache, "--workers", "0", "--out", str(tmp_path / "o")) == 2
     assert "--workers" in capsys.readouterr().err
-    with pytest.raises(SystemExit):
-        main(["mpc", "--controller", "pid"])
+    assert main(["mpc", "--controller", "pid"]) == 2  # returned, one line
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "(see vehstab mpc --help)" in err
 
 
 def test_cli_output_folder_holds_one_run(tmp_path, table_cache, capsys):

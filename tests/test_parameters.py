@@ -22,7 +22,7 @@ def test_paper_values_and_derived(vehicle):
 @pytest.mark.parametrize(
     "name,value,fragment",
     [
-        ("m", 0.0, "m = 0.0 is outside the allowed range (0, inf)"),
+        ("m", 0.0, "m = 0.0 is outside the allowed range [50, 100000] kg"),
         ("Iz", -1.0, "Iz"),
         ("beta", 1.5, "beta = 1.5 is outside the allowed range [0, 1]"),
         ("mu", 0.0, "mu"),

@@ -85,6 +85,5 @@ def test_cli_verify(tmp_path, capsys):
 
 
 def test_cli_verify_bad_grid(capsys):
-    with pytest.raises(SystemExit) as e:
-        main(["verify", "--grid", "4by4"])
-    assert e.value.code == 2 and "--grid expects" in capsys.readouterr().err
+    assert main(["verify", "--grid", "4by4"]) == 2
+    assert "--grid expects" in capsys.readouterr().err

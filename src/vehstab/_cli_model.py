@@ -7,7 +7,14 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from vehstab._cli_common import UserError, add_vehicle_args, agg, positive, vehicle_from_args
+from vehstab._cli_common import (
+    UserError,
+    add_vehicle_args,
+    agg,
+    positive,
+    validity_warnings,
+    vehicle_from_args,
+)
 from vehstab._io import dumps as _dumps
 
 __all__ = ["COMMANDS"]
@@ -22,10 +29,11 @@ def _cmd_params(args: argparse.Namespace) -> int:
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
     agg()
-    from vehstab._io import result_metadata, save_figure, write_json
+    from vehstab._io import fresh_output_dir, result_metadata, save_figure, write_json
     from vehstab.models import paper_case, simulate
 
     vehicle = vehicle_from_args(args)
+    dest = fresh_output_dir(args.out)  # --out checked before any computation
     out = Path(args.out)
     runs: list[tuple[str, Any, Any]] = []
     if args.case:
@@ -46,24 +54,37 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         wr = w0 if args.wr is None else args.wr
         x0 = [args.vx, args.vy or 0.0, args.r or 0.0, wf, wr]
         runs.append(("custom", x0, [args.delta, args.tb]))
+        validity_warnings(vehicle, args.delta, args.tb, "simulate")
+    trajs = [(label, x0, u, simulate(x0, u, args.t_final, vehicle, dt=args.dt))
+             for label, x0, u in runs]
     results = []
-    for label, x0, u in runs:
-        traj = simulate(x0, u, args.t_final, vehicle, dt=args.dt)
+    with dest as tmp:
+        for label, x0, u, traj in trajs:
+            folder = tmp if len(runs) == 1 else tmp / label
+            traj.to_csv(folder / "trajectory.csv")
+            fig = traj.plot()
+            save_figure(fig, folder / "trajectory.png")
+            meta = result_metadata(vehicle, command="simulate", run=label,
+                                   x0=list(map(float, x0)), u=list(map(float, u)),
+                                   t_final=args.t_final, dt=args.dt)
+            meta.update(x0=list(map(float, x0)), u=list(map(float, u)))
+            meta.update(status=traj.status.value, message=traj.message,
+                        events=[e.to_dict() for e in traj.events])
+            write_json(folder / "trajectory.meta.json", meta)
+    for label, _x0, _u, traj in trajs:
         folder = out if len(runs) == 1 else out / label
-        traj.to_csv(folder / "trajectory.csv")
-        fig = traj.plot()
-        save_figure(fig, folder / "trajectory.png")
-        meta = result_metadata(vehicle, command="simulate", run=label, x0=list(map(float, x0)),
-                               u=list(map(float, u)), t_final=args.t_final, dt=args.dt)
-        meta.update(x0=list(map(float, x0)), u=list(map(float, u)))
-        meta.update(status=traj.status.value, message=traj.message,
-                    events=[e.to_dict() for e in traj.events])
-        write_json(folder / "trajectory.meta.json", meta)
+        ok = traj.status.value in ("success", "event_stop")
         results.append({"run": label, "folder": str(folder), "status": traj.status.value,
                         "message": traj.message, "final_state": traj.x[-1].tolist(),
                         "events": [e.to_dict() for e in traj.events]})
+        if not ok:  # a failed simulation says so on stderr, whatever --json asks
+            print(f"vehstab simulate: {label}: {traj.status.value}: {traj.message}",
+                  file=sys.stderr)
         if not args.json:
             print(f"{label}: {traj.message}; wrote {folder / 'trajectory.csv'} and .png")
+            for e in traj.events:
+                what = f"{e.wheel} wheel {e.kind}" if e.wheel else e.kind.replace("_", " ")
+                print(f"  t = {e.t:.4f} s  {what}")
     if args.json:
         print(_dumps({"runs": results}))
     return 0 if all(r["status"] in ("success", "event_stop") for r in results) else 1

@@ -13,6 +13,7 @@ from vehstab._cli_common import (
     agg,
     positive,
     process_pool,
+    stop_executor,
     vehicle_from_args,
 )
 from vehstab._io import dumps as _dumps
@@ -145,9 +146,11 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
             write_json(tmp / "summary.json", {"metadata": meta, "runs": rows})
             (tmp / "summary.csv").write_text(summary_csv(rows))
             (tmp / "summary.md").write_text(summary_markdown(rows))
-    finally:
-        if executor is not None:
-            executor.shutdown(cancel_futures=True)
+    except BaseException:
+        stop_executor(executor, interrupted=True)
+        raise
+    else:
+        stop_executor(executor, interrupted=False)
     if args.json:
         print(_dumps({"runs": rows} if not single else
                          {"runs": rows, "metrics": results[0].metrics}))

@@ -10,7 +10,15 @@ from typing import Any
 __all__ = ["COMMANDS"]
 
 
-from vehstab._cli_common import UserError, add_vehicle_args, agg, positive, vehicle_from_args
+from vehstab._cli_common import (
+    UserError,
+    add_vehicle_args,
+    agg,
+    positive,
+    stop_executor,
+    validity_warnings,
+    vehicle_from_args,
+)
 from vehstab._io import dumps as _dumps
 
 
@@ -33,6 +41,7 @@ def _cmd_equilibria(args: argparse.Namespace) -> int:
     from vehstab.region import find_equilibria
 
     vehicle = vehicle_from_args(args)
+    validity_warnings(vehicle, args.delta, args.tb, "equilibria")
     eqs = find_equilibria(args.vx, args.delta, args.tb, vehicle)
     params = {"vx": args.vx, "delta": args.delta, "Tb": args.tb, "vehicle": vehicle.to_dict()}
     if args.json:
@@ -51,10 +60,11 @@ def _cmd_equilibria(args: argparse.Namespace) -> int:
 
 def _cmd_bifurcation(args: argparse.Namespace) -> int:
     _agg()
-    from vehstab._io import atomic_write_text, result_metadata, save_figure, write_json
+    from vehstab._io import fresh_output_dir
     from vehstab.region import bifurcation_diagram, theta_index
 
     vehicle = vehicle_from_args(args)
+    dest = fresh_output_dir(args.out)  # --out checked before any computation
     theta_index(args.param)
     lo, hi = args.range
     if not lo < hi:
@@ -65,8 +75,22 @@ def _cmd_bifurcation(args: argparse.Namespace) -> int:
         seed[args.param] = lo
     d = bifurcation_diagram(seed["vx"], seed["delta"], seed["Tb"], args.param, (lo, hi),
                             vehicle, n_seeds=args.n_seeds)
+    with dest as out:
+        _write_bifurcation(args, d, vehicle, out, lo, hi)
     out = Path(args.out)
+    if args.json:
+        print(_dumps(_bifurcation_summary(args, d)))
+    else:
+        print(f"{len(d.branches)} branches, {len(d.special_points)} special points; "
+              f"wrote {out / 'bifurcation.png'}, branches.csv, special_points.csv, "
+              "bifurcation.json")
+        for s in d.special_points:
+            print(f"  {s.kind:14s} {args.param} = {s.value:.10g}  vy = {s.z[0]:+.4f}  "
+                  f"r = {s.z[1]:+.5f}")
+    return 0
 
+
+def _bifurcation_summary(args: argparse.Namespace, d: Any) -> dict[str, Any]:
     def sp_dict(s: Any) -> dict[str, Any]:
         vx_s = s.value if args.param == "vx" else d.theta[0]
         return {"kind": s.kind, "parameter": args.param, "value": s.value, "vx": float(vx_s),
@@ -76,18 +100,29 @@ def _cmd_bifurcation(args: argparse.Namespace) -> int:
 
     # the bifurcations proper; box exits and neutral saddles (not bifurcations) apart
     main_kinds = ("fold", "hopf", "branch_point", "wheel_lock")
-    summary = {"special_points": [sp_dict(s) for s in d.special_points if s.kind in main_kinds],
-               "other_points": [sp_dict(s) for s in d.special_points
-                                if s.kind not in main_kinds],
-               "branches": [{"n_points": b.n_points, "stop_reason": b.stop_reason,
-                             "range": [float(b.lam.min()), float(b.lam.max())]}
-                            for b in d.branches]}
+    return {"special_points": [sp_dict(s) for s in d.special_points if s.kind in main_kinds],
+            "other_points": [sp_dict(s) for s in d.special_points if s.kind not in main_kinds],
+            "branches": [{"n_points": b.n_points, "stop_reason": b.stop_reason,
+                          "range": [float(b.lam.min()), float(b.lam.max())]}
+                         for b in d.branches]}
+
+
+def _write_bifurcation(args: argparse.Namespace, d: Any, vehicle: Any, out: Path, lo: float,
+                       hi: float) -> None:
+    from vehstab._io import atomic_write_text, result_metadata, save_figure, write_json
+
+    summary = _bifurcation_summary(args, d)
+    vx, delta, tb = args.vx, args.delta, args.tb
     lines = [f"branch,{args.param},vy,r,wf,wr,stable,max_real_eigenvalue"]
     for i, b in enumerate(d.branches):
+        last = None
         for j in range(b.n_points):
-            lines.append(f"{i},{b.lam[j]:.12g},{b.z[j, 0]:.12g},{b.z[j, 1]:.12g},"
-                         f"{b.z[j, 2]:.12g},{b.z[j, 3]:.12g},{int(b.stable[j])},"
-                         f"{b.eigenvalues[j].real.max():.9g}")
+            row = (f"{i},{b.lam[j]:.12g},{b.z[j, 0]:.12g},{b.z[j, 1]:.12g},"
+                   f"{b.z[j, 2]:.12g},{b.z[j, 3]:.12g},{int(b.stable[j])},"
+                   f"{b.eigenvalues[j].real.max():.9g}")
+            if row != last:  # a branch's seed appears in both halves: once
+                lines.append(row)
+            last = row
     atomic_write_text(out / "branches.csv", "\n".join(lines) + "\n")
     sp_lines = [f"kind,{args.param},vy,r,wf,wr,frequency"]
     for s in d.special_points:
@@ -99,35 +134,27 @@ def _cmd_bifurcation(args: argparse.Namespace) -> int:
     write_json(out / "bifurcation.json", {"metadata": meta, "diagram": d.to_dict(), **summary})
     fig = d.plot(state=args.state)
     save_figure(fig, out / "bifurcation.png")
-    if args.json:
-        print(_dumps(summary))
-    else:
-        print(f"{len(d.branches)} branches, {len(d.special_points)} special points; "
-              f"wrote {out / 'bifurcation.png'}, branches.csv, special_points.csv, "
-              "bifurcation.json")
-        for s in d.special_points:
-            print(f"  {s.kind:14s} {args.param} = {s.value:.10g}  vy = {s.z[0]:+.4f}  "
-                  f"r = {s.z[1]:+.5f}")
-    return 0
 
 
 def _cmd_phase(args: argparse.Namespace) -> int:
     _agg()
-    from vehstab._io import result_metadata, save_figure, write_json
+    from vehstab._io import fresh_output_dir, result_metadata, save_figure, write_json
     from vehstab.region import phase_portrait
 
     vehicle = vehicle_from_args(args)
+    dest = fresh_output_dir(args.out)  # --out checked before any computation
     for opt, (lo, hi) in (("--vy-range", args.vy_range), ("--r-range", args.r_range)):
         if not lo < hi:
             raise UserError(f"{opt} {lo:g} {hi:g}: LOW must be below HIGH")
     P = phase_portrait(args.vx, args.delta, args.tb, vehicle, vy_range=tuple(args.vy_range),
                        r_range=tuple(args.r_range))
-    out = Path(args.out)
     fig = P.plot()
-    out.mkdir(parents=True, exist_ok=True)
-    save_figure(fig, out / "phase.png")
-    meta = result_metadata(vehicle, command="phase", vx=args.vx, delta=args.delta, Tb=args.tb)
-    write_json(out / "phase.json", {"metadata": meta, "portrait": P.to_dict()})
+    with dest as tmp:
+        save_figure(fig, tmp / "phase.png")
+        meta = result_metadata(vehicle, command="phase", vx=args.vx, delta=args.delta,
+                               Tb=args.tb)
+        write_json(tmp / "phase.json", {"metadata": meta, "portrait": P.to_dict()})
+    out = Path(args.out)
     print(f"wrote {out / 'phase.png'} and phase.json ({len(P.equilibria)} equilibria)")
     return 0
 
@@ -147,10 +174,11 @@ def _cmd_region(args: argparse.Namespace) -> int:
     import os
 
     _agg()
-    from vehstab._io import save_figure
+    from vehstab._io import fresh_output_dir, save_figure
     from vehstab.region import RegionSettings, region_over_speed
 
     vehicle = vehicle_from_args(args)
+    dest = fresh_output_dir(args.out)  # --out checked before any computation
     speeds = args.vx if args.vx else [float(v) for v in range(30, 51)]
     if any(v <= 0 for v in speeds):
         raise UserError("--vx: speeds must be > 0 m/s")
@@ -176,24 +204,30 @@ def _cmd_region(args: argparse.Namespace) -> int:
             raise UserError(f"--scheduler {args.scheduler}: cannot connect ({exc})") from None
     else:
         ex = _executor(workers, n_jobs)
+    done = False
     try:
         R = region_over_speed(speeds, vehicle, settings, executor=ex, progress=not args.json,
                               fit=fit)
+        done = True
     finally:
-        if ex is not None:
-            ex.close() if args.scheduler else ex.shutdown()
+        if args.scheduler and ex is not None:
+            ex.close()
+        else:
+            stop_executor(ex, interrupted=not done)
+    with dest as out:
+        R.save(out / "region.json", command="region", speeds=list(speeds), workers=workers)
+        for r in R.regions:
+            r.to_csv(out / f"boundary_vx{r.vx:g}.csv")
+        fig = R.plot("2d")
+        save_figure(fig, out / "regions_2d.png")
+        for r in (R.regions[0], R.regions[-1]) if len(R.regions) > 1 else R.regions:
+            fig = r.plot()
+            save_figure(fig, out / f"region_vx{r.vx:g}.png")
+        if len(R.regions) > 1:
+            fig = R.plot("3d")
+            save_figure(fig, out / "region_3d.png")
+        files = sorted(p.name for p in out.iterdir())
     out = Path(args.out)
-    R.save(out / "region.json", command="region", speeds=list(speeds), workers=workers)
-    for r in R.regions:
-        r.to_csv(out / f"boundary_vx{r.vx:g}.csv")
-    fig = R.plot("2d")
-    save_figure(fig, out / "regions_2d.png")
-    for r in (R.regions[0], R.regions[-1]) if len(R.regions) > 1 else R.regions:
-        fig = r.plot()
-        save_figure(fig, out / f"region_vx{r.vx:g}.png")
-    if len(R.regions) > 1:
-        fig = R.plot("3d")
-        save_figure(fig, out / "region_3d.png")
     summary = {
         "speeds": R.speeds.tolist(),
         "area": [r.area for r in R.regions],
@@ -201,7 +235,7 @@ def _cmd_region(args: argparse.Namespace) -> int:
                             for t in (0.0, 250.0, 500.0)},
         "fit": None if R.fit is None else {k: v for k, v in R.fit.to_dict().items()
                                            if k != "coef"},
-        "files": sorted(p.name for p in out.iterdir()),
+        "files": files,
     }
     if args.json:
         print(_dumps(summary))
@@ -211,8 +245,9 @@ def _cmd_region(args: argparse.Namespace) -> int:
         print(f"{'vx [m/s]':>9} {'area [rad N m]':>15} {'dmax@0':>8} {'dmax@250':>9} "
               f"{'dmax@500':>9}  [rad]")
         for r in R.regions:
-            print(f"{r.vx:9g} {r.area:15.3f} {_fmt(r.delta_max(0.0))} {_fmt(r.delta_max(250.0))}"
-                  f" {_fmt(r.delta_max(500.0))}")
+            print(f"{r.vx:9g} {r.area:15.3f} {_fmt(r, 0.0)} {_fmt(r, 250.0)} {_fmt(r, 500.0)}")
+        if any(r.kind_at(t) == "delta_limit" for r in R.regions for t in (0.0, 250.0, 500.0)):
+            print("  * no bound up to the delta limit (kind delta_limit)")
         if R.fit is not None:
             f = R.fit
             print(f"fit on Tb in [{f.tb_domain[0]:g}, {f.tb_domain[1]:.1f}] N m: rms "
@@ -234,16 +269,21 @@ def _num(x: Any) -> float | None:
     return None if v != v else v
 
 
-def _fmt(x: Any) -> str:
-    v = float(x)
-    return f"{'-':>9}" if v != v else f"{v:9.5f}"
+def _fmt(r: Any, tb: float) -> str:
+    """delta_max at ``tb`` for the table: '*' marks the delta limit (no bound), '-' a torque
+    outside the computed range."""
+    v = float(r.delta_max(tb))
+    if v != v:
+        return f"{'-':>9}"
+    return f"{v:8.5f}*" if r.kind_at(tb) == "delta_limit" else f"{v:9.5f}"
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    from vehstab._io import atomic_write_text
+    from vehstab._io import atomic_write_text, fresh_output_dir
     from vehstab.region import RegionSettings, sweep
 
     vehicle = vehicle_from_args(args)
+    dest = fresh_output_dir(args.out)  # --out checked before any computation
     grid: dict[str, list[float]] = {}
     for item in args.grid:
         if "=" not in item:
@@ -267,8 +307,6 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         "address": args.scheduler, "n_workers": args.workers}
     res = sweep(grid, args.vx or [30.0, 40.0, 50.0], vehicle, settings, progress=not args.json,
                 **kw)
-    out = Path(args.out)
-    res.save(out / "sweep.json", vehicle)
     names = list(res.names)
     lines = [",".join([*names, "vx", "area"] + [f"delta_max_Tb{t:g}" for t in res.tb[::10]])]
     import itertools
@@ -282,7 +320,10 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
                 f"{v:g}", f"{res.area[idx + (k,)]:.6g}"] + [
                 "" if np.isnan(d) else f"{d:.8g}" for d in dm]
             lines.append(",".join(cells))
-    atomic_write_text(out / "sweep.csv", "\n".join(lines) + "\n")
+    with dest as tmp:
+        res.save(tmp / "sweep.json", vehicle)
+        atomic_write_text(tmp / "sweep.csv", "\n".join(lines) + "\n")
+    out = Path(args.out)
     if args.json:
         print(_dumps({"names": names, "values": [v.tolist() for v in res.values],
                       "speeds": res.speeds.tolist(), "area": res.area.tolist()}))

@@ -5,7 +5,14 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from vehstab._cli_common import add_vehicle_args, agg, positive, process_pool, vehicle_from_args
+from vehstab._cli_common import (
+    add_vehicle_args,
+    agg,
+    positive,
+    process_pool,
+    stop_executor,
+    vehicle_from_args,
+)
 from vehstab._io import dumps as _dumps
 
 __all__ = ["COMMANDS"]
@@ -64,9 +71,11 @@ def _cmd_verify(args: argparse.Namespace) -> int:
                 from vehstab._io import save_figure
 
                 save_figure(plot_verification(v), tmp / f"verify_vx{args.vx:g}.png")
-    finally:
-        if ex is not None:
-            ex.shutdown(cancel_futures=True)
+    except BaseException:
+        stop_executor(ex, interrupted=True)
+        raise
+    else:
+        stop_executor(ex, interrupted=False)
     s = v.summary
     if args.json:
         print(_dumps(s))

@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import Any, NoReturn
 
 from vehstab._cli_common import UserError
 
@@ -17,14 +17,31 @@ __all__ = ["main", "UserError"]
 
 
 # --------------------------------------------------------------------------- parser
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors: ``vehstab CMD: error: ... (see vehstab CMD --help)``,
+    and negative numbers in exponent form (``--delta -1.2e-07``) read as values, not as
+    options (Python 3.11's argparse knew only ``-1`` and ``-.5``)."""
+
+    def __init__(self, *a: Any, **kw: Any) -> None:
+        super().__init__(*a, **kw)
+        import re
+
+        self._negative_number_matcher = re.compile(
+            r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|nan)$")
+
+    def error(self, message: str) -> NoReturn:  # type: ignore[override]
+        print(f"{self.prog}: error: {message} (see {self.prog} --help)", file=sys.stderr)
+        raise SystemExit(2)
+
+
 def build_parser() -> argparse.ArgumentParser:
     from vehstab import __version__
 
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="vehstab",
         description="Stability of a vehicle that steers and brakes at once (Wang et al. 2023).")
     parser.add_argument("--version", action="version", version=f"vehstab {__version__}")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
 
     for register in _commands():
         register(sub)
@@ -42,7 +59,10 @@ def _commands() -> list[Callable[[Any], None]]:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``vehstab`` command; returns the exit status."""
     parser = build_parser()
-    args = parser.parse_args(argv)  # argparse itself exits 2 with one usage line on error
+    try:
+        args = parser.parse_args(argv)  # one line on a parse error (_Parser.error)
+    except SystemExit as exc:  # --help, --version (0) or a parse error (2): returned
+        return int(exc.code or 0) if not isinstance(exc.code, str) else 2
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
@@ -52,6 +72,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         print(f"vehstab {args.command}: error: {msg}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # the reader went away (`... | head`): quietly
+        import os
+
+        try:
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        except OSError:
+            pass
+        return 141
     except OSError as exc:
         print(f"vehstab {args.command}: error: {exc}", file=sys.stderr)
         return 2
