@@ -230,3 +230,26 @@ def test_inputs_outside_the_models_validity_warn(tmp_path, capsys):
     assert main(["simulate", "--vx", "30", "--delta", "0.01", "--tb", "300", "--t-final",
                  "0.2", "--out", str(tmp_path / "p")]) == 0
     assert "warning" not in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("given,expected", [
+    (["--delta", "0.86deg"], 0.86 * np.pi / 180), (["--delta", "15mrad"], 0.015),
+    (["--delta", "0.015rad"], 0.015),
+    (["--delta", "13.8hw", "--steering-ratio", "16"], 13.8 * np.pi / 180 / 16)])
+def test_angle_units(given, expected, capsys):
+    assert main(["equilibria", "--vx", "30", "--tb", "300Nm", *given, "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["parameters"]["delta"] == pytest.approx(expected, rel=1e-12)
+    assert out["parameters"]["Tb"] == 300.0  # JSON stays SI
+
+
+def test_braking_as_a_deceleration_request(capsys):
+    from vehstab.models import paper_vehicle
+
+    car = paper_vehicle().with_values({"m": 1600.0})
+    assert main(["equilibria", "--vx", "30", "--delta", "0", "--tb", "0.05g", "--set",
+                 "m=1600", "--json"]) == 0
+    tb = json.loads(capsys.readouterr().out)["parameters"]["Tb"]
+    assert tb == pytest.approx(0.05 * car.g * car.m * car.Re, rel=1e-12)
+    assert main(["equilibria", "--vx", "30", "--delta", "0", "--tb", "3furlongs"]) == 2
+    assert "unknown torque unit" in capsys.readouterr().err

@@ -4,11 +4,13 @@
 from __future__ import annotations
 
 import argparse
+import math
 from collections.abc import Callable
 from typing import Any
 
 __all__ = ["UserError", "vehicle_from_args", "add_vehicle_args", "agg", "positive",
-           "process_pool", "stop_executor", "validity_warnings"]
+           "process_pool", "stop_executor", "validity_warnings", "angle", "torque",
+           "add_steering_ratio", "resolve_units", "Quantity"]
 
 
 class UserError(Exception):
@@ -132,3 +134,103 @@ def validity_warnings(vehicle: Any, delta: float | None = None, tb: float | None
     for w in out:
         print(f"vehstab {command}: warning: {w}", file=sys.stderr)
     return out
+
+
+# --------------------------------------------------------------------------- units
+class Quantity(float):
+    """A number read with a unit that needs the vehicle or the steering ratio to become SI
+    (``30hw``: handwheel degrees; ``0.2g``: a deceleration request). Resolved right after
+    parsing by :func:`resolve_units`; it is a float so argparse's checks still work."""
+
+    unit: str = ""
+
+    def __new__(cls, value: float, unit: str) -> Quantity:
+        obj = super().__new__(cls, value)
+        obj.unit = unit
+        return obj
+
+
+_ANGLE_UNITS = {"rad": 1.0, "mrad": 1e-3, "deg": math.pi / 180.0}
+_TORQUE_UNITS = {"nm": 1.0, "knm": 1e3}
+
+
+def _split_unit(s: str) -> tuple[float, str]:
+    import re
+
+    m = re.fullmatch(r"\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*([A-Za-z]*)\s*", s)
+    if not m:
+        raise argparse.ArgumentTypeError(f"{s!r} is not a number with an optional unit")
+    return float(m.group(1)), m.group(2)
+
+
+def angle(s: str) -> float:
+    """A steering angle: ``0.02`` or ``0.02rad`` [rad], ``1.5deg``, ``20mrad``, or ``30hw``
+    (handwheel degrees, divided by ``--steering-ratio``)."""
+    v, unit = _split_unit(s)
+    u = unit.lower()
+    if u in ("", *_ANGLE_UNITS):
+        return v * _ANGLE_UNITS.get(u, 1.0)
+    if u == "hw":
+        return Quantity(v, "hw")
+    raise argparse.ArgumentTypeError(f"{s!r}: unknown angle unit {unit!r} (rad, mrad, deg, hw)")
+
+
+def torque(s: str) -> float:
+    """A braking torque: ``300`` or ``300Nm`` [N m], ``0.3kNm``, or ``0.2g`` (a deceleration
+    request: the total torque ``m a Re`` that brakes the vehicle at ``a``, drag left out)."""
+    v, unit = _split_unit(s)
+    u = unit.lower()
+    if u in ("", *_TORQUE_UNITS):
+        return v * _TORQUE_UNITS.get(u, 1.0)
+    if u == "g":
+        return Quantity(v, "g")
+    raise argparse.ArgumentTypeError(f"{s!r}: unknown torque unit {unit!r} (Nm, kNm, g)")
+
+
+def add_steering_ratio(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--steering-ratio", type=positive("--steering-ratio"), default=16.0,
+                   help="handwheel to road-wheel angle ratio, for angles given as NNhw "
+                        "(default 16)")
+
+
+def resolve_units(args: argparse.Namespace) -> None:
+    """Turn every :class:`Quantity` in ``args`` into SI: ``hw`` by the steering ratio,
+    ``g`` by the vehicle's mass, radius and gravity (``Tb = m a g Re``)."""
+    vehicle = None
+
+    def conv(v: Any, name: str) -> Any:
+        nonlocal vehicle
+        if isinstance(v, (list, tuple)):
+            return type(v)(conv(x, name) for x in v)
+        if not isinstance(v, Quantity):
+            return v
+        if v.unit == "hw":
+            ratio = getattr(args, "steering_ratio", None)
+            if ratio is None:
+                raise UserError(f"--{name.replace('_', '-')}: a handwheel angle needs "
+                                "--steering-ratio")
+            return float(v) * math.pi / 180.0 / ratio
+        if vehicle is None:
+            vehicle = vehicle_from_args(args) if hasattr(args, "params") else None
+        if vehicle is None:
+            raise UserError(f"--{name.replace('_', '-')}: a deceleration needs the vehicle")
+        if float(v) < 0:
+            raise UserError(f"--{name.replace('_', '-')} {float(v):g}g: a deceleration "
+                            "request must be >= 0")
+        return float(v) * vehicle.g * vehicle.m * vehicle.Re
+
+    for name, value in vars(args).items():
+        setattr(args, name, conv(value, name))
+
+
+def positive_of(conv: Callable[[str], float], name: str) -> Callable[[str], float]:
+    """``conv`` (angle, torque) that also requires a value > 0."""
+
+    def f(s: str) -> float:
+        v = conv(s)
+        if not isinstance(v, Quantity) and not (0 < v < float("inf")):
+            raise argparse.ArgumentTypeError(f"{name} = {s} is outside the allowed range "
+                                             "(0, inf)")
+        return v
+
+    return f

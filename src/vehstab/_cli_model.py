@@ -9,9 +9,12 @@ from typing import Any
 
 from vehstab._cli_common import (
     UserError,
+    add_steering_ratio,
     add_vehicle_args,
     agg,
+    angle,
     positive,
+    torque,
     validity_warnings,
     vehicle_from_args,
 )
@@ -106,8 +109,8 @@ def _register(sub: Any) -> None:
     p.add_argument("--vx", type=positive("--vx"), help="initial forward speed [m/s]")
     p.add_argument("--vy", type=float, help="initial lateral speed [m/s] (default 0)")
     p.add_argument("--r", type=float, help="initial yaw rate [rad/s] (default 0)")
-    p.add_argument("--delta", type=float, help="steering angle [rad]")
-    p.add_argument("--tb", type=float, help="total braking torque [N m]")
+    p.add_argument("--delta", type=angle, help="steering angle [rad] (or 1.5deg, 30hw)")
+    p.add_argument("--tb", type=torque, help="total braking torque [N m] (or 0.2g)")
     p.add_argument("--wf", type=float, help="initial front wheel speed [rad/s] (default vx/Re)")
     p.add_argument("--wr", type=float, help="initial rear wheel speed [rad/s] (default vx/Re)")
     p.add_argument("--t-final", type=positive("--t-final"), default=5.0, help="end time [s]")
@@ -115,6 +118,7 @@ def _register(sub: Any) -> None:
     p.add_argument("--out", default="out", metavar="DIR", help="output folder (default out)")
     p.add_argument("--json", action="store_true", help="print a JSON summary")
     add_vehicle_args(p)
+    add_steering_ratio(p)
     p.set_defaults(func=_cmd_simulate)
 
 

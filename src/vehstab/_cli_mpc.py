@@ -12,8 +12,10 @@ from vehstab._cli_common import (
     add_vehicle_args,
     agg,
     positive,
+    positive_of,
     process_pool,
     stop_executor,
+    torque,
     vehicle_from_args,
 )
 from vehstab._io import dumps as _dumps
@@ -209,7 +211,7 @@ def _register(sub: Any) -> None:
     p.add_argument("--table-speeds", type=positive("--table-speeds"), nargs="+",
                    help="speeds [m/s] of the region table's grid (default 3 ... 50 m/s, 17 "
                         "speeds)")
-    p.add_argument("--table-tb-step", type=positive("--table-tb-step"), default=10.0,
+    p.add_argument("--table-tb-step", type=positive_of(torque, "--table-tb-step"), default=10.0,
                    help="Tb step [N m] of the region table's grid (default 10)")
     p.add_argument("--cache", metavar="DIR",
                    help="region-table cache folder (default $VEHSTAB_CACHE or ~/.cache/vehstab)")

@@ -12,10 +12,14 @@ __all__ = ["COMMANDS"]
 
 from vehstab._cli_common import (
     UserError,
+    add_steering_ratio,
     add_vehicle_args,
     agg,
+    angle,
     positive,
+    positive_of,
     stop_executor,
+    torque,
     validity_warnings,
     vehicle_from_args,
 )
@@ -338,8 +342,11 @@ def _register(sub: Any) -> None:
                        description="All equilibria of the frozen-speed equivalent system in "
                                    "the physical box, with residual, eigenvalues and type.")
     p.add_argument("--vx", type=positive("--vx"), required=True, help="speed [m/s]")
-    p.add_argument("--delta", type=float, required=True, help="steering angle [rad]")
-    p.add_argument("--tb", type=float, required=True, help="total braking torque [N m]")
+    p.add_argument("--delta", type=angle, required=True,
+                   help="steering angle [rad] (or 1.5deg, 30hw)")
+    p.add_argument("--tb", type=torque, required=True,
+                   help="total braking torque [N m] (or 300Nm, 0.2g)")
+    add_steering_ratio(p)
     p.add_argument("--json", action="store_true", help="print JSON")
     _vehicle_args(p)
     p.set_defaults(func=_cmd_equilibria)
@@ -354,8 +361,10 @@ def _register(sub: Any) -> None:
                    help="range of the continuation parameter, in its unit (Tb [N m], delta "
                         "[rad], vx [m/s], or the --set name's)")
     p.add_argument("--vx", type=positive("--vx"), default=30.0, help="speed [m/s] (30)")
-    p.add_argument("--delta", type=float, default=0.015, help="steering angle [rad] (0.015)")
-    p.add_argument("--tb", type=float, default=0.0, help="braking torque [N m] (0)")
+    p.add_argument("--delta", type=angle, default=0.015,
+                   help="steering angle [rad] (0.015; or 0.86deg, 30hw)")
+    p.add_argument("--tb", type=torque, default=0.0, help="braking torque [N m] (0; or 0.2g)")
+    add_steering_ratio(p)
     p.add_argument("--n-seeds", type=int, default=5, help="parameter values seeding branches")
     p.add_argument("--state", default="vy", choices=("vy", "r", "wf", "wr"), help="plotted state")
     p.add_argument("--out", default="out", metavar="DIR", help="output folder (default out)")
@@ -370,9 +379,9 @@ def _register(sub: Any) -> None:
                                    "boundary_vx{speed}.csv and PNGs into --out.")
     p.add_argument("--vx", type=positive("--vx"), nargs="+",
                    help="speed(s) [m/s] (default 30 to 50 step 1)")
-    p.add_argument("--tb-range", type=float, nargs=2, default=(0.0, 900.0), metavar=("LO", "HI"),
+    p.add_argument("--tb-range", type=torque, nargs=2, default=(0.0, 900.0), metavar=("LO", "HI"),
                    help="braking torques [N m] (default 0 900)")
-    p.add_argument("--delta-max", type=positive("--delta-max"), default=0.2,
+    p.add_argument("--delta-max", type=positive_of(angle, "--delta-max"), default=0.2,
                    help="largest steering angle considered [rad] (default 0.2)")
     p.add_argument("--n-tb", type=int, default=19, help="first-loss scans per speed (19)")
     p.add_argument("--workers", type=int, default=0, help="processes (default: cores, max 4)")
@@ -394,9 +403,9 @@ def _register(sub: Any) -> None:
     p.add_argument("--grid", action="append", required=True, metavar="NAME=V1,V2,...",
                    help="a vehicle parameter and its values, e.g. --grid mu=0.8,1.0")
     p.add_argument("--vx", type=positive("--vx"), nargs="+", help="speeds [m/s] (30 40 50)")
-    p.add_argument("--tb-range", type=float, nargs=2, default=(0.0, 900.0), metavar=("LO", "HI"),
+    p.add_argument("--tb-range", type=torque, nargs=2, default=(0.0, 900.0), metavar=("LO", "HI"),
                    help="braking torques covered [N m] (default 0 900)")
-    p.add_argument("--delta-max", type=positive("--delta-max"), default=0.2,
+    p.add_argument("--delta-max", type=positive_of(angle, "--delta-max"), default=0.2,
                    help="largest steering angle considered [rad] (default 0.2)")
     p.add_argument("--n-tb", type=int, default=19,
                    help="first-loss scans per speed, >= 2 (default 19)")
@@ -413,9 +422,9 @@ def _register(sub: Any) -> None:
                                    "its equilibria and trajectories; writes phase.png and "
                                    "phase.json into --out.")
     p.add_argument("--vx", type=positive("--vx"), default=30.0, help="speed [m/s] (default 30)")
-    p.add_argument("--delta", type=float, default=0.015,
+    p.add_argument("--delta", type=angle, default=0.015,
                    help="steering angle [rad] (default 0.015)")
-    p.add_argument("--tb", type=float, default=400.0,
+    p.add_argument("--tb", type=torque, default=400.0,
                    help="total braking torque [N m] (default 400)")
     p.add_argument("--vy-range", type=float, nargs=2, default=(-4.0, 4.0), metavar=("LO", "HI"),
                    help="lateral speed window [m/s] (default -4 4)")

@@ -8,9 +8,12 @@ from typing import Any
 from vehstab._cli_common import (
     add_vehicle_args,
     agg,
+    angle,
     positive,
+    positive_of,
     process_pool,
     stop_executor,
+    torque,
     vehicle_from_args,
 )
 from vehstab._io import dumps as _dumps
@@ -105,9 +108,9 @@ def _register(sub: Any) -> None:
                    help="initial speed [m/s] (default 30)")
     p.add_argument("--grid", type=_grid, default=(30, 30),
                    help="cells NDxNT in (delta, Tb), each 2..400 (default 30x30)")
-    p.add_argument("--delta-max", type=positive("--delta-max"), default=0.05,
+    p.add_argument("--delta-max", type=positive_of(angle, "--delta-max"), default=0.05,
                    help="largest steering angle of the grid [rad] (default 0.05)")
-    p.add_argument("--tb-max", type=positive("--tb-max"), default=800.0,
+    p.add_argument("--tb-max", type=positive_of(torque, "--tb-max"), default=800.0,
                    help="largest braking torque of the grid [N m] (default 800)")
     p.add_argument("--t-final", type=positive("--t-final"), default=5.0,
                    help="simulated time per cell [s] (default 5)")

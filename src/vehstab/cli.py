@@ -67,6 +67,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
+        from vehstab._cli_common import resolve_units
+
+        resolve_units(args)  # 30hw, 0.2g -> rad, N m (SI from here on)
         return int(args.func(args))
     except (UserError, ValueError) as exc:
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
