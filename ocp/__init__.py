@@ -1,37 +1,47 @@
 """Region-constrained MPC: discretisation, the region as a constraint set, controllers."""
 
-from .closed_loop import (
-    STABLE_SIDESLIP,
-    ClosedLoopResult,
-    DriverController,
-    is_stable,
-    run_closed_loop,
-)
-from .discretize import collocation_step, discrete_step, rk4_step, substeps
-from .ltv import LTVMPC, QPData
-from .nmpc import NMPC
-from .region_table import RegionTable, TableSettings, cache_dir, half_planes, region_table
-from .scenarios import SCENARIOS, LaneChangeCourse, PathFollower, Scenario, scenario
-from .task import (
-    DriverRequest,
-    Limits,
-    MPCSettings,
-    SolveOutcome,
-    StepInfo,
-    Weights,
-    max_lateral_acceleration,
-    understeer_gradient,
-    yaw_rate_reference,
-)
-from .transcription import MultipleShootingOCP, OCPSolution, OCPSolver
+from __future__ import annotations
 
-__all__ = [
-    "collocation_step", "discrete_step", "rk4_step", "substeps",
-    "STABLE_SIDESLIP", "ClosedLoopResult", "DriverController", "is_stable", "run_closed_loop",
-    "LTVMPC", "QPData", "NMPC",
-    "SCENARIOS", "LaneChangeCourse", "PathFollower", "Scenario", "scenario",
-    "MultipleShootingOCP", "OCPSolution", "OCPSolver",
-    "RegionTable", "TableSettings", "cache_dir", "half_planes", "region_table",
-    "DriverRequest", "Limits", "MPCSettings", "SolveOutcome", "StepInfo", "Weights",
-    "max_lateral_acceleration", "understeer_gradient", "yaw_rate_reference",
-]
+from vehstab._lazy import lazy_package
+
+# public name -> the submodule holding it: submodules are imported on first use, so
+# `import vehstab.ocp` costs no more than the package itself (the start-up budget)
+_WHERE: dict[str, str] = {
+    "collocation_step": "discretize",
+    "discrete_step": "discretize",
+    "rk4_step": "discretize",
+    "substeps": "discretize",
+    "STABLE_SIDESLIP": "closed_loop",
+    "ClosedLoopResult": "closed_loop",
+    "DriverController": "closed_loop",
+    "is_stable": "closed_loop",
+    "run_closed_loop": "closed_loop",
+    "LTVMPC": "ltv",
+    "QPData": "ltv",
+    "NMPC": "nmpc",
+    "SCENARIOS": "scenarios",
+    "LaneChangeCourse": "scenarios",
+    "PathFollower": "scenarios",
+    "Scenario": "scenarios",
+    "scenario": "scenarios",
+    "MultipleShootingOCP": "transcription",
+    "OCPSolution": "transcription",
+    "OCPSolver": "transcription",
+    "RegionTable": "region_table",
+    "TableSettings": "region_table",
+    "cache_dir": "region_table",
+    "half_planes": "region_table",
+    "region_table": "region_table",
+    "DriverRequest": "task",
+    "Limits": "task",
+    "MPCSettings": "task",
+    "SolveOutcome": "task",
+    "StepInfo": "task",
+    "Weights": "task",
+    "max_lateral_acceleration": "task",
+    "understeer_gradient": "task",
+    "yaw_rate_reference": "task",
+}
+
+__all__ = list(_WHERE)
+__getattr__, __dir__ = lazy_package(__name__, _WHERE)

@@ -20,18 +20,10 @@ from .ltv import LTVMPC
 from .nmpc import NMPC
 from .region_table import RegionTable, TableSettings, region_table
 from .scenarios import SCENARIOS, scenario
-from .task import MPCSettings
+from .task import CONTROLLERS, MPCSettings
 
 __all__ = ["CONTROLLERS", "make_controller", "run_one", "run_suite", "summary_rows",
            "summary_csv", "summary_markdown", "SUMMARY_KEYS", "mismatch_study"]
-
-#: Controller names, one line each.
-CONTROLLERS: dict[str, str] = {
-    "driver": "the driver's own inputs, open loop",
-    "ltv-noregion": "LTV-MPC without the region constraint",
-    "ltv": "region-constrained LTV-MPC (OSQP by default)",
-    "nmpc": "region-constrained NMPC (Ipopt, Gauss-Newton Hessian, warm-started)",
-}
 
 #: Columns of the summary (after scenario, controller, vx).
 SUMMARY_KEYS = ("stable", "stopped_by", "max_sideslip_rad", "yaw_rate_rms_error",

@@ -36,6 +36,16 @@ __all__ = ["Limits", "Weights", "MPCSettings", "DriverRequest", "SolveOutcome", 
            "yaw_rate_reference", "understeer_gradient", "max_lateral_acceleration"]
 
 
+#: Controller names, one line each (the CLI's choices; here, away from the solvers, so that
+#: building the command line imports none of them).
+CONTROLLERS: dict[str, str] = {
+    "driver": "the driver's own inputs, open loop",
+    "ltv-noregion": "LTV-MPC without the region constraint",
+    "ltv": "region-constrained LTV-MPC (OSQP by default)",
+    "nmpc": "region-constrained NMPC (Ipopt, Gauss-Newton Hessian, compiled stages)",
+}
+
+
 def _positive(owner: str, name: str, v: Any, allow_zero: bool = False) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
         raise ValueError(f"{owner}.{name} must be a number, got {v!r}")

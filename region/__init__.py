@@ -5,57 +5,61 @@ Main entry points: :func:`solve_equilibrium`, :func:`find_equilibria`,
 :func:`bifurcation_diagram`, :func:`phase_portrait`.
 """
 
-from .bifurcation import BifurcationDiagram, bifurcation_diagram, vehicle_problem
-from .continuation import (
-    Branch,
-    ContinuationProblem,
-    ContinuationSettings,
-    SpecialPoint,
-    continue_branch,
-    hopf_test,
-    solve_fold,
-)
-from .curves import bialternate, curve_problem, trace_curve
-from .equilibria import (
-    EqType,
-    Equilibrium,
-    EquilibriumGrid,
-    EquilibriumSettings,
-    NotConvergedError,
-    SearchBox,
-    classify,
-    find_equilibria,
-    solve_equilibria,
-    solve_equilibrium,
-)
-from .phase import PhasePortrait, phase_portrait
-from .sensitivity import BoundarySensitivity, boundary_sensitivity
-from .speed import Region3D, RegionFit, fit_region, region_over_speed
-from .stability import (
-    BoundaryCurve,
-    FirstLoss,
-    RegionSettings,
-    StabilityRegion,
-    first_loss,
-    stability_region,
-)
-from .sweep import SweepResult, sweep
-from .system import THETA_NAMES, Z_NAMES, theta_index, theta_vector
-from .verify import EnergyMap, Verification, energy_map, verify_region
+from __future__ import annotations
 
-__all__ = [
-    "BifurcationDiagram", "bifurcation_diagram", "vehicle_problem",
-    "Branch", "ContinuationProblem", "ContinuationSettings", "SpecialPoint", "continue_branch",
-    "hopf_test", "solve_fold",
-    "EqType", "Equilibrium", "EquilibriumGrid", "EquilibriumSettings", "NotConvergedError",
-    "SearchBox",
-    "classify", "find_equilibria", "solve_equilibria", "solve_equilibrium",
-    "PhasePortrait", "phase_portrait",
-    "bialternate", "curve_problem", "trace_curve",
-    "Region3D", "RegionFit", "fit_region", "region_over_speed",
-    "BoundaryCurve", "FirstLoss", "RegionSettings", "StabilityRegion", "first_loss",
-    "stability_region",
-    "BoundarySensitivity", "boundary_sensitivity", "SweepResult", "sweep",
-    "THETA_NAMES", "Z_NAMES", "theta_index", "theta_vector",
-    "EnergyMap", "Verification", "energy_map", "verify_region",
-]
+from vehstab._lazy import lazy_package
+
+# public name -> the submodule holding it: submodules are imported on first use, so
+# `import vehstab.region` costs no more than the package itself (the start-up budget)
+_WHERE: dict[str, str] = {
+    "BifurcationDiagram": "bifurcation",
+    "bifurcation_diagram": "bifurcation",
+    "vehicle_problem": "bifurcation",
+    "Branch": "continuation",
+    "ContinuationProblem": "continuation",
+    "ContinuationSettings": "continuation",
+    "SpecialPoint": "continuation",
+    "continue_branch": "continuation",
+    "hopf_test": "continuation",
+    "solve_fold": "continuation",
+    "EqType": "equilibria",
+    "Equilibrium": "equilibria",
+    "EquilibriumGrid": "equilibria",
+    "EquilibriumSettings": "equilibria",
+    "NotConvergedError": "equilibria",
+    "SearchBox": "equilibria",
+    "classify": "equilibria",
+    "find_equilibria": "equilibria",
+    "solve_equilibria": "equilibria",
+    "solve_equilibrium": "equilibria",
+    "PhasePortrait": "phase",
+    "phase_portrait": "phase",
+    "bialternate": "curves",
+    "curve_problem": "curves",
+    "trace_curve": "curves",
+    "Region3D": "speed",
+    "RegionFit": "speed",
+    "fit_region": "speed",
+    "region_over_speed": "speed",
+    "BoundaryCurve": "stability",
+    "FirstLoss": "stability",
+    "RegionSettings": "stability",
+    "StabilityRegion": "stability",
+    "first_loss": "stability",
+    "stability_region": "stability",
+    "BoundarySensitivity": "sensitivity",
+    "boundary_sensitivity": "sensitivity",
+    "SweepResult": "sweep",
+    "sweep": "sweep",
+    "THETA_NAMES": "system",
+    "Z_NAMES": "system",
+    "theta_index": "system",
+    "theta_vector": "system",
+    "EnergyMap": "verify",
+    "Verification": "verify",
+    "energy_map": "verify",
+    "verify_region": "verify",
+}
+
+__all__ = list(_WHERE)
+__getattr__, __dir__ = lazy_package(__name__, _WHERE)

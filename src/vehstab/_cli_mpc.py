@@ -55,7 +55,7 @@ def _write_run(folder: Path, res: Any, table: Any, sc: Any, meta: dict[str, Any]
 
 def _cmd_mpc(args: argparse.Namespace) -> int:
     from vehstab.ocp.scenarios import SCENARIOS
-    from vehstab.ocp.suite import CONTROLLERS
+    from vehstab.ocp.task import CONTROLLERS
 
     if args.list:
         print("scenarios:")
@@ -169,7 +169,7 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
 
 def _register(sub: Any) -> None:
     from vehstab.ocp.scenarios import SCENARIOS
-    from vehstab.ocp.suite import CONTROLLERS
+    from vehstab.ocp.task import CONTROLLERS
 
     p = sub.add_parser(
         "mpc", help="closed-loop runs of the region-constrained MPC",

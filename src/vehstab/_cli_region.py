@@ -307,6 +307,12 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         raise UserError(f"--workers {args.workers} is outside the allowed range [1, 64]")
     settings = RegionSettings(tb_range=tuple(args.tb_range), delta_limit=args.delta_max,
                               n_tb=args.n_tb)
+    if not args.serial:
+        try:
+            import dask.distributed  # noqa: F401
+        except ImportError:
+            raise UserError("sweep on Dask needs the dask extra: pip install 'vehstab[dask]' "
+                            "(or run it here with --serial)") from None
     kw: dict[str, Any] = {"executor": "serial"} if args.serial else {
         "address": args.scheduler, "n_workers": args.workers}
     res = sweep(grid, args.vx or [30.0, 40.0, 50.0], vehicle, settings, progress=not args.json,
