@@ -329,6 +329,8 @@ def region_over_speed(
         Speeds not used in the fit at which the inner approximation is checked
         (default: three midpoints between fitted speeds).
     """
+    if isinstance(speeds, (str, bytes)) or not hasattr(speeds, "__iter__"):
+        raise TypeError(f"speeds must be a sequence of speeds [m/s], got {speeds!r}")
     vehicle = vehicle or paper_vehicle()
     st = settings or RegionSettings()
     sp = sorted(float(v) for v in speeds)

@@ -99,7 +99,12 @@ def test_bifurcation_writes_files(tmp_path, capsys, augmented_fold):
     assert fold["parameter"] == "Tb" and fold["vx"] == 30
     assert all({"n_points", "stop_reason"} <= set(b) for b in out["branches"])
     for f in ("bifurcation.png", "branches.csv", "special_points.csv", "bifurcation.json"):
-        assert (tmp_path / f).exists()
+        assert (tmp_path / f).stat().st_size > 100
+    rows = (tmp_path / "branches.csv").read_text().splitlines()
+    assert all(a != b for a, b in zip(rows[1:-1], rows[2:], strict=True))  # no repeats
+    sp = np.genfromtxt(tmp_path / "special_points.csv", delimiter=",", skip_header=1,
+                       dtype=None, encoding="utf-8")
+    assert any(r[0] == "fold" and abs(r[1] - augmented_fold[0]) < 1e-6 for r in sp)
     saved = json.loads((tmp_path / "bifurcation.json").read_text())
     assert saved["metadata"]["vehstab_version"] and saved["metadata"]["vehicle"]["beta"] == 0.7
 
@@ -115,7 +120,19 @@ def test_bifurcation_user_errors(capsys, tmp_path):
 
 def test_phase_portrait_command(tmp_path, capsys):
     assert main(["phase", "--tb", "400", "--out", str(tmp_path)]) == 0
-    assert (tmp_path / "phase.png").exists() and (tmp_path / "phase.json").exists()
+    assert (tmp_path / "phase.png").stat().st_size > 10_000
+    saved = json.loads((tmp_path / "phase.json").read_text())
+    eqs = saved["portrait"]["equilibria"]
+    # three equilibria above the fold at 267 N m (the paper's finding), each a root of the
+    # equivalent system's equations, checked here by evaluating them
+    from vehstab.models import build_model, paper_vehicle
+
+    assert len(eqs) == 3 and sum(e["stable"] for e in eqs) == 1
+    m = build_model("equivalent")
+    p = m.p(paper_vehicle(), vx=30.0)
+    for e in eqs:
+        f = np.asarray(m.f([e["vy"], e["r"], e["wf"], e["wr"]], [0.015, 400.0], p), float)
+        assert np.abs(f).max() < 1e-8
 
 
 @pytest.mark.parametrize("argv,needle", [

@@ -79,7 +79,7 @@ def test_api_type_errors_name_the_argument():
         car.with_values(None)
     from vehstab.region import region_over_speed, stability_region
 
-    with pytest.raises((TypeError, ValueError), match="speeds|vx"):
+    with pytest.raises(TypeError, match="speeds"):
         region_over_speed("30")
     with pytest.raises(TypeError, match="vx"):
         stability_region("30")
