@@ -212,11 +212,12 @@ class Trajectory:
             work=None if d.get("work") is None else np.asarray(d["work"], float),
         )
 
-    def plot(self, fig: Any = None) -> Any:
-        """Time histories of states, slips and forces (see :func:`vehstab.models.plots`)."""
+    def plot(self, fig: Any = None, title: str | None = None) -> Any:
+        """Time histories of states, inputs, slips and forces (see
+        :func:`vehstab.models.plots.plot_trajectory`); ``title`` names the run."""
         from .plots import plot_trajectory
 
-        return plot_trajectory(self, fig=fig)
+        return plot_trajectory(self, fig=fig, title=title)
 
 
 InputLike = Sequence[float] | np.ndarray | InputSignal | Callable[[float], Sequence[float]]

@@ -43,7 +43,7 @@ def plot_bifurcation(diagram: Any, state: str = "vy", ax: Any = None, count: boo
     k = names.index(state)
     if ax is None:
         if count:
-            fig, (ax, axc) = plt.subplots(2, 1, figsize=(8, 7), sharex=True,
+            fig, (ax, axc) = plt.subplots(2, 1, figsize=(10, 7), sharex=True,
                                           gridspec_kw={"height_ratios": [3, 1]},
                                           layout="constrained")
         else:
@@ -53,27 +53,44 @@ def plot_bifurcation(diagram: Any, state: str = "vy", ax: Any = None, count: boo
         fig, axc = ax.figure, None
     for bi, b in enumerate(diagram.branches):
         col = f"C{bi % 10}"
-        for i, j in _runs(b.stable):
+        lo, hi = float(np.min(b.lam)), float(np.max(b.lam))
+        for n, (i, j) in enumerate(_runs(b.stable)):
             ax.plot(b.lam[i:j + 1], b.z[i:j + 1, k], "-" if b.stable[i] else "--", color=col,
-                    lw=2.2 if b.stable[i] else 1.2)
+                    lw=2.2 if b.stable[i] else 1.2,
+                    label=f"branch {bi + 1} ({diagram.param} {lo:.4g}-{hi:.4g})" if n == 0
+                    else None)
+    # the bifurcations proper, and apart from them the points that only end a branch
+    # (leaving the search box) or are not bifurcations (neutral saddles)
+    names = {"fold": "fold", "hopf": "Hopf point", "branch_point": "branch point",
+             "wheel_lock": "wheel lock (branch end)", "left_box": "leaves the box (branch end)",
+             "neutral_saddle": "neutral saddle (not a bifurcation)"}
     seen = set()
     for s in diagram.special_points:
         mk, c = MARKERS.get(s.kind, ("*", "k"))
-        ax.plot(s.value, s.z[k], mk, color=c, ms=8, mfc="none" if s.kind == "hopf" else c,
-                label=s.kind if s.kind not in seen else None)
+        ms = 14 if s.kind == "left_box" else 8
+        ax.plot(s.value, s.z[k], mk, color=c, ms=ms, mew=2 if s.kind == "left_box" else 1,
+                mfc="none" if s.kind in ("hopf", "neutral_saddle") else c,
+                label=names.get(s.kind, s.kind) if s.kind not in seen else None)
         seen.add(s.kind)
     ax.plot([], [], "k-", lw=2.2, label="stable")
     ax.plot([], [], "k--", lw=1.2, label="unstable")
     ax.set_ylabel(f"{state} [{_UNITS[state]}]")
-    ax.legend(loc="best", fontsize="small")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small")
     ax.grid(True, alpha=0.3)
+    units = {"vx": "m/s", "delta": "rad", "Tb": "N m"}
     fx = {n: diagram.theta[i] for i, n in enumerate(("vx", "delta", "Tb"))}
-    fixed = ", ".join(f"{n} = {v:g}" for n, v in fx.items() if n != diagram.param)
-    ax.set_title(f"Equilibria of the equivalent system against {diagram.param} ({fixed})")
+    fixed = ", ".join(f"{n} = {v:g} {units[n]}" for n, v in fx.items() if n != diagram.param)
+    ax.set_title(f"Equilibria of the equivalent system against {diagram.param} "
+                 f"[{_UNITS.get(diagram.param, '-')}] ({fixed})")
     if axc is not None:
+        from matplotlib.ticker import MaxNLocator
+
         grid = np.linspace(*diagram.lam_range, 801)
-        axc.step(grid, diagram.count(grid), where="mid", color="k")
-        axc.set_ylabel("number of\nequilibria")
+        axc.step(grid, diagram.count(grid), where="mid", color="k",
+                 label="equilibria in the search box")
+        axc.yaxis.set_major_locator(MaxNLocator(integer=True))
+        axc.set_ylabel("number of\nequilibria [-]")
+        axc.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small")
         axc.grid(True, alpha=0.3)
         axc.set_xlabel(f"{diagram.param} [{_UNITS.get(diagram.param, '-')}]")
     else:
@@ -93,11 +110,13 @@ def plot_phase_portrait(portrait: Any, ax: Any = None) -> Any:
     P = portrait
     speed = np.hypot(P.dvy / max(np.nanmax(np.abs(P.dvy)), 1e-12),
                      P.dr / max(np.nanmax(np.abs(P.dr)), 1e-12))
-    ax.streamplot(P.vy, P.r, P.dvy, P.dr, color=speed, cmap="Greys", density=1.2,
-                  linewidth=0.6, arrowsize=0.8)
-    for tr in P.trajectories:
-        ax.plot(tr[:, 0], tr[:, 1], "C0", lw=1.0, alpha=0.8)
-        ax.plot(tr[0, 0], tr[0, 1], "C0.", ms=4)
+    sp = ax.streamplot(P.vy, P.r, P.dvy, P.dr, color=speed, cmap="Greys", density=1.2,
+                       linewidth=0.6, arrowsize=0.8)
+    fig.colorbar(sp.lines, ax=ax, label="field speed, wheels relaxed [-] (normalised)")
+    for n, tr in enumerate(P.trajectories):
+        ax.plot(tr[:, 0], tr[:, 1], "C0", lw=1.0, alpha=0.8,
+                label="trajectories of the full system" if n == 0 else None)
+        ax.plot(tr[0, 0], tr[0, 1], "C0.", ms=4, label="their starts" if n == 0 else None)
     seen = set()
     for e in P.equilibria:
         c = TYPE_COLORS[e.type.value]
@@ -110,6 +129,7 @@ def plot_phase_portrait(portrait: Any, ax: Any = None) -> Any:
     ax.set_ylabel("r [rad/s]")
     ax.set_title(f"Phase portrait: vx = {P.vx:g} m/s, delta = {P.delta:g} rad, "
                  f"Tb = {P.Tb:g} N m")
+    # equilibria by type (the colours of TYPE_COLORS), labelled once each
     ax.legend(loc="best", fontsize="small")
     return fig
 
@@ -207,28 +227,50 @@ def plot_region(regions: Any, ax: Any = None, show_samples: bool = True,
 
 def plot_region_3d(region3d: Any) -> Any:
     """The 3-D region: surface ``delta_max(vx, Tb)`` over speed and braking torque (the
-    connected region lies below it; unbounded parts drawn at the delta limit)."""
+    connected region lies below it; unbounded parts drawn at the delta limit), coloured by
+    its value with a colour bar. Where the boundary's kind differs between neighbouring
+    speeds or torques (a switch) the surface is left open instead of drawing a wall
+    across the switch. The fit's inner approximation is drawn as a red mesh
+    over the fit's domain, whose end is marked."""
     import matplotlib.pyplot as plt
+    from matplotlib.colors import Normalize
 
-    fig = plt.figure(figsize=(9, 7), layout="constrained")
+    fig = plt.figure(figsize=(10, 7), layout="constrained")
     ax = fig.add_subplot(projection="3d")
     sp = region3d.speeds
     lo, hi = region3d.settings.tb_range
-    tb = np.linspace(lo, hi, 181)
+    tb = np.linspace(lo, hi, 361)
     V, T = np.meshgrid(sp, tb, indexing="ij")
-    D = np.array([np.nan_to_num(r.delta_max(tb), nan=region3d.settings.delta_limit)
-                  for r in region3d.regions])
-    ax.plot_surface(V, T, D, cmap="viridis", alpha=0.85, linewidth=0, antialiased=True)
+    D = np.array([r.delta_max(tb) for r in region3d.regions])
+    K = np.array([[r.kind_at(t) for t in tb] for r in region3d.regions])
+    open_ = np.zeros(D.shape, bool)
+    if K.shape[0] > 1:  # a switch that moves between speeds
+        diff = K[1:] != K[:-1]
+        open_[1:] |= diff
+        open_[:-1] |= diff
+    jump = K[:, 1:] != K[:, :-1]  # a switch along Tb: a jump, not a wall
+    open_[:, 1:] |= jump
+    Dm = np.where(open_, np.nan, D)
+    norm = Normalize(0.0, region3d.settings.delta_limit)
+    cmap = plt.get_cmap("viridis")
+    ax.plot_surface(V, T, Dm, facecolors=cmap(norm(np.nan_to_num(Dm))), alpha=0.85,
+                    linewidth=0, antialiased=True, shade=False)
+    fig.colorbar(plt.cm.ScalarMappable(norm=norm, cmap=cmap), ax=ax, shrink=0.6,
+                 label="delta_max [rad] (delta limit: no bound)")
     if region3d.fit is not None:
         f = region3d.fit
         tbf = np.linspace(*f.tb_domain, 60)
         Vf, Tf = np.meshgrid(np.linspace(*f.vx_domain, 21), tbf, indexing="ij")
-        ax.plot_wireframe(Vf, Tf, f.inner(Vf, Tf), color="r", linewidth=0.4, rstride=4,
+        ax.plot_wireframe(Vf, Tf, f.inner(Vf, Tf), color="r", linewidth=0.6, rstride=4,
                           cstride=6, label="inner approximation (fit - margin)")
+        ve = np.linspace(*f.vx_domain, 2)
+        ax.plot(ve, [f.tb_domain[1]] * 2, [0, 0], "r--", lw=1.5,
+                label=f"end of the fit's domain (Tb = {f.tb_domain[1]:.1f} N m)")
         ax.legend(loc="upper left", fontsize="small")
     ax.set_xlabel("vx [m/s]")
     ax.set_ylabel("Tb [N m]")
     ax.set_zlabel("delta_max [rad]")
-    ax.set_title("Stability region over speed: largest steering angle")
+    ax.set_title(f"Stability region over speed ({sp[0]:g}-{sp[-1]:g} m/s): largest steering "
+                 "angle\n(open where the boundary switches kind: no walls across switches)")
     ax.view_init(elev=25, azim=-130)
     return fig

@@ -65,7 +65,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         for label, x0, u, traj in trajs:
             folder = tmp if len(runs) == 1 else tmp / label
             traj.to_csv(folder / "trajectory.csv")
-            fig = traj.plot()
+            fig = traj.plot(title=label.replace("case", "the paper's case ")
+                            if label.startswith("case") else None)
             save_figure(fig, folder / "trajectory.png")
             meta = result_metadata(vehicle, command="simulate", run=label,
                                    x0=list(map(float, x0)), u=list(map(float, u)),
