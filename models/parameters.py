@@ -274,7 +274,19 @@ class Vehicle:
         return dataclasses.replace(self, **changes)
 
     def with_values(self, values: Mapping[str, float]) -> Vehicle:
-        """A copy with parameters changed by flat name, e.g. ``{"mu": 0.8, "front.Dy": 2500}``."""
+        """A copy with parameters changed by flat name, e.g. ``{"mu": 0.8, "front.Dy": 2500}``;
+        every value is checked against :data:`PARAMETER_RANGES`.
+
+        Examples
+        --------
+        >>> from vehstab.models import paper_vehicle
+        >>> paper_vehicle().with_values({"mu": 0.8, "front.Dy": 2600.0}).front.Dy
+        2600.0
+        >>> paper_vehicle().with_values({"J": 1e-300})
+        Traceback (most recent call last):
+        ...
+        ValueError: J = 1e-300 is outside the allowed range [0.01, 100] kg m^2 (wheel spin ...
+        """
         if not isinstance(values, Mapping):
             raise TypeError(f"values must be a mapping of parameter names to numbers, got "
                             f"{type(values).__name__}")

@@ -288,6 +288,16 @@ def simulate(
     The run is a loop of :meth:`HybridPlant.advance` calls between the input's
     breakpoints, so a closed loop stepping a :class:`HybridPlant` with a zero-order-hold
     input reproduces it exactly.
+
+    Examples
+    --------
+    The paper's case 2 settles to a steady turn while braking:
+
+    >>> from vehstab.models import paper_case, simulate
+    >>> x0, u = paper_case(2)
+    >>> run = simulate(x0, u, t_final=5.0)
+    >>> run.status.value, bool(abs(run.x[-1, 1]) < 1.0), bool(run.x[-1, 0] < x0[0])
+    ('success', True, True)
     """
     if not isinstance(t_final, (int, float, np.integer, np.floating)) or isinstance(t_final,
                                                                                  bool):

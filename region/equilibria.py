@@ -493,6 +493,16 @@ def find_equilibria(
         Frozen speed [m/s], steering angle [rad], braking torque [N m].
     vehicle : Vehicle, optional
     settings : EquilibriumSettings, optional
+
+    Examples
+    --------
+    Above the fold at 267.08 N m the paper's configuration has three equilibria, one of
+    them stable:
+
+    >>> from vehstab.region import find_equilibria
+    >>> eqs = find_equilibria(30.0, 0.015, 400.0)
+    >>> len(eqs), sum(e.stable for e in eqs), max(e.residual for e in eqs) < 1e-10
+    (3, 1, True)
     """
     vehicle = vehicle or paper_vehicle()
     settings = settings or EquilibriumSettings()

@@ -495,7 +495,15 @@ def _stretches(b: Branch, start: int) -> tuple[tuple[float, float], ...]:
 def first_loss(vx: float, Tb: float, vehicle: Vehicle | None = None,
                settings: RegionSettings | None = None) -> tuple[FirstLoss, Branch | None]:
     """First loss of stability along delta (from 0) of the branch connected to straight-line
-    driving at ``(vx [m/s], Tb [N m])``. Returns the loss and the continued branch."""
+    driving at ``(vx [m/s], Tb [N m])``. Returns the loss and the continued branch.
+
+    Examples
+    --------
+    >>> from vehstab.region import first_loss
+    >>> fl, branch = first_loss(30.0, 300.0)
+    >>> fl.kind, round(fl.delta, 6)
+    ('fold', 0.016166)
+    """
     vehicle = vehicle or paper_vehicle()
     st = settings or RegionSettings()
     th = theta_vector(vehicle, vx, 0.0, Tb)
