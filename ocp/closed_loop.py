@@ -2,7 +2,7 @@
 
 The plant is the original 5-state system with wheel lock (speed falling), stepped by
 :class:`~vehstab.models.HybridPlant` with the controller's input held over each control
-step (zero-order hold), with the pose and a spin stop at |sideslip| = 0.5 rad. The
+step (zero-order hold), with the pose and a spin stop at ``|sideslip| = 0.5`` rad. The
 controller sees the plant's state; its model may use other parameters (``--set`` is the
 controller's belief, ``--plant-set`` the road).
 
@@ -29,9 +29,9 @@ from .task import DriverRequest, StepInfo, yaw_rate_reference
 __all__ = ["Controller", "DriverController", "ClosedLoopResult", "run_closed_loop",
            "is_stable", "STABLE_SIDESLIP", "SPIN_SIDESLIP", "RUN_COLUMNS"]
 
-#: Largest |sideslip| [rad] of a stable run.
+#: Largest ``|sideslip|`` [rad] of a stable run.
 STABLE_SIDESLIP = 0.15
-#: |sideslip| [rad] at which the plant stops the run as a spin.
+#: ``|sideslip|`` [rad] at which the plant stops the run as a spin.
 SPIN_SIDESLIP = 0.5
 
 #: Columns of ``run.csv``: the trajectory's columns first, as in ``vehstab simulate``.

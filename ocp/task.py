@@ -63,13 +63,13 @@ class Limits:
     Attributes
     ----------
     delta : float
-        Largest |steering angle| [rad] (default 0.1).
+        Largest ``|steering angle|`` [rad] (default 0.1).
     delta_rate : float
-        Largest |d delta / dt| [rad/s] (default 0.5).
+        Largest ``|d delta / dt|`` [rad/s] (default 0.5).
     tb_max : float
         Largest braking torque [N m] (default 1000; the smallest is 0).
     tb_rate : float
-        Largest |d Tb / dt| [N m/s] (default 5000).
+        Largest ``|d Tb / dt|`` [N m/s] (default 5000).
     """
 
     delta: float = 0.1

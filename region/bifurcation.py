@@ -65,7 +65,7 @@ _PROBLEMS: dict[tuple[int, int, tuple[float, ...]], ContinuationProblem] = {}
 def vehicle_problem(theta: np.ndarray, param: str, box: SearchBox | None = None
                     ) -> ContinuationProblem:
     """Continuation problem of the equivalent system in ``param``, other entries of
-    ``theta`` fixed. Events: ``left_box`` (|vy|, |r| beyond the box) and ``wheel_lock``
+    ``theta`` fixed. Events: ``left_box`` (``|vy|``, ``|r|`` beyond the box) and ``wheel_lock``
     (a wheel speed reaching 0, i.e. slip -1)."""
     k = theta_index(param)
     box = box or SearchBox()

@@ -66,7 +66,7 @@ class BoundarySensitivity:
     elasticity: np.ndarray
 
     def ranking(self) -> list[tuple[str, float, float]]:
-        """``(name, elasticity, derivative)`` by decreasing |elasticity|."""
+        """``(name, elasticity, derivative)`` by decreasing ``|elasticity|``."""
         order = np.argsort(-np.abs(np.nan_to_num(self.elasticity)))
         return [(self.names[i], float(self.elasticity[i]), float(self.derivative[i]))
                 for i in order]

@@ -304,7 +304,7 @@ class StabilityRegion:
 
     # ----------------------------------------------------------------- queries
     def delta_max(self, Tb: Any) -> np.ndarray:
-        """Largest |delta| [rad] of the connected region at ``Tb`` [N m]: the first loss
+        """Largest ``|delta|`` [rad] of the connected region at ``Tb`` [N m]: the first loss
         of stability along delta (:func:`first_loss`), from the segment holding ``Tb``
         (the delta limit where nothing bounds the region; 0 where straight running is
         itself unstable; NaN outside ``tb_range``). Never interpolated across a switch;

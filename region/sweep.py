@@ -40,9 +40,9 @@ class SweepResult:
     speeds : ndarray
     tb : ndarray
         Braking torques [N m] at which ``delta_max`` is tabulated.
-    delta_max : ndarray (*grid, n_speeds, n_tb)
+    delta_max : ndarray ``(*grid, n_speeds, n_tb)``
         Largest steering angle of the connected region [rad] (NaN: unbounded to the limit).
-    area : ndarray (*grid, n_speeds)
+    area : ndarray ``(*grid, n_speeds)``
         Region areas [rad N m].
     regions : tuple of StabilityRegion
         In the order of ``itertools.product(*values, speeds)``.
