@@ -270,3 +270,9 @@ def test_braking_as_a_deceleration_request(capsys):
     assert tb == pytest.approx(0.05 * car.g * car.m * car.Re, rel=1e-12)
     assert main(["equilibria", "--vx", "30", "--delta", "0", "--tb", "3furlongs"]) == 2
     assert "unknown torque unit" in capsys.readouterr().err
+
+
+def test_phase_json(tmp_path, capsys):
+    assert main(["phase", "--tb", "400", "--json", "--out", str(tmp_path / "o")]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert len(out["equilibria"]) == 3 and out["parameters"]["Tb"] == 400.0

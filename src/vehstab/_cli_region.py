@@ -159,7 +159,12 @@ def _cmd_phase(args: argparse.Namespace) -> int:
                                Tb=args.tb)
         write_json(tmp / "phase.json", {"metadata": meta, "portrait": P.to_dict()})
     out = Path(args.out)
-    print(f"wrote {out / 'phase.png'} and phase.json ({len(P.equilibria)} equilibria)")
+    if args.json:
+        print(_dumps({"equilibria": [_eq_dict(e) for e in P.equilibria],
+                      "parameters": {"vx": args.vx, "delta": args.delta, "Tb": args.tb},
+                      "files": ["phase.png", "phase.json"]}))
+    else:
+        print(f"wrote {out / 'phase.png'} and phase.json ({len(P.equilibria)} equilibria)")
     return 0
 
 
@@ -437,6 +442,9 @@ def _register(sub: Any) -> None:
     p.add_argument("--r-range", type=float, nargs=2, default=(-0.3, 0.3), metavar=("LO", "HI"),
                    help="yaw-rate window [rad/s] (default -0.3 0.3)")
     p.add_argument("--out", default="out", metavar="DIR", help="output folder (default out)")
+    p.add_argument("--json", action="store_true",
+                   help="print the equilibria (with eigenvalues and type) as JSON")
+    add_steering_ratio(p)
     _vehicle_args(p)
     p.set_defaults(func=_cmd_phase)
 
