@@ -313,15 +313,32 @@ def _from_certificate(z: np.ndarray, theta: np.ndarray, cert: tuple, iterations:
     )
 
 
+#: Newton steps unrolled into the single-solve Function (more are taken by the damped
+#: Newton fallback).
+UNROLLED_STEPS = 14
+
+
+@lru_cache(maxsize=4)
+def _unrolled_newton(tol: float) -> ca.Function:
+    """``(z0, theta) -> (z, iterations)``: up to :data:`UNROLLED_STEPS` full Newton steps
+    on the exact Jacobian in one Function; a point stops moving once ``|f| <= tol``, and
+    ``iterations`` counts the steps it took (CasADi's rootfinder, called through its
+    buffers, reports none)."""
+    fns = system_functions()
+    z0 = ca.SX.sym("z0", 4)
+    th = ca.SX.sym("theta", len(THETA_NAMES))
+    z, its = z0, 0
+    for _ in range(UNROLLED_STEPS):
+        f, fz, _ = fns["FJ"](z, th)
+        go = ca.norm_2(f) > tol
+        z = ca.if_else(go, z - ca.solve(fz, f), z)
+        its = its + ca.if_else(go, 1, 0)
+    return ca.Function("eq_newton_unrolled", [z0, th], [z, its])
+
+
 @per_thread_cache
-def _rootfinder(tol: float, max_iter: int) -> tuple[ca.Function, FastFunction]:
-    """CasADi's Newton rootfinder on the exact Jacobian, and a buffer call of it."""
-    F = system_functions()["F"]
-    rf = ca.rootfinder("eq_newton", "newton", F, {
-        "abstol": tol * 1e-2, "abstolStep": 1e-14, "max_iter": max_iter,
-        "error_on_fail": False,
-    })
-    return rf, FastFunction(rf)
+def _unrolled_fast(tol: float) -> FastFunction:
+    return FastFunction(_unrolled_newton(tol))
 
 
 _ZSCALE = np.array([1.0, 0.1, 10.0, 10.0])  # variable scaling for Ipopt: m/s, rad/s, rad/s
@@ -419,13 +436,14 @@ def _solve_theta(theta: np.ndarray, z0: np.ndarray, settings: EquilibriumSetting
     fast = _fast()
     best_z, best_r = z0, float(np.linalg.norm(fast.f(z0, theta)))
     if settings.method in ("auto", "newton"):
-        _, rf_fast = _rootfinder(settings.tol, settings.max_iter)
-        z = rf_fast(z0, theta)[0]
+        with np.errstate(all="ignore"):  # a diverging start gives inf/nan: rejected below
+            z, its = _unrolled_fast(settings.tol)(z0, theta)
+        z = np.asarray(z, float).ravel()
         cert = _certificate(z, theta)
         r = float(np.linalg.norm(cert[0]))
         if np.isfinite(r) and r <= settings.tol and np.all(z[2:] >= 0):
-            # (the buffer call keeps no stats: iterations are not reported for this path)
-            return _from_certificate(z, theta, cert, 0, "newton")
+            return _from_certificate(z, theta, cert, int(np.asarray(its).ravel()[0]),
+                                     "newton")
         if np.isfinite(r) and r < best_r:
             best_z, best_r = z, r
         # damped Newton (line search) from the same start

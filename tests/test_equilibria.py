@@ -188,3 +188,15 @@ def test_compiled_batch_equals_interpreted(vehicle, tmp_path, monkeypatch):
     assert a.converged.all() and b.converged.all()
     assert np.allclose(a.x, b.x, rtol=1e-12, atol=1e-10)
     assert np.allclose(a.eigenvalues, b.eigenvalues, rtol=1e-8, atol=1e-8)
+
+
+def test_the_newton_path_reports_its_iterations():
+    """Trust item 4: the single-solve Newton path reported 0 iterations (CasADi's
+    rootfinder keeps no statistics through its buffer call); it now counts them, and a
+    start on the solution takes none."""
+    from vehstab.region import solve_equilibrium
+
+    e = solve_equilibrium(30.0, 0.015, 400.0)
+    assert e.method == "newton" and 2 <= e.iterations <= 14 and e.residual < 1e-10
+    again = solve_equilibrium(30.0, 0.015, 400.0, guess=e.z)
+    assert again.iterations == 0 and np.allclose(again.z, e.z, atol=1e-12)
