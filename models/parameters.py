@@ -244,6 +244,19 @@ class Vehicle:
         return self.lf + self.lr
 
     @property
+    def rolling_torque_limit(self) -> float:
+        """Total braking torque [N m] above which a wheel cannot roll in steady state: the
+        front share ``beta Tb`` exceeds ``mu Dx_front Re`` or the rear share exceeds
+        ``mu Dx_rear Re`` (the tyres' peak longitudinal forces; with lateral slip they are
+        lower still, so the true limit lies below)."""
+        lims = []
+        if self.beta > 0:
+            lims.append(self.mu * self.front.Dx * self.Re / self.beta)
+        if self.beta < 1:
+            lims.append(self.mu * self.rear.Dx * self.Re / (1 - self.beta))
+        return float(min(lims))
+
+    @property
     def understeer_gradient(self) -> float:
         """Linear stability factor ``K = m (lr/Cf - lf/Cr) / L^2`` [s^2/m^2], ``C = B C D mu``."""
         cf = self.front.cornering_stiffness * self.mu

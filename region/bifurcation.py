@@ -202,7 +202,7 @@ def bifurcation_diagram(
     n_seeds : int
         Parameter values (evenly spaced, ends included) at which all equilibria are
         sought to seed branches; for ``Tb`` over the range below the torque at which no
-        wheel can roll (:func:`~vehstab.region.boundary.rolling_torque_limit`).
+        wheel can roll (:attr:`~vehstab.models.Vehicle.rolling_torque_limit`).
     """
     vehicle = vehicle or paper_vehicle()
     eq_settings = eq_settings or EquilibriumSettings()
@@ -221,9 +221,7 @@ def bifurcation_diagram(
         # above the rolling limit no wheel rolls: seeds there find nothing, and a range of
         # 1e7 N m would leave the seeds that matter out (the result may not depend on the
         # range beyond what it covers)
-        from .boundary import rolling_torque_limit
-
-        seed_hi = float(min(hi, max(lo, 1.02 * rolling_torque_limit(vehicle))))
+        seed_hi = float(min(hi, max(lo, 1.02 * vehicle.rolling_torque_limit)))
     for lam in np.linspace(lo, seed_hi, n_seeds):
         th = theta0.copy()
         th[k] = lam

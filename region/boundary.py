@@ -60,17 +60,9 @@ REFINE_TOL = 1e-7
 
 
 def rolling_torque_limit(vehicle: Vehicle) -> float:
-    """Total braking torque [N m] above which a wheel cannot roll in steady state: the
-    front share ``beta Tb`` exceeds ``mu Dx_front Re`` or the rear share exceeds
-    ``mu Dx_rear Re`` (the tyres' peak longitudinal forces; with lateral slip they are
-    lower still, so the true limit lies below)."""
-    mu, re, b = vehicle.mu, vehicle.Re, vehicle.beta
-    lims = []
-    if b > 0:
-        lims.append(mu * vehicle.front.Dx * re / b)
-    if b < 1:
-        lims.append(mu * vehicle.rear.Dx * re / (1 - b))
-    return float(min(lims))
+    """:attr:`Vehicle.rolling_torque_limit` [N m] (the total braking torque above which a
+    wheel cannot roll in steady state)."""
+    return vehicle.rolling_torque_limit
 
 
 @dataclass(frozen=True)

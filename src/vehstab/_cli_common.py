@@ -112,8 +112,6 @@ def validity_warnings(vehicle: Any, delta: float | None = None, tb: float | None
     import math
     import sys
 
-    from vehstab.region.boundary import rolling_torque_limit
-
     out = []
     if (delta is not None and not abs(delta) < math.pi / 2) or (tb is not None and tb < 0):
         return out  # refused by the computation itself: no warning beside the error
@@ -127,7 +125,7 @@ def validity_warnings(vehicle: Any, delta: float | None = None, tb: float | None
         if tb > max(front, rear):
             out.append(f"Tb = {tb:g} N m locks both wheels (front above {front:.0f}, rear "
                        f"above {rear:.0f} N m): a sliding car, not a braking one")
-        elif tb > rolling_torque_limit(vehicle):
+        elif tb > vehicle.rolling_torque_limit:
             out.append(f"Tb = {tb:g} N m is beyond what the "
                        f"{'front' if front < rear else 'rear'} wheel can take without "
                        f"locking ({min(front, rear):.0f} N m)")
