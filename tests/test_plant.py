@@ -39,19 +39,36 @@ def test_step_loop_equals_simulate_and_tight_reference(vehicle, rng):
     assert np.abs(ref.x - run.x).max() < 1e-6
 
 
-@pytest.mark.slow
-def test_no_crash_on_the_grid_that_crashed(vehicle):
-    """6 x 6 grid (delta <= 0.06 rad, Tb <= 900 N m): SciPy's event bracketing raised in 4
-    runs (LSODA's dense output); now every run ends with a status."""
+def _grid_row(d):
+    """One delta row of the crash grid (a process of its own): (tb, status, message, ok)."""
+    from vehstab.models import paper_vehicle
+
+    vehicle = paper_vehicle()
     w = 30 / vehicle.Re
+    out = []
+    for tb in np.linspace(0, 900, 6):
+        run = simulate([30, 0.1, 0.1, w, w], [d, tb], 5.0, vehicle)
+        ok = bool(np.all(run.x[:, 3:] >= 0) and np.all(np.isfinite(run.x)))
+        out.append((float(tb), run.status, run.message, ok))
+    return out
+
+
+@pytest.mark.slow
+def test_no_crash_on_the_grid_that_crashed():
+    """6 x 6 grid (delta <= 0.06 rad, Tb <= 900 N m): SciPy's event bracketing raised in 4
+    runs (LSODA's dense output); now every run ends with a status. (Rows on 2 processes:
+    runs without a spin stop slide on to a crawl, 50 s one after another.)"""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(2, mp_context=mp.get_context("spawn")) as ex:
+        rows = list(ex.map(_grid_row, np.linspace(0, 0.06, 6)))
     bad = []
-    for d in np.linspace(0, 0.06, 6):
-        for tb in np.linspace(0, 900, 6):
-            run = simulate([30, 0.1, 0.1, w, w], [d, tb], 5.0, vehicle)
-            assert isinstance(run.status, Status)
-            assert np.all(run.x[:, 3:] >= 0) and np.all(np.isfinite(run.x))
-            if run.status is Status.FAILED:
-                bad.append((d, tb, run.message))
+    for d, row in zip(np.linspace(0, 0.06, 6), rows, strict=True):
+        for tb, status, message, ok in row:
+            assert isinstance(status, Status) and ok, (d, tb)
+            if status is Status.FAILED:
+                bad.append((d, tb, message))
     # the runs that spin down to a crawl may chatter; they say so, they do not raise
     assert all("chattering" in m or "integrator" in m for *_, m in bad)
 
