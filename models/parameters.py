@@ -244,17 +244,21 @@ class Vehicle:
         return self.lf + self.lr
 
     @property
+    def lock_torques(self) -> tuple[float, float]:
+        """Total braking torques [N m] above which the front / rear wheel cannot roll in
+        steady state: its share (``beta Tb``, ``(1 - beta) Tb``) exceeds ``mu Dx Re`` (the
+        tyre's peak longitudinal force; with lateral slip it is lower still, so the true
+        limits lie below). ``inf`` for a wheel without brake share."""
+        b, inf = self.beta, float("inf")
+        front = self.mu * self.front.Dx * self.Re / b if b > 0 else inf
+        rear = self.mu * self.rear.Dx * self.Re / (1 - b) if b < 1 else inf
+        return float(front), float(rear)
+
+    @property
     def rolling_torque_limit(self) -> float:
-        """Total braking torque [N m] above which a wheel cannot roll in steady state: the
-        front share ``beta Tb`` exceeds ``mu Dx_front Re`` or the rear share exceeds
-        ``mu Dx_rear Re`` (the tyres' peak longitudinal forces; with lateral slip they are
-        lower still, so the true limit lies below)."""
-        lims = []
-        if self.beta > 0:
-            lims.append(self.mu * self.front.Dx * self.Re / self.beta)
-        if self.beta < 1:
-            lims.append(self.mu * self.rear.Dx * self.Re / (1 - self.beta))
-        return float(min(lims))
+        """Total braking torque [N m] above which some wheel cannot roll in steady state:
+        the smaller of :attr:`lock_torques`."""
+        return min(self.lock_torques)
 
     @property
     def understeer_gradient(self) -> float:

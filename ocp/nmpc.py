@@ -108,7 +108,7 @@ class NMPC:
                       np.zeros(2 if region else 0)],
                 kind, dict(st.solver_options), max_iter=st.nlp_max_iter,
                 tol=max(st.nlp_tol, 1e-10), qp="piqp", slack_weight=W.slack,
-                n_soft=1 if region else 0, compile=st.nlp_functions != "interpreted")
+                n_soft=1 if region else 0, compiled=st.nlp_functions != "interpreted")
             self._solvers[n_sub] = solver
             return solver
         ocp.least_squares(residuals)

@@ -342,7 +342,7 @@ class MultipleShootingOCP:
                         lbg: Any, ubg: Any, solver: str = "ipopt",
                         options: dict[str, Any] | None = None, *, max_iter: int = 100,
                         tol: float = 1e-6, qp: str = "osqp", slack_weight: float = 0.0,
-                        n_soft: int = 0, compile: bool = True) -> OCPSolver:
+                        n_soft: int = 0, compiled: bool = True) -> OCPSolver:
         """The same NLP layout as :meth:`build`, its stages all given by one Function,
         with every derivative formed per stage and assembled by fixed sparse maps.
 
@@ -358,7 +358,7 @@ class MultipleShootingOCP:
         variables; the stage Function encodes rate rows and path constraints itself.
 
         One stage's value, constraint Jacobian, cost gradient and Gauss-Newton block are
-        generated from the stage's SX graph as C and compiled once (``compile=True``;
+        generated from the stage's SX graph as C and compiled once (``compiled=True``;
         cached on disk by content, see :func:`vehstab.models.codegen.compile_function`),
         evaluated over the horizon in one mapped call, and scattered into the NLP's
         sparse Jacobian, gradient and Hessian by constant sparse matrices: no automatic
@@ -388,7 +388,7 @@ class MultipleShootingOCP:
         f_der = ca.Function(f"{stage.name()}_der", ins,
                             [gs, cost, grad, ca.vertcat(*Jg.nonzeros()),
                              ca.vertcat(*Hz.nonzeros())], names, ["g", "c", "grad", "jac", "hess"])
-        if compile:
+        if compiled:
             from vehstab.models.codegen import compile_function
 
             # with its Jacobian: CasADi builds the NLP's Lagrangian gradient from it at set-up

@@ -10,7 +10,8 @@ is built as *segments*:
 
 1. **Probes**: first-loss scans at the region's sampled torques, on a grid no coarser than
    :data:`PROBE_SPACING` up to the torque at which no wheel can roll any more
-   (:func:`rolling_torque_limit`; above it straight running locks a wheel), and just inside
+   (:attr:`~vehstab.models.Vehicle.rolling_torque_limit`; above it straight running locks a
+   wheel), and just inside
    both ends of every traced piece (a piece narrower than the grid still gets a probe).
 2. **Curves**: every bounded probe that lies on no traced curve seeds a fold (or Hopf)
    curve over the whole Tb range, and every Bogdanov-Takens point seeds the Hopf curve
@@ -41,12 +42,10 @@ from typing import Any
 
 import numpy as np
 
-from vehstab.models import Vehicle
-
 from .continuation import Branch, ContinuationProblem, _newton_fixed
 from .curves import curve_problem
 
-__all__ = ["BoundarySegment", "rolling_torque_limit", "PROBE_SPACING", "SWITCH_TOL",
+__all__ = ["BoundarySegment", "PROBE_SPACING", "SWITCH_TOL",
            "MATCH_TOL", "REFINE_TOL"]
 
 #: Largest Tb step [N m] between probes.
@@ -57,12 +56,6 @@ SWITCH_TOL = 1e-3
 MATCH_TOL = 1e-6
 #: Largest distance [rad] between a segment's cubic and its curve at the nodes' midpoints.
 REFINE_TOL = 1e-7
-
-
-def rolling_torque_limit(vehicle: Vehicle) -> float:
-    """:attr:`Vehicle.rolling_torque_limit` [N m] (the total braking torque above which a
-    wheel cannot roll in steady state)."""
-    return vehicle.rolling_torque_limit
 
 
 @dataclass(frozen=True)
@@ -144,13 +137,12 @@ class _Piece:
 
     def exact(self, tb: float) -> np.ndarray | None:
         """The curve's point at ``tb`` (Newton at fixed Tb from the interpolated guess)."""
-        x = _newton_fixed(self.problem, self.guess(tb), float(tb), 1e-11, 25)
+        g = self.guess(tb)
+        x = _newton_fixed(self.problem, g, float(tb), 1e-11, 25)
         if x is None or not np.all(np.isfinite(x)):
             return None
         # the corrected point must stay on this piece (not jump to another part)
-        if abs(x[4] - self.guess(tb)[4]) > 2e-3:
-            return None
-        return x
+        return None if abs(x[4] - g[4]) > 2e-3 else x
 
 
 def curve_pieces(curve: Branch, kind: str, curve_index: int, problem: ContinuationProblem,
@@ -215,10 +207,14 @@ def piece_problem(kind: str, theta: np.ndarray, box: Any, delta_limit: float
 
 # --------------------------------------------------------------------------- segments
 def refine_nodes(piece: _Piece, a: float, b: float, tol: float = REFINE_TOL,
-                 max_rounds: int = 8) -> tuple[np.ndarray, np.ndarray, bool]:
+                 max_rounds: int = 8) -> tuple[np.ndarray, np.ndarray, bool, float, float]:
     """Exact nodes of ``piece`` on [a, b]: its traced points inside, exact end points, and
     midpoints inserted until the cubic through the nodes is within ``tol`` of the curve
-    at every midpoint. Returns ``(Tb, delta, ok)``."""
+    at every midpoint. Returns ``(Tb, delta, ok, error, where)``: ``ok`` is false when
+    Newton failed at an end; ``error`` [rad] is the largest distance left between the
+    cubic and the curve at the last midpoints checked, ``where`` [N m] its Tb (a curve
+    that reaches delta = 0 with an infinite slope in Tb keeps a few 1e-6 rad within about
+    1e-4 N m of its end)."""
     pts: dict[float, float] = {}
     ok = True
     for t in (a, b):
@@ -231,38 +227,39 @@ def refine_nodes(piece: _Piece, a: float, b: float, tol: float = REFINE_TOL,
     for t, x in zip(piece.T[inner], piece.X[inner], strict=True):
         pts[float(t)] = float(x[4])  # traced points: converged by the continuation already
     if b - a < 1e-9:
-        T = np.array([a])
-        return T, np.array([pts[float(a)]]), ok
+        return np.array([a]), np.array([pts[float(a)]]), ok, 0.0, float(a)
     # at least a few nodes on short segments
     if len(pts) < 4:
         for t in np.linspace(a, b, 5)[1:-1]:
             x = piece.exact(float(t))
             if x is not None:
                 pts[float(t)] = float(x[4])
-    fresh: set[float] | None = None  # nodes added in the last round (None: all are new)
+    checked: dict[float, float] = {}  # midpoint -> the curve's delta there (exact)
+    error, where = 0.0, float(a)
     for _ in range(max_rounds):
         T = np.array(sorted(pts))
         D = np.array([pts[t] for t in T])
         if T.size < 3:
             break
-        f = _cubic(T, D)
-        added: set[float] = set()
-        for t0, t1 in zip(T[:-1], T[1:], strict=True):
-            # only intervals next to a new node can have changed much
-            if fresh is not None and t0 not in fresh and t1 not in fresh:
-                continue
-            t = 0.5 * (t0 + t1)
-            if t in pts:
-                continue
-            x = piece.exact(float(t))
-            if x is not None and abs(float(f(t)) - float(x[4])) > tol:
-                pts[float(t)] = float(x[4])
-                added.add(float(t))
+        f = _cubic(T, D)  # global: every interval is checked again after a change
+        error, where, added = 0.0, float(a), False
+        for t in 0.5 * (T[:-1] + T[1:]):
+            t = float(t)
+            if t not in checked:
+                x = piece.exact(t)
+                if x is None:
+                    continue
+                checked[t] = float(x[4])
+            e = abs(float(f(t)) - checked[t])
+            if e > tol:
+                pts[t] = checked[t]
+                added = True
+            if e > error:
+                error, where = e, t
         if not added:
             break
-        fresh = added
     T = np.array(sorted(pts))
-    return T, np.array([pts[t] for t in T]), ok
+    return T, np.array([pts[t] for t in T]), ok, error, where
 
 
 def spacing_grid(lo: float, hi: float, spacing: float = PROBE_SPACING) -> np.ndarray:

@@ -43,7 +43,6 @@ from .boundary import (
     curve_pieces,
     piece_problem,
     refine_nodes,
-    rolling_torque_limit,
     spacing_grid,
 )
 from .continuation import (
@@ -579,7 +578,7 @@ class _Builder:
         self.vx, self.vehicle, self.st = vx, vehicle, st
         lo, hi = st.tb_range
         self.lo, self.hi = lo, hi
-        limit = rolling_torque_limit(vehicle)
+        limit = vehicle.rolling_torque_limit
         # above the rolling limit no wheel rolls: one probe at hi stands for all of it
         self.hi_eff = float(min(hi, max(lo, 1.02 * limit)))
         self._scans: dict[float, FirstLoss] = {}
@@ -715,35 +714,35 @@ class _Builder:
 
         def locate(a: float, b: float) -> None:
             la, lb = self.label(a), self.label(b)
+
+            def narrow(t: float) -> bool:
+                """Move the bracket's end that ``t`` shares a label with; False (after
+                locating both halves) when ``t`` carries a third label."""
+                nonlocal a, b
+                lt = self.label(t)
+                if lt == la:
+                    a = t
+                elif lt == lb:
+                    b = t
+                else:
+                    locate(a, t)
+                    locate(t, b)
+                    return False
+                return True
+
             # where the pieces say the switch is (a piece end, a codimension-2 point, two
             # pieces crossing): two scans beside such a point shrink the bracket to it
             for c in self._candidates(a, b, la, lb):
                 for t in (round(c - 0.4 * SWITCH_TOL, 9), round(c + 0.4 * SWITCH_TOL, 9)):
-                    if not a < t < b:
-                        continue
-                    lt = self.label(t)
-                    if lt == la:
-                        a = t
-                    elif lt == lb:
-                        b = t
-                    else:
-                        locate(a, t)
-                        locate(t, b)
+                    if a < t < b and not narrow(t):
                         return
                 if b - a <= SWITCH_TOL:
                     break
-            while b - a > SWITCH_TOL:
+            while b - a > SWITCH_TOL:  # then bisection
                 m = round(0.5 * (a + b), 9)
                 if m in (a, b):
                     break
-                lm = self.label(m)
-                if lm == la:
-                    a = m
-                elif lm == lb:
-                    b = m
-                else:
-                    locate(a, m)
-                    locate(m, b)
+                if not narrow(m):
                     return
             switches.append((a, b, la, lb))
 
@@ -796,7 +795,11 @@ class _Builder:
                                    np.full(2, limit), "delta limit")
         if lab[0] == "piece":
             pc = self.pieces[lab[1]]
-            T, D, ok = refine_nodes(pc, t0, t1)
+            T, D, ok, err, where = refine_nodes(pc, t0, t1)
+            if err > MATCH_TOL:
+                self.notes.append(f"{lab[2]} segment on Tb in [{t0:.6g}, {t1:.6g}] N m: the "
+                                  f"cubic is up to {err:.1e} rad from the curve, at {where:.6g} N "
+                                  "m (a steep end of the curve)")
             if T.size == 1:
                 T, D = np.array([t0, t1]), np.r_[D, D]
             if not ok:

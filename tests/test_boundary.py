@@ -6,7 +6,7 @@ import pytest
 
 from vehstab.models import paper_vehicle
 from vehstab.region import RegionSettings, first_loss, stability_region
-from vehstab.region.boundary import SWITCH_TOL, rolling_torque_limit
+from vehstab.region.boundary import SWITCH_TOL
 
 
 def _truth(vx, tb, st):
@@ -88,7 +88,7 @@ def test_the_region_does_not_depend_on_the_sampling():
 
 def test_rolling_torque_limit_is_the_tyres_longitudinal_peak():
     car = paper_vehicle()
-    lim = rolling_torque_limit(car)
+    lim = car.rolling_torque_limit
     assert lim == pytest.approx(min(car.mu * car.front.Dx * car.Re / car.beta,
                                     car.mu * car.rear.Dx * car.Re / (1 - car.beta)))
     # above it no rolling straight-running state exists: the first loss is at delta = 0

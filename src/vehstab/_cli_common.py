@@ -119,9 +119,7 @@ def validity_warnings(vehicle: Any, delta: float | None = None, tb: float | None
         out.append(f"|delta| = {abs(delta):g} rad is far beyond tyre saturation (lateral "
                    f"forces peak near 0.1 rad); results are outside the model's validity")
     if tb is not None:
-        mu, re, b = vehicle.mu, vehicle.Re, vehicle.beta
-        front = mu * vehicle.front.Dx * re / b if b > 0 else float("inf")
-        rear = mu * vehicle.rear.Dx * re / (1 - b) if b < 1 else float("inf")
+        front, rear = vehicle.lock_torques
         if tb > max(front, rear):
             out.append(f"Tb = {tb:g} N m locks both wheels (front above {front:.0f}, rear "
                        f"above {rear:.0f} N m): a sliding car, not a braking one")
@@ -161,28 +159,29 @@ def _split_unit(s: str) -> tuple[float, str]:
     return float(m.group(1)), m.group(2)
 
 
+def _with_unit(s: str, scales: dict[str, float], deferred: str, what: str) -> float:
+    """``s`` as a number times the scale of its (case-insensitive) unit; the unit
+    ``deferred`` becomes a :class:`Quantity` resolved after parsing."""
+    v, unit = _split_unit(s)
+    u = unit.lower()
+    if u in ("", *scales):
+        return v * scales.get(u, 1.0)
+    if u == deferred:
+        return Quantity(v, deferred)
+    raise argparse.ArgumentTypeError(
+        f"{s!r}: unknown {what} unit {unit!r} ({', '.join([*scales, deferred])})")
+
+
 def angle(s: str) -> float:
     """A steering angle: ``0.02`` or ``0.02rad`` [rad], ``1.5deg``, ``20mrad``, or ``30hw``
     (handwheel degrees, divided by ``--steering-ratio``)."""
-    v, unit = _split_unit(s)
-    u = unit.lower()
-    if u in ("", *_ANGLE_UNITS):
-        return v * _ANGLE_UNITS.get(u, 1.0)
-    if u == "hw":
-        return Quantity(v, "hw")
-    raise argparse.ArgumentTypeError(f"{s!r}: unknown angle unit {unit!r} (rad, mrad, deg, hw)")
+    return _with_unit(s, _ANGLE_UNITS, "hw", "angle")
 
 
 def torque(s: str) -> float:
     """A braking torque: ``300`` or ``300Nm`` [N m], ``0.3kNm``, or ``0.2g`` (a deceleration
     request: the total torque ``m a Re`` that brakes the vehicle at ``a``, drag left out)."""
-    v, unit = _split_unit(s)
-    u = unit.lower()
-    if u in ("", *_TORQUE_UNITS):
-        return v * _TORQUE_UNITS.get(u, 1.0)
-    if u == "g":
-        return Quantity(v, "g")
-    raise argparse.ArgumentTypeError(f"{s!r}: unknown torque unit {unit!r} (Nm, kNm, g)")
+    return _with_unit(s, _TORQUE_UNITS, "g", "torque")
 
 
 def add_steering_ratio(p: argparse.ArgumentParser) -> None:
