@@ -74,6 +74,29 @@ def main() -> None:
         one_t.append((time.perf_counter() - t0) / reps)
         one_r.append(e.residual)
     t_one = float(np.mean(one_t))
+    interp = EquilibriumSettings(compiled=False)
+    one_i = []
+    for tb in TB:
+        solve_equilibrium(30.0, 0.015, tb, vehicle, guess=centre, settings=interp)
+        t0 = time.perf_counter()
+        for _ in range(20):
+            solve_equilibrium(30.0, 0.015, tb, vehicle, guess=centre, settings=interp)
+        one_i.append((time.perf_counter() - t0) / 20)
+    t_one_i = float(np.mean(one_i))
+
+    # all equilibria in the box: the search as it was before issue 11 (21 x 21 x 4 starts,
+    # every start run to 60 iterations, interpreted) against today's default
+    before = EquilibriumSettings(n_vy=21, n_r=21, prune_after=None, compiled=False)
+    search = {}
+    for name, st in (("before", before), ("default", EquilibriumSettings()),
+                     ("interpreted", interp)):
+        times, counts = [], []
+        for tb in (100.0, 300.0, 400.0, 600.0, 700.0):
+            find_equilibria(30.0, 0.015, tb, vehicle, settings=st)
+            t0 = time.perf_counter()
+            counts.append(len(find_equilibria(30.0, 0.015, tb, vehicle, settings=st)))
+            times.append(time.perf_counter() - t0)
+        search[name] = (float(np.mean(times)), counts)
 
     # many together: the whole table grid, and a fine grid of 2000 Tb values
     solve_equilibria(30.0, 0.015, TB, vehicle, guess=centre)
@@ -90,10 +113,10 @@ def main() -> None:
         gf = solve_equilibria(30.0, 0.015, fine, vehicle, guess=centre)
         t_fine = min(t_fine, (time.perf_counter() - t0) / fine.size)
     assert g.converged.all()
-    comp = EquilibriumSettings(compiled=True)
+    comp = interp  # the default is compiled where a compiler exists: time the other one
     t0 = time.perf_counter()
     solve_equilibria(30.0, 0.015, fine, vehicle, guess=centre, settings=comp)
-    t_build = time.perf_counter() - t0  # generates and compiles C once per batch size
+    t_build = time.perf_counter() - t0
     t_comp = np.inf
     for _ in range(3):
         t0 = time.perf_counter()
@@ -133,16 +156,21 @@ def main() -> None:
     rows = [
         ("GA (DE pop 52 x 200 gen) + SLSQP  [baseline]", t_ga, max(ga_r)),
         ("vehstab solve_equilibrium, single cold solve", t_one, max(one_r)),
+        ("  the same, compiled=False (CasADi's virtual machine)", t_one_i, max(one_r)),
         ("vehstab solve_equilibria, the 13 table values together", t_tab, g.residual.max()),
         (f"vehstab solve_equilibria, 2000 Tb values together ({gf.converged.sum()} conv.)",
          t_fine, gf.residual[gf.converged].max()),
-        ("  the same, compiled=True (generated C of the mapped model)", t_comp,
+        ("  the same, compiled=False (CasADi's virtual machine)", t_comp,
          gc.residual.max()),
     ]
     for name, t, r in rows:
         print(f"{name:58s} {t * 1e6:10.1f}us {t_ga / t:9.0f}x {r:13.2e}")
-    print(f"(compiled: the first call generates and builds C once per batch size, "
-          f"{t_build:.1f} s here; later calls reuse the cached libraries)")
+    print()
+    print("find_equilibria, all equilibria in the box (vx 30, delta 0.015, 5 Tb values):")
+    t_before = search["before"][0]
+    for name, (t, counts) in search.items():
+        print(f"  {name:12s} {t * 1e3:8.1f} ms/point  {t_before / t:6.1f}x  "
+              f"equilibria found {counts}")
     print()
     print(f"continuation from the stable point at Tb = 400 downwards: {b.n_points} points in "
           f"{t_branch * 1e3:.1f} ms ({t_branch / b.n_points * 1e6:.0f} us/point incl. "

@@ -9,6 +9,7 @@ the interpreted Function and says so through a warning.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 import shutil
@@ -19,7 +20,18 @@ from pathlib import Path
 
 import casadi as ca
 
-__all__ = ["compile_function", "cache_dir"]
+__all__ = ["compile_function", "cache_dir", "have_compiler"]
+
+
+@functools.lru_cache(maxsize=1)
+def _compiler() -> str | None:
+    return shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
+
+
+def have_compiler() -> bool:
+    """Whether a C compiler is on the path (``$CC``, ``cc`` or ``gcc``) and
+    ``$VEHSTAB_NO_COMPILE`` is unset: the test of every ``auto`` compile setting."""
+    return _compiler() is not None and not os.environ.get("VEHSTAB_NO_COMPILE")
 
 
 def cache_dir() -> Path:
@@ -53,7 +65,7 @@ def compile_function(fn: ca.Function, opt: str = "-O2", *,
         The compiled Function, or ``fn`` itself (with a ``RuntimeWarning``) where no C
         compiler is available or the build fails.
     """
-    cc = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
+    cc = _compiler()
     if cc is None:
         warnings.warn("no C compiler found; using the interpreted CasADi Function",
                       RuntimeWarning, stacklevel=2)

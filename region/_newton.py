@@ -17,7 +17,10 @@ from vehstab.models.fastcall import FastFunction, per_thread_cache
 
 from .system import system_functions
 
-__all__ = ["batch_newton", "mapped"]
+__all__ = ["batch_newton", "mapped", "PRUNE_WINDOW"]
+
+#: Iterations over which a pruned start must halve its residual (see :func:`batch_newton`).
+PRUNE_WINDOW = 4
 
 
 @lru_cache(maxsize=1)
@@ -37,15 +40,19 @@ def _fns() -> tuple[ca.Function, ca.Function, ca.Function]:
                                                ca.reshape(fth[:, :3], 12, 1)]))
 
 
+@lru_cache(maxsize=3)
+def _compiled_fn(which: int) -> ca.Function:
+    from vehstab.models.codegen import compile_function
+
+    return compile_function(_fns()[which], "-O3")
+
+
 @per_thread_cache
 def _mapped(which: int, n: int, compiled: bool = False) -> FastFunction:
-    fn = _fns()[which]
-    m = fn.map(f"{fn.name()}_map{n}", "serial", n, [2], [])
-    if compiled:
-        from vehstab.models.codegen import compile_function
-
-        m = compile_function(m, "-O3")
-    return FastFunction(m)
+    # compiled: the single-point Function is compiled once and mapped at every size (a map
+    # of the loaded library costs ~1.4x a compiled map, and no size ever waits for gcc)
+    fn = _compiled_fn(which) if compiled else _fns()[which]
+    return FastFunction(fn.map(f"{_fns()[which].name()}_map{n}", "serial", n, [2], []))
 
 
 def mapped(which: int, Z: np.ndarray, t3: np.ndarray, pv: np.ndarray, compiled: bool = False
@@ -84,7 +91,7 @@ def _bucket(n: int) -> int:
 
 def batch_newton(Z0: np.ndarray, theta: np.ndarray, tol: float = 1e-10, max_iter: int = 60,
                  line_search: bool = True, return_jacobian: bool = False,
-                 compiled: bool = False) -> tuple:
+                 compiled: bool = False, prune_after: int | None = None) -> tuple:
     """Damped Newton from every column of ``Z0`` (4 x N), for one ``theta`` or one per column
     (``theta`` of shape (len(theta), N)).
 
@@ -96,6 +103,13 @@ def batch_newton(Z0: np.ndarray, theta: np.ndarray, tol: float = 1e-10, max_iter
     first-order predictor; a point whose residual grows is stopped (not converged).
     With ``return_jacobian`` (full steps only) a fourth output holds ``f_z`` (16 x N) at
     the returned points, for their eigenvalues.
+
+    ``prune_after`` (line search only): from that iteration on, a point whose residual did
+    not fall by a factor 2 over its last :data:`PRUNE_WINDOW` iterations is stopped (not
+    converged). Newton converging to a simple root gains digits each step, and even at a
+    double root (a fold) it halves the error, so the residual falls 4x per step; starts
+    that wander into locked-wheel corners stall at residuals of 1..100 and would otherwise
+    spend the whole budget there.
     """
     Z = np.array(Z0, float, copy=True)
     n = Z.shape[1]
@@ -125,7 +139,8 @@ def batch_newton(Z0: np.ndarray, theta: np.ndarray, tol: float = 1e-10, max_iter
     # step cheap, and the line search stops a point once no step improves it
     inner = tol * 1e-2
     active = np.isfinite(res) & (res > inner)
-    for _ in range(max_iter):
+    hist = [res.copy()] if prune_after is not None else None
+    for it in range(max_iter):
         idx = np.flatnonzero(active)
         if idx.size == 0:
             break
@@ -167,6 +182,11 @@ def batch_newton(Z0: np.ndarray, theta: np.ndarray, tol: float = 1e-10, max_iter
         res[idx] = newr
         its[idx] += 1
         active[idx] = (newr > inner) & ~stuck
+        if hist is not None:
+            hist.append(res.copy())
+            if it + 1 >= max(prune_after, PRUNE_WINDOW):
+                stalled = res > 0.5 * hist[-1 - PRUNE_WINDOW]
+                active &= ~stalled
     return Z, res, its
 
 

@@ -31,6 +31,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from vehstab._linalg import eigvals
 from vehstab._settings import check_keys
 from vehstab.models.fastcall import FastFunction
 from vehstab.status import Status
@@ -413,7 +414,7 @@ class _Tracer:
         f, M, fz = ev if ev is not None else self.eval(y)
         t = self.tangent(M, t_ref, direction)
         z, lam = self.unscale(y)
-        ev = self.p.eigen_map(z, lam, fz) if self.p.eigen_map else np.linalg.eigvals(fz)
+        ev = self.p.eigen_map(z, lam, fz) if self.p.eigen_map else eigvals(fz)
         ev = ev[np.lexsort((ev.imag, -ev.real))]
         tests = {}
         if "fold" in self.st.detect:

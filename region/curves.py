@@ -23,6 +23,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from vehstab._linalg import eigvals
 from vehstab.models.fastcall import FastFunction
 
 from .continuation import (
@@ -170,7 +171,7 @@ def curve_problem(kind: str, theta: np.ndarray, p1: str = "delta", p2: str = "Tb
         d0 = 1.0
 
     def eig(x: np.ndarray, lam: float, _fz: np.ndarray) -> np.ndarray:
-        return np.linalg.eigvals(jac(x, lam))
+        return eigvals(jac(x, lam))
 
     w_ref: list[np.ndarray] = []
 
@@ -187,12 +188,12 @@ def curve_problem(kind: str, theta: np.ndarray, p1: str = "delta", p2: str = "Tb
         return float(w @ dA @ v)
 
     def bt_fold(x: np.ndarray, lam: float, _fz: np.ndarray) -> float:
-        ev = np.linalg.eigvals(jac(x, lam))
+        ev = eigvals(jac(x, lam))
         rest = np.delete(ev, np.argmin(np.abs(ev)))
         return float(np.prod(rest).real) if rest.size else 1.0
 
     def bt_hopf(x: np.ndarray, lam: float, _fz: np.ndarray) -> float:
-        ev = np.linalg.eigvals(jac(x, lam))
+        ev = eigvals(jac(x, lam))
         i, j = critical_pair(ev)
         return float((ev[i] * ev[j]).real)
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import math
 from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import Any
@@ -19,6 +20,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from vehstab._linalg import eigvals
 from vehstab._settings import check_keys
 from vehstab.models import Vehicle, paper_vehicle
 from vehstab.models.fastcall import FastFunction, per_thread_cache
@@ -129,11 +131,18 @@ class EquilibriumSettings:
         Where equilibria are sought (and where Ipopt's bounds lie).
     n_vy, n_r : int
         Grid of starts in (vy, r) for :func:`find_equilibria`; each is combined with
-        rolling (small slip) and sliding (large slip) wheel guesses.
-    compiled : bool
-        Batched solves (:func:`find_equilibria`, :func:`solve_equilibria`) evaluate generated
-        C of the mapped model (about 2.5x faster; needs a C compiler, built once per batch
-        size and cached, see :func:`vehstab.models.codegen.compile_function`).
+        rolling (small slip) and sliding (large slip) wheel guesses. The default 11 x 11
+        reaches every equilibrium of the box from 8 or more starts at the points checked
+        against a dense independent search (tests/test_equilibria.py).
+    prune_after : int or None
+        In :func:`find_equilibria`, from this Newton iteration on a start whose residual
+        did not halve over its last 4 iterations is given up (converging starts quarter
+        it per step even at a fold); ``None`` runs every start for ``max_iter``.
+    compiled : {"auto", True, False}
+        Batched and single solves evaluate generated C of the model (about 4x faster per
+        evaluation; compiled once, cached on disk, see
+        :func:`vehstab.models.codegen.compile_function`). ``auto``: where a C compiler
+        exists.
     solver_options : dict
         Passed to Ipopt unchanged (e.g. ``{"ipopt.max_iter": 500}``).
     """
@@ -142,9 +151,10 @@ class EquilibriumSettings:
     max_iter: int = 60
     method: str = "auto"
     box: SearchBox = field(default_factory=SearchBox)
-    n_vy: int = 21
-    n_r: int = 21
-    compiled: bool = False
+    n_vy: int = 11
+    n_r: int = 11
+    prune_after: int | None = 6
+    compiled: bool | str = "auto"
     solver_options: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -161,6 +171,21 @@ class EquilibriumSettings:
         for k in self.solver_options:
             if not isinstance(k, str):
                 raise ValueError(f"solver_options keys must be strings, got {k!r}")
+        if self.compiled not in ("auto", True, False):
+            raise ValueError(f"compiled = {self.compiled!r} must be 'auto', True or False")
+        if self.prune_after is not None and not (isinstance(self.prune_after, int)
+                                                 and self.prune_after >= 1):
+            raise ValueError(f"prune_after = {self.prune_after!r} must be an integer >= 1 "
+                             "or None")
+
+    @property
+    def use_compiled(self) -> bool:
+        """Whether solves evaluate compiled C (``compiled``, with ``auto`` resolved)."""
+        if self.compiled == "auto":
+            from vehstab.models.codegen import have_compiler
+
+            return have_compiler()
+        return bool(self.compiled)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> EquilibriumSettings:
@@ -304,41 +329,101 @@ def equilibrium_from_state(z: np.ndarray, theta: np.ndarray, *, iterations: int 
 def _from_certificate(z: np.ndarray, theta: np.ndarray, cert: tuple, iterations: int,
                       method: str) -> Equilibrium:
     f, fz, sl = cert
-    ev = _sorted_ev(np.linalg.eigvals(fz))
+    ev = _sorted_ev(eigvals(fz))
+    x = np.empty(5)
+    x[0] = theta[0]
+    x[1:] = z
     return Equilibrium(
         vx=float(theta[0]), delta=float(theta[1]), Tb=float(theta[2]),
-        x=np.r_[theta[0], z], residual=float(np.linalg.norm(f)), eigenvalues=ev,
-        stable=bool(np.all(ev.real < 0)), type=classify(ev), slips=sl,
+        x=x, residual=math.sqrt(float(f @ f)), eigenvalues=ev,
+        stable=bool(ev[0].real < 0), type=classify(ev), slips=sl,
         iterations=iterations, method=method,
     )
 
 
 #: Newton steps unrolled into the single-solve Function (more are taken by the damped
 #: Newton fallback).
-UNROLLED_STEPS = 14
+UNROLLED_STEPS = 20
+
+
+#: Trial step lengths of the unrolled line search: ``lam_max * 2**-j``, j < this.
+LINE_SEARCH_TRIALS = 8
+
+
+@lru_cache(maxsize=4)
+def _newton_step(tol: float) -> ca.Function:
+    """``(z, theta) -> (z_next, moved)``: one damped Newton step on the exact Jacobian, the
+    same rule as :func:`~vehstab.region._newton.batch_newton`: the step is cut so the wheel
+    speeds stay >= 0, then the longest of :data:`LINE_SEARCH_TRIALS` halvings that lowers
+    ``|f|`` by the Armijo factor ``1 - 1e-4 lam`` is taken; no move once ``|f| <= tol / 100``
+    (one step past the acceptance, to the floating-point floor) or when no trial is
+    accepted. The halvings are evaluated only where the first trial fails, and nothing
+    once converged (short-circuit conditionals)."""
+    fns = system_functions()
+    z = ca.SX.sym("z", 4)
+    th = ca.SX.sym("theta", len(THETA_NAMES))
+    f, fz, _ = fns["FJ"](z, th)
+    nf = ca.norm_2(f)
+    dz = -ca.solve(fz, f)
+    lam_max = ca.SX(1.0)
+    for k in (2, 3):
+        lam_max = ca.if_else(z[k] + dz[k] < 0, ca.fmin(lam_max, 0.99 * z[k] / -dz[k]), lam_max)
+    z1 = z + lam_max * dz
+    ok1 = ca.norm_2(fns["F"](z1, th)) <= (1 - 1e-4 * lam_max) * nf
+    first = ca.Function("eq_step_first", [z, th], [z1, ok1, dz, lam_max, nf])
+    # the halvings: lam_max / 2 ... / 2^(K-1)
+    dzs, lms, nfs = ca.SX.sym("dz", 4), ca.SX.sym("lam"), ca.SX.sym("nf")
+    nxt, moved = z, ca.SX(0)
+    for j in reversed(range(1, LINE_SEARCH_TRIALS)):
+        lam = lms * 0.5**j
+        zt = z + lam * dzs
+        ok = ca.norm_2(fns["F"](zt, th)) <= (1 - 1e-4 * lam) * nfs
+        nxt = ca.if_else(ok, zt, nxt)
+        moved = ca.if_else(ok, 1, moved)
+    halve = ca.Function("eq_step_halve", [z, th, dzs, lms, nfs], [nxt, moved])
+    zm = ca.MX.sym("z", 4)
+    tm = ca.MX.sym("theta", len(THETA_NAMES))
+    z1m, okm, dzm, lmm, nfm = first(zm, tm)
+    zh, mh = halve(zm, tm, dzm, lmm, nfm)
+    zn = ca.if_else(okm, z1m, zh, True)
+    mv = ca.if_else(okm, 1, mh, True)
+    step = ca.Function("eq_newton_step", [zm, tm], [zn, mv])
+    # once converged, not even the Jacobian is evaluated
+    zs = ca.MX.sym("z", 4)
+    nf0 = ca.norm_2(ca.Function("eq_f", [z, th], [fns["F"](z, th)])(zs, tm))
+    zn2, mv2 = step(zs, tm)
+    inner = 1e-2 * tol  # past tol to the floating-point floor, as batch_newton does
+    return ca.Function("eq_newton_step_sc", [zs, tm],
+                       [ca.if_else(nf0 > inner, zn2, zs, True),
+                        ca.if_else(nf0 > inner, mv2, 0, True)])
 
 
 @lru_cache(maxsize=4)
 def _unrolled_newton(tol: float) -> ca.Function:
-    """``(z0, theta) -> (z, iterations)``: up to :data:`UNROLLED_STEPS` full Newton steps
-    on the exact Jacobian in one Function; a point stops moving once ``|f| <= tol``, and
-    ``iterations`` counts the steps it took (CasADi's rootfinder, called through its
-    buffers, reports none)."""
-    fns = system_functions()
-    z0 = ca.SX.sym("z0", 4)
-    th = ca.SX.sym("theta", len(THETA_NAMES))
+    """``(z0, theta) -> (z, iterations, f, f_z, slips)``: up to :data:`UNROLLED_STEPS`
+    damped Newton steps (:func:`_newton_step`) in one Function, then the certificate at the
+    end point (as :func:`_certificate_function`); ``iterations`` counts the steps that
+    moved (CasADi's rootfinder, called through its buffers, reports none). Built in MX
+    around the step Function, so its generated C holds the step once."""
+    step = _newton_step(tol)
+    z0 = ca.MX.sym("z0", 4)
+    th = ca.MX.sym("theta", len(THETA_NAMES))
     z, its = z0, 0
     for _ in range(UNROLLED_STEPS):
-        f, fz, _ = fns["FJ"](z, th)
-        go = ca.norm_2(f) > tol
-        z = ca.if_else(go, z - ca.solve(fz, f), z)
-        its = its + ca.if_else(go, 1, 0)
-    return ca.Function("eq_newton_unrolled", [z0, th], [z, its])
+        z, moved = step(z, th)
+        its = its + moved
+    f, fz, sl = _certificate_function()(z, th)
+    return ca.Function("eq_newton_unrolled", [z0, th], [z, its, f, ca.densify(fz), sl])
 
 
 @per_thread_cache
-def _unrolled_fast(tol: float) -> FastFunction:
-    return FastFunction(_unrolled_newton(tol))
+def _unrolled_fast(tol: float, compiled: bool = False) -> FastFunction:
+    fn = _unrolled_newton(tol)
+    if compiled:
+        from vehstab.models.codegen import compile_function
+
+        fn = compile_function(fn, "-O2")
+    return FastFunction(fn)
 
 
 _ZSCALE = np.array([1.0, 0.1, 10.0, 10.0])  # variable scaling for Ipopt: m/s, rad/s, rad/s
@@ -433,17 +518,15 @@ def solve_equilibrium(
 
 
 def _solve_theta(theta: np.ndarray, z0: np.ndarray, settings: EquilibriumSettings) -> Equilibrium:
-    fast = _fast()
-    best_z, best_r = z0, float(np.linalg.norm(fast.f(z0, theta)))
     if settings.method in ("auto", "newton"):
-        with np.errstate(all="ignore"):  # a diverging start gives inf/nan: rejected below
-            z, its = _unrolled_fast(settings.tol)(z0, theta)
-        z = np.asarray(z, float).ravel()
-        cert = _certificate(z, theta)
-        r = float(np.linalg.norm(cert[0]))
-        if np.isfinite(r) and r <= settings.tol and np.all(z[2:] >= 0):
-            return _from_certificate(z, theta, cert, int(np.asarray(its).ravel()[0]),
-                                     "newton")
+        # (CasADi evaluates: a diverging start gives inf/nan silently, rejected below)
+        z, its, f, fz, sl = _unrolled_fast(settings.tol, settings.use_compiled)(z0, theta)
+        cert = (f, fz, sl)
+        r = float(np.sqrt(f @ f))
+        if r <= settings.tol and z[2] >= 0 and z[3] >= 0:  # (NaN compares False)
+            return _from_certificate(z, theta, cert, int(its[0]), "newton")
+    best_z, best_r = z0, float(np.linalg.norm(_fast().f(z0, theta)))
+    if settings.method in ("auto", "newton"):
         if np.isfinite(r) and r < best_r:
             best_z, best_r = z, r
         # damped Newton (line search) from the same start
@@ -482,14 +565,9 @@ def _starts(theta: np.ndarray, settings: EquilibriumSettings) -> np.ndarray:
     rs = np.linspace(-box.r_max, box.r_max, settings.n_r)
     kap = [k for k in (-0.02, -0.6) if box.slip_min <= k <= box.slip_max] or [
         0.5 * (box.slip_min + box.slip_max)]
-    out = []
-    for vy in vys:
-        for r in rs:
-            vxf = front_wheel_speed(vy, r, theta)
-            for kf in kap:
-                for kr in kap:
-                    out.append([vy, r, max(vxf, 0.1) * (1 + kf) / re, vx * (1 + kr) / re])
-    return np.array(out).T
+    VY, R, KF, KR = (a.ravel() for a in np.meshgrid(vys, rs, kap, kap, indexing="ij"))
+    vxf = np.maximum(front_wheel_speed(VY, R, theta), 0.1)
+    return np.vstack([VY, R, vxf * (1 + KF) / re, vx * (1 + KR) / re])
 
 
 def find_equilibria(
@@ -531,16 +609,17 @@ def find_equilibria(
 def _find_theta(theta: np.ndarray, settings: EquilibriumSettings) -> list[Equilibrium]:
     Z0 = _starts(theta, settings)
     Z, res, its = batch_newton(Z0, theta, settings.tol, settings.max_iter,
-                               compiled=settings.compiled)
-    ok = np.isfinite(res) & (res <= settings.tol)
+                               compiled=settings.use_compiled,
+                               prune_after=settings.prune_after)
+    ok = np.flatnonzero(np.isfinite(res) & (res <= settings.tol))
     found: list[np.ndarray] = []
     iters: list[int] = []
-    for j in np.flatnonzero(ok):
-        z = Z[:, j]
-        if any(np.all(np.abs(z - s) <= 1e-6 * (1 + np.abs(s))) for s in found):
-            continue
-        found.append(z)
-        iters.append(int(its[j]))
+    while ok.size:  # one representative per cluster of converged starts
+        s = Z[:, ok[0]]
+        found.append(s)
+        iters.append(int(its[ok[0]]))
+        same = np.all(np.abs(Z[:, ok] - s[:, None]) <= 1e-6 * (1 + np.abs(s[:, None])), axis=0)
+        ok = ok[~same]
     eqs = []
     for z, i in zip(found, iters, strict=True):
         cert = _certificate(z, theta)
@@ -625,7 +704,7 @@ def solve_equilibria(
         Z, res, its, jac = _solve_warm(Z0, thetas, settings)
     else:
         Z, res, its = batch_newton(Z0, thetas if n > 1 else thetas[:, 0], settings.tol,
-                                   settings.max_iter, compiled=settings.compiled)
+                                   settings.max_iter, compiled=settings.use_compiled)
     conv = np.isfinite(res) & (res <= settings.tol)
     ev = np.full((n, 4), np.nan + 0j)
     if conv.any():
@@ -634,7 +713,7 @@ def solve_equilibria(
         need = np.flatnonzero(np.isnan(fz[0]))  # not ended on by full Newton steps
         if need.size:
             fz[:, need] = mapped(1, Z[:, idx[need]], thetas[:3, idx[need]], base,
-                                 settings.compiled)[1]
+                                 settings.use_compiled)[1]
         E = np.linalg.eigvals(fz.reshape(4, 4, idx.size, order="F").transpose(2, 0, 1))
         order = np.lexsort((E.imag, -E.real), axis=-1)
         ev[idx] = np.take_along_axis(E, order, axis=-1)
@@ -680,7 +759,7 @@ def _solve_warm(Z0: np.ndarray, thetas: np.ndarray, settings: EquilibriumSetting
     finally solved from the cold start with the full iteration budget."""
     n = Z0.shape[1]
     tol = settings.tol
-    cc = settings.compiled
+    cc = settings.use_compiled
     Z, res, its = Z0.copy(), np.full(n, np.inf), np.zeros(n, int)
     jac = np.full((16, n), np.nan)  # f_z at the returned points, where Newton ended on them
     done = np.zeros(n, bool)

@@ -9,6 +9,7 @@ exact derivatives serves them all. The equations come from
 
 from __future__ import annotations
 
+import math
 from functools import lru_cache
 from typing import Any
 
@@ -64,16 +65,20 @@ def theta_index(name: str) -> int:
 def theta_vector(vehicle: Vehicle, vx: float, delta: float, Tb: float) -> np.ndarray:
     """``theta`` for a vehicle at frozen speed ``vx`` [m/s], steering ``delta`` [rad] and
     total braking torque ``Tb`` [N m]; checks the ranges."""
+    vx, delta, Tb = float(vx), float(delta), float(Tb)
     for name, val in (("vx", vx), ("delta", delta), ("Tb", Tb)):
-        if not np.isfinite(val):
+        if not math.isfinite(val):
             raise ValueError(f"{name} = {val!r} must be finite")
     if vx <= 0:
         raise ValueError(f"vx = {vx!r} m/s is outside the allowed range (0, inf)")
     if Tb < 0:
         raise ValueError(f"Tb = {Tb!r} N m is outside the allowed range [0, inf)")
-    if abs(delta) >= np.pi / 2:
+    if abs(delta) >= math.pi / 2:
         raise ValueError(f"delta = {delta!r} rad is outside the allowed range (-pi/2, pi/2)")
-    return np.r_[float(vx), float(delta), float(Tb), vehicle.to_vector()]
+    out = np.empty(len(THETA_NAMES))
+    out[:3] = vx, delta, Tb
+    out[3:] = vehicle.to_vector()
+    return out
 
 
 @lru_cache(maxsize=1)

@@ -182,7 +182,8 @@ def test_compiled_batch_equals_interpreted(vehicle, tmp_path, monkeypatch):
         pytest.skip("no C compiler")
     monkeypatch.setenv("VEHSTAB_CACHE", str(tmp_path))
     tb = np.linspace(0.0, 500.0, 100)
-    a = solve_equilibria(30.0, 0.015, tb, vehicle, guess=[2.0, -0.1, 120.0, 120.0])
+    a = solve_equilibria(30.0, 0.015, tb, vehicle, guess=[2.0, -0.1, 120.0, 120.0],
+                         settings=EquilibriumSettings(compiled=False))
     b = solve_equilibria(30.0, 0.015, tb, vehicle, guess=[2.0, -0.1, 120.0, 120.0],
                          settings=EquilibriumSettings(compiled=True))
     assert a.converged.all() and b.converged.all()
@@ -200,3 +201,52 @@ def test_the_newton_path_reports_its_iterations():
     assert e.method == "newton" and 2 <= e.iterations <= 14 and e.residual < 1e-10
     again = solve_equilibrium(30.0, 0.015, 400.0, guess=e.z)
     assert again.iterations == 0 and np.allclose(again.z, e.z, atol=1e-12)
+
+
+def _dense_independent_search(vx, delta, tb, vehicle, n=13):
+    """Every equilibrium in the default box by MINPACK's hybrid Powell method (its own
+    finite-difference Jacobian, no line search, nothing shared with vehstab's solver but
+    the model's right-hand side) from a dense grid: n x n in (vy, r) times three wheel
+    slips per wheel (rolling, near the peak, sliding)."""
+    from scipy.optimize import root
+
+    from vehstab.region.system import FastSystem, theta_vector
+
+    th = theta_vector(vehicle, vx, delta, tb)
+    fs = FastSystem()
+    f = lambda z: fs.f(z, th)  # noqa: E731
+    out = []
+    for vy in np.linspace(-10, 10, n):
+        for r in np.linspace(-1, 1, n):
+            for kf in (-0.01, -0.2, -0.9):
+                for kr in (-0.01, -0.2, -0.9):
+                    z0 = np.array([vy, r, vx * (1 + kf) / vehicle.Re, vx * (1 + kr) / vehicle.Re])
+                    z = root(f, z0, method="hybr", options={"xtol": 1e-13}).x
+                    if (np.linalg.norm(f(z)) < 1e-8 and abs(z[0]) <= 10 and abs(z[1]) <= 1
+                            and min(z[2], z[3]) >= 0
+                            and not any(np.allclose(z, s, rtol=1e-6, atol=1e-8) for s in out)):
+                        out.append(z)
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("vx, delta, tb", [
+    (30.0, 0.015, 400.0),     # three equilibria, one stable
+    (30.0, 0.015, 267.0795),  # 4e-4 N m above the fold: two of them nearly merged
+    (30.0, 0.015, 700.0),     # four, between the folds at 673.88 and 709.11 N m
+    (20.0, 0.0, 650.0),       # six, mirror pairs and the straight ones
+    (45.0, 0.005, 590.0),     # three at high speed
+    (10.0, 0.1, 200.0),       # one, large steering
+])
+def test_find_equilibria_is_complete_against_a_dense_independent_search(vx, delta, tb, vehicle):
+    """Issue 11: the pruned, 11 x 11 search finds every equilibrium that an independent
+    dense search (another method, 13 x 13 x 9 starts) finds, and nothing else; so does the
+    interpreted evaluation path."""
+    ref = _dense_independent_search(vx, delta, tb, vehicle)
+    assert ref
+    for compiled in (True, False):
+        got = find_equilibria(vx, delta, tb, vehicle,
+                              settings=EquilibriumSettings(compiled=compiled))
+        assert len(got) == len(ref), (compiled, [e.z for e in got], ref)
+        for z in ref:
+            assert min(np.abs(e.z - z).max() for e in got) < 1e-7
