@@ -114,9 +114,7 @@ def main() -> None:
         t_fine = min(t_fine, (time.perf_counter() - t0) / fine.size)
     assert g.converged.all()
     comp = interp  # the default is compiled where a compiler exists: time the other one
-    t0 = time.perf_counter()
     solve_equilibria(30.0, 0.015, fine, vehicle, guess=centre, settings=comp)
-    t_build = time.perf_counter() - t0
     t_comp = np.inf
     for _ in range(3):
         t0 = time.perf_counter()

@@ -81,3 +81,20 @@ class FastFunction:
         for (r, c), a in zip(self._out_shape, self._out, strict=True):
             res.append(a.copy() if c == 1 else a.reshape((r, c), order="F").copy())
         return tuple(res)
+
+    @property
+    def input_buffers(self) -> list[np.ndarray]:
+        """The live input buffers (flat, column-major): write into them, then
+        :meth:`evaluate`. For hot loops whose inputs are partly constant."""
+        return self._in
+
+    @property
+    def output_buffers(self) -> list[np.ndarray]:
+        """The live output buffers (flat, column-major), overwritten by each evaluation:
+        copy what must outlive the next one."""
+        return self._out
+
+    def evaluate(self) -> None:
+        """Evaluate on the current contents of :attr:`input_buffers`."""
+        self._trigger()
+

@@ -78,6 +78,128 @@ def _derived_functions(F: ca.Function) -> tuple[ca.Function, ca.Function]:
     return fj_fn, fold_fn
 
 
+_CORRECTORS: dict[tuple, tuple[ca.Function, FastFunction | None]] = {}
+SX_DET_MAX = 6  # largest matrix whose determinant the corrector expands symbolically
+
+
+def _corrector_function(F: ca.Function, max_newton: int, tol: float) -> ca.Function:
+    """One continuation step's corrector as one Function: Newton on the bordered system
+    ``F(y) = 0, t . (y - y_pred) = 0`` in scaled variables, unrolled ``max_newton`` times,
+    then the tangent and the branch-point determinant at the result.
+
+    ``(y_pred, t, q, s) -> (y, ok, iterations, bp, hopf, f, t_new, vec(f_z))`` packed in
+    one vector, with ``s`` the scales ``(z_scale, lam_scale)``. The rule is the python
+    corrector's: converged after a step shorter than 1e-6 once ``|f| <= tol``; ``ok`` is 0
+    where it did not converge or met a non-finite value. ``t_new`` solves
+    ``[F_y; t] t_new = e`` (unit, oriented along ``t``), ``bp = det [F_y; t_new]``.
+    """
+    n, nq = F.size_in(0)[0], F.size_in(2)[0]
+    yp = ca.SX.sym("y_pred", n + 1)
+    t = ca.SX.sym("t", n + 1)
+    q = ca.SX.sym("q", nq)
+    sc = ca.SX.sym("s", n + 1)
+    y = ca.SX.sym("y", n + 1)
+    zs = ca.SX.sym("z", n)
+    ls = ca.SX.sym("l")
+    f_expr = F(zs, ls, q)
+    fj = ca.Function("cfj", [zs, ls, q], [f_expr, ca.jacobian(f_expr, zs),
+                                            ca.jacobian(f_expr, ls)])
+
+    def bordered(y: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
+        x = y * sc
+        f, fz, fl = fj(x[:n], x[n], q)
+        return f, fz, ca.horzcat(fz * ca.repmat(sc[:n].T, n, 1), fl * sc[n])
+
+    # one Newton iteration on the state (y, done, ok, last, its); its generated C is held
+    # once and called max_newton times (gcc compiles it in about a second)
+    done, ok, last, its, first = (ca.SX.sym(k) for k in ("done", "ok", "last", "its", "first"))
+    f, _, M = bordered(y)
+    nf = ca.norm_2(f)
+    conv = ca.logic_and(ca.logic_and(last < 1e-6, nf <= tol), first < 0.5)
+    ok_n = ca.if_else(done, ok, ca.if_else(conv, 1, ok))
+    done_n = ca.logic_or(done, conv)
+    dy = -ca.solve(ca.vertcat(M, t.T), ca.vertcat(f, ca.dot(t, y - yp)))
+    it_fn = ca.Function("cont_newton_iter", [y, yp, t, q, sc, done, ok, last, its, first],
+                        [ca.if_else(done_n, y, y + dy), done_n, ok_n,
+                         ca.if_else(done_n, last, ca.norm_2(dy)),
+                         its + ca.if_else(done_n, 0, 1)])
+    # the end: convergence at the last iterate, new tangent, test functions
+    f, fz, M = bordered(y)
+    nf = ca.norm_2(f)
+    ok_e = ca.if_else(done, ok, ca.if_else(nf <= tol, 1, 0))
+    e = ca.DM.zeros(n + 1)
+    e[n] = 1.0
+    tn = ca.solve(ca.vertcat(M, t.T), e)
+    tn = tn / ca.norm_2(tn)
+    # determinants by expansion: only where small (NaN: the caller takes numpy's)
+    bp = ca.det(ca.vertcat(M, tn.T)) if n + 1 <= SX_DET_MAX else ca.SX(np.nan)
+    finite = ca.logic_and(nf < ca.inf, ca.norm_2(tn) < ca.inf)
+    ok_e = ca.if_else(finite, ok_e, 0)
+    hb = (ca.SX(1.0) if n == 1 else _bialternate_det(fz) if n * (n - 1) // 2 <= SX_DET_MAX
+          else ca.SX(np.nan))
+    # one packed output: one copy per call
+    end_fn = ca.Function("cont_newton_end", [y, t, q, sc, done, ok, its],
+                         [ca.densify(ca.vertcat(y, ok_e, its + 1, bp, hb, f, tn, ca.vec(fz)))])
+    YP, T = ca.MX.sym("y_pred", n + 1), ca.MX.sym("t", n + 1)
+    Q, SC = ca.MX.sym("q", nq), ca.MX.sym("s", n + 1)
+    yk, dn, okk, lst, itk = YP, ca.MX(0), ca.MX(0), ca.MX(ca.inf), ca.MX(0)
+    for it in range(max_newton):
+        yk, dn, okk, lst, itk = it_fn(yk, YP, T, Q, SC, dn, okk, lst, itk,
+                                      1.0 if it == 0 else 0.0)
+    packed = end_fn(yk, T, Q, SC, dn, okk, itk)
+    return ca.Function("cont_corrector", [YP, T, Q, SC], [packed])
+
+
+def _bialternate_det(A: Any) -> Any:
+    """``det(2 A (.) I) = prod_{i<j} (l_i + l_j)``: the Hopf test of the compiled engine,
+    from the Jacobian alone (no eigenvalues; same sign as :func:`hopf_test`). SX or numpy."""
+    from .curves import bialternate
+
+    B = bialternate(A)
+    return ca.det(B) if isinstance(B, ca.SX) else float(np.linalg.det(B))
+
+
+#: ``engine="auto"`` compiles a corrector whose Newton iteration has at most this many
+#: SX instructions (the vehicle's branches: ~2,500, compiled in ~0.5 s); larger ones (fold
+#: and Hopf curves, whose systems hold second derivatives: ~30,000, 7-40 s of gcc) run in
+#: CasADi's virtual machine.
+COMPILE_MAX_INSTRUCTIONS = 10_000
+
+
+def _corrector_size(fn: ca.Function) -> int:
+    """SX instructions of the corrector's Newton iteration (its largest part)."""
+    for i in range(fn.n_instructions()):
+        try:
+            sub = fn.instruction_MX(i).which_function()
+        except RuntimeError:
+            continue
+        if sub.name() == "cont_newton_iter":
+            return int(sub.n_instructions())
+    return 0
+
+
+def _corrector(F: ca.Function, max_newton: int, tol: float, compiled: bool | None
+               ) -> FastFunction:
+    """The corrector Function of ``F``, compiled (C, cached on disk by content) or not
+    (``None``: compiled if small, see :data:`COMPILE_MAX_INSTRUCTIONS`); built once per
+    Function and settings in this process."""
+    key = (id(F), max_newton, tol, compiled)
+    hit = _CORRECTORS.get(key)
+    if hit is not None and hit[0] is F:
+        return FastFunction(hit[1])
+    fn = _corrector_function(F, max_newton, tol)
+    if compiled is None:  # auto: compile where gcc takes about a second, not a minute
+        compiled = _corrector_size(fn) <= COMPILE_MAX_INSTRUCTIONS
+    if compiled:
+        from vehstab.models.codegen import compile_function
+
+        fn = compile_function(fn, "-O1")
+    if len(_CORRECTORS) > 64:
+        _CORRECTORS.clear()
+    _CORRECTORS[key] = (F, fn)  # holds F: its id cannot be reused meanwhile
+    return FastFunction(fn)
+
+
 class ContinuationProblem:
     """``F(z, lam; q) = 0`` with exact derivatives, for continuation in ``lam``.
 
@@ -127,6 +249,7 @@ class ContinuationProblem:
         self.event_names = tuple(event_names)
         self.param_name = param_name
         self.z_names = tuple(z_names) if z_names else tuple(f"z{i}" for i in range(n))
+        self.F = F
         fj_fn, fold_fn = _derived_functions(F)
         self._fj = FastFunction(fj_fn)
         self._fold = FastFunction(fold_fn)
@@ -164,6 +287,14 @@ class ContinuationSettings:
     stop_on : tuple of str
         Kinds of special point that end the branch where they are located (stop reason:
         the kind), e.g. ``("fold",)``.
+    engine : {"auto", "compiled", "interpreted", "python"}
+        How a step's corrector runs. ``compiled``: the whole corrector (Newton iterations
+        on the bordered system, the new tangent, the branch-point determinant) is one
+        CasADi Function, generated as C and compiled once per problem Function (cached on
+        disk by content); ``interpreted``: the same Function in CasADi's virtual machine;
+        ``python``: the reference loop, one CasADi call per Newton iteration. ``auto``:
+        ``compiled`` where a C compiler exists, else ``interpreted``. All locate the same
+        points (tests/test_continuation.py).
     """
 
     h0: float = 0.05
@@ -176,6 +307,7 @@ class ContinuationSettings:
     detect: tuple[str, ...] = ("fold", "hopf", "branch_point")
     locate_tol: float = 1e-11
     stop_on: tuple[str, ...] = ()
+    engine: str = "auto"
 
     def __post_init__(self) -> None:
         if not (0 < self.h_min <= self.h0 <= self.h_max):
@@ -188,6 +320,11 @@ class ContinuationSettings:
                              "allowed: fold, hopf, branch_point")
         if not (0 < self.tol < 1):
             raise ValueError(f"tol = {self.tol!r} is outside the allowed range (0, 1)")
+        if self.engine not in ("auto", "compiled", "interpreted", "python"):
+            raise ValueError(f"engine = {self.engine!r}; allowed: auto, compiled, "
+                             "interpreted, python")
+        if not (isinstance(self.max_newton, int) and 1 <= self.max_newton <= 30):
+            raise ValueError(f"max_newton = {self.max_newton!r} must be an integer in [1, 30]")
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> ContinuationSettings:
@@ -333,14 +470,25 @@ def hopf_test(eigenvalues: np.ndarray) -> float:
     return float(prod.real)
 
 
-@dataclass
 class _Point:
-    y: np.ndarray  # scaled (z, lam)
-    t: np.ndarray  # unit tangent
-    fz: np.ndarray
-    ev: np.ndarray
-    tests: dict[str, float]
-    events: np.ndarray
+    """A corrected point: scaled ``y = (z, lam)``, unit tangent ``t``, ``f_z``, test and
+    event values; its eigenvalues (sorted) are computed on first use (a branch's are
+    computed together at its end)."""
+
+    __slots__ = ("y", "t", "fz", "tests", "events", "_eig", "_ev")
+
+    def __init__(self, y: np.ndarray, t: np.ndarray, fz: np.ndarray, tests: dict[str, float],
+                 events: np.ndarray, eig: Callable[[], np.ndarray]) -> None:
+        self.y, self.t, self.fz, self.tests, self.events = y, t, fz, tests, events
+        self._eig = eig
+        self._ev: np.ndarray | None = None
+
+    @property
+    def ev(self) -> np.ndarray:
+        if self._ev is None:
+            ev = self._eig()
+            self._ev = ev[np.lexsort((ev.imag, -ev.real))]
+        return self._ev
 
 
 class _Tracer:
@@ -350,6 +498,17 @@ class _Tracer:
         self.S = np.r_[prob.z_scale, prob.lam_scale]
         self.n = prob.n
         self.n_newton = 0
+        self.step = None
+        if st.engine != "python":
+            from vehstab.models.codegen import have_compiler
+
+            compiled = {"compiled": True, "interpreted": False}.get(
+                st.engine, None if have_compiler() else False)
+            self.step = _corrector(prob.F, st.max_newton, st.tol, compiled)
+            self._yp, self._t, q_buf, s_buf = self.step.input_buffers
+            q_buf[:] = prob.q  # constant over the branch
+            s_buf[:] = self.S
+            self._out = self.step.output_buffers[0]
 
     def unscale(self, y: np.ndarray) -> tuple[np.ndarray, float]:
         x = y * self.S
@@ -377,6 +536,24 @@ class _Tracer:
     def correct(self, y_pred: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, tuple] | None:
         """Newton on F(y) = 0, t . (y - y_pred) = 0. Returns the point and the evaluation
         there (reused for its tangent and eigenvalues), or None."""
+        if self.step is not None:
+            n = self.n
+            self._yp[:] = y_pred
+            self._t[:] = t
+            self.step.evaluate()
+            out = self._out.copy()
+            self.n_newton += int(out[n + 2])
+            y = out[:n + 1]
+            if out[n + 1] != 1.0 or not np.isfinite(y).all():
+                return None
+            k = n + 5
+            fz = out[k + 2 * n + 1:].reshape(n, n, order="F")
+            tn = out[k + n:k + 2 * n + 1]
+            bp, hb = float(out[n + 3]), float(out[n + 4])
+            if bp != bp:  # NaN: too large to expand in the Function
+                M = self.eval(y)[1]
+                bp = float(np.linalg.det(np.vstack([M, tn])))
+            return y, (out[k:k + n], None, fz, tn, bp, None if hb != hb else hb)
         with np.errstate(over="ignore", invalid="ignore"):  # a diverging try is rejected
             return self._correct(y_pred, t)
 
@@ -411,21 +588,34 @@ class _Tracer:
 
     def point(self, y: np.ndarray, t_ref: np.ndarray | None, direction: float = 1.0,
               ev: tuple | None = None) -> _Point:
-        f, M, fz = ev if ev is not None else self.eval(y)
-        t = self.tangent(M, t_ref, direction)
+        hb = None
+        if ev is not None and len(ev) == 6:  # from the one-Function corrector
+            f, M, fz, t, bp, hb = ev
+        else:
+            f, M, fz = ev if ev is not None else self.eval(y)
+            t = self.tangent(M, t_ref, direction)
+            bp = None
         z, lam = self.unscale(y)
-        ev = self.p.eigen_map(z, lam, fz) if self.p.eigen_map else eigvals(fz)
-        ev = ev[np.lexsort((ev.imag, -ev.real))]
-        tests = {}
+        pt = _Point(y, t, fz, {}, self.p.event_values(z, lam), self._eig(z, lam, fz))
+        tests = pt.tests
         if "fold" in self.st.detect:
             tests["fold"] = float(t[-1])
         if "branch_point" in self.st.detect:
-            tests["branch_point"] = float(np.linalg.det(np.vstack([M, t])))
+            tests["branch_point"] = (bp if bp is not None
+                                     else float(np.linalg.det(np.vstack([M, t]))))
         if "hopf" in self.st.detect:
-            tests["hopf"] = hopf_test(ev)
+            if self.step is not None and self.p.eigen_map is None:
+                tests["hopf"] = hb if hb is not None else _bialternate_det(fz)
+            else:
+                tests["hopf"] = hopf_test(pt.ev)
         for name, fn in self.p.tests.items():
             tests[name] = float(fn(z, lam, fz))
-        return _Point(y, t, fz, ev, tests, self.p.event_values(z, lam))
+        return pt
+
+    def _eig(self, z: np.ndarray, lam: float, fz: np.ndarray) -> Callable[[], np.ndarray]:
+        if self.p.eigen_map is not None:
+            return lambda: self.p.eigen_map(z, lam, fz)
+        return lambda: eigvals(fz)
 
     def at_arclength(self, base: _Point, s: float) -> _Point | None:
         res = self.correct(base.y + s * base.t, base.t)
@@ -569,6 +759,11 @@ def continue_branch(
         h = min(st.h_max, h * 1.3)
     lam_arr = np.array([tr.unscale(p.y)[1] for p in pts])
     z_arr = np.array([tr.unscale(p.y)[0] for p in pts])
+    todo = [p for p in pts if p._ev is None]
+    if todo and problem.eigen_map is None:  # all at once: one LAPACK call per matrix
+        E = np.linalg.eigvals(np.stack([p.fz for p in todo]))
+        for p, e in zip(todo, E, strict=True):
+            p._ev = e[np.lexsort((e.imag, -e.real))]
     ev = np.array([p.ev for p in pts])
     specials.sort(key=lambda s: (s.index, s.value))
     return Branch(problem.param_name, lam_arr, z_arr, ev, np.all(ev.real < 0, axis=1),

@@ -221,10 +221,26 @@ def test_sigint_ends_a_region_run_at_once(tmp_path):
     t_full = time.perf_counter() - t0
     assert full.returncode == 0, full.stderr
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    time.sleep(min(0.3 * t_full, 8.0))
+    # interrupt once the work has visibly started (the progress bar's first update), not
+    # after a guessed delay: under load a fixed delay fell before or after the work
+    import os
+    import select
+
+    seen = b""
+    deadline = time.perf_counter() + 120
+    while b"stability regions:" not in seen and time.perf_counter() < deadline:
+        ready, _, _ = select.select([p.stderr], [], [], 1.0)
+        if ready:
+            chunk = os.read(p.stderr.fileno(), 4096)
+            if not chunk:
+                break
+            seen += chunk
+    assert b"stability regions:" in seen, seen
+    time.sleep(min(0.1 * t_full, 2.0))
     t1 = time.perf_counter()
     p.send_signal(signal.SIGINT)
     _, err = p.communicate(timeout=120)
+    err = seen + err
     t_stop = time.perf_counter() - t1
     assert p.returncode == 130, err
     assert t_stop < 0.5 * t_full, (t_stop, t_full)

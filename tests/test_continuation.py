@@ -229,3 +229,105 @@ def test_a_huge_tb_range_finds_what_the_small_one_finds(paper_diagram, augmented
             assert min(abs(np.array(found) - v)) < 1e-6, (kind, v, found)
     fold = min(s.value for s in big.special_points if s.kind == "fold")
     assert abs(fold - augmented_fold[0]) < 1e-8 * fold
+
+
+# ------------------------------------------------------------- engines (issue 11)
+def _recorrect(prob, z, lam):
+    """Newton at fixed parameter from z (the continuation's own fixed-parameter solve)."""
+    from vehstab.region.continuation import _newton_fixed
+
+    zc = _newton_fixed(prob, np.asarray(z, float), float(lam), 1e-12, 30)
+    assert zc is not None
+    return zc
+
+
+def _same_points(prob, a, b):
+    """Every interior point of branch a, re-corrected at its parameter value, equals the
+    re-correction of the nearest point of b's polyline (interpolated) at that value."""
+    S = np.r_[prob.z_scale, prob.lam_scale]
+    Yb = np.column_stack([b.z, b.lam]) / S
+    for i in range(1, a.n_points - 1, max(1, a.n_points // 12)):
+        y = np.r_[a.z[i], a.lam[i]] / S
+        j = int(np.argmin(np.linalg.norm(Yb - y, axis=1)))
+        zb = b.z[j]
+        za = _recorrect(prob, a.z[i], a.lam[i])
+        zb = _recorrect(prob, zb, a.lam[i])
+        assert np.allclose(za, zb, rtol=1e-12, atol=1e-12), (i, za - zb)
+
+
+def _same_specials(a, b, tol=1e-9):
+    ka = [(s.kind, s.value) for s in a.special_points]
+    kb = [(s.kind, s.value) for s in b.special_points]
+    assert [k for k, _ in ka] == [k for k, _ in kb], (ka, kb)
+    for (_, va), (_, vb) in zip(ka, kb, strict=True):
+        assert abs(va - vb) <= tol * max(1.0, abs(va)), (va, vb)
+
+
+ENGINES = ("compiled", "interpreted")
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_engines_agree_on_a_branch(vehicle, engine):
+    """The one-Function corrector (compiled C or CasADi's virtual machine) and the python
+    reference locate the same folds and neutral saddle (1e-9 N m) and lie on the same
+    branch (re-corrected points equal to 1e-12)."""
+    th = theta_vector(vehicle, 30.0, 0.015, 300.0)
+    prob = vehicle_problem(th, "Tb")
+    z0 = find_equilibria(30.0, 0.015, 300.0, vehicle)[0].z
+    ref = [continue_branch(prob, z0, 300.0, (0.0, 800.0), d,
+                           ContinuationSettings(engine="python")) for d in (-1, 1)]
+    got = [continue_branch(prob, z0, 300.0, (0.0, 800.0), d,
+                           ContinuationSettings(engine=engine)) for d in (-1, 1)]
+    for a, b in zip(got, ref, strict=True):
+        assert a.stop_reason == b.stop_reason
+        _same_specials(a, b)
+        _same_points(prob, a, b)
+        assert np.allclose(np.sort_complex(a.eigenvalues[0]), np.sort_complex(b.eigenvalues[0]))
+    assert {s.kind for b in got for s in b.special_points} >= {"fold", "neutral_saddle"}
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_engines_agree_on_a_hopf_point(vehicle, engine):
+    """A Hopf point in delta at 50 m/s: the compiled engine's test function (the
+    bialternate determinant of the Jacobian, no eigenvalues) and the python engine's
+    (the product of eigenvalue sums) vanish at the same point."""
+    th = theta_vector(vehicle, 50.0, 0.03, 600.0)
+    e = [q for q in find_equilibria(50.0, 0.03, 600.0, vehicle) if q.stable][0]
+    prob = vehicle_problem(th, "delta")
+    a = continue_branch(prob, e.z, 0.03, (0.0, 0.2), settings=ContinuationSettings(engine=engine))
+    b = continue_branch(prob, e.z, 0.03, (0.0, 0.2), settings=ContinuationSettings(engine="python"))
+    assert any(s.kind == "hopf" for s in a.special_points)
+    _same_specials(a, b)
+    _same_points(prob, a, b)
+
+
+@pytest.mark.parametrize("kind, vx, tb", [("fold", 30.0, None), ("hopf", 50.0, 600.0)])
+def test_engines_agree_on_fold_and_hopf_curves(vehicle, kind, vx, tb):
+    """Curve continuation (fold curve from the fold at 267.08 N m; Hopf curve from the
+    Hopf point at 50 m/s, 600 N m) with the compiled and python engines: the same
+    codimension-2 points and ends, the same curve."""
+    from vehstab.region.curves import curve_problem, trace_curve
+
+    if kind == "fold":
+        th = theta_vector(vehicle, vx, 0.015, 300.0)
+        z0 = find_equilibria(vx, 0.015, 300.0, vehicle)[0].z
+        br = continue_branch(vehicle_problem(th, "Tb"), z0, 300.0, (0.0, 800.0), -1)
+        sp = [s for s in br.special_points if s.kind == "fold"][0]
+        p1 = 0.015
+    else:
+        th = theta_vector(vehicle, vx, 0.03, tb)
+        e = [q for q in find_equilibria(vx, 0.03, tb, vehicle) if q.stable][0]
+        br = continue_branch(vehicle_problem(th, "delta"), e.z, 0.03, (0.0, 0.2))
+        sp = [s for s in br.special_points if s.kind == "hopf"][0]
+        p1 = sp.value
+        th = theta_vector(vehicle, vx, p1, tb)
+    p2 = sp.value if kind == "fold" else tb
+    curves = {}
+    for engine in ("compiled", "python"):
+        st = ContinuationSettings(detect=(), h_max=0.2, engine=engine)
+        curves[engine] = trace_curve(kind, th, sp.z, p1, p2, (0.0, 800.0), settings=st,
+                                     p1_range=(-0.2, 0.2))
+    a, b = curves["compiled"], curves["python"]
+    assert a.stop_reason == b.stop_reason
+    _same_specials(a, b)
+    _same_points(curve_problem(kind, th, "delta", "Tb", p1_range=(-0.2, 0.2)), a, b)
