@@ -1,8 +1,10 @@
 """Small dense linear algebra at low call overhead (private).
 
-``numpy.linalg.eigvals`` spends ~30 us of Python wrapping on a 4 x 4 matrix; LAPACK's
-``dgeev`` called through SciPy's thin binding does the same work in a fifth of that. Used
-where eigenvalues are taken once per point (equilibria, continuation points).
+``numpy.linalg.eigvals`` spends ~30 us of Python wrapping on a 4 x 4 matrix (argument
+checks, type dispatch, the real/complex decision); the generalized ufunc behind it does
+the same LAPACK work (``geev``) in a fifth of that. Used where eigenvalues are taken once
+per point (equilibria, continuation points). The ufunc lives in a private NumPy module:
+where it is missing the public function is used (same values).
 """
 
 from __future__ import annotations
@@ -11,21 +13,24 @@ import numpy as np
 
 __all__ = ["eigvals"]
 
-_DGEEV = None
+try:  # NumPy >= 1.x ships it; private, so guarded
+    from numpy.linalg import _umath_linalg as _ul
+
+    _GUFUNC = _ul.eigvals
+except (ImportError, AttributeError):  # pragma: no cover - depends on NumPy's internals
+    _GUFUNC = None
 
 
 def eigvals(A: np.ndarray) -> np.ndarray:
-    """Eigenvalues of a real square matrix (complex array, LAPACK's order), as
+    """Eigenvalues of a real square matrix (complex array), as
     :func:`numpy.linalg.eigvals`; non-finite entries give NaNs instead of an error."""
-    global _DGEEV
-    if _DGEEV is None:
-        from scipy.linalg import lapack
-
-        _DGEEV = lapack.dgeev
     A = np.asarray(A, float)
     if not np.isfinite(A).all():
         return np.full(A.shape[0], np.nan + 0j)
-    wr, wi, _, _, info = _DGEEV(A, compute_vl=0, compute_vr=0, overwrite_a=0)
-    if info != 0:
-        return np.linalg.eigvals(A)  # let numpy raise its LinAlgError
-    return wr + 1j * wi
+    if _GUFUNC is not None:
+        with np.errstate(invalid="raise"):
+            try:
+                return _GUFUNC(A, signature="d->D")
+            except FloatingPointError:  # LAPACK did not converge: let numpy say so
+                pass
+    return np.linalg.eigvals(A).astype(complex)
