@@ -34,7 +34,7 @@ _WHERE: dict[str, str] = {
     "solve_equilibrium": "equilibria",
     "PhasePortrait": "phase",
     "phase_portrait": "phase",
-    "bialternate": "curves",
+    "bialternate": "continuation",
     "curve_problem": "curves",
     "trace_curve": "curves",
     "Region3D": "speed",

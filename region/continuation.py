@@ -45,6 +45,7 @@ __all__ = [
     "solve_fold",
     "hopf_test",
     "critical_pair",
+    "bialternate",
 ]
 
 
@@ -150,11 +151,38 @@ def _corrector_function(F: ca.Function, max_newton: int, tol: float) -> ca.Funct
     return ca.Function("cont_corrector", [YP, T, Q, SC], [packed])
 
 
+def bialternate(A: ca.SX | np.ndarray) -> ca.SX | np.ndarray:
+    """The bialternate product ``2 A (.) I`` (n(n-1)/2 square) of an n x n matrix.
+
+    Its eigenvalues are ``l_i + l_j`` (i < j) for the eigenvalues ``l`` of ``A``, so its
+    determinant vanishes at Hopf points and neutral saddles.
+    """
+    n = A.shape[0]
+    pairs = [(p, q) for p in range(1, n) for q in range(p)]
+    m = len(pairs)
+    sym = isinstance(A, (ca.SX, ca.MX))
+    B = ca.SX.zeros(m, m) if sym else np.zeros((m, m))
+    for i, (p, q) in enumerate(pairs):
+        for j, (r, s) in enumerate(pairs):
+            if r == q:
+                val = -A[p, s]
+            elif r != p and s == q:
+                val = A[p, r]
+            elif r == p and s == q:
+                val = A[p, p] + A[q, q]
+            elif r == p and s != q:
+                val = A[q, s]
+            elif s == p:
+                val = -A[q, r]
+            else:
+                continue
+            B[i, j] = val
+    return B
+
+
 def _bialternate_det(A: Any) -> Any:
     """``det(2 A (.) I) = prod_{i<j} (l_i + l_j)``: the Hopf test of the compiled engine,
     from the Jacobian alone (no eigenvalues; same sign as :func:`hopf_test`). SX or numpy."""
-    from .curves import bialternate
-
     B = bialternate(A)
     return ca.det(B) if isinstance(B, ca.SX) else float(np.linalg.det(B))
 

@@ -30,46 +30,18 @@ from .continuation import (
     Branch,
     ContinuationProblem,
     ContinuationSettings,
+    bialternate,
     continue_branch,
     critical_pair,
 )
 from .equilibria import SearchBox
 from .system import THETA_NAMES, FastSystem, system_functions
 
-__all__ = ["bialternate", "curve_problem", "trace_curve", "fold_null_vector", "CURVE_KINDS"]
+__all__ = ["curve_problem", "trace_curve", "fold_null_vector", "CURVE_KINDS"]
 
 CURVE_KINDS = ("fold", "hopf")
 _Z_SCALE = np.array([1.0, 0.1, 10.0, 10.0])
 _P_SCALE = {"delta": 0.01, "Tb": 100.0, "vx": 5.0, "mu": 0.1, "beta": 0.1}
-
-
-def bialternate(A: ca.SX | np.ndarray) -> ca.SX | np.ndarray:
-    """The bialternate product ``2 A (.) I`` (n(n-1)/2 square) of an n x n matrix.
-
-    Its eigenvalues are ``l_i + l_j`` (i < j) for the eigenvalues ``l`` of ``A``, so its
-    determinant vanishes at Hopf points and neutral saddles.
-    """
-    n = A.shape[0]
-    pairs = [(p, q) for p in range(1, n) for q in range(p)]
-    m = len(pairs)
-    sym = isinstance(A, (ca.SX, ca.MX))
-    B = ca.SX.zeros(m, m) if sym else np.zeros((m, m))
-    for i, (p, q) in enumerate(pairs):
-        for j, (r, s) in enumerate(pairs):
-            if r == q:
-                val = -A[p, s]
-            elif r != p and s == q:
-                val = A[p, r]
-            elif r == p and s == q:
-                val = A[p, p] + A[q, q]
-            elif r == p and s != q:
-                val = A[q, s]
-            elif s == p:
-                val = -A[q, r]
-            else:
-                continue
-            B[i, j] = val
-    return B
 
 
 def _build_curve_function(F: ca.Function, kind: str, k1: int, k2: int) -> ca.Function:
