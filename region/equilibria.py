@@ -64,7 +64,7 @@ class EqType(str, enum.Enum):
 
 def classify(eigenvalues: np.ndarray, imag_tol: float = 1e-9) -> EqType:
     """Type of an equilibrium from the eigenvalues of its Jacobian."""
-    ev = [complex(e) for e in np.asarray(eigenvalues).ravel()]
+    ev = np.asarray(eigenvalues).ravel().tolist()  # Python complex numbers
     lead = max(ev, key=lambda e: e.real)
     focus = abs(lead.imag) > imag_tol * max(1.0, abs(lead))
     n_pos = sum(1 for e in ev if e.real > 0)
@@ -182,9 +182,7 @@ class EquilibriumSettings:
     def use_compiled(self) -> bool:
         """Whether solves evaluate compiled C (``compiled``, with ``auto`` resolved)."""
         if self.compiled == "auto":
-            from vehstab.models.codegen import have_compiler
-
-            return have_compiler()
+            return _have_compiler()
         return bool(self.compiled)
 
     @classmethod
@@ -193,6 +191,12 @@ class EquilibriumSettings:
         if isinstance(d.get("box"), dict):
             d["box"] = SearchBox(**d["box"])
         return cls(**d)
+
+
+def _have_compiler() -> bool:
+    from vehstab.models.codegen import have_compiler
+
+    return have_compiler()
 
 
 _DEFAULT_SETTINGS = EquilibriumSettings()
@@ -352,7 +356,7 @@ LINE_SEARCH_TRIALS = 8
 
 @lru_cache(maxsize=4)
 def _newton_step(tol: float) -> ca.Function:
-    """``(z, theta) -> (z_next, moved)``: one damped Newton step on the exact Jacobian, the
+    """``(z, theta) -> (z_next, moved)`` (packed): one damped Newton step on the exact Jacobian, the
     same rule as :func:`~vehstab.region._newton.batch_newton`: the step is cut so the wheel
     speeds stay >= 0, then the longest of :data:`LINE_SEARCH_TRIALS` halvings that lowers
     ``|f|`` by the Armijo factor ``1 - 1e-4 lam`` is taken; no move once ``|f| <= tol / 100``
@@ -380,27 +384,25 @@ def _newton_step(tol: float) -> ca.Function:
         ok = ca.norm_2(fns["F"](zt, th)) <= (1 - 1e-4 * lam) * nfs
         nxt = ca.if_else(ok, zt, nxt)
         moved = ca.if_else(ok, 1, moved)
-    halve = ca.Function("eq_step_halve", [z, th, dzs, lms, nfs], [nxt, moved])
+    halve = ca.Function("eq_step_halve", [z, th, dzs, lms, nfs], [ca.vertcat(nxt, moved)])
+    # one conditional per decision, on packed (z, moved): each branch is evaluated once
     zm = ca.MX.sym("z", 4)
     tm = ca.MX.sym("theta", len(THETA_NAMES))
     z1m, okm, dzm, lmm, nfm = first(zm, tm)
-    zh, mh = halve(zm, tm, dzm, lmm, nfm)
-    zn = ca.if_else(okm, z1m, zh, True)
-    mv = ca.if_else(okm, 1, mh, True)
-    step = ca.Function("eq_newton_step", [zm, tm], [zn, mv])
+    step = ca.Function("eq_newton_step", [zm, tm],
+                       [ca.if_else(okm, ca.vertcat(z1m, 1), halve(zm, tm, dzm, lmm, nfm), True)])
     # once converged, not even the Jacobian is evaluated
     zs = ca.MX.sym("z", 4)
     nf0 = ca.norm_2(ca.Function("eq_f", [z, th], [fns["F"](z, th)])(zs, tm))
-    zn2, mv2 = step(zs, tm)
     inner = 1e-2 * tol  # past tol to the floating-point floor, as batch_newton does
     return ca.Function("eq_newton_step_sc", [zs, tm],
-                       [ca.if_else(nf0 > inner, zn2, zs, True),
-                        ca.if_else(nf0 > inner, mv2, 0, True)])
+                       [ca.if_else(nf0 > inner, step(zs, tm), ca.vertcat(zs, 0), True)])
 
 
 @lru_cache(maxsize=4)
 def _unrolled_newton(tol: float) -> ca.Function:
-    """``(z0, theta) -> (z, iterations, f, f_z, slips)``: up to :data:`UNROLLED_STEPS`
+    """``(z0, theta) -> (z, iterations, f, vec f_z, slips)`` (packed in one vector): up to
+    :data:`UNROLLED_STEPS`
     damped Newton steps (:func:`_newton_step`) in one Function, then the certificate at the
     end point (as :func:`_certificate_function`); ``iterations`` counts the steps that
     moved (CasADi's rootfinder, called through its buffers, reports none). Built in MX
@@ -410,10 +412,12 @@ def _unrolled_newton(tol: float) -> ca.Function:
     th = ca.MX.sym("theta", len(THETA_NAMES))
     z, its = z0, 0
     for _ in range(UNROLLED_STEPS):
-        z, moved = step(z, th)
-        its = its + moved
+        out = step(z, th)
+        z, its = out[:4], its + out[4]
     f, fz, sl = _certificate_function()(z, th)
-    return ca.Function("eq_newton_unrolled", [z0, th], [z, its, f, ca.densify(fz), sl])
+    # one packed output (z, iterations, f, vec f_z, slips): one copy per call
+    return ca.Function("eq_newton_unrolled", [z0, th],
+                       [ca.densify(ca.vertcat(z, its, f, ca.vec(fz), sl))])
 
 
 @per_thread_cache
@@ -520,8 +524,10 @@ def solve_equilibrium(
 def _solve_theta(theta: np.ndarray, z0: np.ndarray, settings: EquilibriumSettings) -> Equilibrium:
     if settings.method in ("auto", "newton"):
         # (CasADi evaluates: a diverging start gives inf/nan silently, rejected below)
-        z, its, f, fz, sl = _unrolled_fast(settings.tol, settings.use_compiled)(z0, theta)
-        cert = (f, fz, sl)
+        out = _unrolled_fast(settings.tol, settings.use_compiled)(z0, theta)[0]
+        z, f, sl = out[:4], out[5:9], out[25:29]
+        its = out[4:5]
+        cert = (f, out[9:25].reshape(4, 4, order="F"), sl)
         r = float(np.sqrt(f @ f))
         if r <= settings.tol and z[2] >= 0 and z[3] >= 0:  # (NaN compares False)
             return _from_certificate(z, theta, cert, int(its[0]), "newton")

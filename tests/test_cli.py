@@ -220,7 +220,15 @@ def test_sigint_ends_a_region_run_at_once(tmp_path):
     full = subprocess.run([*cmd[:-1], str(tmp_path / "full")], capture_output=True, timeout=600)
     t_full = time.perf_counter() - t0
     assert full.returncode == 0, full.stderr
-    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    def sigint_as_at_a_terminal() -> None:
+        # a shell starts background jobs with SIGINT ignored, and a Python started so keeps
+        # ignoring it (it installs no KeyboardInterrupt handler): this test failed whenever
+        # the suite itself ran in the background. Give the child a terminal's disposition.
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         preexec_fn=sigint_as_at_a_terminal)
     # interrupt once the work has visibly started (the progress bar's first update), not
     # after a guessed delay: under load a fixed delay fell before or after the work
     import os
