@@ -1,0 +1,492 @@
+"""The paper, end to end: one report from the built-in vehicle (``vehstab paper``).
+
+:func:`paper_report` runs every part of Wang et al. (2023) with vehstab and writes
+``report.md`` and ``report.html`` (figures embedded), every figure as a PNG under
+``figures/`` and every table as a CSV under ``tables/``, plus ``report.json`` (the
+numbers, the parameters, the package versions). A section per part:
+
+1. the model and its validation (the printed table's derivatives, the three simulation
+   cases);
+2. the equilibria of the paper's configuration beside the paper's printed saddle table;
+3. the bifurcation diagram in the braking torque and phase portraits;
+4. the 2-D regions at 30, 40 and 50 m/s with every boundary kind;
+5. the fitted 3-D region, and what the model says about the paper's 500 N m sentence;
+6. the energy-dissipation verification, with and without the inertia force;
+7. the region-constrained MPC in closed loop (the scenario suite).
+
+Each part's results are cached (``$VEHSTAB_CACHE/paper``, keyed by the part's settings,
+the vehicle and the package version), so a second run reuses them. ``fast=True`` runs
+coarser grids and fewer closed-loop runs (for CI); the report says which.
+"""
+
+from __future__ import annotations
+
+import base64
+import hashlib
+import json
+import re
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["PaperSettings", "Report", "paper_report", "PARTS"]
+
+PARTS = ("model", "equilibria", "bifurcation", "regions", "region3d", "energy", "mpc")
+
+
+@dataclass(frozen=True)
+class PaperSettings:
+    """How much of the study :func:`paper_report` runs.
+
+    Attributes
+    ----------
+    fast : bool
+        Coarse grids and few closed-loop runs (about a minute on 2 cores) instead of the
+        full study (about 10 minutes).
+    speeds_3d : tuple of float
+        Speeds [m/s] of the 3-D region (default: 30..50 every 1 m/s; fast: every 5).
+    verify_grid : (int, int)
+        Cells in (delta, Tb) of the energy verification (default 30 x 30; fast 8 x 8).
+    mpc_speeds : tuple of float
+        Initial speeds [m/s] of the closed-loop suite (default 30, 40, 50; fast 40).
+    workers : int
+        Processes for the region over speed, the energy maps and the closed-loop suite.
+    """
+
+    fast: bool = False
+    speeds_3d: tuple[float, ...] = ()
+    verify_grid: tuple[int, int] = (0, 0)
+    mpc_speeds: tuple[float, ...] = ()
+    workers: int = 2
+
+    def __post_init__(self) -> None:
+        if not self.speeds_3d:
+            step = 5.0 if self.fast else 1.0
+            object.__setattr__(self, "speeds_3d",
+                               tuple(float(v) for v in np.arange(30.0, 50.0 + 1e-9, step)))
+        if self.verify_grid == (0, 0):
+            object.__setattr__(self, "verify_grid", (8, 8) if self.fast else (30, 30))
+        if not self.mpc_speeds:
+            object.__setattr__(self, "mpc_speeds", (40.0,) if self.fast else (30.0, 40.0, 50.0))
+        if len(self.speeds_3d) < 2:
+            raise ValueError("speeds_3d must hold at least two speeds (the fit needs them)")
+        if not all(2 <= n <= 400 for n in self.verify_grid):
+            raise ValueError(f"verify_grid = {self.verify_grid!r}: each must lie in [2, 400]")
+        if not 1 <= self.workers <= 64:
+            raise ValueError(f"workers = {self.workers!r} is outside the allowed range [1, 64]")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"fast": self.fast, "speeds_3d": list(self.speeds_3d),
+                "verify_grid": list(self.verify_grid), "mpc_speeds": list(self.mpc_speeds),
+                "workers": self.workers}
+
+
+@dataclass
+class Report:
+    """What :func:`paper_report` wrote: the folder, the sections' Markdown, the figures'
+    and tables' paths, and the numbers of ``report.json``."""
+
+    out: Path
+    sections: list[tuple[str, str]] = field(default_factory=list)
+    figures: list[Path] = field(default_factory=list)
+    tables: list[Path] = field(default_factory=list)
+    numbers: dict[str, Any] = field(default_factory=dict)
+
+
+class _Writer:
+    """Collects one section's text, figures and tables into the output folder."""
+
+    def __init__(self, tmp: Path, report: Report) -> None:
+        self.tmp, self.report = tmp, report
+        (tmp / "figures").mkdir(exist_ok=True)
+        (tmp / "tables").mkdir(exist_ok=True)
+
+    def figure(self, fig: Any, name: str, caption: str) -> str:
+        from vehstab._io import save_figure
+
+        path = save_figure(fig, self.tmp / "figures" / f"{name}.png")
+        self.report.figures.append(Path("figures") / path.name)
+        return f"![{caption}](figures/{path.name})\n\n*{caption}*\n"
+
+    def table(self, name: str, header: list[str], rows: list[list[Any]], fmt: str = "{:.6g}"
+              ) -> str:
+        from vehstab._io import atomic_write_text
+
+        def cell(v: Any) -> str:
+            if isinstance(v, (float, np.floating)):
+                return fmt.format(float(v))
+            return str(v)
+
+        csv = [",".join(header)] + [",".join(cell(v) for v in r) for r in rows]
+        atomic_write_text(self.tmp / "tables" / f"{name}.csv", "\n".join(csv) + "\n")
+        self.report.tables.append(Path("tables") / f"{name}.csv")
+        md = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+        md += ["| " + " | ".join(cell(v) for v in r) + " |" for r in rows]
+        return "\n".join(md) + f"\n\n(`tables/{name}.csv`)\n"
+
+
+_CODE_HASH: list[str] = []
+
+
+def _code_hash() -> str:
+    """Hash of the installed package's source: a cache entry is reused only by the code
+    that wrote it (the version string alone stays the same across changes)."""
+    if not _CODE_HASH:
+        import vehstab
+        import vehstab.models
+        import vehstab.ocp
+        import vehstab.region
+
+        h = hashlib.sha256()
+        for mod in (vehstab, vehstab.models, vehstab.region, vehstab.ocp):
+            for f in sorted(Path(mod.__file__).parent.glob("*.py")):
+                h.update(f.name.encode())
+                h.update(f.read_bytes())
+        _CODE_HASH.append(h.hexdigest()[:16])
+    return _CODE_HASH[0]
+
+
+def _cache_key(part: str, settings: dict[str, Any], vehicle: Any) -> str:
+    import vehstab
+
+    blob = json.dumps({"part": part, "settings": settings, "vehicle": vehicle.to_dict(),
+                       "version": vehstab.__version__, "code": _code_hash()}, sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def _cached(part: str, settings: dict[str, Any], vehicle: Any,
+            compute: Callable[[], dict[str, Any]]) -> dict[str, Any]:
+    """A part's results (JSON-able), loaded when this part, settings, vehicle and version
+    were computed before, else computed and stored (atomically)."""
+    from vehstab._io import atomic_write_text, dumps
+    from vehstab.models.codegen import cache_dir
+
+    path = cache_dir() / "paper" / f"{part}_{_cache_key(part, settings, vehicle)}.json"
+    if path.exists():
+        try:
+            return json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError):
+            pass  # a damaged cache entry is recomputed
+    res = compute()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(path, dumps(res))
+    return json.loads(dumps(res))
+
+
+# --------------------------------------------------------------------------- the parts
+def _part_model(w: _Writer, car: Any, st: PaperSettings) -> str:
+    import matplotlib.pyplot as plt
+
+    from vehstab.models import build_model, paper_case, simulate
+    from vehstab.reference import paper_table_saddle
+
+    t = paper_table_saddle()
+    model = build_model("paper")
+    p = model.p(car, vx0=30.0)
+    rows = []
+    for i in range(len(t["Tb"])):
+        x = [t["vx"][i], t["vy"][i], t["r"][i], t["wf"][i], t["wr"][i]]
+        f = np.asarray(model.rhs(x, [0.015, t["Tb"][i]], p), float).ravel()
+        rows.append([t["Tb"][i], f[1], f[2], f[0], t["dvx"][i], f[3], f[4]])
+    tab = w.table("model_check", ["Tb_Nm", "dvy_m_s2", "dr_rad_s2", "dvx_m_s2",
+                                  "paper_dvx_m_s2", "dwf_rad_s2", "dwr_rad_s2"], rows)
+    dvx_err = max(abs(r[3] - r[4]) for r in rows)
+    w.report.numbers["model_dvx_max_difference"] = dvx_err
+
+    fig, axs = plt.subplots(1, 3, figsize=(14, 4), layout="constrained")
+    case_rows = []
+    for case in (1, 2, 3):
+        x0, u = paper_case(case, car)
+        run = simulate(x0, u, 5.0, car)
+        axs[0].plot(run.t, run["vy"], label=f"case {case}: Tb = {u[1]:g} N m")
+        axs[1].plot(run.t, run["r"], label=f"case {case}")
+        axs[2].plot(run.t, run["vx"], label=f"case {case}")
+        locks = "; ".join(f"{e.wheel} {e.kind} at {e.t:.3f} s" for e in run.events) or "none"
+        case_rows.append([case, float(u[0]), float(u[1]), float(run["vy"][-1]),
+                          float(run["r"][-1]), float(run["vx"][-1]), locks])
+    for a, lab in zip(axs, ("lateral speed vy [m/s]", "yaw rate r [rad/s]",
+                            "forward speed vx [m/s]"), strict=True):
+        a.set_xlabel("time t [s]")
+        a.set_ylabel(lab)
+        a.grid(alpha=0.3)
+        a.legend()
+    fig.suptitle("The paper's three simulation cases (30 m/s, delta = 0.015 rad, wheels "
+                 "rolling freely at the start)")
+    figmd = w.figure(fig, "cases", "The three simulation cases of the paper")
+    tab2 = w.table("cases", ["case", "delta_rad", "Tb_Nm", "vy_end_m_s", "r_end_rad_s",
+                             "vx_end_m_s", "wheel_events"], case_rows)
+    return (
+        "The model is the 5-state single-track model of MODEL.md (Magic Formula tyres with "
+        "combined slip, wheel lock, road adhesion). At the states printed in the paper's "
+        "equilibrium table (vx = 30 m/s, delta = 0.015 rad), the paper-form system's "
+        "lateral, yaw and wheel derivatives vanish up to the table's rounding, and its "
+        f"inertia-force derivative reproduces the printed `dvx` column to {dvx_err:.1e} "
+        "m/s^2:\n\n" + tab + "\n" + figmd + "\n" + tab2)
+
+
+def _part_equilibria(w: _Writer, car: Any, st: PaperSettings) -> str:
+    from vehstab.reference import paper_table_saddle
+    from vehstab.region import solve_equilibrium
+
+    t = paper_table_saddle()
+    rows = []
+    for i in range(len(t["Tb"])):
+        g = [t["vy"][i], t["r"][i], t["wf"][i], t["wr"][i]]
+        e = solve_equilibrium(t["vx"][i], 0.015, t["Tb"][i], car, guess=g)
+        rows.append([t["Tb"][i], t["vy"][i], e.vy, t["r"][i], e.r, t["wf"][i], e.wf,
+                     t["wr"][i], e.wr, t["fitness"][i], e.residual, e.type.value])
+    worst = max(r[10] for r in rows)
+    w.report.numbers["equilibria_max_residual"] = worst
+    short = [r[0] for r in rows if abs(r[1] - r[2]) > 1e-3 or abs(r[3] - r[4]) > 1e-3]
+    tab = w.table("equilibria", ["Tb_Nm", "paper_vy", "vy_m_s", "paper_r", "r_rad_s",
+                                 "paper_wf", "wf_rad_s", "paper_wr", "wr_rad_s",
+                                 "paper_fitness", "residual", "type"], rows, fmt="{:.6g}")
+    return (
+        "The paper found its equilibria with a genetic algorithm and SQP, leaving residuals "
+        "(its \"fitness\") of 0.02 to 0.15. vehstab solves them by Newton's method on the exact "
+        "Jacobian, from the printed states, down to the floating-point floor (largest "
+        f"residual here {worst:.1e}), and classifies each by the eigenvalues of that "
+        "Jacobian. The printed states agree with the exact ones to the table's four "
+        "decimals" + (f", except at Tb = {', '.join(f'{v:g}' for v in short)} N m, where "
+                      "the paper's solver stopped short" if short else "") + ":\n\n" + tab)
+
+
+def _part_bifurcation(w: _Writer, car: Any, st: PaperSettings) -> str:
+    import matplotlib.pyplot as plt
+
+    from vehstab.region import bifurcation_diagram, phase_portrait
+
+    d = bifurcation_diagram(30.0, 0.015, 0.0, "Tb", (0.0, 800.0), car)
+    rows = [[s.kind, s.value, s.z[0], s.z[1], s.z[2], s.z[3]] for s in d.special_points]
+    tab = w.table("special_points", ["kind", "Tb_Nm", "vy_m_s", "r_rad_s", "wf_rad_s",
+                                     "wr_rad_s"], rows, fmt="{:.8g}")
+    folds = [s.value for s in d.special_points if s.kind == "fold"]
+    w.report.numbers["folds_Nm"] = folds
+    ax = d.plot()
+    figmd = w.figure(ax.figure, "bifurcation", "Equilibria against the braking torque at "
+                     "30 m/s, delta = 0.015 rad")
+    fig, axs = plt.subplots(1, 2, figsize=(13, 5.5), layout="constrained")
+    for ax, tb in zip(axs, (150.0, 400.0), strict=True):
+        phase_portrait(30.0, 0.015, tb, car).plot(ax=ax)
+    figmd2 = w.figure(fig, "phase", "Phase portraits in (vy, r) before (150 N m) and after "
+                      "(400 N m) the first fold")
+    return (f"Continued in the braking torque, the equilibria of the paper's configuration "
+            f"meet folds at {', '.join(f'{v:.4f}' for v in folds)} N m; every special point "
+            "is located to 1e-9 N m:\n\n" + tab + "\n" + figmd + "\n" + figmd2)
+
+
+def _part_regions(w: _Writer, car: Any, st: PaperSettings) -> str:
+    from vehstab.region import StabilityRegion, stability_region
+
+    text = []
+    rows = []
+    for vx in (30.0, 40.0, 50.0):
+        d = _cached("region", {"vx": vx}, car, lambda v=vx: stability_region(v, car).to_dict())
+        r = StabilityRegion.from_dict(d)
+        for sg in r.segments:
+            rows.append([vx, sg.kind, sg.tb_lo, sg.tb_hi, float(np.min(sg.delta)),
+                         float(np.max(sg.delta))])
+        text.append(w.figure(r.plot().figure, f"region_vx{vx:g}",
+                             f"Stability region at {vx:g} m/s"))
+    kinds = sorted({r[1] for r in rows})
+    w.report.numbers["boundary_kinds"] = kinds
+    tab = w.table("boundary_segments", ["vx_m_s", "kind", "Tb_lo_Nm", "Tb_hi_Nm",
+                                        "delta_min_rad", "delta_max_rad"], rows)
+    return ("The region at one speed is the set of (delta, Tb) whose equilibrium connected "
+            "to straight driving is stable. Its boundary is traced exactly, piece by piece, "
+            f"each piece labelled by what ends stability there ({', '.join(kinds)}):\n\n"
+            + tab + "\n" + "\n".join(text))
+
+
+def _part_region3d(w: _Writer, car: Any, st: PaperSettings, executor: Any) -> str:
+    from vehstab.region import Region3D, region_over_speed
+
+    d = _cached("region3d", {"speeds": list(st.speeds_3d)}, car,
+                lambda: region_over_speed(st.speeds_3d, car, executor=executor,
+                                          progress=False).to_dict())
+    R = Region3D.from_dict(d)
+    f = R.fit
+    rows = []
+    tbs = np.linspace(0.0, 500.0, 2001)
+    for v in (30.0, 40.0, 50.0):
+        r = R.region(v)
+        area = float(np.trapezoid(2 * r.delta_max(tbs), tbs))
+        rows.append([v, area, float(r.delta_max(500.0)), r.min_tb(0.02)])
+    w.report.numbers["fit"] = {"rms_rad": f.rms, "max_error_rad": f.max_error,
+                               "inner_margin_rad": f.margin}
+    w.report.numbers["at_500Nm"] = rows
+    tab = w.table("at_500Nm", ["vx_m_s", "area_Tb_le_500_rad_Nm", "delta_max_at_500Nm_rad",
+                               "min_Tb_for_0.02rad_Nm"], rows)
+    fig2 = w.figure(R.plot("2d").figure, "regions_2d", "Regions over speed")
+    fig3 = w.figure(R.plot("3d").figure, "region_3d", "The fitted 3-D region")
+    a30, a50 = rows[0][1], rows[-1][1]
+    d30, d50 = rows[0][2], rows[-1][2]
+    t30, t50 = rows[0][3], rows[-1][3]
+    moved = "down" if d50 < d30 else "up"
+    return (
+        f"Regions at {len(st.speeds_3d)} speeds from {st.speeds_3d[0]:g} to "
+        f"{st.speeds_3d[-1]:g} m/s, fitted in closed form (rms {f.rms:.1e} rad, largest "
+        f"error {f.max_error:.1e} rad) with a validated inner approximation (margin "
+        f"{f.margin:.1e} rad).\n\n" + fig2 + "\n" + fig3 + "\n"
+        "**The paper's 500 N m sentence** (\"with the braking torque limited to 500 N m, "
+        "raising the initial speed from 30 to 50 m/s shrinks the region markedly and moves "
+        "the |delta| of its boundary point from below 0.02 rad to above 0.02 rad\"). What the "
+        f"model gives: restricted to Tb <= 500 N m the region shrinks by "
+        f"{100 * (1 - a50 / a30):.0f} % (area {a30:.3f} -> {a50:.3f} rad N m), as the paper "
+        f"says. Its boundary point at 500 N m moves **{moved}**, from {d30:.4f} to "
+        f"{d50:.4f} rad, not across 0.02 rad. What does cross 0.02 is the braking torque "
+        f"needed before 0.02 rad of steering is allowed, which rises from {t30:.0f} N m "
+        f"(30 m/s) to {t50:.0f} N m (50 m/s). Why: at higher speed the same steering angle "
+        "asks more lateral force of tyres whose peaks do not grow, so the fold that bounds "
+        "the region comes at a smaller angle for every torque. The sentence is ambiguous (a "
+        "shrinking region and a growing boundary angle); the report states what the model "
+        "gives and tunes nothing to it (docs/REGION.md).\n\n" + tab)
+
+
+def _part_energy(w: _Writer, car: Any, st: PaperSettings, executor: Any) -> str:
+    from vehstab.region import verify_region
+    from vehstab.region.verify import plot_verification
+
+    nd, nt = st.verify_grid
+    delta = np.linspace(0.0, 0.05, nd)
+    tb = np.linspace(0.0, 800.0, nt)
+    v = verify_region(30.0, delta, tb, car, t_final=5.0, executor=executor)
+    s = v.summary
+    w.report.numbers["energy"] = {k: s[k] for k in ("agreement", "iou",
+                                                    "agreement_equivalent", "iou_equivalent",
+                                                    "budget_max_rel_error")}
+    rows = [["original (no inertia force)", s["agreement"], s["iou"],
+             s["paper_criterion_agreement"]],
+            ["with the inertia force", s["agreement_equivalent"], s["iou_equivalent"],
+             s["paper_criterion_agreement_equivalent"]]]
+    tab = w.table("energy", ["system", "agreement", "IoU", "paper_criterion_agreement"], rows,
+                  fmt="{:.3f}")
+    figmd = w.figure(plot_verification(v), "energy", f"Energy maps at 30 m/s ({nd} x {nt} "
+                     "cells) against the bifurcation region")
+    return (f"Every cell of a {nd} x {nt} grid in (delta, Tb) at 30 m/s is simulated from "
+            "(vx, 0.1, 0.1, vx/Re, vx/Re) with its energy budget (closed to "
+            f"{s['budget_max_rel_error']:.1e}), classified by where the energy goes, and "
+            "compared with the region (see docs/VERIFY.md):\n\n" + tab + "\n" + figmd)
+
+
+def _part_mpc(w: _Writer, car: Any, st: PaperSettings, executor: Any) -> str:
+    from vehstab.ocp.plots import plot_run
+    from vehstab.ocp.scenarios import SCENARIOS
+    from vehstab.ocp.suite import run_suite, summary_rows
+    from vehstab.ocp.task import CONTROLLERS
+
+    scen = ("brake-in-turn",) if st.fast else tuple(SCENARIOS)
+    ctrl = ("ltv", "driver") if st.fast else tuple(CONTROLLERS)
+    res = run_suite(scen, ctrl, st.mpc_speeds, car, executor=executor)
+    rows = summary_rows(res)
+    keys = list(rows[0])
+    tab = w.table("mpc_summary", keys, [[r[k] for k in keys] for r in rows], fmt="{:.4g}")
+    w.report.numbers["mpc_stable"] = {f"{r['scenario']}/{r['controller']}/{r['vx']:g}":
+                                      bool(r["stable"]) for r in rows}
+    figs = []
+    for r in res:
+        if r.scenario == "brake-in-turn" and r.vx0 == st.mpc_speeds[0]:
+            figs.append(w.figure(plot_run(r), f"mpc_{r.controller}",
+                                 f"brake-in-turn at {r.vx0:g} m/s, {r.controller}"))
+    return (f"The region is the MPC's constraint set. Scenarios {', '.join(scen)}; controllers "
+            f"{', '.join(ctrl)}; initial speeds {', '.join(f'{v:g}' for v in st.mpc_speeds)} "
+            "m/s; every run on the nonlinear plant with wheel lock (docs/MPC.md):\n\n" + tab
+            + "\n" + "\n".join(figs))
+
+
+TITLES = {
+    "model": "1. The model and its validation",
+    "equilibria": "2. Equilibria beside the paper's table",
+    "bifurcation": "3. Bifurcation diagram and phase portraits",
+    "regions": "4. The stability region at 30, 40 and 50 m/s",
+    "region3d": "5. The region over speed",
+    "energy": "6. Verification by energy dissipation",
+    "mpc": "7. Region-constrained MPC in closed loop",
+}
+
+
+def _html(md: str, out: Path) -> str:
+    import markdown
+
+    body = markdown.markdown(md, extensions=["tables"])
+
+    def embed(m: re.Match[str]) -> str:
+        data = base64.b64encode((out / m.group(1)).read_bytes()).decode()
+        return f'src="data:image/png;base64,{data}"'
+
+    body = re.sub(r'src="(figures/[^"]+\.png)"', embed, body)
+    style = ("body{font-family:sans-serif;max-width:1100px;margin:2em auto;line-height:1.45}"
+             "table{border-collapse:collapse;font-size:0.85em}td,th{border:1px solid #bbb;"
+             "padding:2px 6px}img{max-width:100%}")
+    return (f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>vehstab: the paper, "
+            f"reproduced</title><style>{style}</style></head><body>{body}</body></html>\n")
+
+
+def paper_report(out: str | Path, settings: PaperSettings | None = None, vehicle: Any = None,
+                 *, progress: bool = True, executor: Any = None) -> Report:
+    """Run the whole study and write the report into the folder ``out`` (replaced whole).
+
+    Parameters
+    ----------
+    out : str or Path
+        Output folder: ``report.md``, ``report.html``, ``report.json``, ``figures/``,
+        ``tables/``.
+    settings : PaperSettings, optional
+    vehicle : Vehicle, optional
+        Default :func:`~vehstab.models.paper_vehicle`.
+    progress : bool
+        A progress bar over the seven parts (on stderr).
+    executor : concurrent.futures executor, optional
+        For the region over speed, the energy maps and the closed-loop suite.
+
+    Returns
+    -------
+    Report
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import vehstab
+    from vehstab._io import atomic_write_text, fresh_output_dir, result_metadata, write_json
+    from vehstab.models import paper_vehicle
+
+    st = settings or PaperSettings()
+    car = vehicle or paper_vehicle()
+    report = Report(Path(out))
+    dest = fresh_output_dir(out)
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(PARTS), desc="paper report", unit="part", leave=False)
+    try:
+        with dest as tmp:
+            w = _Writer(tmp, report)
+            for part in PARTS:
+                if bar is not None:
+                    bar.set_postfix_str(part)
+                fn = globals()[f"_part_{part}"]
+                body = (fn(w, car, st, executor) if part in ("region3d", "energy", "mpc")
+                        else fn(w, car, st))
+                report.sections.append((TITLES[part], body))
+                if bar is not None:
+                    bar.update(1)
+            meta = result_metadata(car, command="paper", **st.to_dict())
+            mode = "fast settings (coarse grids, few runs)" if st.fast else "full settings"
+            head = (f"# Wang et al. (2023), *Research on the Vehicle Steering and Braking "
+                    f"Stability Region*, reproduced\n\nvehstab {vehstab.__version__}, the "
+                    f"built-in paper vehicle; {mode}. Numbers: `report.json`; figures: "
+                    "`figures/`; tables: `tables/`.\n")
+            md = head + "".join(f"\n## {t}\n\n{b}\n" for t, b in report.sections)
+            atomic_write_text(tmp / "report.md", md)
+            atomic_write_text(tmp / "report.html", _html(md, tmp))
+            write_json(tmp / "report.json", {"metadata": meta, "numbers": report.numbers,
+                                             "figures": [str(p) for p in report.figures],
+                                             "tables": [str(p) for p in report.tables]})
+    finally:
+        if bar is not None:
+            bar.close()
+    return report
