@@ -24,6 +24,7 @@ Algorithm (in scaled variables ``y = (z / z_scale, lam / lam_scale)``):
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -278,6 +279,7 @@ class ContinuationProblem:
         self.param_name = param_name
         self.z_names = tuple(z_names) if z_names else tuple(f"z{i}" for i in range(n))
         self.F = F
+        self._fixed: dict[float, tuple[FastFunction, np.ndarray]] = {}
         fj_fn, fold_fn = _derived_functions(F)
         self._fj = FastFunction(fj_fn)
         self._fold = FastFunction(fold_fn)
@@ -286,6 +288,30 @@ class ContinuationProblem:
         """``(f, f_z, f_lam)`` at ``(z, lam)``."""
         f, fz, fl = self._fj(z, lam, self.q)
         return f, fz.reshape(self.n, self.n, order="F"), fl.reshape(-1)
+
+    def fixed_newton(self, z: Any, lam: float, tol: float) -> np.ndarray | None:
+        """Full Newton steps at fixed ``lam`` from ``z`` (12 at most) in one call of the
+        corrector Function; the converged state, or None."""
+        hit = self._fixed.get(tol)
+        if hit is None:
+            from vehstab.models.codegen import have_compiler
+
+            fast = _corrector(self.F, 12, tol, None if have_compiler() else False)
+            yp, t, qb, sb = fast.input_buffers
+            qb[:] = self.q
+            sb[:] = np.r_[self.z_scale, self.lam_scale]
+            t[:] = 0.0
+            t[-1] = 1.0
+            hit = self._fixed[tol] = (fast, yp)
+        fast, yp = hit
+        n = self.n
+        yp[:n] = np.asarray(z, float) / self.z_scale
+        yp[n] = lam / self.lam_scale
+        fast.evaluate()
+        out = fast.output_buffers[0]
+        if out[n + 1] != 1.0 or not math.isfinite(float(out[:n + 1].sum())):
+            return None
+        return out[:n] * self.z_scale
 
     def event_values(self, z: np.ndarray, lam: float) -> np.ndarray:
         if self.events is None:
@@ -526,6 +552,7 @@ class _Tracer:
         self.S = np.r_[prob.z_scale, prob.lam_scale]
         self.n = prob.n
         self.n_newton = 0
+        self._want = tuple(k in st.detect for k in ("fold", "branch_point", "hopf"))
         self.step = None
         if st.engine != "python":
             from vehstab.models.codegen import have_compiler
@@ -572,7 +599,7 @@ class _Tracer:
             out = self._out.copy()
             self.n_newton += int(out[n + 2])
             y = out[:n + 1]
-            if out[n + 1] != 1.0 or not np.isfinite(y).all():
+            if out[n + 1] != 1.0 or not math.isfinite(float(y.sum())):
                 return None
             k = n + 5
             fz = out[k + 2 * n + 1:].reshape(n, n, order="F")
@@ -624,14 +651,15 @@ class _Tracer:
             t = self.tangent(M, t_ref, direction)
             bp = None
         z, lam = self.unscale(y)
-        pt = _Point(y, t, fz, {}, self.p.event_values(z, lam), self._eig(z, lam, fz))
-        tests = pt.tests
-        if "fold" in self.st.detect:
+        tests: dict[str, float] = {}
+        pt = _Point(y, t, fz, tests, self.p.event_values(z, lam), self._eig(z, lam, fz))
+        want = self._want
+        if want[0]:
             tests["fold"] = float(t[-1])
-        if "branch_point" in self.st.detect:
+        if want[1]:
             tests["branch_point"] = (bp if bp is not None
                                      else float(np.linalg.det(np.vstack([M, t]))))
-        if "hopf" in self.st.detect:
+        if want[2]:
             if self.step is not None and self.p.eigen_map is None:
                 tests["hopf"] = hb if hb is not None else _bialternate_det(fz)
             else:
@@ -736,12 +764,15 @@ def continue_branch(
     h = st.h0
     stop = "max_steps"
     status = Status.MAX_ITERATIONS
+    cos_turn = float(np.cos(st.max_turn))
+    lam_scale = float(tr.S[-1])
+    has_events = pts[0].events.size > 0
     for _ in range(st.max_steps):
         cur = pts[-1]
         nxt = None
         while h >= st.h_min:
             cand = tr.at_arclength(cur, h)
-            if cand is not None and cand.t @ cur.t > np.cos(st.max_turn):
+            if cand is not None and float(cand.t @ cur.t) > cos_turn:
                 nxt = cand
                 break
             h *= 0.5
@@ -749,7 +780,7 @@ def continue_branch(
             stop, status = "corrector_failed", Status.NOT_CONVERGED
             break
         # end of range: solve exactly at the bound and stop
-        _, lam_n = tr.unscale(nxt.y)
+        lam_n = float(nxt.y[-1]) * lam_scale
         if lam_n > hi or lam_n < lo:
             bound = hi if lam_n > hi else lo
             lam_c = tr.unscale(cur.y)[1]
@@ -764,7 +795,7 @@ def continue_branch(
             stop, status = "range_end", Status.SUCCESS
             break
         # events (box, wheel lock): locate the crossing and stop there
-        if cur.events.size and np.any(nxt.events <= 0):
+        if has_events and (nxt.events <= 0).any():
             k = int(np.argmin(nxt.events))
             pt, _s = _locate(tr, cur, h, lambda p, _k=k: float(p.events[_k]))
             _detect(tr, cur, pt or nxt, h, specials, len(pts) - 1)
@@ -778,10 +809,11 @@ def continue_branch(
         n_before = len(specials)
         _detect(tr, cur, nxt, h, specials, len(pts) - 1)
         pts.append(nxt)
-        hit = [sp for sp in specials[n_before:] if sp.kind in st.stop_on]
-        if hit:
-            stop, status = hit[0].kind, Status.SUCCESS
-            break
+        if len(specials) > n_before and st.stop_on:
+            hit = [sp for sp in specials[n_before:] if sp.kind in st.stop_on]
+            if hit:
+                stop, status = hit[0].kind, Status.SUCCESS
+                break
         # step-size adaptation on the number of corrector iterations is implicit in the
         # failures above; grow gently after a success
         h = min(st.h_max, h * 1.3)
@@ -803,7 +835,9 @@ def _detect(tr: _Tracer, a: _Point, b: _Point, h: float, out: list[SpecialPoint]
     p = tr.p
     for kind, va in a.tests.items():
         vb = b.tests[kind]
-        if not (np.sign(va) != np.sign(vb) and va != 0):
+        if va == 0 or (va > 0) == (vb > 0) and vb != 0:  # no sign change (NaN: none)
+            continue
+        if not (np.sign(va) != np.sign(vb)):
             continue
         if kind == "branch_point" and np.sign(a.tests.get("fold", 1)) != np.sign(
                 b.tests.get("fold", 1)):
@@ -832,6 +866,12 @@ def _detect(tr: _Tracer, a: _Point, b: _Point, h: float, out: list[SpecialPoint]
 
 def _newton_fixed(problem: ContinuationProblem, z: np.ndarray, lam: float, tol: float,
                   max_iter: int) -> np.ndarray | None:
+    """Newton at fixed ``lam`` from ``z``: first full steps through the problem's
+    corrector Function (the bordered system with ``t = e_lam`` fixes ``lam``; compiled
+    where a compiler exists), then, where that fails, damped Newton in Python."""
+    zc = problem.fixed_newton(z, lam, tol)
+    if zc is not None:
+        return zc
     with np.errstate(over="ignore", invalid="ignore"):  # a diverging try is rejected
         return _newton_fixed_impl(problem, z, lam, tol, max_iter)
 

@@ -132,8 +132,21 @@ def curve_problem(kind: str, theta: np.ndarray, p1: str = "delta", p2: str = "Tb
         t[k2] = lam
         return t
 
+    last: list[Any] = [None, None, None]  # (key, Jacobian, eigenvalues) of the last point
+
     def jac(x: np.ndarray, lam: float) -> np.ndarray:
-        return jz(x[:n], th_of(x, lam))
+        key = (x.tobytes(), float(lam))
+        if last[0] != key:
+            last[:] = [key, jz(x[:n], th_of(x, lam)), None]
+        return last[1]
+
+    def jac_eig(x: np.ndarray, lam: float) -> np.ndarray:
+        """Eigenvalues of the underlying system at (x, lam), computed once per point (the
+        stability, Bogdanov-Takens and Hopf tests all ask for them)."""
+        jac(x, lam)
+        if last[2] is None:
+            last[2] = eigvals(last[1])
+        return last[2]
 
     if vehicle:  # scale of the determinant row: its size at the straight, free-rolling state
         w0 = theta[0] / theta[THETA_NAMES.index("Re")]
@@ -143,7 +156,7 @@ def curve_problem(kind: str, theta: np.ndarray, p1: str = "delta", p2: str = "Tb
         d0 = 1.0
 
     def eig(x: np.ndarray, lam: float, _fz: np.ndarray) -> np.ndarray:
-        return eigvals(jac(x, lam))
+        return jac_eig(x, lam).copy()
 
     w_ref: list[np.ndarray] = []
 
@@ -151,7 +164,7 @@ def curve_problem(kind: str, theta: np.ndarray, p1: str = "delta", p2: str = "Tb
         """a = w . F_zz[v, v]: quadratic in v, so only w needs an orientation; it is kept
         continuous along the curve (w . w_previous > 0)."""
         th = th_of(x, lam)
-        v, w = fold_null_vector(jz(x[:n], th))
+        v, w = fold_null_vector(jac(x, lam))
         if w_ref and w @ w_ref[0] < 0:
             w = -w
         w_ref[:] = [w]
@@ -160,12 +173,12 @@ def curve_problem(kind: str, theta: np.ndarray, p1: str = "delta", p2: str = "Tb
         return float(w @ dA @ v)
 
     def bt_fold(x: np.ndarray, lam: float, _fz: np.ndarray) -> float:
-        ev = eigvals(jac(x, lam))
+        ev = jac_eig(x, lam)
         rest = np.delete(ev, np.argmin(np.abs(ev)))
         return float(np.prod(rest).real) if rest.size else 1.0
 
     def bt_hopf(x: np.ndarray, lam: float, _fz: np.ndarray) -> float:
-        ev = eigvals(jac(x, lam))
+        ev = jac_eig(x, lam)
         i, j = critical_pair(ev)
         return float((ev[i] * ev[j]).real)
 
