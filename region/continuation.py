@@ -653,6 +653,8 @@ class _Tracer:
         z, lam = self.unscale(y)
         tests: dict[str, float] = {}
         pt = _Point(y, t, fz, tests, self.p.event_values(z, lam), self._eig(z, lam, fz))
+        if self.p.eigen_map is not None:
+            pt.ev  # noqa: B018 - now, while the problem's per-point caches hold this point
         want = self._want
         if want[0]:
             tests["fold"] = float(t[-1])

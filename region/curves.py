@@ -35,7 +35,7 @@ from .continuation import (
     critical_pair,
 )
 from .equilibria import SearchBox
-from .system import THETA_NAMES, FastSystem, system_functions
+from .system import THETA_NAMES, system_functions
 
 __all__ = ["curve_problem", "trace_curve", "fold_null_vector", "CURVE_KINDS"]
 
@@ -76,6 +76,21 @@ def _generic_curve_function(F: ca.Function, kind: str, k1: int, k2: int) -> ca.F
     return hit[1]
 
 
+_JACOBIANS: dict[int, tuple[ca.Function, ca.Function]] = {}
+
+
+def _jacobian_function(F: ca.Function) -> ca.Function:
+    """``(z, theta) -> F_z`` (dense, column-major) of a system ``F(z, theta)``, built
+    once per Function."""
+    hit = _JACOBIANS.get(id(F))
+    if hit is None or hit[0] is not F:
+        z = ca.SX.sym("z", F.size_in(0)[0])
+        t = ca.SX.sym("t", F.size_in(1)[0])
+        hit = (F, ca.Function("jz", [z, t], [ca.densify(ca.jacobian(F(z, t), z))]))
+        _JACOBIANS[id(F)] = hit  # holds F: its id stays unique
+    return hit[1]
+
+
 def fold_null_vector(fz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Right and left null vectors of a (nearly) singular Jacobian (unit, by SVD)."""
     u, _, vt = np.linalg.svd(fz)
@@ -107,24 +122,23 @@ def curve_problem(kind: str, theta: np.ndarray, p1: str = "delta", p2: str = "Tb
     theta = np.asarray(theta, float)
     lo1, hi1 = p1_range if p1_range is not None else (-np.inf, np.inf)
     if vehicle:
-        fast = FastSystem()
         n = 4
         G = _curve_function(kind, k1, k2)
         zs = _Z_SCALE if z_scale is None else np.asarray(z_scale, float)
-
-        def jz(z: np.ndarray, th: np.ndarray) -> np.ndarray:
-            return fast.fj(z, th)[1]
+        J = FastFunction(_jacobian_function(system_functions()["F"]))
     else:
         n = system.size_in(0)[0]
         G = _generic_curve_function(system, kind, k1, k2)
-        zsym = ca.SX.sym("z", n)
-        tsym = ca.SX.sym("t", system.size_in(1)[0])
-        J = FastFunction(ca.Function("jz", [zsym, tsym],
-                                     [ca.densify(ca.jacobian(system(zsym, tsym), zsym))]))
+        J = FastFunction(_jacobian_function(system))
         zs = np.ones(n) if z_scale is None else np.asarray(z_scale, float)
+    zbuf, tbuf = J.input_buffers
+    jout = J.output_buffers[0]
 
-        def jz(z: np.ndarray, th: np.ndarray) -> np.ndarray:
-            return J(z, th)[0].reshape(n, n, order="F")
+    def jz(z: np.ndarray, th: np.ndarray) -> np.ndarray:
+        zbuf[:] = z
+        tbuf[:] = th
+        J.evaluate()
+        return jout.reshape(n, n, order="F").copy()
 
     def th_of(x: np.ndarray, lam: float) -> np.ndarray:
         t = theta.copy()
