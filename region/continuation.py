@@ -819,13 +819,14 @@ def continue_branch(
         # step-size adaptation on the number of corrector iterations is implicit in the
         # failures above; grow gently after a success
         h = min(st.h_max, h * 1.3)
-    lam_arr = np.array([tr.unscale(p.y)[1] for p in pts])
-    z_arr = np.array([tr.unscale(p.y)[0] for p in pts])
-    todo = [p for p in pts if p._ev is None]
-    if todo and problem.eigen_map is None:  # all at once: one LAPACK call per matrix
-        E = np.linalg.eigvals(np.stack([p.fz for p in todo]))
-        for p, e in zip(todo, E, strict=True):
-            p._ev = e[np.lexsort((e.imag, -e.real))]
+    X = np.array([p.y for p in pts]) * tr.S
+    lam_arr, z_arr = X[:, -1].copy(), X[:, :-1].copy()
+    todo = [i for i, p in enumerate(pts) if p._ev is None]
+    if todo and problem.eigen_map is None:  # all at once, sorted together
+        E = np.linalg.eigvals(np.stack([pts[i].fz for i in todo])).astype(complex)
+        E = np.take_along_axis(E, np.lexsort((E.imag, -E.real), axis=-1), axis=-1)
+        for i, e in zip(todo, E, strict=True):
+            pts[i]._ev = e
     ev = np.array([p.ev for p in pts])
     specials.sort(key=lambda s: (s.index, s.value))
     return Branch(problem.param_name, lam_arr, z_arr, ev, np.all(ev.real < 0, axis=1),

@@ -91,6 +91,21 @@ def _jacobian_function(F: ca.Function) -> ca.Function:
     return hit[1]
 
 
+def _second_derivative_function(F: ca.Function) -> ca.Function:
+    """``(z, theta, v) -> F_zz[v, v]`` (exact, two directional derivatives) of a system
+    ``F(z, theta)``, built once per Function: the cusp test's quadratic coefficient."""
+    key = -id(F)
+    hit = _JACOBIANS.get(key)
+    if hit is None or hit[0] is not F:
+        z = ca.SX.sym("z", F.size_in(0)[0])
+        t = ca.SX.sym("t", F.size_in(1)[0])
+        v = ca.SX.sym("v", F.size_in(0)[0])
+        d1 = ca.jtimes(F(z, t), z, v)
+        hit = (F, ca.Function("fzz_vv", [z, t, v], [ca.densify(ca.jtimes(d1, z, v))]))
+        _JACOBIANS[key] = hit
+    return hit[1]
+
+
 def fold_null_vector(fz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Right and left null vectors of a (nearly) singular Jacobian (unit, by SVD)."""
     u, _, vt = np.linalg.svd(fz)
@@ -133,6 +148,10 @@ def curve_problem(kind: str, theta: np.ndarray, p1: str = "delta", p2: str = "Tb
         zs = np.ones(n) if z_scale is None else np.asarray(z_scale, float)
     zbuf, tbuf = J.input_buffers
     jout = J.output_buffers[0]
+    D2 = FastFunction(_second_derivative_function(system_functions()["F"] if vehicle
+                                                  else system))
+    d2z, d2t, d2v = D2.input_buffers
+    d2out = D2.output_buffers[0]
 
     def jz(z: np.ndarray, th: np.ndarray) -> np.ndarray:
         zbuf[:] = z
@@ -177,14 +196,15 @@ def curve_problem(kind: str, theta: np.ndarray, p1: str = "delta", p2: str = "Tb
     def cusp_test(x: np.ndarray, lam: float, _fz: np.ndarray) -> float:
         """a = w . F_zz[v, v]: quadratic in v, so only w needs an orientation; it is kept
         continuous along the curve (w . w_previous > 0)."""
-        th = th_of(x, lam)
         v, w = fold_null_vector(jac(x, lam))
         if w_ref and w @ w_ref[0] < 0:
             w = -w
         w_ref[:] = [w]
-        h = 1e-5
-        dA = (jz(x[:n] + h * v, th) - jz(x[:n] - h * v, th)) / (2 * h)
-        return float(w @ dA @ v)
+        d2z[:] = x[:n]
+        d2t[:] = th_of(x, lam)
+        d2v[:] = v
+        D2.evaluate()
+        return float(w @ d2out)
 
     def bt_fold(x: np.ndarray, lam: float, _fz: np.ndarray) -> float:
         ev = jac_eig(x, lam)
