@@ -29,7 +29,7 @@ from .continuation import (
     SpecialPoint,
     continue_branch,
 )
-from .equilibria import EquilibriumSettings, SearchBox, _find_theta
+from .equilibria import EquilibriumSettings, SearchBox, find_equilibria_at
 from .system import (
     THETA_NAMES,
     Z_NAMES,
@@ -226,7 +226,7 @@ def bifurcation_diagram(
         th = theta0.copy()
         th[k] = lam
         prob = vehicle_problem(th, param, eq_settings.box)
-        for eq in _find_theta(th, eq_settings):
+        for eq in find_equilibria_at(th, eq_settings):
             if any(_on_branch(b, eq.z, lam, prob.lam_scale) for b in branches):
                 continue
             fwd = continue_branch(prob, eq.z, lam, (lo, hi), +1.0, st)

@@ -42,7 +42,7 @@ from typing import Any
 
 import numpy as np
 
-from .continuation import Branch, ContinuationProblem, _newton_fixed
+from .continuation import Branch, ContinuationProblem, solve_at_fixed
 from .curves import curve_problem
 
 __all__ = ["BoundarySegment", "PROBE_SPACING", "SWITCH_TOL",
@@ -138,7 +138,7 @@ class _Piece:
     def exact(self, tb: float) -> np.ndarray | None:
         """The curve's point at ``tb`` (Newton at fixed Tb from the interpolated guess)."""
         g = self.guess(tb)
-        x = _newton_fixed(self.problem, g, float(tb), 1e-11, 25)
+        x = solve_at_fixed(self.problem, g, float(tb), 1e-11, 25)
         if x is None or not np.all(np.isfinite(x)):
             return None
         # the corrected point must stay on this piece (not jump to another part)

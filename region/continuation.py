@@ -47,6 +47,7 @@ __all__ = [
     "hopf_test",
     "critical_pair",
     "bialternate",
+    "solve_at_fixed",
 ]
 
 
@@ -755,7 +756,7 @@ def continue_branch(
         raise ValueError(f"{problem.param_name} = {lam0:g} is outside the range [{lo:g}, {hi:g}]")
     tr = _Tracer(problem, st)
     z0 = np.asarray(z0, float)
-    zc = _newton_fixed(problem, z0, lam0, st.tol, 30)
+    zc = solve_at_fixed(problem, z0, lam0, st.tol, 30)
     if zc is None:
         return Branch(problem.param_name, np.array([lam0]), z0[None, :],
                       np.full((1, problem.n), np.nan + 0j), np.zeros(1, bool), (),
@@ -788,7 +789,7 @@ def continue_branch(
             lam_c = tr.unscale(cur.y)[1]
             frac = (bound - lam_c) / (lam_n - lam_c)
             z_guess, _ = tr.unscale(cur.y + frac * (nxt.y - cur.y))
-            zb = _newton_fixed(problem, z_guess, bound, st.tol, 30)
+            zb = solve_at_fixed(problem, z_guess, bound, st.tol, 30)
             if zb is not None:
                 yb = np.r_[zb / problem.z_scale, bound / problem.lam_scale]
                 last = tr.point(yb, cur.t)
@@ -867,11 +868,19 @@ def _detect(tr: _Tracer, a: _Point, b: _Point, h: float, out: list[SpecialPoint]
                                 nv))
 
 
-def _newton_fixed(problem: ContinuationProblem, z: np.ndarray, lam: float, tol: float,
-                  max_iter: int) -> np.ndarray | None:
-    """Newton at fixed ``lam`` from ``z``: first full steps through the problem's
-    corrector Function (the bordered system with ``t = e_lam`` fixes ``lam``; compiled
-    where a compiler exists), then, where that fails, damped Newton in Python."""
+def solve_at_fixed(problem: ContinuationProblem, z: np.ndarray, lam: float, tol: float,
+                   max_iter: int) -> np.ndarray | None:
+    """A point of ``problem`` at fixed ``lam`` by Newton's method from ``z``.
+
+    First full steps through the problem's corrector Function (the bordered system with
+    ``t = e_lam`` fixes ``lam``; compiled where a compiler exists), then, where that fails,
+    damped Newton (``max_iter`` iterations) in Python.
+
+    Returns
+    -------
+    ndarray or None
+        The state with ``|F| <= tol``, or None where neither converged.
+    """
     zc = problem.fixed_newton(z, lam, tol)
     if zc is not None:
         return zc

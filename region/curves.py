@@ -37,7 +37,7 @@ from .continuation import (
 from .equilibria import SearchBox
 from .system import THETA_NAMES, system_functions
 
-__all__ = ["curve_problem", "trace_curve", "fold_null_vector", "CURVE_KINDS"]
+__all__ = ["curve_problem", "curve_function", "trace_curve", "fold_null_vector", "CURVE_KINDS"]
 
 CURVE_KINDS = ("fold", "hopf")
 _Z_SCALE = np.array([1.0, 0.1, 10.0, 10.0])
@@ -60,7 +60,10 @@ def _build_curve_function(F: ca.Function, kind: str, k1: int, k2: int) -> ca.Fun
 
 
 @lru_cache(maxsize=32)
-def _curve_function(kind: str, k1: int, k2: int) -> ca.Function:
+def curve_function(kind: str, k1: int, k2: int) -> ca.Function:
+    """The vehicle's fold (``kind="fold"``) or Hopf curve system in the parameters of
+    indices ``k1`` (an unknown) and ``k2`` (the continuation parameter) of ``theta``:
+    ``G(x, lam, (theta, scale))`` with ``x = (z, p1)`` (see :func:`curve_problem`)."""
     return _build_curve_function(system_functions()["F"], kind, k1, k2)
 
 
@@ -138,7 +141,7 @@ def curve_problem(kind: str, theta: np.ndarray, p1: str = "delta", p2: str = "Tb
     lo1, hi1 = p1_range if p1_range is not None else (-np.inf, np.inf)
     if vehicle:
         n = 4
-        G = _curve_function(kind, k1, k2)
+        G = curve_function(kind, k1, k2)
         zs = _Z_SCALE if z_scale is None else np.asarray(z_scale, float)
         J = FastFunction(_jacobian_function(system_functions()["F"]))
     else:

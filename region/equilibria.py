@@ -45,6 +45,9 @@ __all__ = [
     "equilibrium_from_state",
     "solve_equilibrium",
     "find_equilibria",
+    "find_equilibria_at",
+    "solve_equilibrium_at",
+    "fast_system",
     "EquilibriumGrid",
     "solve_equilibria",
 ]
@@ -298,7 +301,9 @@ class Equilibrium:
 
 # --------------------------------------------------------------------------- helpers
 @per_thread_cache
-def _fast() -> FastSystem:
+def fast_system() -> FastSystem:
+    """This thread's :class:`~vehstab.region.system.FastSystem` (the equivalent system's
+    ``f`` and Jacobians at microsecond call cost; one per thread, built once)."""
     return FastSystem()
 
 
@@ -518,10 +523,21 @@ def solve_equilibrium(
     z0 = default_guess(vehicle, vx, delta, Tb) if guess is None else np.asarray(guess, float)
     if z0.shape != (4,) or not np.all(np.isfinite(z0)):
         raise ValueError(f"guess must be 4 finite numbers (vy, r, wf, wr), got {guess!r}")
-    return _solve_theta(theta, z0, settings)
+    return solve_equilibrium_at(theta, z0, settings)
 
 
-def _solve_theta(theta: np.ndarray, z0: np.ndarray, settings: EquilibriumSettings) -> Equilibrium:
+def solve_equilibrium_at(theta: np.ndarray, z0: np.ndarray, settings: EquilibriumSettings
+                         ) -> Equilibrium:
+    """:func:`solve_equilibrium` at a full parameter vector ``theta`` (layout
+    :data:`~vehstab.region.THETA_NAMES`, see :func:`~vehstab.region.theta_vector`) from
+    the start ``z0`` = (vy, r, wf, wr): the engine under every solve with vehicle
+    parameters changed (continuation in ``mu``, sweeps, sensitivities).
+
+    Raises
+    ------
+    NotConvergedError
+        If no solver reached ``settings.tol``.
+    """
     if settings.method in ("auto", "newton"):
         # (CasADi evaluates: a diverging start gives inf/nan silently, rejected below)
         out = _unrolled_fast(settings.tol, settings.use_compiled)(z0, theta)[0]
@@ -531,7 +547,7 @@ def _solve_theta(theta: np.ndarray, z0: np.ndarray, settings: EquilibriumSetting
         r = float(np.sqrt(f @ f))
         if r <= settings.tol and z[2] >= 0 and z[3] >= 0:  # (NaN compares False)
             return _from_certificate(z, theta, cert, int(its[0]), "newton")
-    best_z, best_r = z0, float(np.linalg.norm(_fast().f(z0, theta)))
+    best_z, best_r = z0, float(np.linalg.norm(fast_system().f(z0, theta)))
     if settings.method in ("auto", "newton"):
         if np.isfinite(r) and r < best_r:
             best_z, best_r = z, r
@@ -609,10 +625,13 @@ def find_equilibria(
     vehicle = vehicle or paper_vehicle()
     settings = settings or EquilibriumSettings()
     theta = theta_vector(vehicle, vx, delta, Tb)
-    return _find_theta(theta, settings)
+    return find_equilibria_at(theta, settings)
 
 
-def _find_theta(theta: np.ndarray, settings: EquilibriumSettings) -> list[Equilibrium]:
+def find_equilibria_at(theta: np.ndarray, settings: EquilibriumSettings) -> list[Equilibrium]:
+    """:func:`find_equilibria` at a full parameter vector ``theta`` (layout
+    :data:`~vehstab.region.THETA_NAMES`): every equilibrium in ``settings.box``, sorted by
+    ``vy``."""
     Z0 = _starts(theta, settings)
     Z, res, its = batch_newton(Z0, theta, settings.tol, settings.max_iter,
                                compiled=settings.use_compiled,

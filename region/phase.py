@@ -15,7 +15,7 @@ import numpy as np
 
 from vehstab.models import Vehicle, paper_vehicle, simulate
 
-from .equilibria import Equilibrium, EquilibriumSettings, _find_theta
+from .equilibria import Equilibrium, EquilibriumSettings, find_equilibria_at
 from .system import THETA_NAMES, front_wheel_speed, system_functions, theta_vector
 
 __all__ = ["PhasePortrait", "phase_portrait", "relaxed_wheels"]
@@ -133,5 +133,5 @@ def phase_portrait(
         run = simulate([vy0, r0, w1, w2], [delta, Tb], t_final, vehicle, form="equivalent",
                        vx=vx, dt=0.02)
         trajs.append(run.x[:, :2])
-    eqs = tuple(_find_theta(theta, EquilibriumSettings()))
+    eqs = tuple(find_equilibria_at(theta, EquilibriumSettings()))
     return PhasePortrait(vx, delta, Tb, vys, rs, dvy, dr, tuple(trajs), eqs)

@@ -19,7 +19,7 @@ import numpy as np
 
 from vehstab.models import Vehicle, paper_vehicle
 
-from .curves import _curve_function, curve_problem
+from .curves import curve_function, curve_problem
 from .stability import RegionSettings, first_loss
 from .system import THETA_NAMES, theta_index, theta_vector
 
@@ -29,7 +29,7 @@ __all__ = ["BoundarySensitivity", "boundary_sensitivity"]
 @lru_cache(maxsize=8)
 def _jacobians(kind: str) -> ca.Function:
     k1, k2 = theta_index("delta"), theta_index("Tb")
-    G = _curve_function(kind, k1, k2)
+    G = curve_function(kind, k1, k2)
     x = ca.SX.sym("x", 5)
     lam = ca.SX.sym("lam")
     q = ca.SX.sym("q", len(THETA_NAMES) + 1)

@@ -298,7 +298,9 @@ class Region3D:
         raise ValueError(f"kind must be '2d' or '3d', got {kind!r}")
 
 
-def _one(args: tuple[float, dict[str, Any], dict[str, Any]]) -> dict[str, Any]:
+def region_task(args: tuple[float, dict[str, Any], dict[str, Any]]) -> dict[str, Any]:
+    """One region as a picklable task for a process pool or Dask: ``(vx, vehicle dict,
+    settings dict) -> StabilityRegion.to_dict()``."""
     vx, vdict, sdict = args
     return stability_region(vx, Vehicle.from_dict(vdict), RegionSettings.from_dict(sdict)).to_dict()
 
@@ -342,7 +344,7 @@ def region_over_speed(
             else []
         validation_speeds = [mids[i] for i in sorted(set(pick))] if fit else []
     jobs = [(v, vehicle.to_dict(), st.to_dict()) for v in [*sp, *validation_speeds]]
-    res = parallel_map(_one, jobs, executor, progress, desc="stability regions")
+    res = parallel_map(region_task, jobs, executor, progress, desc="stability regions")
     regs = [StabilityRegion.from_dict(d) for d in res]
     main, val = regs[:len(sp)], regs[len(sp):]
     f = fit_region(main, deg_vx, deg_tb, val) if fit and len(main) >= 1 else None

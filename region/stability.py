@@ -57,9 +57,9 @@ from .equilibria import (
     EquilibriumSettings,
     NotConvergedError,
     SearchBox,
-    _fast,
-    _find_theta,
-    _solve_theta,
+    fast_system,
+    find_equilibria_at,
+    solve_equilibrium_at,
 )
 from .system import theta_vector
 
@@ -466,7 +466,7 @@ def _classify_straight(e: Any, theta: np.ndarray, share: float) -> str:
     """Kind of instability of straight running itself: by the leading eigenvalue and its
     eigenvector (a wheel mode: wheel lock; a complex pair: Hopf; else a fold-type, real
     divergence)."""
-    A = _fast().fj(e.z, theta)[1]
+    A = fast_system().fj(e.z, theta)[1]
     ev, vecs = np.linalg.eig(A)
     k = int(np.argmax(ev.real))
     if abs(ev[k].imag) > 1e-9 * max(1.0, abs(ev[k])):
@@ -508,7 +508,8 @@ def first_loss(vx: float, Tb: float, vehicle: Vehicle | None = None,
     th = theta_vector(vehicle, vx, 0.0, Tb)
     w = vx / vehicle.Re
     try:
-        e = _solve_theta(th, np.array([0.0, 0.0, 0.97 * w, 0.97 * w]), st.equilibrium_settings())
+        e = solve_equilibrium_at(th, np.array([0.0, 0.0, 0.97 * w, 0.97 * w]),
+                                 st.equilibrium_settings())
     except NotConvergedError:
         return FirstLoss(Tb, 0.0, "wheel_lock", np.full(4, np.nan), (), "no_rolling_state"), None
     if e.slips[0] < -0.5 or e.slips[1] < -0.5:
@@ -905,7 +906,7 @@ def _other_components(vx: float, vehicle: Vehicle, st: RegionSettings,
         seen: list[tuple[float, float]] = []
         for d0 in (0.5 * st.delta_limit, st.delta_limit):
             th = theta_vector(vehicle, vx, d0, s.Tb)
-            for e in _find_theta(th, st.equilibrium_settings(n_vy=11, n_r=11)):
+            for e in find_equilibria_at(th, st.equilibrium_settings(n_vy=11, n_r=11)):
                 if not e.stable or d0 < dmax:
                     continue
                 prob = vehicle_problem(th, "delta", st.box)

@@ -21,7 +21,7 @@ import numpy as np
 
 from vehstab.models import Vehicle, paper_vehicle
 
-from .speed import _one, parallel_map
+from .speed import parallel_map, region_task
 from .stability import RegionSettings, StabilityRegion
 
 __all__ = ["SweepResult", "sweep"]
@@ -115,7 +115,7 @@ def sweep(
         for v in sp:
             jobs.append((float(v), veh.to_dict(), st.to_dict()))
     if executor == "serial":
-        res = parallel_map(_one, jobs, None, progress, desc="sweep")
+        res = parallel_map(region_task, jobs, None, progress, desc="sweep")
     elif executor is not None:
         raise ValueError(f"executor must be 'serial' or None, got {executor!r}")
     else:
@@ -136,11 +136,11 @@ def _on_dask(jobs: list[Any], client: Any, address: str | None, n_workers: int,
         raise ValueError("sweep on Dask needs the dask extra: pip install 'vehstab[dask]' "
                          "(or pass executor='serial')") from exc
     if client is not None:
-        return parallel_map(_one, jobs, client, progress, desc="sweep")
+        return parallel_map(region_task, jobs, client, progress, desc="sweep")
     if address is not None:
         with Client(address) as c:
-            return parallel_map(_one, jobs, c, progress, desc="sweep")
+            return parallel_map(region_task, jobs, c, progress, desc="sweep")
     with LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
                       host="127.0.0.1", dashboard_address=None) as cluster, \
             Client(cluster) as c:
-        return parallel_map(_one, jobs, c, progress, desc="sweep")
+        return parallel_map(region_task, jobs, c, progress, desc="sweep")

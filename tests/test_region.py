@@ -17,7 +17,7 @@ from vehstab.region import (
     stability_region,
     vehicle_problem,
 )
-from vehstab.region.continuation import _newton_fixed
+from vehstab.region.continuation import solve_at_fixed
 from vehstab.region.equilibria import EquilibriumSettings
 from vehstab.region.system import theta_vector
 
@@ -71,7 +71,7 @@ def test_fold_curve_passes_through_the_paper_fold(region30, vehicle):
     k = int(np.argmin(np.abs(fold.delta - 0.015) + 1e3 * ~fold.on_boundary))
     th = theta_vector(vehicle, 30.0, 0.015, fold.Tb[k])
     prob = curve_problem("fold", th, p1="Tb", p2="delta")
-    x = _newton_fixed(prob, np.r_[fold.z[k], fold.Tb[k]], 0.015, 1e-10, 30)
+    x = solve_at_fixed(prob, np.r_[fold.z[k], fold.Tb[k]], 0.015, 1e-10, 30)
     assert x is not None
     # the same fold by one-parameter continuation in Tb at delta = 0.015
     e = [q for q in find_equilibria(30.0, 0.015, 400.0, vehicle) if q.stable][0]
@@ -328,7 +328,7 @@ def test_settings_reach_the_solvers(monkeypatch):
     from vehstab.region import SearchBox
 
     seen = {"eq": [], "curve": []}
-    real_solve, real_trace = stab._solve_theta, stab.trace_curve
+    real_solve, real_trace = stab.solve_equilibrium_at, stab.trace_curve
 
     def solve(th, z, settings):
         seen["eq"].append(settings)
@@ -338,7 +338,7 @@ def test_settings_reach_the_solvers(monkeypatch):
         seen["curve"].append(k["settings"])
         return real_trace(*a, **k)
 
-    monkeypatch.setattr(stab, "_solve_theta", solve)
+    monkeypatch.setattr(stab, "solve_equilibrium_at", solve)
     monkeypatch.setattr(stab, "trace_curve", trace)
     box = SearchBox(vy_max=8.0, r_max=0.9)
     st = stab.RegionSettings(tb_range=(0.0, 400.0), n_tb=4, box=box,
