@@ -507,11 +507,16 @@ def first_loss(vx: float, Tb: float, vehicle: Vehicle | None = None,
     st = settings or RegionSettings()
     th = theta_vector(vehicle, vx, 0.0, Tb)
     w = vx / vehicle.Re
+    no_rolling = FirstLoss(Tb, 0.0, "wheel_lock", np.full(4, np.nan), (), "no_rolling_state")
+    if Tb > vehicle.rolling_torque_limit * (1 + 1e-12):
+        # straight running: a wheel's brake share beyond mu Dx Re has no rolling balance
+        # (exact at delta = 0, no lateral slip); the solvers would only fail slowly
+        return no_rolling, None
     try:
         e = solve_equilibrium_at(th, np.array([0.0, 0.0, 0.97 * w, 0.97 * w]),
                                  st.equilibrium_settings())
     except NotConvergedError:
-        return FirstLoss(Tb, 0.0, "wheel_lock", np.full(4, np.nan), (), "no_rolling_state"), None
+        return no_rolling, None
     if e.slips[0] < -0.5 or e.slips[1] < -0.5:
         # a wheel on the falling side of its tyre curve: past lock
         return FirstLoss(Tb, 0.0, "wheel_lock", e.z, (), "straight_unstable"), None

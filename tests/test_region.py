@@ -349,3 +349,23 @@ def test_settings_reach_the_solvers(monkeypatch):
     assert seen["curve"] and all(s.h_max == 0.05 and s.detect == () for s in seen["curve"])
     with pytest.raises(ValueError, match="unknown"):
         stab.RegionSettings(curve_options={"hmax": 0.1})
+
+
+def test_the_rolling_limit_shortcut_agrees_with_the_solver():
+    """first_loss answers 'no rolling state' above Vehicle.rolling_torque_limit without
+    solving; the solver itself finds no straight rolling equilibrium just above it and
+    finds one just below it (the shortcut is exact, not a guess)."""
+    from vehstab.models import paper_vehicle
+    from vehstab.region import first_loss, solve_equilibrium_at
+
+    car = paper_vehicle()
+    lim = car.rolling_torque_limit
+    w = 30.0 / car.Re
+    z0 = np.array([0.0, 0.0, 0.97 * w, 0.97 * w])
+    st = EquilibriumSettings()
+    below = solve_equilibrium_at(theta_vector(car, 30.0, 0.0, lim * (1 - 1e-6)), z0, st)
+    assert below.residual < 1e-10 and min(below.wf, below.wr) > 0
+    with pytest.raises(NotConvergedError):
+        solve_equilibrium_at(theta_vector(car, 30.0, 0.0, lim * (1 + 1e-6)), z0, st)
+    fl, branch = first_loss(30.0, lim * (1 + 1e-6))
+    assert fl.branch_stop == "no_rolling_state" and fl.kind == "wheel_lock" and branch is None
