@@ -12,8 +12,8 @@ def _cmd_paper(args: argparse.Namespace) -> int:
     from vehstab.report import PaperSettings, paper_report
 
     vehicle = vehicle_from_args(args)
+    ex = process_pool(args.workers)  # checks --workers first (the error names the option)
     st = PaperSettings(fast=args.fast, workers=args.workers)
-    ex = process_pool(args.workers)
     try:
         rep = paper_report(args.out, st, vehicle, progress=not args.quiet, executor=ex)
     except BaseException:
