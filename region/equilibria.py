@@ -196,10 +196,15 @@ class EquilibriumSettings:
         return cls(**d)
 
 
-def _have_compiler() -> bool:
-    from vehstab.models.codegen import have_compiler
+_HAVE_COMPILER: list[Any] = []
 
-    return have_compiler()
+
+def _have_compiler() -> bool:
+    if not _HAVE_COMPILER:  # imported on first use (start-up budget), then called directly
+        from vehstab.models.codegen import have_compiler
+
+        _HAVE_COMPILER.append(have_compiler)
+    return _HAVE_COMPILER[0]()
 
 
 _DEFAULT_SETTINGS = EquilibriumSettings()
@@ -361,13 +366,14 @@ LINE_SEARCH_TRIALS = 8
 
 @lru_cache(maxsize=4)
 def _newton_step(tol: float) -> ca.Function:
-    """``(z, theta) -> (z_next, moved)`` (packed): one damped Newton step on the exact Jacobian, the
-    same rule as :func:`~vehstab.region._newton.batch_newton`: the step is cut so the wheel
-    speeds stay >= 0, then the longest of :data:`LINE_SEARCH_TRIALS` halvings that lowers
-    ``|f|`` by the Armijo factor ``1 - 1e-4 lam`` is taken; no move once ``|f| <= tol / 100``
-    (one step past the acceptance, to the floating-point floor) or when no trial is
-    accepted. The halvings are evaluated only where the first trial fails, and nothing
-    once converged (short-circuit conditionals)."""
+    """``(z, theta, done) -> (z_next, moved, done)`` (packed): one damped Newton step on
+    the exact Jacobian, the same rule as :func:`~vehstab.region._newton.batch_newton`:
+    the step is cut so the wheel speeds stay >= 0, then the longest of
+    :data:`LINE_SEARCH_TRIALS` halvings that lowers ``|f|`` by the Armijo factor
+    ``1 - 1e-4 lam`` is taken; no move once ``|f| <= tol / 100`` (one step past the
+    acceptance, to the floating-point floor) or when no trial is accepted (then ``done``).
+    The halvings are evaluated only where the first trial fails, and nothing once
+    ``done`` (short-circuit conditionals)."""
     fns = system_functions()
     z = ca.SX.sym("z", 4)
     th = ca.SX.sym("theta", len(THETA_NAMES))
@@ -390,18 +396,20 @@ def _newton_step(tol: float) -> ca.Function:
         nxt = ca.if_else(ok, zt, nxt)
         moved = ca.if_else(ok, 1, moved)
     halve = ca.Function("eq_step_halve", [z, th, dzs, lms, nfs], [ca.vertcat(nxt, moved)])
-    # one conditional per decision, on packed (z, moved): each branch is evaluated once
+    # one conditional per decision, on packed (z, moved, done): each branch is evaluated
+    # once; a converged or stuck point is marked done, and later steps evaluate nothing
     zm = ca.MX.sym("z", 4)
     tm = ca.MX.sym("theta", len(THETA_NAMES))
+    dn = ca.MX.sym("done")
     z1m, okm, dzm, lmm, nfm = first(zm, tm)
-    step = ca.Function("eq_newton_step", [zm, tm],
-                       [ca.if_else(okm, ca.vertcat(z1m, 1), halve(zm, tm, dzm, lmm, nfm), True)])
-    # once converged, not even the Jacobian is evaluated
-    zs = ca.MX.sym("z", 4)
-    nf0 = ca.norm_2(ca.Function("eq_f", [z, th], [fns["F"](z, th)])(zs, tm))
+    h = halve(zm, tm, dzm, lmm, nfm)
     inner = 1e-2 * tol  # past tol to the floating-point floor, as batch_newton does
-    return ca.Function("eq_newton_step_sc", [zs, tm],
-                       [ca.if_else(nf0 > inner, step(zs, tm), ca.vertcat(zs, 0), True)])
+    moved_or_stuck = ca.if_else(okm, ca.vertcat(z1m, 1, 0),
+                                ca.vertcat(h[:4], h[4], 1 - h[4]), True)
+    live = ca.Function("eq_newton_step", [zm, tm],
+                       [ca.if_else(nfm <= inner, ca.vertcat(zm, 0, 1), moved_or_stuck, True)])
+    return ca.Function("eq_newton_step_sc", [zm, tm, dn],
+                       [ca.if_else(dn, ca.vertcat(zm, 0, 1), live(zm, tm), True)])
 
 
 @lru_cache(maxsize=4)
@@ -415,10 +423,10 @@ def _unrolled_newton(tol: float) -> ca.Function:
     step = _newton_step(tol)
     z0 = ca.MX.sym("z0", 4)
     th = ca.MX.sym("theta", len(THETA_NAMES))
-    z, its = z0, 0
+    z, its, done = z0, 0, 0
     for _ in range(UNROLLED_STEPS):
-        out = step(z, th)
-        z, its = out[:4], its + out[4]
+        out = step(z, th, done)
+        z, its, done = out[:4], its + out[4], out[5]
     f, fz, sl = _certificate_function()(z, th)
     # one packed output (z, iterations, f, vec f_z, slips): one copy per call
     return ca.Function("eq_newton_unrolled", [z0, th],
@@ -521,7 +529,7 @@ def solve_equilibrium(
     settings = settings or _DEFAULT_SETTINGS
     theta = theta_vector(vehicle, vx, delta, Tb)
     z0 = default_guess(vehicle, vx, delta, Tb) if guess is None else np.asarray(guess, float)
-    if z0.shape != (4,) or not np.all(np.isfinite(z0)):
+    if z0.shape != (4,) or not math.isfinite(float(z0.sum())):
         raise ValueError(f"guess must be 4 finite numbers (vy, r, wf, wr), got {guess!r}")
     return solve_equilibrium_at(theta, z0, settings)
 
@@ -540,7 +548,12 @@ def solve_equilibrium_at(theta: np.ndarray, z0: np.ndarray, settings: Equilibriu
     """
     if settings.method in ("auto", "newton"):
         # (CasADi evaluates: a diverging start gives inf/nan silently, rejected below)
-        out = _unrolled_fast(settings.tol, settings.use_compiled)(z0, theta)[0]
+        U = _unrolled_fast(settings.tol, settings.use_compiled)
+        zb, tb = U.input_buffers
+        zb[:] = z0
+        tb[:] = theta
+        U.evaluate()
+        out = U.output_buffers[0].copy()
         z, f, sl = out[:4], out[5:9], out[25:29]
         its = out[4:5]
         cert = (f, out[9:25].reshape(4, 4, order="F"), sl)

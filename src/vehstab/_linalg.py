@@ -9,6 +9,8 @@ where it is missing the public function is used (same values).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 __all__ = ["eigvals"]
@@ -25,12 +27,11 @@ def eigvals(A: np.ndarray) -> np.ndarray:
     """Eigenvalues of a real square matrix (complex array), as
     :func:`numpy.linalg.eigvals`; non-finite entries give NaNs instead of an error."""
     A = np.asarray(A, float)
-    if not np.isfinite(A).all():
+    if not math.isfinite(float(A.sum())):
         return np.full(A.shape[0], np.nan + 0j)
     if _GUFUNC is not None:
-        with np.errstate(invalid="raise"):
-            try:
-                return _GUFUNC(A, signature="d->D")
-            except FloatingPointError:  # LAPACK did not converge: let numpy say so
-                pass
+        ev = _GUFUNC(A, signature="d->D")
+        if math.isfinite(float(abs(ev.sum()))):
+            return ev
+    # LAPACK did not converge (NaN): numpy's own function says so (LinAlgError)
     return np.linalg.eigvals(A).astype(complex)
