@@ -128,6 +128,7 @@ class _Piece:
     T: np.ndarray  # ascending
     X: np.ndarray  # (n, 5): (vy, r, wf, wr, delta)
     problem: ContinuationProblem
+    engine: str = "auto"  # the curve settings' corrector engine, for exact points
 
     def covers(self, tb: float) -> bool:
         return self.T[0] - 1e-9 <= tb <= self.T[-1] + 1e-9
@@ -138,7 +139,7 @@ class _Piece:
     def exact(self, tb: float) -> np.ndarray | None:
         """The curve's point at ``tb`` (Newton at fixed Tb from the interpolated guess)."""
         g = self.guess(tb)
-        x = solve_at_fixed(self.problem, g, float(tb), 1e-11, 25)
+        x = solve_at_fixed(self.problem, g, float(tb), 1e-11, 25, self.engine)
         if x is None or not np.all(np.isfinite(x)):
             return None
         # the corrected point must stay on this piece (not jump to another part)
@@ -146,7 +147,8 @@ class _Piece:
 
 
 def curve_pieces(curve: Branch, kind: str, curve_index: int, problem: ContinuationProblem,
-                 loses: Callable[[np.ndarray, str], bool]) -> list[_Piece]:
+                 loses: Callable[[np.ndarray, str], bool], engine: str = "auto"
+                 ) -> list[_Piece]:
     """The stretches of a traced curve on which crossing it loses stability, split where
     Tb turns (each piece is a function of Tb). A stretch ends at the located
     codimension-2 point (cusp, Bogdanov-Takens) where stability changes, not at the last
@@ -194,7 +196,7 @@ def curve_pieces(curve: Branch, kind: str, curve_index: int, problem: Continuati
             Ts, Xs = Ts[order], zv[sub][order]
             uniq = np.r_[True, np.diff(Ts) > 1e-12]  # a repeated point (a seed) once
             if uniq.sum() >= 2:
-                out.append(_Piece(kind, curve_index, Ts[uniq], Xs[uniq], problem))
+                out.append(_Piece(kind, curve_index, Ts[uniq], Xs[uniq], problem, engine))
         i = j + 1
     return out
 

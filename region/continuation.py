@@ -85,7 +85,8 @@ _CORRECTORS: dict[tuple, tuple[ca.Function, FastFunction | None]] = {}
 SX_DET_MAX = 6  # largest matrix whose determinant the corrector expands symbolically
 
 
-def _corrector_function(F: ca.Function, max_newton: int, tol: float) -> ca.Function:
+def _corrector_function(F: ca.Function, max_newton: int, tol: float
+                        ) -> tuple[ca.Function, int]:
     """One continuation step's corrector as one Function: Newton on the bordered system
     ``F(y) = 0, t . (y - y_pred) = 0`` in scaled variables, unrolled ``max_newton`` times,
     then the tangent and the branch-point determinant at the result.
@@ -95,6 +96,7 @@ def _corrector_function(F: ca.Function, max_newton: int, tol: float) -> ca.Funct
     corrector's: converged after a step shorter than 1e-6 once ``|f| <= tol``; ``ok`` is 0
     where it did not converge or met a non-finite value. ``t_new`` solves
     ``[F_y; t] t_new = e`` (unit, oriented along ``t``), ``bp = det [F_y; t_new]``.
+    Also returns the SX instruction count of one Newton iteration (its largest part).
     """
     n, nq = F.size_in(0)[0], F.size_in(2)[0]
     yp = ca.SX.sym("y_pred", n + 1)
@@ -150,7 +152,7 @@ def _corrector_function(F: ca.Function, max_newton: int, tol: float) -> ca.Funct
         yk, dn, okk, lst, itk = it_fn(yk, YP, T, Q, SC, dn, okk, lst, itk,
                                       1.0 if it == 0 else 0.0)
     packed = end_fn(yk, T, Q, SC, dn, okk, itk)
-    return ca.Function("cont_corrector", [YP, T, Q, SC], [packed])
+    return ca.Function("cont_corrector", [YP, T, Q, SC], [packed]), int(it_fn.n_instructions())
 
 
 def bialternate(A: ca.SX | np.ndarray) -> ca.SX | np.ndarray:
@@ -196,16 +198,14 @@ def _bialternate_det(A: Any) -> Any:
 COMPILE_MAX_INSTRUCTIONS = 10_000
 
 
-def _corrector_size(fn: ca.Function) -> int:
-    """SX instructions of the corrector's Newton iteration (its largest part)."""
-    for i in range(fn.n_instructions()):
-        try:
-            sub = fn.instruction_MX(i).which_function()
-        except RuntimeError:
-            continue
-        if sub.name() == "cont_newton_iter":
-            return int(sub.n_instructions())
-    return 0
+def _compile_choice(engine: str) -> bool | None:
+    """``compiled`` argument of :func:`_corrector` for a ``ContinuationSettings.engine``
+    (``auto``: None, i.e. by size, where a C compiler exists, else interpreted)."""
+    if engine in ("compiled", "interpreted"):
+        return engine == "compiled"
+    from vehstab.models.codegen import have_compiler
+
+    return None if have_compiler() else False
 
 
 def _corrector(F: ca.Function, max_newton: int, tol: float, compiled: bool | None
@@ -217,9 +217,9 @@ def _corrector(F: ca.Function, max_newton: int, tol: float, compiled: bool | Non
     hit = _CORRECTORS.get(key)
     if hit is not None and hit[0] is F:
         return FastFunction(hit[1])
-    fn = _corrector_function(F, max_newton, tol)
+    fn, size = _corrector_function(F, max_newton, tol)
     if compiled is None:  # auto: compile where gcc takes about a second, not a minute
-        compiled = _corrector_size(fn) <= COMPILE_MAX_INSTRUCTIONS
+        compiled = size <= COMPILE_MAX_INSTRUCTIONS
     if compiled:
         from vehstab.models.codegen import compile_function
 
@@ -280,7 +280,7 @@ class ContinuationProblem:
         self.param_name = param_name
         self.z_names = tuple(z_names) if z_names else tuple(f"z{i}" for i in range(n))
         self.F = F
-        self._fixed: dict[float, tuple[FastFunction, np.ndarray]] = {}
+        self._fixed: dict[tuple[float, str], tuple[FastFunction, np.ndarray]] = {}
         fj_fn, fold_fn = _derived_functions(F)
         self._fj = FastFunction(fj_fn)
         self._fold = FastFunction(fold_fn)
@@ -290,20 +290,20 @@ class ContinuationProblem:
         f, fz, fl = self._fj(z, lam, self.q)
         return f, fz.reshape(self.n, self.n, order="F"), fl.reshape(-1)
 
-    def fixed_newton(self, z: Any, lam: float, tol: float) -> np.ndarray | None:
+    def fixed_newton(self, z: Any, lam: float, tol: float, engine: str = "auto"
+                     ) -> np.ndarray | None:
         """Full Newton steps at fixed ``lam`` from ``z`` (12 at most) in one call of the
-        corrector Function; the converged state, or None."""
-        hit = self._fixed.get(tol)
+        corrector Function (``engine`` as in :class:`ContinuationSettings`, not
+        ``python``); the converged state, or None."""
+        hit = self._fixed.get((tol, engine))
         if hit is None:
-            from vehstab.models.codegen import have_compiler
-
-            fast = _corrector(self.F, 12, tol, None if have_compiler() else False)
+            fast = _corrector(self.F, 12, tol, _compile_choice(engine))
             yp, t, qb, sb = fast.input_buffers
             qb[:] = self.q
             sb[:] = np.r_[self.z_scale, self.lam_scale]
             t[:] = 0.0
             t[-1] = 1.0
-            hit = self._fixed[tol] = (fast, yp)
+            hit = self._fixed[(tol, engine)] = (fast, yp)
         fast, yp = hit
         n = self.n
         yp[:n] = np.asarray(z, float) / self.z_scale
@@ -556,11 +556,7 @@ class _Tracer:
         self._want = tuple(k in st.detect for k in ("fold", "branch_point", "hopf"))
         self.step = None
         if st.engine != "python":
-            from vehstab.models.codegen import have_compiler
-
-            compiled = {"compiled": True, "interpreted": False}.get(
-                st.engine, None if have_compiler() else False)
-            self.step = _corrector(prob.F, st.max_newton, st.tol, compiled)
+            self.step = _corrector(prob.F, st.max_newton, st.tol, _compile_choice(st.engine))
             self._yp, self._t, q_buf, s_buf = self.step.input_buffers
             q_buf[:] = prob.q  # constant over the branch
             s_buf[:] = self.S
@@ -756,7 +752,7 @@ def continue_branch(
         raise ValueError(f"{problem.param_name} = {lam0:g} is outside the range [{lo:g}, {hi:g}]")
     tr = _Tracer(problem, st)
     z0 = np.asarray(z0, float)
-    zc = solve_at_fixed(problem, z0, lam0, st.tol, 30)
+    zc = solve_at_fixed(problem, z0, lam0, st.tol, 30, st.engine)
     if zc is None:
         return Branch(problem.param_name, np.array([lam0]), z0[None, :],
                       np.full((1, problem.n), np.nan + 0j), np.zeros(1, bool), (),
@@ -789,7 +785,7 @@ def continue_branch(
             lam_c = tr.unscale(cur.y)[1]
             frac = (bound - lam_c) / (lam_n - lam_c)
             z_guess, _ = tr.unscale(cur.y + frac * (nxt.y - cur.y))
-            zb = solve_at_fixed(problem, z_guess, bound, st.tol, 30)
+            zb = solve_at_fixed(problem, z_guess, bound, st.tol, 30, st.engine)
             if zb is not None:
                 yb = np.r_[zb / problem.z_scale, bound / problem.lam_scale]
                 last = tr.point(yb, cur.t)
@@ -839,9 +835,9 @@ def _detect(tr: _Tracer, a: _Point, b: _Point, h: float, out: list[SpecialPoint]
     p = tr.p
     for kind, va in a.tests.items():
         vb = b.tests[kind]
-        if va == 0 or (va > 0) == (vb > 0) and vb != 0:  # no sign change (NaN: none)
-            continue
-        if not (np.sign(va) != np.sign(vb)):
+        # a sign change: va nonzero and the two not of one strict sign (as
+        # sign(va) != sign(vb): a zero or NaN vb counts as a change)
+        if va == 0 or (va > 0 and vb > 0) or (va < 0 and vb < 0):
             continue
         if kind == "branch_point" and np.sign(a.tests.get("fold", 1)) != np.sign(
                 b.tests.get("fold", 1)):
@@ -869,21 +865,23 @@ def _detect(tr: _Tracer, a: _Point, b: _Point, h: float, out: list[SpecialPoint]
 
 
 def solve_at_fixed(problem: ContinuationProblem, z: np.ndarray, lam: float, tol: float,
-                   max_iter: int) -> np.ndarray | None:
+                   max_iter: int, engine: str = "auto") -> np.ndarray | None:
     """A point of ``problem`` at fixed ``lam`` by Newton's method from ``z``.
 
     First full steps through the problem's corrector Function (the bordered system with
-    ``t = e_lam`` fixes ``lam``; compiled where a compiler exists), then, where that fails,
-    damped Newton (``max_iter`` iterations) in Python.
+    ``t = e_lam`` fixes ``lam``; ``engine`` as in :class:`ContinuationSettings`), then,
+    where that fails or ``engine="python"``, damped Newton (``max_iter`` iterations) in
+    Python.
 
     Returns
     -------
     ndarray or None
         The state with ``|F| <= tol``, or None where neither converged.
     """
-    zc = problem.fixed_newton(z, lam, tol)
-    if zc is not None:
-        return zc
+    if engine != "python":
+        zc = problem.fixed_newton(z, lam, tol, engine)
+        if zc is not None:
+            return zc
     with np.errstate(over="ignore", invalid="ignore"):  # a diverging try is rejected
         return _newton_fixed_impl(problem, z, lam, tol, max_iter)
 

@@ -79,33 +79,35 @@ def _generic_curve_function(F: ca.Function, kind: str, k1: int, k2: int) -> ca.F
     return hit[1]
 
 
-_JACOBIANS: dict[int, tuple[ca.Function, ca.Function]] = {}
+# derived Functions of a system, by (what, id of the system); each entry holds the system,
+# so its id cannot be reused meanwhile
+_DERIVED: dict[tuple[str, int], tuple[ca.Function, ca.Function]] = {}
 
 
 def _jacobian_function(F: ca.Function) -> ca.Function:
     """``(z, theta) -> F_z`` (dense, column-major) of a system ``F(z, theta)``, built
     once per Function."""
-    hit = _JACOBIANS.get(id(F))
+    hit = _DERIVED.get(("jz", id(F)))
     if hit is None or hit[0] is not F:
         z = ca.SX.sym("z", F.size_in(0)[0])
         t = ca.SX.sym("t", F.size_in(1)[0])
         hit = (F, ca.Function("jz", [z, t], [ca.densify(ca.jacobian(F(z, t), z))]))
-        _JACOBIANS[id(F)] = hit  # holds F: its id stays unique
+        _DERIVED[("jz", id(F))] = hit
     return hit[1]
 
 
 def _second_derivative_function(F: ca.Function) -> ca.Function:
     """``(z, theta, v) -> F_zz[v, v]`` (exact, two directional derivatives) of a system
     ``F(z, theta)``, built once per Function: the cusp test's quadratic coefficient."""
-    key = -id(F)
-    hit = _JACOBIANS.get(key)
+    key = ("fzz_vv", id(F))
+    hit = _DERIVED.get(key)
     if hit is None or hit[0] is not F:
         z = ca.SX.sym("z", F.size_in(0)[0])
         t = ca.SX.sym("t", F.size_in(1)[0])
         v = ca.SX.sym("v", F.size_in(0)[0])
         d1 = ca.jtimes(F(z, t), z, v)
         hit = (F, ca.Function("fzz_vv", [z, t, v], [ca.densify(ca.jtimes(d1, z, v))]))
-        _JACOBIANS[key] = hit
+        _DERIVED[key] = hit
     return hit[1]
 
 

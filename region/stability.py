@@ -655,7 +655,7 @@ class _Builder:
         k = len(self._traced)
         self._traced.append((kind, c))
         prob = piece_problem(kind, th, st.box, st.delta_limit)
-        new = curve_pieces(c, kind, k, prob, _loses_stability)
+        new = curve_pieces(c, kind, k, prob, _loses_stability, st.curve_settings().engine)
         self.pieces.extend(new)
         self._labels.clear()  # labels may change with new pieces
         on = np.zeros(c.n_points, bool)

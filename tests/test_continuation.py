@@ -233,10 +233,11 @@ def test_a_huge_tb_range_finds_what_the_small_one_finds(paper_diagram, augmented
 
 # ------------------------------------------------------------- engines (issue 11)
 def _recorrect(prob, z, lam):
-    """Newton at fixed parameter from z (the continuation's own fixed-parameter solve)."""
+    """Newton at fixed parameter from z, by the python reference (not the engine under
+    test)."""
     from vehstab.region.continuation import solve_at_fixed
 
-    zc = solve_at_fixed(prob, np.asarray(z, float), float(lam), 1e-12, 30)
+    zc = solve_at_fixed(prob, np.asarray(z, float), float(lam), 1e-12, 30, engine="python")
     assert zc is not None
     return zc
 

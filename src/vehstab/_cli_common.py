@@ -4,13 +4,14 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any
 
 __all__ = ["UserError", "vehicle_from_args", "add_vehicle_args", "agg", "positive",
-           "process_pool", "stop_executor", "validity_warnings", "angle", "torque",
-           "add_steering_ratio", "resolve_units", "Quantity"]
+           "process_pool", "stop_executor", "shut_down_after", "validity_warnings", "angle",
+           "torque", "add_steering_ratio", "resolve_units", "Quantity"]
 
 
 class UserError(Exception):
@@ -84,7 +85,9 @@ def stop_executor(ex: Any, interrupted: bool) -> None:
     running task first). Dask clients are closed."""
     if ex is None:
         return
-    if hasattr(ex, "close") and not hasattr(ex, "shutdown"):
+    if hasattr(ex, "gather") and hasattr(ex, "scheduler"):
+        # a Dask client: close our connection only (its shutdown() would end the user's
+        # scheduler and workers)
         ex.close()
         return
     if not interrupted:
@@ -97,6 +100,19 @@ def stop_executor(ex: Any, interrupted: bool) -> None:
             pr.terminate()
     for pr in procs:
         pr.join(timeout=2)
+
+
+@contextlib.contextmanager
+def shut_down_after(ex: Any) -> Iterator[Any]:
+    """``with shut_down_after(pool) as ex:`` the pool ``ex`` (or None) is shut down when the
+    block ends: waited for after normal work, stopped at once (:func:`stop_executor`) on an
+    error or Ctrl-C, closed if a Dask client."""
+    try:
+        yield ex
+    except BaseException:
+        stop_executor(ex, interrupted=True)
+        raise
+    stop_executor(ex, interrupted=False)
 
 
 #: Steering angle [rad] far beyond the tyres' saturation (their lateral force peaks at a

@@ -14,7 +14,7 @@ from vehstab._cli_common import (
     positive,
     positive_of,
     process_pool,
-    stop_executor,
+    shut_down_after,
     torque,
     vehicle_from_args,
 )
@@ -104,55 +104,49 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
     meta = result_metadata(vehicle, command="mpc", **settings_meta)
     meta["plant_vehicle"] = plant.to_dict()
     out = fresh_output_dir(args.out)  # checks --out before any computation
-    executor = process_pool(args.workers, args.serial)
-    try:
-        with out as tmp:
-            if args.mismatch:
-                rows = mismatch_study(scen[0], speeds[0], [c for c in ctrls if c != "driver"]
-                                      or ["ltv"], args.plant_mu, vehicle, st, ts, cache=cache,
-                                      executor=executor, progress=not args.json)
-                write_json(tmp / "mismatch.json", {"metadata": meta, "runs": rows})
-                (tmp / "mismatch.csv").write_text(summary_csv(rows))
-                (tmp / "mismatch.md").write_text(summary_markdown(
-                    rows, ("controller", "belief", "belief_mu", "plant_mu", "stable",
+    pool = process_pool(args.workers, args.serial)
+    with shut_down_after(pool) as executor, out as tmp:
+        if args.mismatch:
+            rows = mismatch_study(scen[0], speeds[0], [c for c in ctrls if c != "driver"]
+                                  or ["ltv"], args.plant_mu, vehicle, st, ts, cache=cache,
+                                  executor=executor, progress=not args.json)
+            write_json(tmp / "mismatch.json", {"metadata": meta, "runs": rows})
+            (tmp / "mismatch.csv").write_text(summary_csv(rows))
+            (tmp / "mismatch.md").write_text(summary_markdown(
+                rows, ("controller", "belief", "belief_mu", "plant_mu", "stable",
+                       "max_sideslip_rad", "time_outside_region_s",
+                       "time_outside_plant_region_s")))
+            if args.plot:
+                from vehstab._io import save_figure
+                from vehstab.ocp.plots import plot_mismatch
+
+                save_figure(plot_mismatch(rows), tmp / "mismatch.png")
+            if args.json:
+                print(_dumps({"runs": rows}))
+            else:
+                sys.stdout.write(summary_markdown(
+                    rows, ("controller", "belief", "plant_mu", "stable",
                            "max_sideslip_rad", "time_outside_region_s",
                            "time_outside_plant_region_s")))
-                if args.plot:
-                    from vehstab._io import save_figure
-                    from vehstab.ocp.plots import plot_mismatch
-
-                    save_figure(plot_mismatch(rows), tmp / "mismatch.png")
-                if args.json:
-                    print(_dumps({"runs": rows}))
-                else:
-                    sys.stdout.write(summary_markdown(
-                        rows, ("controller", "belief", "plant_mu", "stable",
-                               "max_sideslip_rad", "time_outside_region_s",
-                               "time_outside_plant_region_s")))
-                    print(f"wrote {args.out}/mismatch.csv, .md, .json"
-                          + (", .png" if args.plot else ""))
-                return 0
-            results = run_suite(scen, ctrls, speeds, vehicle, plant, st, ts, cache=cache,
-                                executor=executor, progress=not args.json,
-                                t_final=args.t_final)
-            table = region_table(vehicle, ts, cache=cache)
-            single = len(results) == 1
-            failed = []
-            for r in results:
-                sc = scenario(r.scenario, r.vx0, vehicle, args.t_final)
-                folder = tmp if single else tmp / r.scenario / f"{r.controller}_vx{r.vx0:g}"
-                _write_run(folder, r, table, sc, meta, args.plot)
-                if r.stopped_by == "failed":
-                    failed.append(f"{r.scenario} {r.controller} {r.vx0:g} m/s: {r.message}")
-            rows = summary_rows(results)
-            write_json(tmp / "summary.json", {"metadata": meta, "runs": rows})
-            (tmp / "summary.csv").write_text(summary_csv(rows))
-            (tmp / "summary.md").write_text(summary_markdown(rows))
-    except BaseException:
-        stop_executor(executor, interrupted=True)
-        raise
-    else:
-        stop_executor(executor, interrupted=False)
+                print(f"wrote {args.out}/mismatch.csv, .md, .json"
+                      + (", .png" if args.plot else ""))
+            return 0
+        results = run_suite(scen, ctrls, speeds, vehicle, plant, st, ts, cache=cache,
+                            executor=executor, progress=not args.json,
+                            t_final=args.t_final)
+        table = region_table(vehicle, ts, cache=cache)
+        single = len(results) == 1
+        failed = []
+        for r in results:
+            sc = scenario(r.scenario, r.vx0, vehicle, args.t_final)
+            folder = tmp if single else tmp / r.scenario / f"{r.controller}_vx{r.vx0:g}"
+            _write_run(folder, r, table, sc, meta, args.plot)
+            if r.stopped_by == "failed":
+                failed.append(f"{r.scenario} {r.controller} {r.vx0:g} m/s: {r.message}")
+        rows = summary_rows(results)
+        write_json(tmp / "summary.json", {"metadata": meta, "runs": rows})
+        (tmp / "summary.csv").write_text(summary_csv(rows))
+        (tmp / "summary.md").write_text(summary_markdown(rows))
     if args.json:
         print(_dumps({"runs": rows} if not single else
                          {"runs": rows, "metrics": results[0].metrics}))

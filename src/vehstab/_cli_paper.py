@@ -5,22 +5,24 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from vehstab._cli_common import add_vehicle_args, process_pool, stop_executor, vehicle_from_args
+from vehstab._cli_common import (
+    add_vehicle_args,
+    agg,
+    process_pool,
+    shut_down_after,
+    vehicle_from_args,
+)
 
 
 def _cmd_paper(args: argparse.Namespace) -> int:
     from vehstab.report import PaperSettings, paper_report
 
+    agg()
     vehicle = vehicle_from_args(args)
-    ex = process_pool(args.workers)  # checks --workers first (the error names the option)
+    pool = process_pool(args.workers)  # checks --workers first (the error names the option)
     st = PaperSettings(fast=args.fast, workers=args.workers)
-    try:
+    with shut_down_after(pool) as ex:
         rep = paper_report(args.out, st, vehicle, progress=not args.quiet, executor=ex)
-    except BaseException:
-        stop_executor(ex, interrupted=True)
-        raise
-    else:
-        stop_executor(ex, interrupted=False)
     print(f"wrote {args.out}/report.md, report.html, report.json, {len(rep.figures)} figures "
           f"and {len(rep.tables)} tables")
     return 0

@@ -18,7 +18,7 @@ from vehstab._cli_common import (
     angle,
     positive,
     positive_of,
-    stop_executor,
+    shut_down_after,
     torque,
     validity_warnings,
     vehicle_from_args,
@@ -213,16 +213,9 @@ def _cmd_region(args: argparse.Namespace) -> int:
             raise UserError(f"--scheduler {args.scheduler}: cannot connect ({exc})") from None
     else:
         ex = _executor(workers, n_jobs)
-    done = False
-    try:
+    with shut_down_after(ex):  # a Dask client is closed, a pool shut down or stopped
         R = region_over_speed(speeds, vehicle, settings, executor=ex, progress=not args.json,
                               fit=fit)
-        done = True
-    finally:
-        if args.scheduler and ex is not None:
-            ex.close()
-        else:
-            stop_executor(ex, interrupted=not done)
     with dest as out:
         R.save(out / "region.json", command="region", speeds=list(speeds), workers=workers)
         for r in R.regions:

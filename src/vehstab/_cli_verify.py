@@ -12,7 +12,7 @@ from vehstab._cli_common import (
     positive,
     positive_of,
     process_pool,
-    stop_executor,
+    shut_down_after,
     torque,
     vehicle_from_args,
 )
@@ -46,39 +46,33 @@ def _cmd_verify(args: argparse.Namespace) -> int:
     delta = np.linspace(0.0, args.delta_max, nd)
     tb = np.linspace(0.0, args.tb_max, nt)
     out = fresh_output_dir(args.out)
-    ex = process_pool(args.workers)
-    try:
-        with out as tmp:
-            v = verify_region(args.vx, delta, tb, vehicle, t_final=args.t_final, executor=ex,
-                              progress=not args.json)
-            meta = result_metadata(vehicle, command="verify", vx=args.vx, grid=[nd, nt],
-                                   delta_max=args.delta_max, tb_max=args.tb_max,
-                                   t_final=args.t_final)
-            write_json(tmp / "summary.json", {"metadata": meta, **v.summary})
-            write_json(tmp / "maps.json", {"metadata": meta,
-                                           "maps": {k: m.to_dict() for k, m in v.maps.items()},
-                                           "region_connected": v.region_connected.tolist(),
-                                           "region_all": v.region_all.tolist()})
-            lines = ["delta_rad,Tb_Nm,region,stable_original,stable_inertia,paper_original,"
-                     "paper_inertia,spun_original,reason_original,reason_inertia"]
-            mo, mp_ = v.maps["original"], v.maps["paper"]
-            for i, d in enumerate(delta):
-                for j, t in enumerate(tb):
-                    lines.append(f"{d:.6g},{t:.6g},{int(v.region_connected[i, j])},"
-                                 f"{int(mo.stable[i, j])},{int(mp_.stable[i, j])},"
-                                 f"{int(mo.paper[i, j])},{int(mp_.paper[i, j])},"
-                                 f"{int(mo.spun[i, j])},{v.reasons['original'][i, j]},"
-                                 f"{v.reasons['paper'][i, j]}")
-            atomic_write_text(tmp / "maps.csv", "\n".join(lines) + "\n")
-            if args.plot:
-                from vehstab._io import save_figure
+    pool = process_pool(args.workers)
+    with shut_down_after(pool) as ex, out as tmp:
+        v = verify_region(args.vx, delta, tb, vehicle, t_final=args.t_final, executor=ex,
+                          progress=not args.json)
+        meta = result_metadata(vehicle, command="verify", vx=args.vx, grid=[nd, nt],
+                               delta_max=args.delta_max, tb_max=args.tb_max,
+                               t_final=args.t_final)
+        write_json(tmp / "summary.json", {"metadata": meta, **v.summary})
+        write_json(tmp / "maps.json", {"metadata": meta,
+                                       "maps": {k: m.to_dict() for k, m in v.maps.items()},
+                                       "region_connected": v.region_connected.tolist(),
+                                       "region_all": v.region_all.tolist()})
+        lines = ["delta_rad,Tb_Nm,region,stable_original,stable_inertia,paper_original,"
+                 "paper_inertia,spun_original,reason_original,reason_inertia"]
+        mo, mp_ = v.maps["original"], v.maps["paper"]
+        for i, d in enumerate(delta):
+            for j, t in enumerate(tb):
+                lines.append(f"{d:.6g},{t:.6g},{int(v.region_connected[i, j])},"
+                             f"{int(mo.stable[i, j])},{int(mp_.stable[i, j])},"
+                             f"{int(mo.paper[i, j])},{int(mp_.paper[i, j])},"
+                             f"{int(mo.spun[i, j])},{v.reasons['original'][i, j]},"
+                             f"{v.reasons['paper'][i, j]}")
+        atomic_write_text(tmp / "maps.csv", "\n".join(lines) + "\n")
+        if args.plot:
+            from vehstab._io import save_figure
 
-                save_figure(plot_verification(v), tmp / f"verify_vx{args.vx:g}.png")
-    except BaseException:
-        stop_executor(ex, interrupted=True)
-        raise
-    else:
-        stop_executor(ex, interrupted=False)
+            save_figure(plot_verification(v), tmp / f"verify_vx{args.vx:g}.png")
     s = v.summary
     if args.json:
         print(_dumps(s))

@@ -14,8 +14,9 @@ numbers, the parameters, the package versions). A section per part:
 6. the energy-dissipation verification, with and without the inertia force;
 7. the region-constrained MPC in closed loop (the scenario suite).
 
-Each part's results are cached (``$VEHSTAB_CACHE/paper``, keyed by the part's settings,
-the vehicle and the package version), so a second run reuses them. ``fast=True`` runs
+The regions, the 3-D region and the closed-loop runs are cached (``$VEHSTAB_CACHE/paper``,
+keyed by the part's settings, the vehicle, the package version and a hash of its source),
+so a second run reuses them; the energy maps are recomputed. ``fast=True`` runs
 coarser grids and fewer closed-loop runs (for CI); the report says which.
 """
 
@@ -177,7 +178,7 @@ def _cached(part: str, settings: dict[str, Any], vehicle: Any,
 
 
 # --------------------------------------------------------------------------- the parts
-def _part_model(w: _Writer, car: Any, st: PaperSettings) -> str:
+def _part_model(w: _Writer, car: Any, st: PaperSettings, executor: Any) -> str:
     import matplotlib.pyplot as plt
 
     from vehstab.models import build_model, paper_case, simulate
@@ -227,7 +228,7 @@ def _part_model(w: _Writer, car: Any, st: PaperSettings) -> str:
         "m/s^2:\n\n" + tab + "\n" + figmd + "\n" + tab2)
 
 
-def _part_equilibria(w: _Writer, car: Any, st: PaperSettings) -> str:
+def _part_equilibria(w: _Writer, car: Any, st: PaperSettings, executor: Any) -> str:
     from vehstab.reference import paper_table_saddle
     from vehstab.region import solve_equilibrium
 
@@ -254,7 +255,7 @@ def _part_equilibria(w: _Writer, car: Any, st: PaperSettings) -> str:
                       "the paper's solver stopped short" if short else "") + ":\n\n" + tab)
 
 
-def _part_bifurcation(w: _Writer, car: Any, st: PaperSettings) -> str:
+def _part_bifurcation(w: _Writer, car: Any, st: PaperSettings, executor: Any) -> str:
     import matplotlib.pyplot as plt
 
     from vehstab.region import bifurcation_diagram, phase_portrait
@@ -278,7 +279,7 @@ def _part_bifurcation(w: _Writer, car: Any, st: PaperSettings) -> str:
             "is located to 1e-9 N m:\n\n" + tab + "\n" + figmd + "\n" + figmd2)
 
 
-def _part_regions(w: _Writer, car: Any, st: PaperSettings) -> str:
+def _part_regions(w: _Writer, car: Any, st: PaperSettings, executor: Any) -> str:
     from vehstab.region import StabilityRegion, stability_region
 
     text = []
@@ -373,6 +374,7 @@ def _part_energy(w: _Writer, car: Any, st: PaperSettings, executor: Any) -> str:
 
 
 def _part_mpc(w: _Writer, car: Any, st: PaperSettings, executor: Any) -> str:
+    from vehstab.ocp.closed_loop import ClosedLoopResult
     from vehstab.ocp.plots import plot_run
     from vehstab.ocp.scenarios import SCENARIOS
     from vehstab.ocp.suite import run_suite, summary_rows
@@ -380,7 +382,11 @@ def _part_mpc(w: _Writer, car: Any, st: PaperSettings, executor: Any) -> str:
 
     scen = ("brake-in-turn",) if st.fast else tuple(SCENARIOS)
     ctrl = ("ltv", "driver") if st.fast else tuple(CONTROLLERS)
-    res = run_suite(scen, ctrl, st.mpc_speeds, car, executor=executor)
+    runs = _cached("mpc", {"scenarios": list(scen), "controllers": list(ctrl),
+                           "speeds": list(st.mpc_speeds)}, car,
+                   lambda: {"runs": [r.to_dict() for r in run_suite(
+                       scen, ctrl, st.mpc_speeds, car, executor=executor)]})
+    res = [ClosedLoopResult.from_dict(d) for d in runs["runs"]]
     rows = summary_rows(res)
     keys = list(rows[0])
     tab = w.table("mpc_summary", keys, [[r[k] for k in keys] for r in rows], fmt="{:.4g}")
@@ -405,6 +411,13 @@ TITLES = {
     "region3d": "5. The region over speed",
     "energy": "6. Verification by energy dissipation",
     "mpc": "7. Region-constrained MPC in closed loop",
+}
+
+
+_PART_FUNCTIONS: dict[str, Callable[[_Writer, Any, PaperSettings, Any], str]] = {
+    "model": _part_model, "equilibria": _part_equilibria, "bifurcation": _part_bifurcation,
+    "regions": _part_regions, "region3d": _part_region3d, "energy": _part_energy,
+    "mpc": _part_mpc,
 }
 
 
@@ -446,9 +459,6 @@ def paper_report(out: str | Path, settings: PaperSettings | None = None, vehicle
     -------
     Report
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
     import vehstab
     from vehstab._io import atomic_write_text, fresh_output_dir, result_metadata, write_json
     from vehstab.models import paper_vehicle
@@ -468,9 +478,7 @@ def paper_report(out: str | Path, settings: PaperSettings | None = None, vehicle
             for part in PARTS:
                 if bar is not None:
                     bar.set_postfix_str(part)
-                fn = globals()[f"_part_{part}"]
-                body = (fn(w, car, st, executor) if part in ("region3d", "energy", "mpc")
-                        else fn(w, car, st))
+                body = _PART_FUNCTIONS[part](w, car, st, executor)
                 report.sections.append((TITLES[part], body))
                 if bar is not None:
                     bar.update(1)
