@@ -20,7 +20,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from vehstab._linalg import eigvals
+from vehstab._linalg import eigvals, eigvals_finite
 from vehstab._settings import check_keys
 from vehstab.models import Vehicle, paper_vehicle
 from vehstab.models.fastcall import FastFunction, per_thread_cache
@@ -67,20 +67,28 @@ class EqType(str, enum.Enum):
 
 def classify(eigenvalues: np.ndarray, imag_tol: float = 1e-9) -> EqType:
     """Type of an equilibrium from the eigenvalues of its Jacobian."""
-    ev = np.asarray(eigenvalues).ravel().tolist()  # Python complex numbers
-    lead = max(ev, key=lambda e: e.real)
+    return _classify_sorted(sorted(np.asarray(eigenvalues, complex).ravel().tolist(),
+                                   key=_ev_key), imag_tol)
+
+
+def _ev_key(e: complex) -> tuple[float, float]:
+    return (-e.real, e.imag)
+
+
+def _classify_sorted(ev: list[complex], imag_tol: float = 1e-9) -> EqType:
+    """:func:`classify` on Python complex numbers sorted by decreasing real part (the one
+    formula)."""
+    lead = ev[0]
     focus = abs(lead.imag) > imag_tol * max(1.0, abs(lead))
-    n_pos = sum(1 for e in ev if e.real > 0)
+    n_pos = 0
+    for e in ev:
+        if e.real > 0:
+            n_pos += 1
     if n_pos == 0:
         return EqType.STABLE_FOCUS if focus else EqType.STABLE_NODE
     if n_pos == len(ev):
         return EqType.UNSTABLE_FOCUS if focus else EqType.UNSTABLE_NODE
     return EqType.SADDLE_FOCUS if focus else EqType.SADDLE
-
-
-def _sorted_ev(ev: np.ndarray) -> np.ndarray:
-    ev = np.asarray(ev, complex)
-    return ev[np.lexsort((ev.imag, -ev.real))]
 
 
 @dataclass(frozen=True)
@@ -343,16 +351,32 @@ def equilibrium_from_state(z: np.ndarray, theta: np.ndarray, *, iterations: int 
 def _from_certificate(z: np.ndarray, theta: np.ndarray, cert: tuple, iterations: int,
                       method: str) -> Equilibrium:
     f, fz, sl = cert
-    ev = _sorted_ev(eigvals(fz))
     x = np.empty(5)
     x[0] = theta[0]
     x[1:] = z
-    return Equilibrium(
-        vx=float(theta[0]), delta=float(theta[1]), Tb=float(theta[2]),
-        x=x, residual=math.sqrt(float(f @ f)), eigenvalues=ev,
-        stable=bool(ev[0].real < 0), type=classify(ev), slips=sl,
-        iterations=iterations, method=method,
-    )
+    return _equilibrium(x, theta, math.sqrt(float(f @ f)), fz, sl, iterations, method)
+
+
+def _equilibrium(x: np.ndarray, theta: np.ndarray, residual: float, fz: np.ndarray,
+                 slips: np.ndarray, iterations: int, method: str,
+                 fz_finite: bool = False) -> Equilibrium:
+    """The result at the state ``x = (vx, z)`` with Jacobian ``fz`` (4 x 4, or its 16
+    entries column by column; ``fz_finite``: known to be finite)."""
+    # 16 entries column by column read row by row are f_z^T: the same eigenvalues
+    fzt = fz.reshape(4, 4)
+    ev = eigvals_finite(fzt) if fz_finite else eigvals(fzt)
+    # sorted, classified and checked as Python numbers: a 4-vector costs more in numpy's
+    # per-call overhead than in arithmetic (this is most of a single solve's time)
+    evl = sorted(ev.tolist(), key=_ev_key)
+    # the dataclass's own __init__ sets 12 frozen fields one object.__setattr__ at a time;
+    # Equilibrium has no __post_init__, so filling __dict__ is the same object
+    eq = object.__new__(Equilibrium)
+    eq.__dict__.update(
+        vx=float(theta[0]), delta=float(theta[1]), Tb=float(theta[2]), x=x,
+        residual=residual, eigenvalues=np.array(evl, complex), stable=evl[0].real < 0,
+        type=_classify_sorted(evl), status=Status.SUCCESS, slips=slips,
+        iterations=iterations, method=method)
+    return eq
 
 
 #: Newton steps unrolled into the single-solve Function (more are taken by the damped
@@ -396,30 +420,46 @@ def _newton_step(tol: float) -> ca.Function:
         nxt = ca.if_else(ok, zt, nxt)
         moved = ca.if_else(ok, 1, moved)
     halve = ca.Function("eq_step_halve", [z, th, dzs, lms, nfs], [ca.vertcat(nxt, moved)])
-    # one conditional per decision, on packed (z, moved, done): each branch is evaluated
-    # once; a converged or stuck point is marked done, and later steps evaluate nothing
+    # the decisions on packed (z, moved, done), as conditionals over explicit branch
+    # Functions: ``first`` is evaluated once per step and handed to the branch (a
+    # short-circuit ``if_else`` on expressions turns each branch into a Function of the
+    # free symbols, which re-evaluated ``first`` inside three of them); a converged or
+    # stuck point is marked done, and later steps evaluate nothing
     zm = ca.MX.sym("z", 4)
     tm = ca.MX.sym("theta", len(THETA_NAMES))
-    dn = ca.MX.sym("done")
-    z1m, okm, dzm, lmm, nfm = first(zm, tm)
+    z1m, dzm, lmm, nfm = (ca.MX.sym(n, k) for n, k in (("z1", 4), ("dz", 4), ("lam", 1),
+                                                       ("nf", 1)))
+    args = [zm, tm, z1m, dzm, lmm, nfm]
     h = halve(zm, tm, dzm, lmm, nfm)
+    branch = ca.Function.conditional("eq_step_branch", [
+        ca.Function("eq_step_stop", args, [ca.vertcat(zm, 0, 1)]),
+        ca.Function("eq_step_full", args, [ca.vertcat(z1m, 1, 0)]),
+    ], ca.Function("eq_step_search", args, [ca.vertcat(h[:4], h[4], 1 - h[4])]))
     inner = 1e-2 * tol  # past tol to the floating-point floor, as batch_newton does
-    moved_or_stuck = ca.if_else(okm, ca.vertcat(z1m, 1, 0),
-                                ca.vertcat(h[:4], h[4], 1 - h[4]), True)
-    live = ca.Function("eq_newton_step", [zm, tm],
-                       [ca.if_else(nfm <= inner, ca.vertcat(zm, 0, 1), moved_or_stuck, True)])
+    f1, ok1m, f3, f4, f5 = first(zm, tm)
+    which = ca.if_else(f5 <= inner, 0, ca.if_else(ok1m, 1, 2))  # stop, full step, search
+    live = ca.Function("eq_step_live", [zm, tm], [branch(which, zm, tm, f1, f3, f4, f5)])
+    idle = ca.Function("eq_step_idle", [zm, tm], [ca.vertcat(zm, 0, 1)])
+    dn = ca.MX.sym("done")
     return ca.Function("eq_newton_step_sc", [zm, tm, dn],
-                       [ca.if_else(dn, ca.vertcat(zm, 0, 1), live(zm, tm), True)])
+                       [ca.Function.if_else("eq_step_done", idle, live)(dn, zm, tm)])
+
+
+#: Layout of the single solve's packed output (:func:`_unrolled_newton`): ``x`` first, so
+#: that the state of the result is a slice.
+_P_X, _P_ITS, _P_RES, _P_OK = slice(0, 5), 5, 6, 7
+_P_F, _P_FZ, _P_SL = slice(8, 12), slice(12, 28), slice(28, 32)
 
 
 @lru_cache(maxsize=4)
 def _unrolled_newton(tol: float) -> ca.Function:
-    """``(z0, theta) -> (z, iterations, f, vec f_z, slips)`` (packed in one vector): up to
-    :data:`UNROLLED_STEPS`
-    damped Newton steps (:func:`_newton_step`) in one Function, then the certificate at the
-    end point (as :func:`_certificate_function`); ``iterations`` counts the steps that
-    moved (CasADi's rootfinder, called through its buffers, reports none). Built in MX
-    around the step Function, so its generated C holds the step once."""
+    """``(z0, theta) -> packed``: up to :data:`UNROLLED_STEPS` damped Newton steps
+    (:func:`_newton_step`) in one Function, then the certificate at the end point (as
+    :func:`_certificate_function`), packed in one vector (one copy per call; layout
+    ``_P_*``): ``x = (vx, z)``, the steps that moved (CasADi's rootfinder, called
+    through its buffers, reports none), the residual ``|f|``, an acceptance flag
+    (``|f| <= tol``, both wheel speeds >= 0, ``f_z`` finite), ``f``, ``vec f_z`` and the slips.
+    Built in MX around the step Function, so its generated C holds the step once."""
     step = _newton_step(tol)
     z0 = ca.MX.sym("z0", 4)
     th = ca.MX.sym("theta", len(THETA_NAMES))
@@ -428,19 +468,33 @@ def _unrolled_newton(tol: float) -> ca.Function:
         out = step(z, th, done)
         z, its, done = out[:4], its + out[4], out[5]
     f, fz, sl = _certificate_function()(z, th)
-    # one packed output (z, iterations, f, vec f_z, slips): one copy per call
+    res = ca.norm_2(f)
+    # accepted: |f| <= tol, wheels >= 0, and f_z finite (s - s == 0 fails for inf and NaN)
+    s = ca.sum1(ca.vec(fz))
+    ok = ca.logic_and(ca.logic_and(res <= tol, s - s == 0),
+                      ca.logic_and(z[2] >= 0, z[3] >= 0))
     return ca.Function("eq_newton_unrolled", [z0, th],
-                       [ca.densify(ca.vertcat(z, its, f, ca.vec(fz), sl))])
+                       [ca.densify(ca.vertcat(th[0], z, its, res, ok, f, ca.vec(fz), sl))])
+
+
+class _SingleSolve:
+    """One thread's single-solve Function with its buffers (:func:`_single_solve`)."""
+
+    def __init__(self, fn: ca.Function) -> None:
+        self.fn = FastFunction(fn)
+        self.z0, self.theta = self.fn.input_buffers
+        self.out = self.fn.output_buffers[0]
+        self.evaluate = self.fn.evaluate
 
 
 @per_thread_cache
-def _unrolled_fast(tol: float, compiled: bool = False) -> FastFunction:
+def _single_solve(tol: float, compiled: bool = False) -> _SingleSolve:
     fn = _unrolled_newton(tol)
     if compiled:
         from vehstab.models.codegen import compile_function
 
         fn = compile_function(fn, "-O2")
-    return FastFunction(fn)
+    return _SingleSolve(fn)
 
 
 _ZSCALE = np.array([1.0, 0.1, 10.0, 10.0])  # variable scaling for Ipopt: m/s, rad/s, rad/s
@@ -529,7 +583,7 @@ def solve_equilibrium(
     settings = settings or _DEFAULT_SETTINGS
     theta = theta_vector(vehicle, vx, delta, Tb)
     z0 = default_guess(vehicle, vx, delta, Tb) if guess is None else np.asarray(guess, float)
-    if z0.shape != (4,) or not math.isfinite(float(z0.sum())):
+    if z0.shape != (4,) or not math.isfinite(sum(z0.tolist())):
         raise ValueError(f"guess must be 4 finite numbers (vy, r, wf, wr), got {guess!r}")
     return solve_equilibrium_at(theta, z0, settings)
 
@@ -546,20 +600,17 @@ def solve_equilibrium_at(theta: np.ndarray, z0: np.ndarray, settings: Equilibriu
     NotConvergedError
         If no solver reached ``settings.tol``.
     """
-    if settings.method in ("auto", "newton"):
-        # (CasADi evaluates: a diverging start gives inf/nan silently, rejected below)
-        U = _unrolled_fast(settings.tol, settings.use_compiled)
-        zb, tb = U.input_buffers
-        zb[:] = z0
-        tb[:] = theta
-        U.evaluate()
-        out = U.output_buffers[0].copy()
-        z, f, sl = out[:4], out[5:9], out[25:29]
-        its = out[4:5]
-        cert = (f, out[9:25].reshape(4, 4, order="F"), sl)
-        r = float(np.sqrt(f @ f))
-        if r <= settings.tol and z[2] >= 0 and z[3] >= 0:  # (NaN compares False)
-            return _from_certificate(z, theta, cert, int(its[0]), "newton")
+    if settings.method != "ipopt":
+        # (CasADi evaluates: a diverging start gives inf/nan silently, rejected in C)
+        S = _single_solve(settings.tol, settings.use_compiled)
+        S.z0[:] = z0
+        S.theta[:] = theta
+        S.evaluate()
+        out = S.out.copy()
+        if out[_P_OK]:
+            return _equilibrium(out[_P_X], theta, float(out[_P_RES]), out[_P_FZ],
+                                out[_P_SL], int(out[_P_ITS]), "newton", fz_finite=True)
+        z, r = out[1:5], float(out[_P_RES])
     best_z, best_r = z0, float(np.linalg.norm(fast_system().f(z0, theta)))
     if settings.method in ("auto", "newton"):
         if np.isfinite(r) and r < best_r:

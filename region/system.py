@@ -66,6 +66,21 @@ def theta_vector(vehicle: Vehicle, vx: float, delta: float, Tb: float) -> np.nda
     """``theta`` for a vehicle at frozen speed ``vx`` [m/s], steering ``delta`` [rad] and
     total braking torque ``Tb`` [N m]; checks the ranges."""
     vx, delta, Tb = float(vx), float(delta), float(Tb)
+    if not (0 < vx < math.inf and 0 <= Tb < math.inf and -_HALF_PI < delta < _HALF_PI):
+        _check_operating_point(vx, delta, Tb)  # (NaN fails every comparison above)
+    out = np.empty(len(THETA_NAMES))
+    out[0] = vx
+    out[1] = delta
+    out[2] = Tb
+    out[3:] = vehicle.to_vector()
+    return out
+
+
+_HALF_PI = math.pi / 2
+
+
+def _check_operating_point(vx: float, delta: float, Tb: float) -> None:
+    """Raise the ``ValueError`` that names the first of ``vx, delta, Tb`` out of range."""
     for name, val in (("vx", vx), ("delta", delta), ("Tb", Tb)):
         if not math.isfinite(val):
             raise ValueError(f"{name} = {val!r} must be finite")
@@ -73,12 +88,8 @@ def theta_vector(vehicle: Vehicle, vx: float, delta: float, Tb: float) -> np.nda
         raise ValueError(f"vx = {vx!r} m/s is outside the allowed range (0, inf)")
     if Tb < 0:
         raise ValueError(f"Tb = {Tb!r} N m is outside the allowed range [0, inf)")
-    if abs(delta) >= math.pi / 2:
+    if abs(delta) >= _HALF_PI:
         raise ValueError(f"delta = {delta!r} rad is outside the allowed range (-pi/2, pi/2)")
-    out = np.empty(len(THETA_NAMES))
-    out[:3] = vx, delta, Tb
-    out[3:] = vehicle.to_vector()
-    return out
 
 
 @lru_cache(maxsize=1)

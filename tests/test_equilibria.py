@@ -203,6 +203,37 @@ def test_the_newton_path_reports_its_iterations():
     assert again.iterations == 0 and np.allclose(again.z, e.z, atol=1e-12)
 
 
+def test_single_solve_agrees_with_the_reference_newton_and_the_dataclass(vehicle):
+    """The single solve's unrolled compiled Newton, the same Function interpreted, and the
+    python damped Newton (batch_newton) from the same cold start reach the same point;
+    the result built without the dataclass's __init__ is the same object as one built
+    with it, and its eigenvalues are numpy's of the exact Jacobian, sorted."""
+    import dataclasses
+
+    from vehstab.region._newton import batch_newton
+    from vehstab.region.equilibria import _certificate
+
+    centre = np.array([2.0, -0.1, 120.0, 120.0])
+    for tb in (60.48, 302.4, 483.84):
+        th = theta_vector(vehicle, 30.0, 0.015, tb)
+        a = solve_equilibrium(30.0, 0.015, tb, vehicle, guess=centre)
+        b = solve_equilibrium(30.0, 0.015, tb, vehicle, guess=centre,
+                              settings=EquilibriumSettings(compiled=False))
+        Z, res, _ = batch_newton(centre[:, None], th, 1e-10, 60)
+        assert a.method == b.method == "newton" and res[0] <= 1e-10
+        assert np.allclose(a.z, Z[:, 0], rtol=0, atol=1e-9)
+        assert np.allclose(a.x, b.x, rtol=0, atol=1e-12) and a.iterations == b.iterations
+        f, fz, sl = _certificate(a.z, th)
+        ev = np.linalg.eigvals(fz)
+        assert np.allclose(a.eigenvalues, ev[np.lexsort((ev.imag, -ev.real))], atol=1e-10)
+        assert abs(a.residual - np.linalg.norm(f)) < 1e-15 and np.allclose(a.slips, sl)
+        built = Equilibrium(**{fl.name: getattr(a, fl.name) for fl in dataclasses.fields(a)})
+        assert repr(built) == repr(a) and dataclasses.replace(a).to_dict() == a.to_dict()
+        assert a.stable is False and a.type is classify(ev)
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            a.residual = 0.0
+
+
 def _dense_independent_search(vx, delta, tb, vehicle, n=13):
     """Every equilibrium in the default box by MINPACK's hybrid Powell method (its own
     finite-difference Jacobian, no line search, nothing shared with vehstab's solver but

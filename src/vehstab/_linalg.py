@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 
-__all__ = ["eigvals"]
+__all__ = ["eigvals", "eigvals_finite"]
 
 try:  # NumPy >= 1.x ships it; private, so guarded
     from numpy.linalg import _umath_linalg as _ul
@@ -27,11 +27,24 @@ def eigvals(A: np.ndarray) -> np.ndarray:
     """Eigenvalues of a real square matrix (complex array), as
     :func:`numpy.linalg.eigvals`; non-finite entries give NaNs instead of an error."""
     A = np.asarray(A, float)
-    if not math.isfinite(float(A.sum())):
+    # finiteness tested on Python floats (a numpy reduction costs more than the sum): a
+    # NaN entry must not reach LAPACK through the ufunc, which then returns numbers
+    if _GUFUNC is not None and math.isfinite(sum(A.ravel().tolist())):
+        ev = _GUFUNC(A, signature="d->D")
+        if math.isfinite(abs(sum(ev.tolist()))):
+            return ev
+    if not np.all(np.isfinite(A)):
         return np.full(A.shape[0], np.nan + 0j)
+    # LAPACK did not converge (NaN), or the entries' sum overflowed: numpy's own function
+    # answers (or raises LinAlgError)
+    return np.linalg.eigvals(A).astype(complex)
+
+
+def eigvals_finite(A: np.ndarray) -> np.ndarray:
+    """:func:`eigvals` of a float array whose entries are known to be finite (checked by
+    the caller, e.g. inside a compiled Function): the input check is skipped."""
     if _GUFUNC is not None:
         ev = _GUFUNC(A, signature="d->D")
-        if math.isfinite(float(abs(ev.sum()))):
+        if math.isfinite(abs(sum(ev.tolist()))):
             return ev
-    # LAPACK did not converge (NaN): numpy's own function says so (LinAlgError)
-    return np.linalg.eigvals(A).astype(complex)
+    return eigvals(A)
