@@ -134,7 +134,15 @@ class _Piece:
         return self.T[0] - 1e-9 <= tb <= self.T[-1] + 1e-9
 
     def guess(self, tb: float) -> np.ndarray:
-        return np.array([np.interp(tb, self.T, self.X[:, j]) for j in range(self.X.shape[1])])
+        """The traced points linearly interpolated at ``tb`` (clamped to the ends)."""
+        T = self.T
+        if tb <= T[0]:
+            return self.X[0].copy()
+        if tb >= T[-1]:
+            return self.X[-1].copy()
+        k = int(np.searchsorted(T, tb))  # T[k-1] < tb <= T[k]
+        w = (tb - T[k - 1]) / (T[k] - T[k - 1])
+        return (1.0 - w) * self.X[k - 1] + w * self.X[k]
 
     def exact(self, tb: float) -> np.ndarray | None:
         """The curve's point at ``tb`` (Newton at fixed Tb from the interpolated guess)."""
@@ -245,14 +253,19 @@ def refine_nodes(piece: _Piece, a: float, b: float, tol: float = REFINE_TOL,
             break
         f = _cubic(T, D)  # global: every interval is checked again after a change
         error, where, added = 0.0, float(a), False
-        for t in 0.5 * (T[:-1] + T[1:]):
-            t = float(t)
+        mids = []
+        for t in (0.5 * (T[:-1] + T[1:])).tolist():
             if t not in checked:
                 x = piece.exact(t)
                 if x is None:
                     continue
                 checked[t] = float(x[4])
-            e = abs(float(f(t)) - checked[t])
+            mids.append(t)
+        if not mids:
+            break
+        # the cubic at every midpoint in one call
+        for t, ft in zip(mids, np.asarray(f(np.array(mids)), float).tolist(), strict=True):
+            e = abs(ft - checked[t])
             if e > tol:
                 pts[t] = checked[t]
                 added = True

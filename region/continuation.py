@@ -124,10 +124,16 @@ def _corrector_function(F: ca.Function, max_newton: int, tol: float
     ok_n = ca.if_else(done, ok, ca.if_else(conv, 1, ok))
     done_n = ca.logic_or(done, conv)
     dy = -ca.solve(ca.vertcat(M, t.T), ca.vertcat(f, ca.dot(t, y - yp)))
-    it_fn = ca.Function("cont_newton_iter", [y, yp, t, q, sc, done, ok, last, its, first],
+    it_args = [y, yp, t, q, sc, done, ok, last, its, first]
+    it_fn = ca.Function("cont_newton_iter", it_args,
                         [ca.if_else(done_n, y, y + dy), done_n, ok_n,
                          ca.if_else(done_n, last, ca.norm_2(dy)),
                          its + ca.if_else(done_n, 0, 1)])
+    # once done, an iteration returns its state unchanged (what it_fn gives then) and
+    # evaluates nothing: a conditional over the two Functions (short-circuit, in C and in
+    # the virtual machine alike)
+    idle = ca.Function("cont_newton_idle", it_args, [y, done, ok, last, its])
+    gate = ca.Function.if_else("cont_newton_gate", idle, it_fn)
     # the end: convergence at the last iterate, new tangent, test functions
     f, fz, M = bordered(y)
     nf = ca.norm_2(f)
@@ -149,8 +155,8 @@ def _corrector_function(F: ca.Function, max_newton: int, tol: float
     Q, SC = ca.MX.sym("q", nq), ca.MX.sym("s", n + 1)
     yk, dn, okk, lst, itk = YP, ca.MX(0), ca.MX(0), ca.MX(ca.inf), ca.MX(0)
     for it in range(max_newton):
-        yk, dn, okk, lst, itk = it_fn(yk, YP, T, Q, SC, dn, okk, lst, itk,
-                                      1.0 if it == 0 else 0.0)
+        yk, dn, okk, lst, itk = gate(dn, yk, YP, T, Q, SC, dn, okk, lst, itk,
+                                     1.0 if it == 0 else 0.0)
     packed = end_fn(yk, T, Q, SC, dn, okk, itk)
     return ca.Function("cont_corrector", [YP, T, Q, SC], [packed]), int(it_fn.n_instructions())
 
@@ -506,8 +512,8 @@ class Branch:
 def critical_pair(eigenvalues: np.ndarray) -> tuple[int, int]:
     """Indices ``(i, j)``, ``i < j``, of the two eigenvalues whose sum is closest to zero
     (the pair that crosses at a Hopf point or forms a neutral saddle)."""
-    ev = np.asarray(eigenvalues, complex)
-    n = ev.size
+    ev = np.asarray(eigenvalues, complex).ravel().tolist()  # Python numbers
+    n = len(ev)
     return min(((a, b) for a in range(n) for b in range(a + 1, n)),
                key=lambda ab: abs(ev[ab[0]] + ev[ab[1]]))
 

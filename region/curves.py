@@ -170,18 +170,20 @@ def curve_problem(kind: str, theta: np.ndarray, p1: str = "delta", p2: str = "Tb
         t[k2] = lam
         return t
 
-    last: list[Any] = [None, None, None]  # (key, Jacobian, eigenvalues) of the last point
+    last: list[Any] = [None, None, None]  # (curve Jacobian, F_z, eigenvalues) of the last point
 
-    def jac(x: np.ndarray, lam: float) -> np.ndarray:
-        key = (x.tobytes(), float(lam))
-        if last[0] != key:
-            last[:] = [key, jz(x[:n], th_of(x, lam)), None]
+    def jac(x: np.ndarray, lam: float, gx: np.ndarray) -> np.ndarray:
+        """F_z of the underlying system at the curve point: the leading n x n block of the
+        curve system's Jacobian ``gx`` (its first n rows are F), which every test is
+        handed; kept per point."""
+        if last[0] is not gx:
+            last[:] = [gx, np.array(gx[:n, :n]), None]
         return last[1]
 
-    def jac_eig(x: np.ndarray, lam: float) -> np.ndarray:
+    def jac_eig(x: np.ndarray, lam: float, gx: np.ndarray) -> np.ndarray:
         """Eigenvalues of the underlying system at (x, lam), computed once per point (the
         stability, Bogdanov-Takens and Hopf tests all ask for them)."""
-        jac(x, lam)
+        jac(x, lam, gx)
         if last[2] is None:
             last[2] = eigvals(last[1])
         return last[2]
@@ -193,15 +195,15 @@ def curve_problem(kind: str, theta: np.ndarray, p1: str = "delta", p2: str = "Tb
     else:
         d0 = 1.0
 
-    def eig(x: np.ndarray, lam: float, _fz: np.ndarray) -> np.ndarray:
-        return jac_eig(x, lam).copy()
+    def eig(x: np.ndarray, lam: float, gx: np.ndarray) -> np.ndarray:
+        return jac_eig(x, lam, gx).copy()
 
     w_ref: list[np.ndarray] = []
 
-    def cusp_test(x: np.ndarray, lam: float, _fz: np.ndarray) -> float:
+    def cusp_test(x: np.ndarray, lam: float, gx: np.ndarray) -> float:
         """a = w . F_zz[v, v]: quadratic in v, so only w needs an orientation; it is kept
         continuous along the curve (w . w_previous > 0)."""
-        v, w = fold_null_vector(jac(x, lam))
+        v, w = fold_null_vector(jac(x, lam, gx))
         if w_ref and w @ w_ref[0] < 0:
             w = -w
         w_ref[:] = [w]
@@ -211,13 +213,19 @@ def curve_problem(kind: str, theta: np.ndarray, p1: str = "delta", p2: str = "Tb
         D2.evaluate()
         return float(w @ d2out)
 
-    def bt_fold(x: np.ndarray, lam: float, _fz: np.ndarray) -> float:
-        ev = jac_eig(x, lam)
-        rest = np.delete(ev, np.argmin(np.abs(ev)))
-        return float(np.prod(rest).real) if rest.size else 1.0
+    def bt_fold(x: np.ndarray, lam: float, gx: np.ndarray) -> float:
+        """The product of the eigenvalues other than the one nearest zero (Python numbers:
+        a 4-vector costs more in numpy's call overhead than in arithmetic)."""
+        ev = jac_eig(x, lam, gx).tolist()
+        k = min(range(len(ev)), key=lambda m: abs(ev[m]))
+        prod = 1.0 + 0j
+        for m, e in enumerate(ev):
+            if m != k:
+                prod *= e
+        return float(prod.real)
 
-    def bt_hopf(x: np.ndarray, lam: float, _fz: np.ndarray) -> float:
-        ev = jac_eig(x, lam)
+    def bt_hopf(x: np.ndarray, lam: float, gx: np.ndarray) -> float:
+        ev = jac_eig(x, lam, gx).tolist()
         i, j = critical_pair(ev)
         return float((ev[i] * ev[j]).real)
 

@@ -554,14 +554,14 @@ def first_loss(vx: float, Tb: float, vehicle: Vehicle | None = None,
 def _loses_stability(ev: np.ndarray, kind: str) -> bool:
     """At a point of a fold (Hopf) curve: are all eigenvalues but the critical one (pair)
     in the open left half plane, so that crossing the curve loses stability?"""
-    ev = np.asarray(ev, complex)
+    evl = np.asarray(ev, complex).ravel().tolist()  # Python numbers: 4 of them
     if kind in ("fold", "wheel_lock"):
-        rest = np.delete(ev, np.argmin(np.abs(ev)))
-        return bool(np.all(rest.real < 0))
-    i, j = critical_pair(ev)
-    pair_imag = abs(ev[i].imag) > 1e-9 and abs(ev[i].real) < 1e-6 * max(1.0, abs(ev[i]))
-    rest = np.delete(ev, [i, j])
-    return bool(pair_imag and np.all(rest.real < 0))
+        k = min(range(len(evl)), key=lambda m: abs(evl[m]))
+        return all(e.real < 0 for m, e in enumerate(evl) if m != k)
+    i, j = critical_pair(evl)
+    c = evl[i]
+    pair_imag = abs(c.imag) > 1e-9 and abs(c.real) < 1e-6 * max(1.0, abs(c))
+    return pair_imag and all(e.real < 0 for m, e in enumerate(evl) if m not in (i, j))
 
 
 def stability_region(vx: float, vehicle: Vehicle | None = None,
