@@ -16,7 +16,7 @@ from typing import Any, TypeVar
 import casadi as ca
 import numpy as np
 
-__all__ = ["FastFunction", "per_thread_cache"]
+__all__ = ["FastFunction", "per_thread_cache", "shared_fast_function"]
 
 _T = TypeVar("_T")
 _LOCAL = threading.local()
@@ -98,3 +98,22 @@ class FastFunction:
         """Evaluate on the current contents of :attr:`input_buffers`."""
         self._trigger()
 
+
+
+def shared_fast_function(fn: ca.Function) -> FastFunction:
+    """This thread's :class:`FastFunction` of ``fn``, made once (``Function.buffer`` and
+    the buffers cost about 100 us, more than a hundred evaluations).
+
+    Every caller in the thread shares it, so a caller must write *all* inputs right
+    before each :meth:`~FastFunction.evaluate` (or use ``__call__``, which does) and copy
+    the outputs it keeps. The cache holds ``fn``, so its id is not reused meanwhile.
+    """
+    cache = getattr(_LOCAL, "shared", None)
+    if cache is None:
+        cache = _LOCAL.shared = {}
+    hit = cache.get(id(fn))
+    if hit is None or hit.fn is not fn:
+        if len(cache) > 512:
+            cache.clear()
+        hit = cache[id(fn)] = FastFunction(fn)
+    return hit

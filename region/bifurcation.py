@@ -75,9 +75,11 @@ def vehicle_problem(theta: np.ndarray, param: str, box: SearchBox | None = None
     if key in _PROBLEMS:
         return _PROBLEMS[key]
 
-    def events(z: np.ndarray, lam: float) -> np.ndarray:
-        return np.array([box.vy_max - abs(z[0]), box.r_max - abs(z[1]),
-                         z[2] - _WHEEL_EPS, z[3] - _WHEEL_EPS])
+    vy_max, r_max = float(box.vy_max), float(box.r_max)
+
+    def events(z: np.ndarray, lam: float) -> list[float]:
+        vy, r, wf, wr = z.tolist()
+        return [vy_max - abs(vy), r_max - abs(r), wf - _WHEEL_EPS, wr - _WHEEL_EPS]
 
     scale = LAM_SCALES.get(param, max(0.1 * abs(theta[k]), 1e-3))
     prob = ContinuationProblem(_param_function(k), theta, z_scale=Z_SCALE, lam_scale=scale,

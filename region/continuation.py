@@ -34,7 +34,7 @@ import numpy as np
 
 from vehstab._linalg import eigvals
 from vehstab._settings import check_keys
-from vehstab.models.fastcall import FastFunction
+from vehstab.models.fastcall import FastFunction, shared_fast_function
 from vehstab.status import Status
 
 __all__ = [
@@ -144,7 +144,8 @@ def _corrector_function(F: ca.Function, max_newton: int, tol: float
     tn = tn / ca.norm_2(tn)
     # determinants by expansion: only where small (NaN: the caller takes numpy's)
     bp = ca.det(ca.vertcat(M, tn.T)) if n + 1 <= SX_DET_MAX else ca.SX(np.nan)
-    finite = ca.logic_and(nf < ca.inf, ca.norm_2(tn) < ca.inf)
+    finite = ca.logic_and(ca.logic_and(nf < ca.inf, ca.norm_2(tn) < ca.inf),
+                          ca.norm_inf(y) < ca.inf)  # (NaN compares false)
     ok_e = ca.if_else(finite, ok_e, 0)
     hb = (ca.SX(1.0) if n == 1 else _bialternate_det(fz) if n * (n - 1) // 2 <= SX_DET_MAX
           else ca.SX(np.nan))
@@ -218,11 +219,13 @@ def _corrector(F: ca.Function, max_newton: int, tol: float, compiled: bool | Non
                ) -> FastFunction:
     """The corrector Function of ``F``, compiled (C, cached on disk by content) or not
     (``None``: compiled if small, see :data:`COMPILE_MAX_INSTRUCTIONS`); built once per
-    Function and settings in this process."""
+    Function and settings in this process. Its buffers are this thread's shared ones
+    (:func:`~vehstab.models.fastcall.shared_fast_function`): callers write every input
+    before each evaluation."""
     key = (id(F), max_newton, tol, compiled)
     hit = _CORRECTORS.get(key)
     if hit is not None and hit[0] is F:
-        return FastFunction(hit[1])
+        return shared_fast_function(hit[1])
     fn, size = _corrector_function(F, max_newton, tol)
     if compiled is None:  # auto: compile where gcc takes about a second, not a minute
         compiled = size <= COMPILE_MAX_INSTRUCTIONS
@@ -233,7 +236,7 @@ def _corrector(F: ca.Function, max_newton: int, tol: float, compiled: bool | Non
     if len(_CORRECTORS) > 64:
         _CORRECTORS.clear()
     _CORRECTORS[key] = (F, fn)  # holds F: its id cannot be reused meanwhile
-    return FastFunction(fn)
+    return shared_fast_function(fn)
 
 
 class ContinuationProblem:
@@ -286,10 +289,10 @@ class ContinuationProblem:
         self.param_name = param_name
         self.z_names = tuple(z_names) if z_names else tuple(f"z{i}" for i in range(n))
         self.F = F
-        self._fixed: dict[tuple[float, str], tuple[FastFunction, np.ndarray]] = {}
+        self._fixed: dict[tuple[float, str], tuple[FastFunction, np.ndarray, np.ndarray]] = {}
         fj_fn, fold_fn = _derived_functions(F)
-        self._fj = FastFunction(fj_fn)
-        self._fold = FastFunction(fold_fn)
+        self._fj = shared_fast_function(fj_fn)  # called with all inputs each time
+        self._fold = shared_fast_function(fold_fn)
 
     def fj(self, z: np.ndarray, lam: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(f, f_z, f_lam)`` at ``(z, lam)``."""
@@ -303,27 +306,32 @@ class ContinuationProblem:
         ``python``); the converged state, or None."""
         hit = self._fixed.get((tol, engine))
         if hit is None:
-            fast = _corrector(self.F, 12, tol, _compile_choice(engine))
-            yp, t, qb, sb = fast.input_buffers
-            qb[:] = self.q
-            sb[:] = np.r_[self.z_scale, self.lam_scale]
-            t[:] = 0.0
-            t[-1] = 1.0
-            hit = self._fixed[(tol, engine)] = (fast, yp)
-        fast, yp = hit
+            e_lam = np.zeros(self.n + 1)
+            e_lam[-1] = 1.0
+            hit = self._fixed[(tol, engine)] = (
+                _corrector(self.F, 12, tol, _compile_choice(engine)), e_lam,
+                np.r_[self.z_scale, self.lam_scale])
+        fast, e_lam, scales = hit
+        yp, t, qb, sb = fast.input_buffers  # shared buffers: every input, every call
         n = self.n
         yp[:n] = np.asarray(z, float) / self.z_scale
         yp[n] = lam / self.lam_scale
+        t[:] = e_lam
+        qb[:] = self.q
+        sb[:] = scales
         fast.evaluate()
         out = fast.output_buffers[0]
         if out[n + 1] != 1.0 or not math.isfinite(float(out[:n + 1].sum())):
             return None
         return out[:n] * self.z_scale
 
-    def event_values(self, z: np.ndarray, lam: float) -> np.ndarray:
+    def event_values(self, z: np.ndarray, lam: float) -> list[float]:
+        """The event values at ``(z, lam)`` as Python floats (a handful per point: cheaper
+        to test as a list than as an array)."""
         if self.events is None:
-            return np.zeros(0)
-        return np.asarray(self.events(z, lam), float)
+            return []
+        v = self.events(z, lam)
+        return v if type(v) is list else np.asarray(v, float).ravel().tolist()
 
 
 @dataclass(frozen=True)
@@ -563,9 +571,7 @@ class _Tracer:
         self.step = None
         if st.engine != "python":
             self.step = _corrector(prob.F, st.max_newton, st.tol, _compile_choice(st.engine))
-            self._yp, self._t, q_buf, s_buf = self.step.input_buffers
-            q_buf[:] = prob.q  # constant over the branch
-            s_buf[:] = self.S
+            self._yp, self._t, self._q, self._s = self.step.input_buffers
             self._out = self.step.output_buffers[0]
 
     def unscale(self, y: np.ndarray) -> tuple[np.ndarray, float]:
@@ -596,13 +602,15 @@ class _Tracer:
         there (reused for its tangent and eigenvalues), or None."""
         if self.step is not None:
             n = self.n
-            self._yp[:] = y_pred
+            self._yp[:] = y_pred  # shared buffers: every input, every call
             self._t[:] = t
+            self._q[:] = self.p.q
+            self._s[:] = self.S
             self.step.evaluate()
             out = self._out.copy()
             self.n_newton += int(out[n + 2])
             y = out[:n + 1]
-            if out[n + 1] != 1.0 or not math.isfinite(float(y.sum())):
+            if out[n + 1] != 1.0:  # (not converged, or a non-finite value: tested in C)
                 return None
             k = n + 5
             fz = out[k + 2 * n + 1:].reshape(n, n, order="F")
@@ -771,7 +779,7 @@ def continue_branch(
     status = Status.MAX_ITERATIONS
     cos_turn = float(np.cos(st.max_turn))
     lam_scale = float(tr.S[-1])
-    has_events = pts[0].events.size > 0
+    has_events = bool(pts[0].events)
     for _ in range(st.max_steps):
         cur = pts[-1]
         nxt = None
@@ -800,8 +808,8 @@ def continue_branch(
             stop, status = "range_end", Status.SUCCESS
             break
         # events (box, wheel lock): locate the crossing and stop there
-        if has_events and (nxt.events <= 0).any():
-            k = int(np.argmin(nxt.events))
+        if has_events and min(nxt.events) <= 0:
+            k = nxt.events.index(min(nxt.events))  # the first of the smallest
             pt, _s = _locate(tr, cur, h, lambda p, _k=k: float(p.events[_k]))
             _detect(tr, cur, pt or nxt, h, specials, len(pts) - 1)
             end = pt or nxt

@@ -24,7 +24,7 @@ import casadi as ca
 import numpy as np
 
 from vehstab._linalg import eigvals
-from vehstab.models.fastcall import FastFunction
+from vehstab.models.fastcall import shared_fast_function
 
 from .continuation import (
     Branch,
@@ -145,15 +145,16 @@ def curve_problem(kind: str, theta: np.ndarray, p1: str = "delta", p2: str = "Tb
         n = 4
         G = curve_function(kind, k1, k2)
         zs = _Z_SCALE if z_scale is None else np.asarray(z_scale, float)
-        J = FastFunction(_jacobian_function(system_functions()["F"]))
+        J = shared_fast_function(_jacobian_function(system_functions()["F"]))
     else:
         n = system.size_in(0)[0]
         G = _generic_curve_function(system, kind, k1, k2)
-        J = FastFunction(_jacobian_function(system))
+        J = shared_fast_function(_jacobian_function(system))
         zs = np.ones(n) if z_scale is None else np.asarray(z_scale, float)
     zbuf, tbuf = J.input_buffers
     jout = J.output_buffers[0]
-    D2 = FastFunction(_second_derivative_function(system_functions()["F"] if vehicle
+    # (shared buffers: every input is written before each evaluation)
+    D2 = shared_fast_function(_second_derivative_function(system_functions()["F"] if vehicle
                                                   else system))
     d2z, d2t, d2v = D2.input_buffers
     d2out = D2.output_buffers[0]
@@ -230,16 +231,18 @@ def curve_problem(kind: str, theta: np.ndarray, p1: str = "delta", p2: str = "Tb
         return float((ev[i] * ev[j]).real)
 
     if vehicle:
-        def events(x: np.ndarray, lam: float) -> np.ndarray:
-            return np.array([box.vy_max - abs(x[0]), box.r_max - abs(x[1]), x[2] - 1e-6,
-                             x[3] - 1e-6, x[n] - lo1, hi1 - x[n]])
+        def events(x: np.ndarray, lam: float) -> list[float]:
+            vy, r, wf, wr, p = x.tolist()
+            return [box.vy_max - abs(vy), box.r_max - abs(r), wf - 1e-6, wr - 1e-6, p - lo1,
+                    hi1 - p]
 
         enames = ("left_box", "left_box", "wheel_lock", "wheel_lock", f"{p1}_range",
                   f"{p1}_range")
         znames = ("vy", "r", "wf", "wr", p1)
     else:
-        def events(x: np.ndarray, lam: float) -> np.ndarray:
-            return np.array([x[n] - lo1, hi1 - x[n]])
+        def events(x: np.ndarray, lam: float) -> list[float]:
+            p = float(x[n])
+            return [p - lo1, hi1 - p]
 
         enames = (f"{p1}_range", f"{p1}_range")
         znames = tuple(f"z{i}" for i in range(n)) + (p1,)

@@ -24,6 +24,7 @@ How it is computed:
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -158,18 +159,41 @@ class RegionSettings:
 
     def equilibrium_settings(self, **changes: Any) -> EquilibriumSettings:
         """The equilibrium settings with this region's box (and ``changes``)."""
-        return dataclasses.replace(self.equilibrium, box=self.box, **changes)
+        if changes:
+            return dataclasses.replace(self.equilibrium, box=self.box, **changes)
+        return self._derived("equilibrium", lambda: dataclasses.replace(
+            self.equilibrium, box=self.box))
 
     def curve_settings(self) -> ContinuationSettings:
         """Continuation settings of the fold / Hopf curve tracing."""
-        base: dict[str, Any] = {"detect": (), "h_max": 0.1}
-        base.update(self.curve_options)
-        return ContinuationSettings.from_dict(base)
+        def make() -> ContinuationSettings:
+            base: dict[str, Any] = {"detect": (), "h_max": 0.1}
+            base.update(self.curve_options)
+            return ContinuationSettings.from_dict(base)
 
-    def continuation(self) -> ContinuationSettings:
-        base = {"h_max": 0.5, "h0": 0.05}
-        base.update(self.solver_options)
-        return ContinuationSettings.from_dict(base)
+        return self._derived("curve", make)
+
+    def continuation(self, **changes: Any) -> ContinuationSettings:
+        """Continuation settings of the first-loss scans (and ``changes``)."""
+        def make() -> ContinuationSettings:
+            base = {"h_max": 0.5, "h0": 0.05}
+            base.update(self.solver_options)
+            base.update(changes)
+            return ContinuationSettings.from_dict(base)
+
+        return self._derived(f"continuation {sorted(changes.items())!r}", make)
+
+    def _derived(self, what: str, make: Callable[[], Any]) -> Any:
+        """A derived settings object, made once per instance (first-loss scans ask for
+        them thousands of times); keyed with the option dicts' contents as well, so a
+        dict changed in place (against the frozen contract) is still honoured."""
+        key = (what, repr(sorted(self.solver_options.items())),
+               repr(sorted(self.curve_options.items())))
+        memo = self.__dict__.setdefault("_derived_memo", {})
+        hit = memo.get(key)
+        if hit is None:
+            hit = memo[key] = make()
+        return hit
 
 
 @dataclass(frozen=True)
@@ -527,7 +551,7 @@ def first_loss(vx: float, Tb: float, vehicle: Vehicle | None = None,
     prob = vehicle_problem(th, "delta", st.box)
     # past its first fold the connected branch turns back, unstable: stop there (past a
     # Hopf point it goes on, to find stable stretches beyond the gap)
-    cs = dataclasses.replace(st.continuation(), stop_on=("fold",))
+    cs = st.continuation(stop_on=("fold",))
     b = continue_branch(prob, e.z, 0.0, (0.0, st.delta_limit), +1.0, cs)
     losses = []
     for sp in b.special_points:
