@@ -111,6 +111,50 @@ def _second_derivative_function(F: ca.Function) -> ca.Function:
     return hit[1]
 
 
+#: Largest system size whose cusp test takes its null vectors from the adjugate (in one
+#: CasADi Function); larger systems use the SVD (:func:`fold_null_vector`).
+ADJUGATE_MAX = 6
+
+
+def _cusp_function(F: ca.Function) -> ca.Function:
+    """``(z, theta) -> (a, w)``: the cusp coefficient ``a = w . F_zz[v, v]`` of a system
+    ``F(z, theta)`` at a fold, with unit null vectors from the adjugate of ``F_z``: at a
+    fold ``adj F_z = c v w^T`` (rank one), so its longest column is along ``v`` and its
+    longest row along ``w`` (no SVD; continuous through the fold curve). ``w``'s sign is
+    the caller's to orient. Built once per Function."""
+    key = ("cusp", id(F))
+    hit = _DERIVED.get(key)
+    if hit is None or hit[0] is not F:
+        n = F.size_in(0)[0]
+        z = ca.SX.sym("z", n)
+        t = ca.SX.sym("t", F.size_in(1)[0])
+        A = ca.jacobian(F(z, t), z)
+        if n == 1:
+            adj = ca.SX.ones(1, 1)
+        else:
+            adj = ca.SX.zeros(n, n)
+            for i in range(n):
+                rows = [k for k in range(n) if k != i]
+                for j in range(n):
+                    cols = [k for k in range(n) if k != j]
+                    adj[j, i] = (-1) ** (i + j) * ca.det(A[rows, cols])
+
+        def longest(vecs: list[ca.SX]) -> ca.SX:
+            best, size = vecs[0], ca.norm_2(vecs[0])
+            for u in vecs[1:]:
+                longer = ca.norm_2(u) > size
+                best = ca.if_else(longer, u, best)
+                size = ca.fmax(size, ca.norm_2(u))
+            return best / size
+
+        v = longest([adj[:, j] for j in range(n)])
+        w = longest([adj[i, :].T for i in range(n)])
+        a = ca.dot(w, _second_derivative_function(F)(z, t, v))
+        hit = (F, ca.Function("cusp_test", [z, t], [ca.densify(ca.vertcat(a, w))]))
+        _DERIVED[key] = hit
+    return hit[1]
+
+
 def fold_null_vector(fz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Right and left null vectors of a (nearly) singular Jacobian (unit, by SVD)."""
     u, _, vt = np.linalg.svd(fz)
@@ -154,10 +198,15 @@ def curve_problem(kind: str, theta: np.ndarray, p1: str = "delta", p2: str = "Tb
     zbuf, tbuf = J.input_buffers
     jout = J.output_buffers[0]
     # (shared buffers: every input is written before each evaluation)
-    D2 = shared_fast_function(_second_derivative_function(system_functions()["F"] if vehicle
-                                                  else system))
-    d2z, d2t, d2v = D2.input_buffers
-    d2out = D2.output_buffers[0]
+    base = system_functions()["F"] if vehicle else system
+    if n <= ADJUGATE_MAX:
+        cusp = shared_fast_function(_cusp_function(base))
+        c_z, c_t = cusp.input_buffers
+        c_out = cusp.output_buffers[0]
+    else:
+        D2 = shared_fast_function(_second_derivative_function(base))
+        d2z, d2t, d2v = D2.input_buffers
+        d2out = D2.output_buffers[0]
 
     def jz(z: np.ndarray, th: np.ndarray) -> np.ndarray:
         zbuf[:] = z
@@ -204,15 +253,22 @@ def curve_problem(kind: str, theta: np.ndarray, p1: str = "delta", p2: str = "Tb
     def cusp_test(x: np.ndarray, lam: float, gx: np.ndarray) -> float:
         """a = w . F_zz[v, v]: quadratic in v, so only w needs an orientation; it is kept
         continuous along the curve (w . w_previous > 0)."""
-        v, w = fold_null_vector(jac(x, lam, gx))
+        if n <= ADJUGATE_MAX:
+            c_z[:] = x[:n]
+            c_t[:] = th_of(x, lam)
+            cusp.evaluate()
+            a, w = float(c_out[0]), c_out[1:].copy()
+        else:
+            v, w = fold_null_vector(jac(x, lam, gx))
+            d2z[:] = x[:n]
+            d2t[:] = th_of(x, lam)
+            d2v[:] = v
+            D2.evaluate()
+            a = float(w @ d2out)
         if w_ref and w @ w_ref[0] < 0:
-            w = -w
+            w, a = -w, -a
         w_ref[:] = [w]
-        d2z[:] = x[:n]
-        d2t[:] = th_of(x, lam)
-        d2v[:] = v
-        D2.evaluate()
-        return float(w @ d2out)
+        return a
 
     def bt_fold(x: np.ndarray, lam: float, gx: np.ndarray) -> float:
         """The product of the eigenvalues other than the one nearest zero (Python numbers:

@@ -205,6 +205,39 @@ def test_cusp_normal_form():
     assert np.allclose(c.z[:, 1], -2 * c.z[:, 0] ** 3, atol=1e-9)
 
 
+def test_cusp_in_a_coupled_system_and_the_adjugate_null_vectors():
+    """x' = a + b x - x^3 - y, y' = x - 2 y (so y = x / 2 at rest): the reduced equation
+    a + (b - 1/2) x - x^3 = 0 has its cusp at (a, b) = (0, 1/2), found with non-trivial
+    null vectors (coupled rows and columns). The adjugate-based test agrees with the SVD
+    null vectors (w . F_zz[v, v], up to w's sign) along the curve."""
+    import casadi as ca
+
+    from vehstab.region import trace_curve
+    from vehstab.region.curves import (
+        _cusp_function,
+        _second_derivative_function,
+        fold_null_vector,
+    )
+
+    z, th = ca.SX.sym("z", 2), ca.SX.sym("th", 2)
+    F = ca.Function("cusp2", [z, th], [ca.vertcat(th[0] + th[1] * z[0] - z[0] ** 3 - z[1],
+                                                  z[0] - 2 * z[1])])
+    x0 = 1.0  # on the fold: b - 1/2 = 3 x^2, a = 2 x^3
+    c = trace_curve("fold", np.array([2.0, 3.5]), np.array([x0, 0.5 * x0]), 2.0, 3.5,
+                    (-1.0, 5.0), p1="a", p2="b", system=F, names=("a", "b"))
+    cusps = [s for s in c.special_points if s.kind == "cusp"]
+    assert len(cusps) == 1
+    assert abs(cusps[0].value - 0.5) < 1e-10 and abs(cusps[0].z[2]) < 1e-10
+    jac = ca.Function("j", [z, th], [ca.jacobian(F(z, th), z)])
+    for k in range(0, c.n_points, max(1, c.n_points // 7)):
+        zz, t = c.z[k, :2], np.array([c.z[k, 2], c.lam[k]])
+        v, w = fold_null_vector(np.array(jac(zz, t)))
+        ref = float(w @ np.array(_second_derivative_function(F)(zz, t, v)).ravel())
+        out = np.array(_cusp_function(F)(zz, t)).ravel()
+        assert abs(abs(out[0]) - abs(ref)) < 1e-9 * max(1.0, abs(ref))
+        assert abs(abs(out[1:] @ w) - 1.0) < 1e-9  # the same left null vector, up to sign
+
+
 def test_bogdanov_takens_normal_form():
     """x' = y, y' = b1 + b2 x + x^2 - x y: fold curve b1 = b2^2 / 4, BT point at (0, 0)."""
     import casadi as ca
