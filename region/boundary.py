@@ -35,6 +35,7 @@ any ``n_tb >= 2`` and any ``tb_range`` give the same segments where they overlap
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -135,20 +136,23 @@ class _Piece:
 
     def guess(self, tb: float) -> np.ndarray:
         """The traced points linearly interpolated at ``tb`` (clamped to the ends)."""
-        T = self.T
+        T = self.__dict__.get("_T_list")
+        if T is None:  # bisect on Python floats: a scalar search costs less than numpy's
+            T = self.__dict__["_T_list"] = self.T.tolist()
         if tb <= T[0]:
             return self.X[0].copy()
         if tb >= T[-1]:
             return self.X[-1].copy()
-        k = int(np.searchsorted(T, tb))  # T[k-1] < tb <= T[k]
+        k = bisect.bisect_left(T, tb)  # T[k-1] < tb <= T[k]
         w = (tb - T[k - 1]) / (T[k] - T[k - 1])
         return (1.0 - w) * self.X[k - 1] + w * self.X[k]
 
     def exact(self, tb: float) -> np.ndarray | None:
         """The curve's point at ``tb`` (Newton at fixed Tb from the interpolated guess)."""
         g = self.guess(tb)
+        # (None where Newton failed or met a non-finite value)
         x = solve_at_fixed(self.problem, g, float(tb), 1e-11, 25, self.engine)
-        if x is None or not np.all(np.isfinite(x)):
+        if x is None:
             return None
         # the corrected point must stay on this piece (not jump to another part)
         return None if abs(x[4] - g[4]) > 2e-3 else x

@@ -24,7 +24,6 @@ Algorithm (in scaled variables ``y = (z / z_scale, lam / lam_scale)``):
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -321,7 +320,7 @@ class ContinuationProblem:
         sb[:] = scales
         fast.evaluate()
         out = fast.output_buffers[0]
-        if out[n + 1] != 1.0 or not math.isfinite(float(out[:n + 1].sum())):
+        if out[n + 1] != 1.0:  # (not converged, or a non-finite value: tested in C)
             return None
         return out[:n] * self.z_scale
 
