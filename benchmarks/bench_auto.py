@@ -109,11 +109,13 @@ def main() -> None:
           f"{os.cpu_count()} cores; {time.strftime('%Y-%m-%d')}")
     print(f"{'job':44s} {'AUTO-07p':>22s} {'vehstab':>22s} {'ratio':>14s}")
 
-    def row(name: str, a_s: float | None, a_n: int | None, v_s: float, v_n: int) -> None:
+    def row(name: str, a_s: float | None, a_n: int | None, v_s: float, v_n: int | None
+            ) -> None:
         a = f"{a_s * 1e3:8.1f} ms {a_n:5d} pts" if a_s is not None else "-"
-        v = f"{v_s * 1e3:8.1f} ms {v_n:5d} pts"
+        v = f"{v_s * 1e3:8.1f} ms {v_n:5d} pts" if v_n else f"{v_s * 1e3:8.1f} ms          "
         if a_s is not None:
-            r = f"{v_s / a_s:5.2f}x job, {(v_s / v_n) / (a_s / a_n):5.2f}x pt"
+            r = f"{v_s / a_s:5.2f}x job"
+            r += f", {(v_s / v_n) / (a_s / a_n):5.2f}x pt" if v_n else "          "
         else:
             r = "-"
         print(f"{name:44s} {a:>22s} {v:>22s} {r:>24s}")
@@ -133,7 +135,7 @@ def main() -> None:
     row("  vehstab bifurcation_diagram (5 seeds)", None if a_br is None else a_br + a_start,
         None if n_abr is None else n_abr + auto["start_delta_0_to_0.015"]["points"],
         t_diag, n_diag)
-    row("region at 30 m/s vs AUTO's fold curve", a_fc, n_afc, t_reg, 1)
+    row("region at 30 m/s vs AUTO's fold curve", a_fc, n_afc, t_reg, None)  # (no points)
     if auto:
         fa = auto["fold"]["fold_Tb"]
         print(f"fold at vx 30, delta 0.015: AUTO {fa:.8f} N m, vehstab {fold.value:.8f} N m, "

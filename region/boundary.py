@@ -180,8 +180,14 @@ def curve_pieces(curve: Branch, kind: str, curve_index: int, problem: Continuati
         if not near:
             continue
         i = min(near, key=lambda j: abs(zz[j][4] - sp.z[4]))
-        if min(abs(sp.value - lam[i]), abs(sp.value - lam[i + 1])) > 1e-9:
+        at = [j for j in (i, i + 1) if abs(sp.value - lam[j]) <= 1e-9]
+        if not at:
             inserts.append((i, sp))
+        else:
+            # the curve point is the located point (a curve seeded there): the stretch
+            # ends on it, whatever the rounding makes of its degenerate eigenvalues (at
+            # a Bogdanov-Takens point the pair is a double zero: real or complex by 1e-9)
+            keep_l[min(at, key=lambda j: abs(sp.value - lam[j]))] = True
     for i, sp in sorted(inserts, key=lambda w: -w[0]):
         lam.insert(i + 1, float(sp.value))
         zz.insert(i + 1, np.asarray(sp.z, float))

@@ -264,8 +264,13 @@ class ContinuationProblem:
         (e.g. ``cusp``, ``bogdanov_takens`` on a fold curve).
     eigen_map : callable, optional
         ``eigen_map(z, lam, f_z) -> eigenvalues`` used for stability along the branch
-        (default: eigenvalues of ``f_z``); curve problems report the eigenvalues of the
-        underlying system here.
+        (default: eigenvalues of ``f_z``), evaluated at every point; curve problems
+        report the eigenvalues of the underlying system here.
+    eigen_block : int, optional
+        Stability from the eigenvalues of the leading ``eigen_block`` square block of
+        ``f_z`` (a curve system whose first rows are the underlying system), computed like
+        the default: when first asked for, or for a whole branch at its end. Exclusive
+        with ``eigen_map``.
     """
 
     def __init__(self, F: ca.Function, q: Any = (), *, z_scale: Any = None,
@@ -273,12 +278,17 @@ class ContinuationProblem:
                  = None, event_names: Sequence[str] = (), param_name: str = "lam",
                  z_names: Sequence[str] | None = None,
                  tests: dict[str, Callable[[np.ndarray, float, np.ndarray], float]] | None = None,
-                 eigen_map: Callable[[np.ndarray, float, np.ndarray], np.ndarray] | None = None
-                 ) -> None:
+                 eigen_map: Callable[[np.ndarray, float, np.ndarray], np.ndarray] | None = None,
+                 eigen_block: int | None = None) -> None:
         self.tests = dict(tests or {})
         self.eigen_map = eigen_map
         n = F.size_in(0)[0]
         nq = F.size_in(2)[0]
+        if eigen_block is not None and not (eigen_map is None and 1 <= eigen_block <= n):
+            raise ValueError(f"eigen_block = {eigen_block!r} must be in [1, {n}] and "
+                             "without eigen_map")
+        #: the size of f_z's block that gives stability (n: f_z itself)
+        self.eigen_block = n if eigen_block is None else int(eigen_block)
         self.n = n
         self.q = np.asarray(q, float).reshape(nq) if nq else np.zeros(0)
         self.z_scale = np.ones(n) if z_scale is None else np.asarray(z_scale, float)
@@ -672,7 +682,8 @@ class _Tracer:
             tests["branch_point"] = (bp if bp is not None
                                      else float(np.linalg.det(np.vstack([M, t]))))
         if want[2]:
-            if self.step is not None and self.p.eigen_map is None:
+            if self.step is not None and self.p.eigen_map is None and (
+                    self.p.eigen_block == self.n):
                 tests["hopf"] = hb if hb is not None else _bialternate_det(fz)
             else:
                 tests["hopf"] = hopf_test(pt.ev)
@@ -683,7 +694,8 @@ class _Tracer:
     def _eig(self, z: np.ndarray, lam: float, fz: np.ndarray) -> Callable[[], np.ndarray]:
         if self.p.eigen_map is not None:
             return lambda: self.p.eigen_map(z, lam, fz)
-        return lambda: eigvals(fz)
+        k = self.p.eigen_block
+        return (lambda: eigvals(fz)) if k == self.n else (lambda: eigvals(fz[:k, :k]))
 
     def at_arclength(self, base: _Point, s: float) -> _Point | None:
         res = self.correct(base.y + s * base.t, base.t)
@@ -833,7 +845,8 @@ def continue_branch(
     lam_arr, z_arr = X[:, -1].copy(), X[:, :-1].copy()
     todo = [i for i, p in enumerate(pts) if p._ev is None]
     if todo and problem.eigen_map is None:  # all at once, sorted together
-        E = np.linalg.eigvals(np.stack([pts[i].fz for i in todo])).astype(complex)
+        k = problem.eigen_block
+        E = np.linalg.eigvals(np.stack([pts[i].fz[:k, :k] for i in todo])).astype(complex)
         E = np.take_along_axis(E, np.lexsort((E.imag, -E.real), axis=-1), axis=-1)
         for i, e in zip(todo, E, strict=True):
             pts[i]._ev = e
@@ -869,7 +882,7 @@ def _detect(tr: _Tracer, a: _Point, b: _Point, h: float, out: list[SpecialPoint]
                 name = "neutral_saddle"
             else:
                 freq = float(abs(crit.imag))
-        if kind == "fold" and p.eigen_map is None:
+        if kind == "fold" and p.eigen_map is None and p.eigen_block == p.n:
             _, _, vt = np.linalg.svd(pt.fz)
             nv = vt[-1] / np.linalg.norm(vt[-1])
             nv = nv if nv[np.argmax(np.abs(nv))] > 0 else -nv

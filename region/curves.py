@@ -117,11 +117,12 @@ ADJUGATE_MAX = 6
 
 
 def _cusp_function(F: ca.Function) -> ca.Function:
-    """``(z, theta) -> (a, w)``: the cusp coefficient ``a = w . F_zz[v, v]`` of a system
-    ``F(z, theta)`` at a fold, with unit null vectors from the adjugate of ``F_z``: at a
-    fold ``adj F_z = c v w^T`` (rank one), so its longest column is along ``v`` and its
-    longest row along ``w`` (no SVD; continuous through the fold curve). ``w``'s sign is
-    the caller's to orient. Built once per Function."""
+    """``(z, theta) -> (a, w, e)``: the cusp coefficient ``a = w . F_zz[v, v]`` of a
+    system ``F(z, theta)`` at a fold, with unit null vectors from the adjugate of ``F_z``:
+    at a fold ``adj F_z = c v w^T`` (rank one), so its longest column is along ``v`` and
+    its longest row along ``w`` (no SVD; continuous through the fold curve). ``w``'s sign
+    is the caller's to orient. ``e = trace(adj F_z)``, the product of the eigenvalues
+    other than the zero one: the Bogdanov-Takens test. Built once per Function."""
     key = ("cusp", id(F))
     hit = _DERIVED.get(key)
     if hit is None or hit[0] is not F:
@@ -150,7 +151,10 @@ def _cusp_function(F: ca.Function) -> ca.Function:
         v = longest([adj[:, j] for j in range(n)])
         w = longest([adj[i, :].T for i in range(n)])
         a = ca.dot(w, _second_derivative_function(F)(z, t, v))
-        hit = (F, ca.Function("cusp_test", [z, t], [ca.densify(ca.vertcat(a, w))]))
+        # trace(adj F_z) = e_{n-1} of the eigenvalues: at a fold (one eigenvalue 0) the
+        # product of the others, zero at a Bogdanov-Takens point
+        hit = (F, ca.Function("cusp_test", [z, t],
+                              [ca.densify(ca.vertcat(a, w, ca.trace(adj)))]))
         _DERIVED[key] = hit
     return hit[1]
 
@@ -199,7 +203,7 @@ def curve_problem(kind: str, theta: np.ndarray, p1: str = "delta", p2: str = "Tb
     jout = J.output_buffers[0]
     # (shared buffers: every input is written before each evaluation)
     base = system_functions()["F"] if vehicle else system
-    if n <= ADJUGATE_MAX:
+    if kind == "fold" and n <= ADJUGATE_MAX:
         cusp = shared_fast_function(_cusp_function(base))
         c_z, c_t = cusp.input_buffers
         c_out = cusp.output_buffers[0]
@@ -249,30 +253,44 @@ def curve_problem(kind: str, theta: np.ndarray, p1: str = "delta", p2: str = "Tb
         return jac_eig(x, lam, gx).copy()
 
     w_ref: list[np.ndarray] = []
+    adjugate = kind == "fold" and n <= ADJUGATE_MAX
+    fold_at: list[Any] = [None, 0.0, 0.0]  # (curve Jacobian, a, e) of the last point
 
-    def cusp_test(x: np.ndarray, lam: float, gx: np.ndarray) -> float:
-        """a = w . F_zz[v, v]: quadratic in v, so only w needs an orientation; it is kept
-        continuous along the curve (w . w_previous > 0)."""
-        if n <= ADJUGATE_MAX:
-            c_z[:] = x[:n]
-            c_t[:] = th_of(x, lam)
-            cusp.evaluate()
-            a, w = float(c_out[0]), c_out[1:].copy()
-        else:
-            v, w = fold_null_vector(jac(x, lam, gx))
-            d2z[:] = x[:n]
-            d2t[:] = th_of(x, lam)
-            d2v[:] = v
-            D2.evaluate()
-            a = float(w @ d2out)
+    def orient(w: np.ndarray, a: float) -> float:
+        """a = w . F_zz[v, v] is quadratic in v, so only w needs an orientation; it is
+        kept continuous along the curve (w . w_previous > 0)."""
         if w_ref and w @ w_ref[0] < 0:
             w, a = -w, -a
         w_ref[:] = [w]
         return a
 
+    def fold_tests(x: np.ndarray, lam: float, gx: np.ndarray) -> list[Any]:
+        """The cusp and Bogdanov-Takens tests of a fold-curve point, one compiled call
+        per point (:func:`_cusp_function`)."""
+        if fold_at[0] is not gx:
+            c_z[:] = x[:n]
+            c_t[:] = th_of(x, lam)
+            cusp.evaluate()
+            fold_at[:] = [gx, orient(c_out[1:n + 1].copy(), float(c_out[0])),
+                          float(c_out[n + 1])]
+        return fold_at
+
+    def cusp_test(x: np.ndarray, lam: float, gx: np.ndarray) -> float:
+        if adjugate:
+            return fold_tests(x, lam, gx)[1]
+        v, w = fold_null_vector(jac(x, lam, gx))
+        d2z[:] = x[:n]
+        d2t[:] = th_of(x, lam)
+        d2v[:] = v
+        D2.evaluate()
+        return orient(w, float(w @ d2out))
+
     def bt_fold(x: np.ndarray, lam: float, gx: np.ndarray) -> float:
-        """The product of the eigenvalues other than the one nearest zero (Python numbers:
-        a 4-vector costs more in numpy's call overhead than in arithmetic)."""
+        """The product of the eigenvalues other than the one nearest zero (from the
+        adjugate's trace where the cusp test has it; else from the eigenvalues, as Python
+        numbers: a 4-vector costs more in numpy's call overhead than in arithmetic)."""
+        if adjugate:
+            return fold_tests(x, lam, gx)[2]
         ev = jac_eig(x, lam, gx).tolist()
         k = min(range(len(ev)), key=lambda m: abs(ev[m]))
         prod = 1.0 + 0j
@@ -309,7 +327,9 @@ def curve_problem(kind: str, theta: np.ndarray, p1: str = "delta", p2: str = "Tb
         z_scale=np.r_[zs, _P_SCALE.get(p1, max(0.1 * abs(theta[k1]), 1e-3))],
         lam_scale=_P_SCALE.get(p2, max(0.1 * abs(theta[k2]), 1e-3)),
         events=events, event_names=enames, param_name=p2, z_names=znames, tests=tests,
-        eigen_map=eig)
+        # (fold curves with the adjugate tests need no eigenvalues per point: they are
+        # taken for the whole curve at its end)
+        eigen_map=None if adjugate else eig, eigen_block=n if adjugate else None)
 
 
 def trace_curve(kind: str, theta: np.ndarray, z: np.ndarray, p1_value: float, p2_value: float,

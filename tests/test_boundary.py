@@ -109,3 +109,26 @@ def test_no_bound_and_outside_the_range_are_told_apart(tmp_path):
     d = r.to_dict()
     assert None not in d["boundary"]["delta_max"]
     assert "delta_limit" in d["boundary"]["kind"]
+
+
+def test_a_piece_seeded_at_a_bogdanov_takens_point_starts_on_it():
+    """A Hopf curve seeded at a Bogdanov-Takens point has that point as its first curve
+    point, where the critical pair is a double zero: real or complex by rounding. The
+    piece starts on it either way (a 9e-12 N m shift of the located point once moved the
+    piece's start to the next curve point, and split the boundary's Hopf segment)."""
+    from vehstab.region.boundary import curve_pieces
+    from vehstab.region.continuation import Branch, SpecialPoint
+    from vehstab.region.stability import _loses_stability
+    from vehstab.status import Status
+
+    lam = np.array([588.56, 588.70, 589.0, 589.3])
+    z = np.column_stack([np.zeros((4, 4)), [0.0456, 0.0462, 0.0475, 0.0490]])
+    stable_rest = [-3.0 + 0j, -20.0 + 0j]
+    for pair in ([1e-10 + 0j, -1e-10 + 0j], [0.0 + 1e-8j, 0.0 - 1e-8j]):
+        ev = np.array([pair + stable_rest] + [[0.0 + 1j * w, 0.0 - 1j * w] + stable_rest
+                                              for w in (0.5, 0.9, 1.2)])
+        bt = SpecialPoint("bogdanov_takens", "Tb", 588.56 + 9e-12, z[0], ev[0], 0, 0.0)
+        c = Branch("Tb", lam, z, ev, np.zeros(4, bool), (bt,), "range_end", Status.SUCCESS,
+                   ("vy", "r", "wf", "wr", "delta"))
+        pcs = curve_pieces(c, "hopf", 1, None, _loses_stability)
+        assert len(pcs) == 1 and pcs[0].T[0] == lam[0] and pcs[0].T[-1] == lam[-1]

@@ -209,7 +209,8 @@ def test_cusp_in_a_coupled_system_and_the_adjugate_null_vectors():
     """x' = a + b x - x^3 - y, y' = x - 2 y (so y = x / 2 at rest): the reduced equation
     a + (b - 1/2) x - x^3 = 0 has its cusp at (a, b) = (0, 1/2), found with non-trivial
     null vectors (coupled rows and columns). The adjugate-based test agrees with the SVD
-    null vectors (w . F_zz[v, v], up to w's sign) along the curve."""
+    null vectors (w . F_zz[v, v], up to w's sign) along the curve, and its
+    Bogdanov-Takens test with the eigenvalues."""
     import casadi as ca
 
     from vehstab.region import trace_curve
@@ -235,7 +236,10 @@ def test_cusp_in_a_coupled_system_and_the_adjugate_null_vectors():
         ref = float(w @ np.array(_second_derivative_function(F)(zz, t, v)).ravel())
         out = np.array(_cusp_function(F)(zz, t)).ravel()
         assert abs(abs(out[0]) - abs(ref)) < 1e-9 * max(1.0, abs(ref))
-        assert abs(abs(out[1:] @ w) - 1.0) < 1e-9  # the same left null vector, up to sign
+        assert abs(abs(out[1:3] @ w) - 1.0) < 1e-9  # the same left null vector, up to sign
+        # the Bogdanov-Takens test: trace(adj F_z), the product of the other eigenvalues
+        ev = np.linalg.eigvals(np.array(jac(zz, t)))
+        assert abs(out[3] - np.prod(ev[np.argsort(np.abs(ev))[1:]]).real) < 1e-9
 
 
 def test_bogdanov_takens_normal_form():
