@@ -704,16 +704,24 @@ class _Tracer:
         return self.point(res[0], base.t, ev=res[1])
 
 
-def _locate(tr: _Tracer, base: _Point, h: float, value: Callable[[_Point], float]
-            ) -> tuple[_Point | None, float]:
-    """Illinois secant on s in (0, h) for value(point(s)) = 0, starting from a bracket."""
+def _locate(tr: _Tracer, base: _Point, h: float, value: Callable[[_Point], float],
+            end: _Point | None = None) -> tuple[_Point | None, float]:
+    """Illinois (regula falsi with halving) on s in (0, h) for value(point(s)) = 0,
+    starting from the bracket ``(base, end)``; ``end`` is the point at arclength ``h``
+    (computed here when not given).
+
+    The bracket ``(a, b)`` keeps opposite signs, ``b`` the newest iterate: a new iterate
+    of ``b``'s sign replaces it and halves the value kept at ``a`` (Illinois), one of
+    ``a``'s sign moves ``a`` to the old ``b``. (The earlier version also halved after a
+    change of side, which made alternating iterates converge only linearly: 36
+    corrector calls for one Hopf point, against about 10 now.)"""
     a, fa = 0.0, value(base)
-    end = tr.at_arclength(base, h)
     if end is None:
-        return None, h
+        end = tr.at_arclength(base, h)
+        if end is None:
+            return None, h
     b, fb = h, value(end)
     best, best_s = end, h
-    side = 0
     for _ in range(60):
         if abs(b - a) < tr.st.locate_tol:
             break
@@ -730,17 +738,11 @@ def _locate(tr: _Tracer, base: _Point, h: float, value: Callable[[_Point], float
         best, best_s = pt, s
         if fs == 0:
             break
-        if np.sign(fs) == np.sign(fb):
-            b, fb = s, fs
-            if side == -1:
-                fa *= 0.5
-            side = -1
+        if (fs > 0) == (fb > 0):
+            fa *= 0.5  # a kept again: Illinois
         else:
             a, fa = b, fb
-            b, fb = s, fs
-            if side == 1:
-                fa *= 0.5
-            side = 1
+        b, fb = s, fs
     return best, best_s
 
 
@@ -821,7 +823,7 @@ def continue_branch(
         # events (box, wheel lock): locate the crossing and stop there
         if has_events and min(nxt.events) <= 0:
             k = nxt.events.index(min(nxt.events))  # the first of the smallest
-            pt, _s = _locate(tr, cur, h, lambda p, _k=k: float(p.events[_k]))
+            pt, _s = _locate(tr, cur, h, lambda p, _k=k: float(p.events[_k]), nxt)
             _detect(tr, cur, pt or nxt, h, specials, len(pts) - 1)
             end = pt or nxt
             pts.append(end)
@@ -831,7 +833,7 @@ def continue_branch(
             stop, status = problem.event_names[k], Status.EVENT_STOP
             break
         n_before = len(specials)
-        _detect(tr, cur, nxt, h, specials, len(pts) - 1)
+        _detect(tr, cur, nxt, h, specials, len(pts) - 1, b_at_h=True)
         pts.append(nxt)
         if len(specials) > n_before and st.stop_on:
             hit = [sp for sp in specials[n_before:] if sp.kind in st.stop_on]
@@ -857,7 +859,10 @@ def continue_branch(
 
 
 def _detect(tr: _Tracer, a: _Point, b: _Point, h: float, out: list[SpecialPoint],
-            index: int) -> None:
+            index: int, b_at_h: bool = False) -> None:
+    """Locate the sign changes of the test functions between ``a`` and ``b`` (searched
+    on arclength (0, h) from ``a``; ``b_at_h``: ``b`` is the point at arclength ``h``, so
+    the search reuses it)."""
     p = tr.p
     for kind, va in a.tests.items():
         vb = b.tests[kind]
@@ -868,7 +873,7 @@ def _detect(tr: _Tracer, a: _Point, b: _Point, h: float, out: list[SpecialPoint]
         if kind == "branch_point" and np.sign(a.tests.get("fold", 1)) != np.sign(
                 b.tests.get("fold", 1)):
             continue  # the bordered determinant does not change sign at folds; guard anyway
-        pt, _ = _locate(tr, a, h, lambda q, _k=kind: q.tests[_k])
+        pt, _ = _locate(tr, a, h, lambda q, _k=kind: q.tests[_k], b if b_at_h else None)
         if pt is None:
             continue
         z, lam = tr.unscale(pt.y)

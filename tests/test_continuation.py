@@ -67,6 +67,44 @@ def test_pitchfork_branch_point():
     assert abs(b.special_points[0].value) < 1e-9
 
 
+def test_a_special_point_is_located_superlinearly(monkeypatch):
+    """A test function whose secant iterates alternate sides near its zero (a tanh
+    step inside one long continuation step): Illinois locates the zero to 1e-11 in about
+    ten corrector calls (the version that also halved after a change of side took about
+    40, like bisection)."""
+    from vehstab.region import continuation as C
+
+    z = ca.SX.sym("z", 1)
+    p = ca.SX.sym("p")
+    prob = ContinuationProblem(
+        ca.Function("line", [z, p, ca.SX.sym("q", 0)], [z[0] - p]), param_name="p",
+        tests={"t": lambda zz, lam, fz: np.tanh(20.0 * (lam - 0.3137)) + 0.1 * (lam - 0.3137)})
+    calls = []
+    real = C._locate
+
+    def counting(tr, *args):
+        n = [0]
+        step = tr.at_arclength
+
+        def at_arclength(base, s):
+            n[0] += 1
+            return step(base, s)
+
+        tr.at_arclength = at_arclength
+        try:
+            return real(tr, *args)
+        finally:
+            del tr.at_arclength
+            calls.append(n[0])
+
+    monkeypatch.setattr(C, "_locate", counting)
+    st = ContinuationSettings(h0=0.5, h_max=0.5, detect=())
+    b = continue_branch(prob, [0.0], 0.0, (0.0, 1.0), 1.0, st)
+    sp = [s for s in b.special_points if s.kind == "t"]
+    assert len(sp) == 1 and abs(sp[0].value - 0.3137) < 1e-10
+    assert len(calls) == 1 and calls[0] <= 14  # corrector calls
+
+
 def test_settings_validation():
     with pytest.raises(ValueError, match="unknown test function"):
         ContinuationSettings(detect=("cusp",))
