@@ -788,12 +788,10 @@ def solve_equilibria(
         g = np.asarray(guess, float)
         per_point = g.size != 4
         Z0 = np.repeat(g.reshape(4, 1), n, axis=1) if g.size == 4 else g.reshape(n, 4).T
-    jac = np.full((16, n), np.nan)
     if n > 64 and not per_point:
         Z, res, its, jac = _solve_warm(Z0, thetas, settings)
     else:
-        Z, res, its = batch_newton(Z0, thetas if n > 1 else thetas[:, 0], settings.tol,
-                                   settings.max_iter, compiled=settings.use_compiled)
+        Z, res, its, jac = _solve_each(Z0, thetas, settings)
     conv = np.isfinite(res) & (res <= settings.tol)
     ev = np.full((n, 4), np.nan + 0j)
     if conv.any():
@@ -810,6 +808,36 @@ def solve_equilibria(
     X[~conv, 1:] = np.nan
     stable = conv & np.all(ev.real < 0, axis=1)
     return EquilibriumGrid(V, D, T, X, res, conv, ev, stable, its)
+
+
+def _solve_each(Z0: np.ndarray, thetas: np.ndarray, settings: EquilibriumSettings
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Each column from its own start through the single solve's compiled damped Newton
+    (:func:`_unrolled_newton`, one call per point); the columns it does not accept go to
+    the vectorised damped Newton (:func:`~vehstab.region._newton.batch_newton`, up to
+    ``max_iter`` iterations) from the same starts. Returns ``(Z, res, its, vec f_z)``,
+    ``f_z`` NaN where not known."""
+    n = Z0.shape[1]
+    out = np.empty((_P_SL.stop, n))
+    if settings.method != "ipopt":
+        S = _single_solve(settings.tol, settings.use_compiled)
+        for j in range(n):
+            S.z0[:] = Z0[:, j]
+            S.theta[:] = thetas[:, j]
+            S.evaluate()
+            out[:, j] = S.out
+        ok = out[_P_OK] == 1.0
+    else:
+        ok = np.zeros(n, bool)
+    Z, res, its = out[1:5].copy(), out[_P_RES].copy(), out[_P_ITS].astype(int)
+    jac = np.where(ok, out[_P_FZ], np.nan)
+    bad = np.flatnonzero(~ok)
+    if bad.size:
+        Zb, rb, ib = batch_newton(Z0[:, bad], thetas[:, bad] if bad.size > 1 else
+                                  thetas[:, bad[0]], settings.tol, settings.max_iter,
+                                  compiled=settings.use_compiled)
+        Z[:, bad], res[bad], its[bad] = Zb, rb, ib
+    return Z, res, its, jac
 
 
 _PARAM_SCALE = np.array([5.0, 0.01, 100.0])  # m/s, rad, N m: "nearby" in (vx, delta, Tb)

@@ -171,6 +171,23 @@ def test_grid_solve_matches_single_solves(vehicle):
     assert np.all(np.isnan(bad.x[~bad.converged, 1:]))
 
 
+def test_small_grid_solve_matches_single_solves(vehicle):
+    """Up to 64 points each go through the single solve's compiled Newton (the paper's
+    table values): the same states, residuals and eigenvalues as one-by-one solves."""
+    from vehstab.region import solve_equilibria
+
+    tb = np.r_[np.arange(1, 9) * 60.48, 272.16 + 50.4 * np.arange(5)]
+    centre = [2.0, -0.1, 120.0, 120.0]
+    g = solve_equilibria(30.0, 0.015, tb, vehicle, guess=centre)
+    assert g.converged.all() and g.residual.max() <= 1e-10
+    for j, t in enumerate(tb):
+        e = solve_equilibrium(30.0, 0.015, t, vehicle, guess=centre)
+        assert np.allclose(e.x, g.x[j], rtol=0, atol=1e-12)
+        assert e.residual == pytest.approx(g.residual[j], abs=1e-15)
+        assert np.allclose(e.eigenvalues, g.eigenvalues[j], atol=1e-9)
+        assert e.iterations == g.iterations[j]
+
+
 def test_compiled_batch_equals_interpreted(vehicle, tmp_path, monkeypatch):
     """Generated C of the mapped model gives the same equilibria (cross-check of the two
     evaluation paths)."""
