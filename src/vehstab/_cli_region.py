@@ -18,6 +18,7 @@ from vehstab._cli_common import (
     angle,
     positive,
     positive_of,
+    process_pool,
     shut_down_after,
     torque,
     validity_warnings,
@@ -168,17 +169,6 @@ def _cmd_phase(args: argparse.Namespace) -> int:
     return 0
 
 
-def _executor(workers: int, n_jobs: int) -> Any:
-    import multiprocessing as mp
-    import os
-    from concurrent.futures import ProcessPoolExecutor
-
-    if workers == 1 or n_jobs <= 1:
-        return None
-    ctx = mp.get_context("fork") if os.name == "posix" else mp.get_context("spawn")
-    return ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
-
-
 def _cmd_region(args: argparse.Namespace) -> int:
     import os
 
@@ -212,7 +202,9 @@ def _cmd_region(args: argparse.Namespace) -> int:
         except OSError as exc:
             raise UserError(f"--scheduler {args.scheduler}: cannot connect ({exc})") from None
     else:
-        ex = _executor(workers, n_jobs)
+        # spawned workers, like every other command's pool (fork cost 0.5 s less on the
+        # quickstart, and inherits threads' locks)
+        ex = process_pool(workers, serial=n_jobs <= 1)
     with shut_down_after(ex):  # a Dask client is closed, a pool shut down or stopped
         R = region_over_speed(speeds, vehicle, settings, executor=ex, progress=not args.json,
                               fit=fit)
