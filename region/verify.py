@@ -44,6 +44,7 @@ from typing import Any
 import numpy as np
 
 from vehstab.models import SimulationSettings, Vehicle, paper_vehicle, simulate
+from vehstab.status import Status
 
 from .stability import RegionSettings, StabilityRegion, stability_region
 
@@ -93,6 +94,17 @@ def _row(job: tuple[dict[str, Any], float, float, tuple[float, ...], str, float,
     return out
 
 
+def _check_fields(cls: type, d: dict[str, Any], what: str) -> dict[str, Any]:
+    """``d`` must hold exactly the fields of the result dataclass ``cls`` (a ``ValueError``
+    names the unknown and the missing ones)."""
+    known = {f.name for f in dataclasses.fields(cls)}
+    bad, missing = sorted(set(d) - known), sorted(known - set(d))
+    if bad or missing:
+        raise ValueError(f"{what}: unknown field(s) {bad}, missing {missing}; "
+                         f"fields: {sorted(known)}")
+    return dict(d)
+
+
 @dataclass(frozen=True)
 class EnergyMap:
     """Energy-method classification over a (delta, Tb) grid at one initial speed.
@@ -132,6 +144,21 @@ class EnergyMap:
     def to_dict(self) -> dict[str, Any]:
         return {k: (v.tolist() if isinstance(v, np.ndarray) else v)
                 for k, v in dataclasses.asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> EnergyMap:
+        """Inverse of :meth:`to_dict` (checks that the arrays fit the grid)."""
+        d = _check_fields(cls, d, "energy map")
+        delta, tb = np.asarray(d["delta"], float), np.asarray(d["Tb"], float)
+        arrays = {}
+        for k, dtype in (("stable", bool), ("paper", bool), ("spun", bool),
+                         ("share_end", float), ("budget_error", float), ("failed", bool)):
+            a = np.asarray(d[k], dtype)
+            if a.shape != (delta.size, tb.size):
+                raise ValueError(f"energy map: {k} has shape {a.shape}, the grid is "
+                                 f"({delta.size}, {tb.size})")
+            arrays[k] = a
+        return cls(float(d["vx"]), str(d["form"]), delta, tb, **arrays)
 
 
 def energy_map(vx: float, delta: Sequence[float], Tb: Sequence[float],
@@ -199,6 +226,29 @@ class Verification:
     region_all: np.ndarray
     summary: dict[str, Any]
     reasons: dict[str, np.ndarray]
+
+    @property
+    def status(self) -> Status:
+        """``success``, or ``partial`` when some simulations failed (never counted as
+        stable; their number is ``summary["failed_runs"]``)."""
+        return Status.PARTIAL if self.summary.get("failed_runs", 0) else Status.SUCCESS
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"maps": {k: m.to_dict() for k, m in self.maps.items()},
+                "region_connected": self.region_connected.tolist(),
+                "region_all": self.region_all.tolist(), "summary": self.summary,
+                "reasons": {k: r.tolist() for k, r in self.reasons.items()},
+                "status": self.status.value}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Verification:
+        """Inverse of :meth:`to_dict`."""
+        d = {k: v for k, v in d.items() if k != "status"}  # derived
+        d = _check_fields(cls, d, "verification")
+        maps = {k: EnergyMap.from_dict(m) for k, m in d["maps"].items()}
+        return cls(maps, np.asarray(d["region_connected"], bool),
+                   np.asarray(d["region_all"], bool), dict(d["summary"]),
+                   {k: np.asarray(r, dtype=object) for k, r in d["reasons"].items()})
 
 
 def _agree_iou(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:

@@ -68,6 +68,24 @@ def test_verify_small_grid_is_consistent():
     assert s["budget_max_rel_error"] < 1e-6
     assert s["failed_runs"] == 0 and not any(m.failed.any() for m in v.maps.values())
     assert s["agreement"] > 0.8 and s["paper_criterion_agreement"] < s["agreement"]
+    # the result survives JSON (the paper report caches it)
+    import json
+
+    from vehstab.region import Verification
+
+    again = Verification.from_dict(json.loads(json.dumps(v.to_dict())))
+    assert again.summary == s and again.status is v.status
+    for f in v.maps:
+        for k in ("stable", "paper", "spun", "share_end", "budget_error", "failed"):
+            assert np.array_equal(getattr(again.maps[f], k), getattr(v.maps[f], k))
+        assert np.array_equal(again.reasons[f], v.reasons[f])
+    assert np.array_equal(again.region_connected, v.region_connected)
+    with pytest.raises(ValueError, match="unknown field"):
+        Verification.from_dict({**v.to_dict(), "extra": 1})
+    bad = v.maps["original"].to_dict()
+    bad["stable"] = bad["stable"][:-1]
+    with pytest.raises(ValueError, match="stable has shape"):
+        type(v.maps["original"]).from_dict(bad)
 
 
 def test_cli_verify(tmp_path, capsys):

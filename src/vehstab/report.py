@@ -14,9 +14,9 @@ numbers, the parameters, the package versions). A section per part:
 6. the energy-dissipation verification, with and without the inertia force;
 7. the region-constrained MPC in closed loop (the scenario suite).
 
-The regions, the 3-D region and the closed-loop runs are cached (``$VEHSTAB_CACHE/paper``,
-keyed by the part's settings, the vehicle, the package version and a hash of its source),
-so a second run reuses them; the energy maps are recomputed. ``fast=True`` runs
+The regions, the 3-D region, the energy maps and the closed-loop runs are cached
+(``$VEHSTAB_CACHE/paper``, keyed by the part's settings, the vehicle, the package version
+and a hash of its source), so a second run reuses them. ``fast=True`` runs
 coarser grids and fewer closed-loop runs (for CI); the report says which.
 """
 
@@ -349,12 +349,14 @@ def _part_region3d(w: _Writer, car: Any, st: PaperSettings, executor: Any) -> st
 
 def _part_energy(w: _Writer, car: Any, st: PaperSettings, executor: Any) -> str:
     from vehstab.region import verify_region
-    from vehstab.region.verify import plot_verification
+    from vehstab.region.verify import Verification, plot_verification
 
     nd, nt = st.verify_grid
     delta = np.linspace(0.0, 0.05, nd)
     tb = np.linspace(0.0, 800.0, nt)
-    v = verify_region(30.0, delta, tb, car, t_final=5.0, executor=executor)
+    v = Verification.from_dict(_cached(
+        "energy", {"vx": 30.0, "grid": [nd, nt], "t_final": 5.0}, car,
+        lambda: verify_region(30.0, delta, tb, car, t_final=5.0, executor=executor).to_dict()))
     s = v.summary
     w.report.numbers["energy"] = {k: s[k] for k in ("agreement", "iou",
                                                     "agreement_equivalent", "iou_equivalent",
