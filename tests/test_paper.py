@@ -76,8 +76,23 @@ def test_a_second_run_reuses_the_cached_parts(report, tmp_path, monkeypatch):
 
     monkeypatch.setattr(vehstab.region, "stability_region", boom)
     monkeypatch.setattr(vehstab.region, "region_over_speed", boom)
+    monkeypatch.setattr(vehstab.region, "verify_region", boom)  # the energy maps too
     out = tmp_path / "again"
     assert main(["paper", "--fast", "--quiet", "--out", str(out)]) == 0
     a = json.loads((report / "report.json").read_text())["numbers"]
     b = json.loads((out / "report.json").read_text())["numbers"]
     assert a["at_500Nm"] == b["at_500Nm"] and a["folds_Nm"] == b["folds_Nm"]
+    assert a["energy"] == b["energy"]
+    # the Python API returns a frozen record of what it wrote
+    import dataclasses
+
+    from vehstab.report import PaperSettings, paper_report
+
+    r = paper_report(tmp_path / "api", PaperSettings(fast=True), progress=False)
+    assert [t for t, _ in r.sections][0].startswith("1.") and len(r.sections) == 7
+    assert all((r.out / f).exists() for f in r.figures + r.tables)
+    assert r.numbers["energy"] == a["energy"]
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        r.figures = ()
+    with pytest.raises(TypeError):
+        r.numbers["energy"] = None

@@ -26,9 +26,10 @@ import base64
 import hashlib
 import json
 import re
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
+from types import MappingProxyType
 from typing import Any
 
 import numpy as np
@@ -85,23 +86,33 @@ class PaperSettings:
                 "workers": self.workers}
 
 
-@dataclass
+@dataclass(frozen=True)
 class Report:
     """What :func:`paper_report` wrote: the folder, the sections' Markdown, the figures'
-    and tables' paths, and the numbers of ``report.json``."""
+    and tables' paths (relative to ``out``), and the numbers of ``report.json``
+    (read-only)."""
 
     out: Path
-    sections: list[tuple[str, str]] = field(default_factory=list)
-    figures: list[Path] = field(default_factory=list)
-    tables: list[Path] = field(default_factory=list)
-    numbers: dict[str, Any] = field(default_factory=dict)
+    sections: tuple[tuple[str, str], ...]
+    figures: tuple[Path, ...]
+    tables: tuple[Path, ...]
+    numbers: Mapping[str, Any]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"out": str(self.out), "sections": [list(t) for t in self.sections],
+                "figures": [str(p) for p in self.figures],
+                "tables": [str(p) for p in self.tables], "numbers": dict(self.numbers)}
 
 
 class _Writer:
-    """Collects one section's text, figures and tables into the output folder."""
+    """Collects the sections' figures, tables and numbers into the output folder (the
+    :class:`Report` is made from them at the end)."""
 
-    def __init__(self, tmp: Path, report: Report) -> None:
-        self.tmp, self.report = tmp, report
+    def __init__(self, tmp: Path) -> None:
+        self.tmp = tmp
+        self.figures: list[Path] = []
+        self.tables: list[Path] = []
+        self.numbers: dict[str, Any] = {}
         (tmp / "figures").mkdir(exist_ok=True)
         (tmp / "tables").mkdir(exist_ok=True)
 
@@ -109,7 +120,7 @@ class _Writer:
         from vehstab._io import save_figure
 
         path = save_figure(fig, self.tmp / "figures" / f"{name}.png")
-        self.report.figures.append(Path("figures") / path.name)
+        self.figures.append(Path("figures") / path.name)
         return f"![{caption}](figures/{path.name})\n\n*{caption}*\n"
 
     def table(self, name: str, header: list[str], rows: list[list[Any]], fmt: str = "{:.6g}"
@@ -123,7 +134,7 @@ class _Writer:
 
         csv = [",".join(header)] + [",".join(cell(v) for v in r) for r in rows]
         atomic_write_text(self.tmp / "tables" / f"{name}.csv", "\n".join(csv) + "\n")
-        self.report.tables.append(Path("tables") / f"{name}.csv")
+        self.tables.append(Path("tables") / f"{name}.csv")
         md = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
         md += ["| " + " | ".join(cell(v) for v in r) + " |" for r in rows]
         return "\n".join(md) + f"\n\n(`tables/{name}.csv`)\n"
@@ -195,7 +206,7 @@ def _part_model(w: _Writer, car: Any, st: PaperSettings, executor: Any) -> str:
     tab = w.table("model_check", ["Tb_Nm", "dvy_m_s2", "dr_rad_s2", "dvx_m_s2",
                                   "paper_dvx_m_s2", "dwf_rad_s2", "dwr_rad_s2"], rows)
     dvx_err = max(abs(r[3] - r[4]) for r in rows)
-    w.report.numbers["model_dvx_max_difference"] = dvx_err
+    w.numbers["model_dvx_max_difference"] = dvx_err
 
     fig, axs = plt.subplots(1, 3, figsize=(14, 4), layout="constrained")
     case_rows = []
@@ -240,7 +251,7 @@ def _part_equilibria(w: _Writer, car: Any, st: PaperSettings, executor: Any) -> 
         rows.append([t["Tb"][i], t["vy"][i], e.vy, t["r"][i], e.r, t["wf"][i], e.wf,
                      t["wr"][i], e.wr, t["fitness"][i], e.residual, e.type.value])
     worst = max(r[10] for r in rows)
-    w.report.numbers["equilibria_max_residual"] = worst
+    w.numbers["equilibria_max_residual"] = worst
     short = [r[0] for r in rows if abs(r[1] - r[2]) > 1e-3 or abs(r[3] - r[4]) > 1e-3]
     tab = w.table("equilibria", ["Tb_Nm", "paper_vy", "vy_m_s", "paper_r", "r_rad_s",
                                  "paper_wf", "wf_rad_s", "paper_wr", "wr_rad_s",
@@ -265,7 +276,7 @@ def _part_bifurcation(w: _Writer, car: Any, st: PaperSettings, executor: Any) ->
     tab = w.table("special_points", ["kind", "Tb_Nm", "vy_m_s", "r_rad_s", "wf_rad_s",
                                      "wr_rad_s"], rows, fmt="{:.8g}")
     folds = [s.value for s in d.special_points if s.kind == "fold"]
-    w.report.numbers["folds_Nm"] = folds
+    w.numbers["folds_Nm"] = folds
     ax = d.plot()
     figmd = w.figure(ax.figure, "bifurcation", "Equilibria against the braking torque at "
                      "30 m/s, delta = 0.015 rad")
@@ -293,7 +304,7 @@ def _part_regions(w: _Writer, car: Any, st: PaperSettings, executor: Any) -> str
         text.append(w.figure(r.plot().figure, f"region_vx{vx:g}",
                              f"Stability region at {vx:g} m/s"))
     kinds = sorted({r[1] for r in rows})
-    w.report.numbers["boundary_kinds"] = kinds
+    w.numbers["boundary_kinds"] = kinds
     tab = w.table("boundary_segments", ["vx_m_s", "kind", "Tb_lo_Nm", "Tb_hi_Nm",
                                         "delta_min_rad", "delta_max_rad"], rows)
     return ("The region at one speed is the set of (delta, Tb) whose equilibrium connected "
@@ -316,9 +327,9 @@ def _part_region3d(w: _Writer, car: Any, st: PaperSettings, executor: Any) -> st
         r = R.region(v)
         area = float(np.trapezoid(2 * r.delta_max(tbs), tbs))
         rows.append([v, area, float(r.delta_max(500.0)), r.min_tb(0.02)])
-    w.report.numbers["fit"] = {"rms_rad": f.rms, "max_error_rad": f.max_error,
+    w.numbers["fit"] = {"rms_rad": f.rms, "max_error_rad": f.max_error,
                                "inner_margin_rad": f.margin}
-    w.report.numbers["at_500Nm"] = rows
+    w.numbers["at_500Nm"] = rows
     tab = w.table("at_500Nm", ["vx_m_s", "area_Tb_le_500_rad_Nm", "delta_max_at_500Nm_rad",
                                "min_Tb_for_0.02rad_Nm"], rows)
     fig2 = w.figure(R.plot("2d").figure, "regions_2d", "Regions over speed")
@@ -358,7 +369,7 @@ def _part_energy(w: _Writer, car: Any, st: PaperSettings, executor: Any) -> str:
         "energy", {"vx": 30.0, "grid": [nd, nt], "t_final": 5.0}, car,
         lambda: verify_region(30.0, delta, tb, car, t_final=5.0, executor=executor).to_dict()))
     s = v.summary
-    w.report.numbers["energy"] = {k: s[k] for k in ("agreement", "iou",
+    w.numbers["energy"] = {k: s[k] for k in ("agreement", "iou",
                                                     "agreement_equivalent", "iou_equivalent",
                                                     "budget_max_rel_error")}
     rows = [["original (no inertia force)", s["agreement"], s["iou"],
@@ -392,7 +403,7 @@ def _part_mpc(w: _Writer, car: Any, st: PaperSettings, executor: Any) -> str:
     rows = summary_rows(res)
     keys = list(rows[0])
     tab = w.table("mpc_summary", keys, [[r[k] for k in keys] for r in rows], fmt="{:.4g}")
-    w.report.numbers["mpc_stable"] = {f"{r['scenario']}/{r['controller']}/{r['vx']:g}":
+    w.numbers["mpc_stable"] = {f"{r['scenario']}/{r['controller']}/{r['vx']:g}":
                                       bool(r["stable"]) for r in rows}
     figs = []
     for r in res:
@@ -467,7 +478,7 @@ def paper_report(out: str | Path, settings: PaperSettings | None = None, vehicle
 
     st = settings or PaperSettings()
     car = vehicle or paper_vehicle()
-    report = Report(Path(out))
+    sections: list[tuple[str, str]] = []
     dest = fresh_output_dir(out)
     bar = None
     if progress:
@@ -476,12 +487,12 @@ def paper_report(out: str | Path, settings: PaperSettings | None = None, vehicle
         bar = tqdm(total=len(PARTS), desc="paper report", unit="part", leave=False)
     try:
         with dest as tmp:
-            w = _Writer(tmp, report)
+            w = _Writer(tmp)
             for part in PARTS:
                 if bar is not None:
                     bar.set_postfix_str(part)
                 body = _PART_FUNCTIONS[part](w, car, st, executor)
-                report.sections.append((TITLES[part], body))
+                sections.append((TITLES[part], body))
                 if bar is not None:
                     bar.update(1)
             meta = result_metadata(car, command="paper", **st.to_dict())
@@ -490,13 +501,14 @@ def paper_report(out: str | Path, settings: PaperSettings | None = None, vehicle
                     f"Stability Region*, reproduced\n\nvehstab {vehstab.__version__}, the "
                     f"built-in paper vehicle; {mode}. Numbers: `report.json`; figures: "
                     "`figures/`; tables: `tables/`.\n")
-            md = head + "".join(f"\n## {t}\n\n{b}\n" for t, b in report.sections)
+            md = head + "".join(f"\n## {t}\n\n{b}\n" for t, b in sections)
             atomic_write_text(tmp / "report.md", md)
             atomic_write_text(tmp / "report.html", _html(md, tmp))
-            write_json(tmp / "report.json", {"metadata": meta, "numbers": report.numbers,
-                                             "figures": [str(p) for p in report.figures],
-                                             "tables": [str(p) for p in report.tables]})
+            write_json(tmp / "report.json", {"metadata": meta, "numbers": w.numbers,
+                                             "figures": [str(p) for p in w.figures],
+                                             "tables": [str(p) for p in w.tables]})
     finally:
         if bar is not None:
             bar.close()
-    return report
+    return Report(Path(out), tuple(sections), tuple(w.figures), tuple(w.tables),
+                  MappingProxyType(w.numbers))
