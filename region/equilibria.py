@@ -26,7 +26,7 @@ from vehstab.models import Vehicle, paper_vehicle
 from vehstab.models.fastcall import FastFunction, per_thread_cache
 from vehstab.status import Status
 
-from ._newton import batch_newton, mapped
+from ._newton import PRUNE_WINDOW, batch_newton, mapped
 from .system import (
     THETA_NAMES,
     FastSystem,
@@ -152,8 +152,10 @@ class EquilibriumSettings:
     compiled : {"auto", True, False}
         Batched and single solves evaluate generated C of the model (about 4x faster per
         evaluation; compiled once, cached on disk, see
-        :func:`vehstab.models.codegen.compile_function`). ``auto``: where a C compiler
-        exists.
+        :func:`vehstab.models.codegen.compile_function`), and :func:`find_equilibria` runs
+        each start's whole damped Newton as one C Function (about 3x faster than the
+        vectorised solver; the first use on a machine compiles it, about 1 s). ``auto``:
+        where a C compiler exists.
     solver_options : dict
         Passed to Ipopt unchanged (e.g. ``{"ipopt.max_iter": 500}``).
     """
@@ -388,16 +390,17 @@ UNROLLED_STEPS = 20
 LINE_SEARCH_TRIALS = 8
 
 
-@lru_cache(maxsize=4)
-def _newton_step(tol: float) -> ca.Function:
-    """``(z, theta, done) -> (z_next, moved, done)`` (packed): one damped Newton step on
-    the exact Jacobian, the same rule as :func:`~vehstab.region._newton.batch_newton`:
-    the step is cut so the wheel speeds stay >= 0, then the longest of
-    :data:`LINE_SEARCH_TRIALS` halvings that lowers ``|f|`` by the Armijo factor
+@lru_cache(maxsize=8)
+def _newton_step(tol: float, trials: int = LINE_SEARCH_TRIALS) -> ca.Function:
+    """``(z, theta, done, r) -> (z_next, moved, done, r_next)`` (packed): one damped
+    Newton step on the exact Jacobian, the same rule as
+    :func:`~vehstab.region._newton.batch_newton`: the step is cut so the wheel speeds stay
+    >= 0, then the longest of ``trials`` halvings that lowers ``|f|`` by the Armijo factor
     ``1 - 1e-4 lam`` is taken; no move once ``|f| <= tol / 100`` (one step past the
     acceptance, to the floating-point floor) or when no trial is accepted (then ``done``).
-    The halvings are evaluated only where the first trial fails, and nothing once
-    ``done`` (short-circuit conditionals)."""
+    ``r`` is carried as the residual ``|f|`` at ``z``; ``r_next`` is the residual at
+    ``z_next``. The halvings are evaluated only where the first trial fails, and nothing
+    once ``done`` (short-circuit conditionals)."""
     fns = system_functions()
     z = ca.SX.sym("z", 4)
     th = ca.SX.sym("theta", len(THETA_NAMES))
@@ -408,41 +411,48 @@ def _newton_step(tol: float) -> ca.Function:
     for k in (2, 3):
         lam_max = ca.if_else(z[k] + dz[k] < 0, ca.fmin(lam_max, 0.99 * z[k] / -dz[k]), lam_max)
     z1 = z + lam_max * dz
-    ok1 = ca.norm_2(fns["F"](z1, th)) <= (1 - 1e-4 * lam_max) * nf
-    first = ca.Function("eq_step_first", [z, th], [z1, ok1, dz, lam_max, nf])
+    nf1 = ca.norm_2(fns["F"](z1, th))
+    ok1 = nf1 <= (1 - 1e-4 * lam_max) * nf
+    first = ca.Function("eq_step_first", [z, th], [z1, ok1, dz, lam_max, nf, nf1])
     # the halvings: lam_max / 2 ... / 2^(K-1)
     dzs, lms, nfs = ca.SX.sym("dz", 4), ca.SX.sym("lam"), ca.SX.sym("nf")
-    nxt, moved = z, ca.SX(0)
-    for j in reversed(range(1, LINE_SEARCH_TRIALS)):
+    nxt, moved, rn = z, ca.SX(0), nfs
+    for j in reversed(range(1, trials)):
         lam = lms * 0.5**j
         zt = z + lam * dzs
-        ok = ca.norm_2(fns["F"](zt, th)) <= (1 - 1e-4 * lam) * nfs
+        rt = ca.norm_2(fns["F"](zt, th))
+        ok = rt <= (1 - 1e-4 * lam) * nfs
         nxt = ca.if_else(ok, zt, nxt)
         moved = ca.if_else(ok, 1, moved)
-    halve = ca.Function("eq_step_halve", [z, th, dzs, lms, nfs], [ca.vertcat(nxt, moved)])
-    # the decisions on packed (z, moved, done), as conditionals over explicit branch
+        rn = ca.if_else(ok, rt, rn)
+    halve = ca.Function("eq_step_halve", [z, th, dzs, lms, nfs],
+                        [ca.vertcat(nxt, moved, rn)])
+    # the decisions on packed (z, moved, done, r), as conditionals over explicit branch
     # Functions: ``first`` is evaluated once per step and handed to the branch (a
     # short-circuit ``if_else`` on expressions turns each branch into a Function of the
     # free symbols, which re-evaluated ``first`` inside three of them); a converged or
     # stuck point is marked done, and later steps evaluate nothing
     zm = ca.MX.sym("z", 4)
     tm = ca.MX.sym("theta", len(THETA_NAMES))
-    z1m, dzm, lmm, nfm = (ca.MX.sym(n, k) for n, k in (("z1", 4), ("dz", 4), ("lam", 1),
-                                                       ("nf", 1)))
-    args = [zm, tm, z1m, dzm, lmm, nfm]
+    z1m, dzm, lmm, nfm, nf1m = (ca.MX.sym(n, k) for n, k in (
+        ("z1", 4), ("dz", 4), ("lam", 1), ("nf", 1), ("nf1", 1)))
+    args = [zm, tm, z1m, dzm, lmm, nfm, nf1m]
     h = halve(zm, tm, dzm, lmm, nfm)
     branch = ca.Function.conditional("eq_step_branch", [
-        ca.Function("eq_step_stop", args, [ca.vertcat(zm, 0, 1)]),
-        ca.Function("eq_step_full", args, [ca.vertcat(z1m, 1, 0)]),
-    ], ca.Function("eq_step_search", args, [ca.vertcat(h[:4], h[4], 1 - h[4])]))
+        ca.Function("eq_step_stop", args, [ca.vertcat(zm, 0, 1, nfm)]),
+        ca.Function("eq_step_full", args, [ca.vertcat(z1m, 1, 0, nf1m)]),
+    ], ca.Function("eq_step_search", args, [ca.vertcat(h[:4], h[4], 1 - h[4], h[5])]))
     inner = 1e-2 * tol  # past tol to the floating-point floor, as batch_newton does
-    f1, ok1m, f3, f4, f5 = first(zm, tm)
+    f1, ok1m, f3, f4, f5, f6 = first(zm, tm)
     which = ca.if_else(f5 <= inner, 0, ca.if_else(ok1m, 1, 2))  # stop, full step, search
-    live = ca.Function("eq_step_live", [zm, tm], [branch(which, zm, tm, f1, f3, f4, f5)])
-    idle = ca.Function("eq_step_idle", [zm, tm], [ca.vertcat(zm, 0, 1)])
+    live = ca.Function("eq_step_live", [zm, tm],
+                       [branch(which, zm, tm, f1, f3, f4, f5, f6)])
+    rm = ca.MX.sym("r")
+    idle = ca.Function("eq_step_idle", [zm, tm, rm], [ca.vertcat(zm, 0, 1, rm)])
+    live3 = ca.Function("eq_step_live_r", [zm, tm, rm], [live(zm, tm)])
     dn = ca.MX.sym("done")
-    return ca.Function("eq_newton_step_sc", [zm, tm, dn],
-                       [ca.Function.if_else("eq_step_done", idle, live)(dn, zm, tm)])
+    return ca.Function("eq_newton_step_sc", [zm, tm, dn, rm],
+                       [ca.Function.if_else("eq_step_done", idle, live3)(dn, zm, tm, rm)])
 
 
 #: Layout of the single solve's packed output (:func:`_unrolled_newton`): ``x`` first, so
@@ -451,22 +461,31 @@ _P_X, _P_ITS, _P_RES, _P_OK = slice(0, 5), 5, 6, 7
 _P_F, _P_FZ, _P_SL = slice(8, 12), slice(12, 28), slice(28, 32)
 
 
-@lru_cache(maxsize=4)
-def _unrolled_newton(tol: float) -> ca.Function:
-    """``(z0, theta) -> packed``: up to :data:`UNROLLED_STEPS` damped Newton steps
+@lru_cache(maxsize=8)
+def _unrolled_newton(tol: float, steps: int = UNROLLED_STEPS, prune_after: int | None = None,
+                     trials: int = LINE_SEARCH_TRIALS) -> ca.Function:
+    """``(z0, theta) -> packed``: up to ``steps`` damped Newton steps
     (:func:`_newton_step`) in one Function, then the certificate at the end point (as
     :func:`_certificate_function`), packed in one vector (one copy per call; layout
     ``_P_*``): ``x = (vx, z)``, the steps that moved (CasADi's rootfinder, called
     through its buffers, reports none), the residual ``|f|``, an acceptance flag
-    (``|f| <= tol``, both wheel speeds >= 0, ``f_z`` finite), ``f``, ``vec f_z`` and the slips.
-    Built in MX around the step Function, so its generated C holds the step once."""
-    step = _newton_step(tol)
+    (``|f| <= tol``, both wheel speeds >= 0, ``f_z`` finite), ``f``, ``vec f_z`` and the
+    slips. ``prune_after``: the stall rule of
+    :func:`~vehstab.region._newton.batch_newton` (from that step on, a start whose
+    residual did not halve over the last :data:`~vehstab.region._newton.PRUNE_WINDOW`
+    steps is given up). Built in MX around the step Function, so its generated C holds the
+    step once."""
+    step = _newton_step(tol, trials)
     z0 = ca.MX.sym("z0", 4)
     th = ca.MX.sym("theta", len(THETA_NAMES))
-    z, its, done = z0, 0, 0
-    for _ in range(UNROLLED_STEPS):
-        out = step(z, th, done)
-        z, its, done = out[:4], its + out[4], out[5]
+    r = ca.norm_2(system_functions()["F"](z0, th)) if prune_after is not None else ca.MX(0)
+    z, its, done, hist = z0, 0, 0, [r]
+    for k in range(steps):
+        out = step(z, th, done, r)
+        z, its, done, r = out[:4], its + out[4], out[5], out[6]
+        hist.append(r)
+        if prune_after is not None and k + 1 >= max(prune_after, PRUNE_WINDOW):
+            done = ca.logic_or(done, r > 0.5 * hist[-1 - PRUNE_WINDOW])  # stalled
     f, fz, sl = _certificate_function()(z, th)
     res = ca.norm_2(f)
     # accepted: |f| <= tol, wheels >= 0, and f_z finite (s - s == 0 fails for inf and NaN)
@@ -488,13 +507,54 @@ class _SingleSolve:
 
 
 @per_thread_cache
-def _single_solve(tol: float, compiled: bool = False) -> _SingleSolve:
-    fn = _unrolled_newton(tol)
+def _single_solve(tol: float, compiled: bool = False, steps: int = UNROLLED_STEPS,
+                  prune_after: int | None = None, trials: int = LINE_SEARCH_TRIALS
+                  ) -> _SingleSolve:
+    fn = _unrolled_newton(tol, steps, prune_after, trials)
     if compiled:
         from vehstab.models.codegen import compile_function
 
         fn = compile_function(fn, "-O2")
     return _SingleSolve(fn)
+
+
+#: Largest ``max_iter`` whose search runs as one compiled Function per start (its Newton
+#: steps unrolled); larger budgets use the vectorised solver.
+SEARCH_MAX_UNROLLED = 100
+
+#: Line-search trials of the all-equilibria search: those of
+#: :func:`~vehstab.region._newton.batch_newton` (12 halvings).
+_SEARCH_TRIALS = 12
+
+
+def _search(Z0: np.ndarray, theta: np.ndarray, settings: EquilibriumSettings
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+    """Damped Newton from every start (columns of ``Z0``) at one ``theta``, by the rule of
+    :func:`~vehstab.region._newton.batch_newton` with ``settings.max_iter`` and
+    ``settings.prune_after``: each start through one compiled Function (the steps
+    unrolled; a start that has converged, stalled or is stuck evaluates nothing more), or
+    the vectorised solver where the model is not compiled (in CasADi's virtual machine
+    the vectorised solver is faster: 45 against 78 ms for the default start set) or
+    ``max_iter`` exceeds :data:`SEARCH_MAX_UNROLLED`. Returns ``(Z, res, its, packed)``
+    with the packed certificates (``_P_*`` rows, one column per start) where the compiled
+    path ran, else None. Both paths found the same equilibria at 300 random
+    ``(vx, delta, Tb)``."""
+    compiled = settings.use_compiled
+    if settings.max_iter > SEARCH_MAX_UNROLLED or not compiled:
+        Z, res, its = batch_newton(Z0, theta, settings.tol, settings.max_iter,
+                                   compiled=compiled, prune_after=settings.prune_after)
+        return Z, res, its, None
+    S = _single_solve(settings.tol, True, settings.max_iter, settings.prune_after,
+                      _SEARCH_TRIALS)
+    n = Z0.shape[1]
+    out = np.empty((_P_SL.stop, n))
+    for j in range(n):
+        S.z0[:] = Z0[:, j]
+        S.theta[:] = theta
+        S.evaluate()
+        out[:, j] = S.out
+    res = np.where(out[_P_OK] == 1.0, out[_P_RES], np.inf)
+    return out[1:5], res, out[_P_ITS].astype(int), out
 
 
 _ZSCALE = np.array([1.0, 0.1, 10.0, 10.0])  # variable scaling for Ipopt: m/s, rad/s, rad/s
@@ -665,9 +725,13 @@ def find_equilibria(
 ) -> list[Equilibrium]:
     """All equilibria of the equivalent system inside the search box, sorted by vy.
 
-    Method: damped Newton (exact Jacobian, vectorised) from a designed start set that
-    covers the (vy, r) box with wheel guesses on both sides of the tyre peak; converged
-    points are kept if inside the box and de-duplicated, then re-evaluated exactly.
+    Method: damped Newton (exact Jacobian) from a designed start set that covers the
+    (vy, r) box with wheel guesses on both sides of the tyre peak; converged points are
+    kept if inside the box and de-duplicated, with their residuals and eigenvalues at the
+    converged state. With the compiled model each start runs through one generated C
+    Function (``max_iter`` steps unrolled, the stall rule of ``prune_after``); otherwise
+    all starts advance together in the vectorised solver. Both follow one rule and find
+    the same equilibria.
 
     Parameters
     ----------
@@ -697,23 +761,27 @@ def find_equilibria_at(theta: np.ndarray, settings: EquilibriumSettings) -> list
     :data:`~vehstab.region.THETA_NAMES`): every equilibrium in ``settings.box``, sorted by
     ``vy``."""
     Z0 = _starts(theta, settings)
-    Z, res, its = batch_newton(Z0, theta, settings.tol, settings.max_iter,
-                               compiled=settings.use_compiled,
-                               prune_after=settings.prune_after)
+    Z, res, its, packed = _search(Z0, theta, settings)
     ok = np.flatnonzero(np.isfinite(res) & (res <= settings.tol))
-    found: list[np.ndarray] = []
-    iters: list[int] = []
+    found: list[int] = []
     while ok.size:  # one representative per cluster of converged starts
-        s = Z[:, ok[0]]
-        found.append(s)
-        iters.append(int(its[ok[0]]))
+        k = ok[0]
+        found.append(int(k))
+        s = Z[:, k]
         same = np.all(np.abs(Z[:, ok] - s[:, None]) <= 1e-6 * (1 + np.abs(s[:, None])), axis=0)
         ok = ok[~same]
     eqs = []
-    for z, i in zip(found, iters, strict=True):
-        cert = _certificate(z, theta)
-        if settings.box.contains(z, cert[2][:2]):
-            eqs.append(_from_certificate(z, theta, cert, i, "batch-newton"))
+    for k in found:
+        if packed is not None:  # the certificate at the start's end point, from C
+            col = packed[:, k].copy()
+            if settings.box.contains(col[1:5], col[_P_SL][:2]):
+                eqs.append(_equilibrium(col[_P_X], theta, float(col[_P_RES]), col[_P_FZ],
+                                        col[_P_SL], int(its[k]), "batch-newton",
+                                        fz_finite=True))
+            continue
+        cert = _certificate(Z[:, k], theta)
+        if settings.box.contains(Z[:, k], cert[2][:2]):
+            eqs.append(_from_certificate(Z[:, k], theta, cert, int(its[k]), "batch-newton"))
     return sorted(eqs, key=lambda e: (e.vy, e.r))
 
 

@@ -251,6 +251,32 @@ def test_single_solve_agrees_with_the_reference_newton_and_the_dataclass(vehicle
             a.residual = 0.0
 
 
+def test_compiled_search_finds_what_the_vectorised_search_finds(vehicle):
+    """find_equilibria with the compiled model runs each start through one generated C
+    Function; the vectorised solver (the interpreted path) follows the same rule. Both
+    find the same equilibria, to 1e-8, at 40 random (vx, delta, Tb) and at points with
+    three, four and six equilibria."""
+    import shutil
+
+    if shutil.which("cc") is None and shutil.which("gcc") is None:
+        pytest.skip("no C compiler")
+    rng = np.random.default_rng(3)
+    pts = [(30.0, 0.015, 400.0), (30.0, 0.015, 700.0), (20.0, 0.0, 650.0)]
+    pts += [(rng.uniform(10, 50), rng.uniform(-0.1, 0.1), rng.uniform(0, 900))
+            for _ in range(40)]
+    fast, ref = EquilibriumSettings(compiled=True), EquilibriumSettings(compiled=False)
+    counts = []
+    for vx, d, tb in pts:
+        a = find_equilibria(vx, d, tb, vehicle, settings=fast)
+        b = find_equilibria(vx, d, tb, vehicle, settings=ref)
+        assert len(a) == len(b), (vx, d, tb)
+        for x, y in zip(a, b, strict=True):
+            assert np.allclose(x.x, y.x, rtol=0, atol=1e-8) and x.stable == y.stable
+            assert x.residual <= 1e-10 and x.type is y.type
+        counts.append(len(a))
+    assert counts[:3] == [3, 4, 6] and max(counts) >= 3
+
+
 def _dense_independent_search(vx, delta, tb, vehicle, n=13):
     """Every equilibrium in the default box by MINPACK's hybrid Powell method (its own
     finite-difference Jacobian, no line search, nothing shared with vehstab's solver but
