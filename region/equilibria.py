@@ -478,14 +478,23 @@ def _unrolled_newton(tol: float, steps: int = UNROLLED_STEPS, prune_after: int |
     step = _newton_step(tol, trials)
     z0 = ca.MX.sym("z0", 4)
     th = ca.MX.sym("theta", len(THETA_NAMES))
-    r = ca.norm_2(system_functions()["F"](z0, th)) if prune_after is not None else ca.MX(0)
-    z, its, done, hist = z0, 0, 0, [r]
-    for k in range(steps):
-        out = step(z, th, done, r)
-        z, its, done, r = out[:4], its + out[4], out[5], out[6]
-        hist.append(r)
-        if prune_after is not None and k + 1 >= max(prune_after, PRUNE_WINDOW):
-            done = ca.logic_or(done, r > 0.5 * hist[-1 - PRUNE_WINDOW])  # stalled
+    # one iteration on the state (z, steps moved, done, r, the last four residuals, k),
+    # folded ``steps`` times: the C holds one loop, not ``steps`` copies (a graph and a
+    # source that take milliseconds to build and hash at every start-up)
+    st = ca.MX.sym("state", 12)
+    z, its, done, r, hist, k = st[:4], st[4], st[5], st[6], st[7:11], st[11]
+    out = step(z, th, done, r)
+    rn = out[6]
+    done_n = out[5]
+    if prune_after is not None:  # stalled: not halved over the last PRUNE_WINDOW steps
+        start = max(prune_after, PRUNE_WINDOW)
+        done_n = ca.logic_or(done_n, ca.logic_and(k + 1 >= start, rn > 0.5 * hist[0]))
+    it_fn = ca.Function("eq_newton_iter", [st, th], [ca.vertcat(
+        out[:4], its + out[4], done_n, rn, hist[1:], rn, k + 1)])
+    r0 = ca.norm_2(system_functions()["F"](z0, th)) if prune_after is not None else ca.MX(0)
+    s0 = ca.vertcat(z0, 0, 0, r0, ca.repmat(r0, 4, 1), 0)
+    s_end = it_fn.fold(steps)(s0, ca.repmat(th, 1, steps))
+    z, its = s_end[:4], s_end[4]
     f, fz, sl = _certificate_function()(z, th)
     res = ca.norm_2(f)
     # accepted: |f| <= tol, wheels >= 0, and f_z finite (s - s == 0 fails for inf and NaN)
