@@ -72,17 +72,21 @@ def compile_function(fn: ca.Function, opt: str = "-O2", *,
         return fn
     name = fn.name()
     with tempfile.TemporaryDirectory() as tmp:
-        cg = ca.CodeGenerator(f"{name}.c", {"with_header": False})
-        cg.add(fn)
-        if with_jacobian:
-            cg.add(fn.jacobian())
-        src_path = Path(cg.generate(tmp + os.sep))
-        src = src_path.read_text()
-        key = hashlib.sha256((src + opt + ca.__version__).encode()).hexdigest()[:16]
+        # the cache key: the Function's serialisation (deterministic, and a few times
+        # cheaper than generating its C, which every process start would pay), else the C
+        src_path: Path | None = None
+        try:
+            content = "serialized:" + fn.serialize()
+        except RuntimeError:
+            src_path = _generate(fn, tmp, with_jacobian)
+            content = src_path.read_text()
+        key = hashlib.sha256(f"{content}|{opt}|{with_jacobian}|{ca.__version__}".encode()
+                             ).hexdigest()[:16]
         if key in _LOADED:
             return _LOADED[key]
         lib = cache_dir() / f"{name}_{key}.so"
         if not lib.exists():
+            src_path = src_path or _generate(fn, tmp, with_jacobian)
             tmp_lib = lib.with_suffix(f".{os.getpid()}.tmp")
             res = subprocess.run([cc, opt, "-fPIC", "-shared", str(src_path), "-o", str(tmp_lib),
                                   "-lm"], capture_output=True, text=True)
@@ -94,3 +98,12 @@ def compile_function(fn: ca.Function, opt: str = "-O2", *,
     out = ca.external(name, str(lib))
     _LOADED[key] = out
     return out
+
+
+def _generate(fn: ca.Function, folder: str, with_jacobian: bool) -> Path:
+    """The C source of ``fn`` (and its Jacobian) in ``folder``."""
+    cg = ca.CodeGenerator(f"{fn.name()}.c", {"with_header": False})
+    cg.add(fn)
+    if with_jacobian:
+        cg.add(fn.jacobian())
+    return Path(cg.generate(folder + os.sep))

@@ -37,3 +37,29 @@ def test_compiled_function_agrees(vehicle, tmp_path, monkeypatch):
     x, u, p = [28, 0.3, 0.05, 120, 122], [0.01, 200], model.p(vehicle)
     A0, A1 = np.asarray(model.jac(x, u, p)[0]), np.asarray(g(x, u, p)[0])
     assert np.allclose(A0, A1, rtol=1e-13, atol=1e-12)
+
+
+def test_compiled_libraries_are_keyed_by_content(tmp_path, monkeypatch):
+    """The on-disk cache is keyed by what the Function computes: the same Function built
+    twice loads one library, a changed constant or optimisation flag builds another, and
+    each library computes its own Function."""
+    import shutil
+
+    import casadi as ca
+
+    if shutil.which("cc") is None and shutil.which("gcc") is None:
+        pytest.skip("no C compiler")
+    monkeypatch.setenv("VEHSTAB_CACHE", str(tmp_path))
+
+    def make(c):
+        x = ca.SX.sym("x", 2)
+        return ca.Function("keyed", [x], [ca.sin(x) * c])
+
+    a, b = compile_function(make(2.0)), compile_function(make(2.0))
+    assert len(list(tmp_path.glob("keyed_*.so"))) == 1 and a is b
+    c = compile_function(make(3.0))
+    d = compile_function(make(2.0), "-O1")
+    assert len(list(tmp_path.glob("keyed_*.so"))) == 3
+    x = [0.3, -1.2]
+    for fn, k in ((a, 2.0), (c, 3.0), (d, 2.0)):
+        assert np.allclose(np.asarray(fn(x)).ravel(), k * np.sin(x), rtol=0, atol=1e-15)
