@@ -358,6 +358,12 @@ class ContinuationSettings:
         Corrector iterations per step.
     max_turn : float
         Largest angle [rad] between successive tangents (larger: step rejected).
+    guard_stability : bool
+        Reject a step between two stable points where the largest real part of the
+        eigenvalues, as a quadratic through this and the last two points in arclength,
+        rises above zero inside the step: a pair of crossings (two Hopf points or two
+        folds close together) that no test function sees at the step's ends. The step is
+        halved down to :data:`GUARD_MIN_STEP`. Costs the eigenvalues at every point.
     detect : tuple of str
         Which test functions to monitor: ``"fold"``, ``"hopf"``, ``"branch_point"``.
     locate_tol : float
@@ -386,6 +392,7 @@ class ContinuationSettings:
     locate_tol: float = 1e-11
     stop_on: tuple[str, ...] = ()
     engine: str = "auto"
+    guard_stability: bool = False
 
     def __post_init__(self) -> None:
         if not (0 < self.h_min <= self.h0 <= self.h_max):
@@ -793,14 +800,17 @@ def continue_branch(
     cos_turn = float(np.cos(st.max_turn))
     lam_scale = float(tr.S[-1])
     has_events = bool(pts[0].events)
+    h_prev = 0.0  # the last accepted step (for the stability guard)
     for _ in range(st.max_steps):
         cur = pts[-1]
         nxt = None
         while h >= st.h_min:
             cand = tr.at_arclength(cur, h)
             if cand is not None and float(cand.t @ cur.t) > cos_turn:
-                nxt = cand
-                break
+                if not (st.guard_stability and h > GUARD_MIN_STEP and len(pts) >= 2
+                        and _hides_instability(pts[-2], h_prev, cur, cand, h)):
+                    nxt = cand
+                    break
             h *= 0.5
         if nxt is None:
             stop, status = "corrector_failed", Status.NOT_CONVERGED
@@ -842,6 +852,7 @@ def continue_branch(
                 break
         # step-size adaptation on the number of corrector iterations is implicit in the
         # failures above; grow gently after a success
+        h_prev = h
         h = min(st.h_max, h * 1.3)
     X = np.array([p.y for p in pts]) * tr.S
     lam_arr, z_arr = X[:, -1].copy(), X[:, :-1].copy()
@@ -856,6 +867,31 @@ def continue_branch(
     specials.sort(key=lambda s: (s.index, s.value))
     return Branch(problem.param_name, lam_arr, z_arr, ev, np.all(ev.real < 0, axis=1),
                   tuple(specials), stop, status, problem.z_names, tr.n_newton)
+
+
+#: Smallest step (scaled arclength) that the stability guard still halves: pairs of
+#: crossings closer than about this are not resolved.
+GUARD_MIN_STEP = 1e-3
+
+
+def _hides_instability(p0: _Point, s0: float, p1: _Point, p2: _Point, h: float) -> bool:
+    """Between the stable points ``p1`` and ``p2`` (``h`` apart in arclength, ``p0`` the
+    point ``s0`` before ``p1``), does the largest real part of the eigenvalues, as the
+    quadratic through the three points, rise above zero? Then the step may hide two
+    crossings (a Hopf pair or two folds) that the test functions cannot see."""
+    s1, s2 = float(p1.ev.real.max()), float(p2.ev.real.max())
+    if not (s1 < 0 and s2 < 0):
+        return False  # a crossing at an end is seen by the test functions
+    s_0 = float(p0.ev.real.max())
+    # q(t) = s1 + b t + c t^2 through (-s0, s_0), (0, s1), (h, s2)
+    d2 = (s2 - s1) / h
+    d0 = (s1 - s_0) / s0 if s0 > 0 else d2
+    c = (d2 - d0) / (h + s0) if s0 > 0 else 0.0
+    b = d2 - c * h
+    if c >= 0:
+        return False  # convex: its maximum on the step is at an end
+    t = -b / (2 * c)
+    return 0 < t < h and s1 + b * t + c * t * t > 0
 
 
 def _detect(tr: _Tracer, a: _Point, b: _Point, h: float, out: list[SpecialPoint],

@@ -132,3 +132,27 @@ def test_a_piece_seeded_at_a_bogdanov_takens_point_starts_on_it():
                    ("vy", "r", "wf", "wr", "delta"))
         pcs = curve_pieces(c, "hopf", 1, None, _loses_stability)
         assert len(pcs) == 1 and pcs[0].T[0] == lam[0] and pcs[0].T[-1] == lam[-1]
+
+
+def test_the_stability_guard_finds_a_hopf_pair_inside_one_step():
+    """At 30 m/s and 589.75 N m the branch loses stability in a Hopf point at 0.05257 rad
+    and regains it at 0.05380 rad. One default step (0.005 rad) spans both, so the
+    default scan sees no loss (the known limitation of docs/REGION.md). With
+    ``guard_stability`` the step is halved where the largest real part, as a quadratic
+    through three points, rises above zero inside it. The scan then finds the pair that a
+    25x finer step finds, at one more point's cost."""
+    default = first_loss(30.0, 589.75)
+    guarded = first_loss(30.0, 589.75, None,
+                         RegionSettings(solver_options={"guard_stability": True}))
+    fine = first_loss(30.0, 589.75, None,
+                      RegionSettings(solver_options={"h_max": 0.02, "h0": 0.02}))[0]
+    assert np.isnan(default[0].delta)  # the limitation, stated
+    assert guarded[0].kind == fine.kind == "hopf"
+    assert abs(guarded[0].delta - fine.delta) < 1e-9
+    hopf = [s.value for s in guarded[1].special_points if s.kind == "hopf"]
+    assert len(hopf) == 2 and hopf[1] - hopf[0] < 2e-3
+    assert guarded[1].n_points <= default[1].n_points + 3
+    # far from such a pair the guard changes nothing
+    a = first_loss(30.0, 300.0)[0]
+    b = first_loss(30.0, 300.0, None, RegionSettings(solver_options={"guard_stability": True}))[0]
+    assert a.kind == b.kind and abs(a.delta - b.delta) < 1e-12
