@@ -148,7 +148,13 @@ class _Piece:
         return (1.0 - w) * self.X[k - 1] + w * self.X[k]
 
     def exact(self, tb: float) -> np.ndarray | None:
-        """The curve's point at ``tb`` (Newton at fixed Tb from the interpolated guess)."""
+        """The curve's point at ``tb``: a traced point where ``tb`` is one (converged by
+        the continuation; at a turning point in Tb, a piece's located end, Newton at fixed
+        Tb is singular), else Newton at fixed Tb from the interpolated guess."""
+        T = self.__dict__.get("_T_list") or self.T.tolist()
+        for k in (0, len(T) - 1):
+            if abs(tb - T[k]) <= 1e-9:
+                return self.X[k].copy()
         g = self.guess(tb)
         # (None where Newton failed or met a non-finite value)
         x = solve_at_fixed(self.problem, g, float(tb), 1e-11, 25, self.engine)
@@ -163,8 +169,8 @@ def curve_pieces(curve: Branch, kind: str, curve_index: int, problem: Continuati
                  ) -> list[_Piece]:
     """The stretches of a traced curve on which crossing it loses stability, split where
     Tb turns (each piece is a function of Tb). A stretch ends at the located
-    codimension-2 point (cusp, Bogdanov-Takens) where stability changes, not at the last
-    curve point before it."""
+    codimension-2 point (cusp, Bogdanov-Takens) where stability changes, and a split at
+    the located turning point in Tb, not at the last curve point before them."""
     keep = np.array([loses(curve.eigenvalues[k], kind) for k in range(curve.n_points)], bool)
     # located points between two curve points, inserted where they end a stretch
     lam, zz = list(curve.lam), list(curve.z)
@@ -172,6 +178,11 @@ def curve_pieces(curve: Branch, kind: str, curve_index: int, problem: Continuati
     changes = [i for i in range(curve.n_points - 1) if keep[i] != keep[i + 1]]
     inserts = []
     for sp in curve.special_points:
+        if sp.kind == "turning_point" and 0 <= sp.index < curve.n_points - 1:
+            # where the curve turns back in Tb, located exactly: both pieces end on it
+            if min(abs(sp.value - lam[sp.index]), abs(sp.value - lam[sp.index + 1])) > 1e-9:
+                inserts.append((sp.index, sp, bool(loses(sp.eigenvalues, kind))))
+            continue
         if sp.kind not in ("cusp", "bogdanov_takens"):
             continue
         # the change of stability that this point locates: bracketing it in Tb, nearest
@@ -182,16 +193,16 @@ def curve_pieces(curve: Branch, kind: str, curve_index: int, problem: Continuati
         i = min(near, key=lambda j: abs(zz[j][4] - sp.z[4]))
         at = [j for j in (i, i + 1) if abs(sp.value - lam[j]) <= 1e-9]
         if not at:
-            inserts.append((i, sp))
+            inserts.append((i, sp, True))
         else:
             # the curve point is the located point (a curve seeded there): the stretch
             # ends on it, whatever the rounding makes of its degenerate eigenvalues (at
             # a Bogdanov-Takens point the pair is a double zero: real or complex by 1e-9)
             keep_l[min(at, key=lambda j: abs(sp.value - lam[j]))] = True
-    for i, sp in sorted(inserts, key=lambda w: -w[0]):
+    for i, sp, kp in sorted(inserts, key=lambda w: -w[0]):
         lam.insert(i + 1, float(sp.value))
         zz.insert(i + 1, np.asarray(sp.z, float))
-        keep_l.insert(i + 1, True)
+        keep_l.insert(i + 1, kp)
     lamv, zv = np.asarray(lam, float), np.asarray(zz, float)
     keep = np.asarray(keep_l, bool)
     out: list[_Piece] = []

@@ -16,6 +16,7 @@ Bogdanov-Takens point (the critical pair's product ``w^2`` through zero).
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from functools import lru_cache
 from typing import Any
@@ -340,12 +341,18 @@ def trace_curve(kind: str, theta: np.ndarray, z: np.ndarray, p1_value: float, p2
     """Follow a fold or Hopf curve both ways from a point on it (``z`` at ``(p1_value,
     p2_value)``) across ``p2_range``. The returned branch's states are ``(vy, r, wf, wr,
     p1)``, its parameter ``p2``; its special points are the curve's codimension-2 points
-    (``cusp``, ``bogdanov_takens``) and its ends."""
+    (``cusp``, ``bogdanov_takens``), the points where it turns back in ``p2``
+    (``turning_point``, located where ``settings.detect`` holds ``fold``, the default)
+    and its ends."""
     from .bifurcation import merge_halves
 
-    st = settings or ContinuationSettings(detect=(), h_max=0.2)
+    st = settings or ContinuationSettings(detect=("fold",), h_max=0.2)
     prob = curve_problem(kind, theta, p1, p2, box, p1_range, system=system, names=names)
     x0 = np.r_[z, p1_value]
     fwd = continue_branch(prob, x0, p2_value, p2_range, +1.0, st)
     back = continue_branch(prob, x0, p2_value, p2_range, -1.0, st)
-    return merge_halves(back, fwd)
+    c = merge_halves(back, fwd)
+    # a fold of the curve's own branch is where it turns back in p2: a turning point
+    sps = tuple(dataclasses.replace(sp, kind="turning_point") if sp.kind == "fold" else sp
+                for sp in c.special_points)
+    return dataclasses.replace(c, special_points=sps)

@@ -103,13 +103,15 @@ class RegionSettings:
         changes between two table points (each halves the uncertainty).
     solver_options : dict
         Passed to :class:`~vehstab.region.ContinuationSettings` of the first-loss scans
-        (keys of its fields).
+        (keys of its fields), on top of their defaults ``h_max=0.5``, ``h0=0.05``,
+        ``guard_stability=True``.
     equilibrium : EquilibriumSettings
         How equilibria are solved (straight running, the other-components search); its
         ``box`` is replaced by :attr:`box`, so one box reaches every solver.
     curve_options : dict
         Passed to the :class:`~vehstab.region.ContinuationSettings` of the fold / Hopf
-        curve tracing, on top of its defaults ``detect=()``, ``h_max=0.1``.
+        curve tracing, on top of its defaults ``detect=("fold",)`` (the curves' turning
+        points in Tb, where their pieces end), ``h_max=0.1``.
     """
 
     tb_range: tuple[float, float] = (0.0, 900.0)
@@ -167,7 +169,8 @@ class RegionSettings:
     def curve_settings(self) -> ContinuationSettings:
         """Continuation settings of the fold / Hopf curve tracing."""
         def make() -> ContinuationSettings:
-            base: dict[str, Any] = {"detect": (), "h_max": 0.1}
+            # fold: the curves' turning points in Tb, where pieces end exactly
+            base: dict[str, Any] = {"detect": ("fold",), "h_max": 0.1}
             base.update(self.curve_options)
             return ContinuationSettings.from_dict(base)
 
@@ -176,7 +179,8 @@ class RegionSettings:
     def continuation(self, **changes: Any) -> ContinuationSettings:
         """Continuation settings of the first-loss scans (and ``changes``)."""
         def make() -> ContinuationSettings:
-            base = {"h_max": 0.5, "h0": 0.05}
+            # the guard: a Hopf pair 1e-3 rad apart fits in one 0.5 step (docs/REGION.md)
+            base = {"h_max": 0.5, "h0": 0.05, "guard_stability": True}
             base.update(self.solver_options)
             base.update(changes)
             return ContinuationSettings.from_dict(base)
@@ -248,7 +252,8 @@ class BoundaryCurve:
         Points of the curve [rad], [N m].
     z : ndarray (N, 4)
     special_points : tuple of SpecialPoint
-        Codimension-2 points (``cusp``, ``bogdanov_takens``) and the ends.
+        Codimension-2 points (``cusp``, ``bogdanov_takens``), the points where the curve
+        turns back in Tb (``turning_point``) and the ends.
     on_boundary : ndarray (N,) bool
         Which points bound the connected region.
     stop_reason : str
@@ -687,7 +692,7 @@ class _Builder:
             on |= np.isin(c.lam, pc.T)
         codim2 = tuple(sp for sp in c.special_points if sp.kind in ("cusp", "bogdanov_takens"))
         ends = tuple(sp for sp in c.special_points
-                     if sp.kind not in ("cusp", "bogdanov_takens"))
+                     if sp.kind not in ("cusp", "bogdanov_takens"))  # (turning points too)
         bkind = "wheel_lock" if seed_kind == "wheel_lock" else kind
         self.curves.append(BoundaryCurve(bkind, c.z[:, 4].copy(), c.lam.copy(),
                                          c.z[:, :4].copy(), codim2 + ends, on, c.stop_reason))

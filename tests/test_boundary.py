@@ -136,23 +136,35 @@ def test_a_piece_seeded_at_a_bogdanov_takens_point_starts_on_it():
 
 def test_the_stability_guard_finds_a_hopf_pair_inside_one_step():
     """At 30 m/s and 589.75 N m the branch loses stability in a Hopf point at 0.05257 rad
-    and regains it at 0.05380 rad. One default step (0.005 rad) spans both, so the
-    default scan sees no loss (the known limitation of docs/REGION.md). With
-    ``guard_stability`` the step is halved where the largest real part, as a quadratic
-    through three points, rises above zero inside it. The scan then finds the pair that a
-    25x finer step finds, at one more point's cost."""
-    default = first_loss(30.0, 589.75)
-    guarded = first_loss(30.0, 589.75, None,
-                         RegionSettings(solver_options={"guard_stability": True}))
+    and regains it at 0.05380 rad. One step of the scans (0.005 rad) spans both, so a scan
+    without ``guard_stability`` sees no loss. With it (the region's default) the step is
+    halved where the largest real part, as a quadratic through three points, rises above
+    zero inside it. The scan then finds the pair that a 25x finer step finds, at one more
+    point's cost, and the region is bounded by the Hopf curve up to its turning point in
+    Tb, located exactly."""
+    off = RegionSettings(solver_options={"guard_stability": False})
+    unguarded = first_loss(30.0, 589.75, None, off)
+    guarded = first_loss(30.0, 589.75)
     fine = first_loss(30.0, 589.75, None,
-                      RegionSettings(solver_options={"h_max": 0.02, "h0": 0.02}))[0]
-    assert np.isnan(default[0].delta)  # the limitation, stated
+                      RegionSettings(solver_options={"h_max": 0.02, "h0": 0.02,
+                                                     "guard_stability": False}))[0]
+    assert np.isnan(unguarded[0].delta)  # what the guard is for
     assert guarded[0].kind == fine.kind == "hopf"
     assert abs(guarded[0].delta - fine.delta) < 1e-9
     hopf = [s.value for s in guarded[1].special_points if s.kind == "hopf"]
     assert len(hopf) == 2 and hopf[1] - hopf[0] < 2e-3
-    assert guarded[1].n_points <= default[1].n_points + 3
+    assert guarded[1].n_points <= unguarded[1].n_points + 3
     # far from such a pair the guard changes nothing
-    a = first_loss(30.0, 300.0)[0]
-    b = first_loss(30.0, 300.0, None, RegionSettings(solver_options={"guard_stability": True}))[0]
+    a, b = first_loss(30.0, 300.0, None, off)[0], first_loss(30.0, 300.0)[0]
     assert a.kind == b.kind and abs(a.delta - b.delta) < 1e-12
+    # the region: the Hopf segment reaches the Hopf curve's turning point in Tb, where
+    # the pair merges (a fine scan just past it sees no loss)
+    r = stability_region(30.0)
+    hopf_seg = [sg for sg in r.segments if sg.kind == "hopf"][0]
+    turn = [sp.value for c in r.curves for sp in c.special_points
+            if sp.kind == "turning_point"]
+    assert float(r.delta_max(589.75)) == pytest.approx(fine.delta, abs=1e-6)
+    past = first_loss(30.0, hopf_seg.tb_hi + 2 * SWITCH_TOL, None,
+                      RegionSettings(solver_options={"h_max": 0.02, "h0": 0.02}))[0]
+    assert np.isnan(past.delta) and 589.755 < hopf_seg.tb_hi < 589.765, (hopf_seg, turn)
+    assert min(abs(t - hopf_seg.tb_hi) for t in turn) < SWITCH_TOL

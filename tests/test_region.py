@@ -242,6 +242,26 @@ def test_cusp_in_a_coupled_system_and_the_adjugate_null_vectors():
         assert abs(out[3] - np.prod(ev[np.argsort(np.abs(ev))[1:]]).real) < 1e-9
 
 
+def test_curve_turning_points_are_located():
+    """x' = 1 - a^2 - b^2 - x^2: the fold curve (x = 0) is the unit circle in (a, b).
+    Traced with b as the continuation parameter, it turns back in b at b = +-1 (a = 0);
+    both turning points are located exactly."""
+    import casadi as ca
+
+    from vehstab.region import trace_curve
+
+    z, th = ca.SX.sym("z", 1), ca.SX.sym("th", 2)
+    F = ca.Function("circle", [z, th], [1 - th[0] ** 2 - th[1] ** 2 - z[0] ** 2])
+    c = trace_curve("fold", np.array([0.8, 0.6]), np.array([0.0]), 0.8, 0.6, (-2.0, 2.0),
+                    p1="a", p2="b", system=F, names=("a", "b"), p1_range=(-0.5, 2.0))
+    turns = sorted(s.value for s in c.special_points if s.kind == "turning_point")
+    assert len(turns) == 2 and abs(turns[0] + 1) < 1e-9 and abs(turns[1] - 1) < 1e-9
+    for s in c.special_points:
+        if s.kind == "turning_point":
+            assert abs(s.z[1]) < 1e-5 and abs(s.z[0]) < 1e-8  # a = 0, x = 0
+    assert np.allclose(c.z[:, 1] ** 2 + c.lam ** 2, 1.0, atol=1e-9)
+
+
 def test_bogdanov_takens_normal_form():
     """x' = y, y' = b1 + b2 x + x^2 - x y: fold curve b1 = b2^2 / 4, BT point at (0, 0)."""
     import casadi as ca
@@ -383,7 +403,8 @@ def test_settings_reach_the_solvers(monkeypatch):
                              curve_options={"h_max": 0.05})
     stab.stability_region(30.0, settings=st)
     assert seen["eq"] and all(s.box == box and s.tol == 1e-11 for s in seen["eq"])
-    assert seen["curve"] and all(s.h_max == 0.05 and s.detect == () for s in seen["curve"])
+    assert seen["curve"] and all(s.h_max == 0.05 and s.detect == ("fold",)
+                                 for s in seen["curve"])
     with pytest.raises(ValueError, match="unknown"):
         stab.RegionSettings(curve_options={"hmax": 0.1})
 
