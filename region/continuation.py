@@ -410,6 +410,8 @@ class ContinuationSettings:
                              "interpreted, python")
         if not (isinstance(self.max_newton, int) and 1 <= self.max_newton <= 30):
             raise ValueError(f"max_newton = {self.max_newton!r} must be an integer in [1, 30]")
+        if not isinstance(self.guard_stability, bool):
+            raise ValueError(f"guard_stability = {self.guard_stability!r} must be True or False")
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> ContinuationSettings:

@@ -112,6 +112,12 @@ def test_settings_validation():
         ContinuationSettings.from_dict({"step": 1})
     with pytest.raises(ValueError, match="h_min <= h0 <= h_max"):
         ContinuationSettings(h0=1.0, h_max=0.5)
+    with pytest.raises(ValueError, match="guard_stability = 'yes' must be True or False"):
+        ContinuationSettings(guard_stability="yes")
+    z = ca.SX.sym("z", 2)
+    F = ca.Function("F", [z, ca.SX.sym("p"), ca.SX.sym("q", 0)], [z])
+    with pytest.raises(ValueError, match=r"eigen_block = 3 must be in \[1, 2\]"):
+        ContinuationProblem(F, eigen_block=3)
 
 
 # ------------------------------------------------------------------- the vehicle
