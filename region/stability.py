@@ -853,16 +853,21 @@ class _Builder:
             t = round(t, 9)
             if self.label(t) == lab:
                 pts[t] = self.scan(t).delta
+        # (the line is local: an interval whose midpoint agrees is done, both its halves;
+        # only the others are halved again)
+        done: set[tuple[float, float]] = set()
         for _ in range(12 if sliver else 0):
-            T = np.array(sorted(pts))
+            T = np.array(sorted(pts)).tolist()
             added = False
             for a_, b_ in zip(T[:-1], T[1:], strict=True):
                 m = round(0.5 * (a_ + b_), 9)
-                if b_ - a_ < 1e-4 or m in pts or self.label(m) != lab:
+                if (a_, b_) in done or b_ - a_ < 1e-4 or m in pts or self.label(m) != lab:
                     continue
                 dm = self.scan(m).delta
                 if abs(0.5 * (pts[a_] + pts[b_]) - dm) > 0.1 * MATCH_TOL:
                     added = True
+                else:
+                    done |= {(a_, m), (m, b_)}
                 pts[m] = dm
             if not added:
                 break
