@@ -168,3 +168,18 @@ def test_the_stability_guard_finds_a_hopf_pair_inside_one_step():
                       RegionSettings(solver_options={"h_max": 0.02, "h0": 0.02}))[0]
     assert np.isnan(past.delta) and 589.755 < hopf_seg.tb_hi < 589.765, (hopf_seg, turn)
     assert min(abs(t - hopf_seg.tb_hi) for t in turn) < SWITCH_TOL
+
+
+@pytest.mark.slow
+def test_a_scans_only_sliver_follows_the_first_loss():
+    """At 20 m/s no traced curve passes through Tb in [581.43, 581.78] N m. The boundary
+    there is linear between first-loss scans, refined where the line misses a scan's
+    midpoint. It is within 1e-7 rad of fresh scans in between, and reported in notes."""
+    r = stability_region(20.0)
+    sl = [sg for sg in r.segments if sg.source == "first-loss scans"]
+    assert len(sl) == 1 and not sl[0].exact and 0.2 < sl[0].tb_hi - sl[0].tb_lo < 0.5
+    assert any("first-loss scans only" in n for n in r.notes)
+    tb = np.linspace(sl[0].tb_lo + 1e-3, sl[0].tb_hi - 1e-3, 37)
+    truth = np.array([_truth(20.0, t, r.settings) for t in tb])
+    assert np.max(np.abs(r.delta_max(tb) - truth)) < 1e-7
+    assert sl[0].Tb.size < 400  # refined where needed, not everywhere
