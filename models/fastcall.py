@@ -99,7 +99,6 @@ class FastFunction:
         self._trigger()
 
 
-
 def shared_fast_function(fn: ca.Function) -> FastFunction:
     """This thread's :class:`FastFunction` of ``fn``, made once (``Function.buffer`` and
     the buffers cost about 100 us, more than a hundred evaluations).

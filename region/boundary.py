@@ -36,6 +36,7 @@ any ``n_tb >= 2`` and any ``tb_range`` give the same segments where they overlap
 from __future__ import annotations
 
 import bisect
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -134,11 +135,14 @@ class _Piece:
     def covers(self, tb: float) -> bool:
         return self.T[0] - 1e-9 <= tb <= self.T[-1] + 1e-9
 
+    @functools.cached_property
+    def _t_list(self) -> list[float]:
+        """``T`` as Python floats (a scalar search on them costs less than numpy's)."""
+        return self.T.tolist()
+
     def guess(self, tb: float) -> np.ndarray:
         """The traced points linearly interpolated at ``tb`` (clamped to the ends)."""
-        T = self.__dict__.get("_T_list")
-        if T is None:  # bisect on Python floats: a scalar search costs less than numpy's
-            T = self.__dict__["_T_list"] = self.T.tolist()
+        T = self._t_list
         if tb <= T[0]:
             return self.X[0].copy()
         if tb >= T[-1]:
@@ -151,7 +155,7 @@ class _Piece:
         """The curve's point at ``tb``: a traced point where ``tb`` is one (converged by
         the continuation; at a turning point in Tb, a piece's located end, Newton at fixed
         Tb is singular), else Newton at fixed Tb from the interpolated guess."""
-        T = self.__dict__.get("_T_list") or self.T.tolist()
+        T = self._t_list
         for k in (0, len(T) - 1):
             if abs(tb - T[k]) <= 1e-9:
                 return self.X[k].copy()

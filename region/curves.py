@@ -194,17 +194,14 @@ def curve_problem(kind: str, theta: np.ndarray, p1: str = "delta", p2: str = "Tb
         n = 4
         G = curve_function(kind, k1, k2)
         zs = _Z_SCALE if z_scale is None else np.asarray(z_scale, float)
-        J = shared_fast_function(_jacobian_function(system_functions()["F"]))
     else:
         n = system.size_in(0)[0]
         G = _generic_curve_function(system, kind, k1, k2)
-        J = shared_fast_function(_jacobian_function(system))
         zs = np.ones(n) if z_scale is None else np.asarray(z_scale, float)
-    zbuf, tbuf = J.input_buffers
-    jout = J.output_buffers[0]
     # (shared buffers: every input is written before each evaluation)
     base = system_functions()["F"] if vehicle else system
-    if kind == "fold" and n <= ADJUGATE_MAX:
+    adjugate = kind == "fold" and n <= ADJUGATE_MAX  # the fold tests from one call
+    if adjugate:
         cusp = shared_fast_function(_cusp_function(base))
         c_z, c_t = cusp.input_buffers
         c_out = cusp.output_buffers[0]
@@ -212,12 +209,6 @@ def curve_problem(kind: str, theta: np.ndarray, p1: str = "delta", p2: str = "Tb
         D2 = shared_fast_function(_second_derivative_function(base))
         d2z, d2t, d2v = D2.input_buffers
         d2out = D2.output_buffers[0]
-
-    def jz(z: np.ndarray, th: np.ndarray) -> np.ndarray:
-        zbuf[:] = z
-        tbuf[:] = th
-        J.evaluate()
-        return jout.reshape(n, n, order="F").copy()
 
     def th_of(x: np.ndarray, lam: float) -> np.ndarray:
         t = theta.copy()
@@ -245,7 +236,8 @@ def curve_problem(kind: str, theta: np.ndarray, p1: str = "delta", p2: str = "Tb
 
     if vehicle:  # scale of the determinant row: its size at the straight, free-rolling state
         w0 = theta[0] / theta[THETA_NAMES.index("Re")]
-        A0 = jz(np.array([0.0, 0.0, w0, w0]), theta)
+        A0 = shared_fast_function(_jacobian_function(system_functions()["F"]))(
+            np.array([0.0, 0.0, w0, w0]), theta)[0].reshape(n, n, order="F")
         d0 = abs(np.linalg.det(A0 if kind == "fold" else bialternate(A0))) or 1.0
     else:
         d0 = 1.0
@@ -254,7 +246,6 @@ def curve_problem(kind: str, theta: np.ndarray, p1: str = "delta", p2: str = "Tb
         return jac_eig(x, lam, gx).copy()
 
     w_ref: list[np.ndarray] = []
-    adjugate = kind == "fold" and n <= ADJUGATE_MAX
     fold_at: list[Any] = [None, 0.0, 0.0]  # (curve Jacobian, a, e) of the last point
 
     def orient(w: np.ndarray, a: float) -> float:

@@ -381,12 +381,12 @@ def _equilibrium(x: np.ndarray, theta: np.ndarray, residual: float, fz: np.ndarr
     return eq
 
 
-#: Newton steps unrolled into the single-solve Function (more are taken by the damped
+#: Newton steps of the single-solve Function (more are taken by the damped
 #: Newton fallback).
-UNROLLED_STEPS = 20
+SINGLE_SOLVE_STEPS = 20
 
 
-#: Trial step lengths of the unrolled line search: ``lam_max * 2**-j``, j < this.
+#: Trial step lengths of the compiled line search: ``lam_max * 2**-j``, j < this.
 LINE_SEARCH_TRIALS = 8
 
 
@@ -445,24 +445,23 @@ def _newton_step(tol: float, trials: int = LINE_SEARCH_TRIALS) -> ca.Function:
     inner = 1e-2 * tol  # past tol to the floating-point floor, as batch_newton does
     f1, ok1m, f3, f4, f5, f6 = first(zm, tm)
     which = ca.if_else(f5 <= inner, 0, ca.if_else(ok1m, 1, 2))  # stop, full step, search
-    live = ca.Function("eq_step_live", [zm, tm],
+    rm = ca.MX.sym("r")  # (the idle branch passes it on; a live step computes its own)
+    live = ca.Function("eq_step_live", [zm, tm, rm],
                        [branch(which, zm, tm, f1, f3, f4, f5, f6)])
-    rm = ca.MX.sym("r")
     idle = ca.Function("eq_step_idle", [zm, tm, rm], [ca.vertcat(zm, 0, 1, rm)])
-    live3 = ca.Function("eq_step_live_r", [zm, tm, rm], [live(zm, tm)])
     dn = ca.MX.sym("done")
     return ca.Function("eq_newton_step_sc", [zm, tm, dn, rm],
-                       [ca.Function.if_else("eq_step_done", idle, live3)(dn, zm, tm, rm)])
+                       [ca.Function.if_else("eq_step_done", idle, live)(dn, zm, tm, rm)])
 
 
-#: Layout of the single solve's packed output (:func:`_unrolled_newton`): ``x`` first, so
+#: Layout of the single solve's packed output (:func:`_newton_function`): ``x`` first, so
 #: that the state of the result is a slice.
 _P_X, _P_ITS, _P_RES, _P_OK = slice(0, 5), 5, 6, 7
 _P_F, _P_FZ, _P_SL = slice(8, 12), slice(12, 28), slice(28, 32)
 
 
 @lru_cache(maxsize=8)
-def _unrolled_newton(tol: float, steps: int = UNROLLED_STEPS, prune_after: int | None = None,
+def _newton_function(tol: float, steps: int = SINGLE_SOLVE_STEPS, prune_after: int | None = None,
                      trials: int = LINE_SEARCH_TRIALS) -> ca.Function:
     """``(z0, theta) -> packed``: up to ``steps`` damped Newton steps
     (:func:`_newton_step`) in one Function, then the certificate at the end point (as
@@ -501,7 +500,7 @@ def _unrolled_newton(tol: float, steps: int = UNROLLED_STEPS, prune_after: int |
     s = ca.sum1(ca.vec(fz))
     ok = ca.logic_and(ca.logic_and(res <= tol, s - s == 0),
                       ca.logic_and(z[2] >= 0, z[3] >= 0))
-    return ca.Function("eq_newton_unrolled", [z0, th],
+    return ca.Function("eq_newton_solve", [z0, th],
                        [ca.densify(ca.vertcat(th[0], z, its, res, ok, f, ca.vec(fz), sl))])
 
 
@@ -515,11 +514,28 @@ class _SingleSolve:
         self.evaluate = self.fn.evaluate
 
 
+def _each_start(S: _SingleSolve, Z0: np.ndarray, theta: np.ndarray) -> np.ndarray:
+    """The packed outputs (``_P_*`` rows) of ``S`` from every column of ``Z0``, at one
+    ``theta`` (its vector) or one per column (its columns)."""
+    n = Z0.shape[1]
+    out = np.empty((_P_SL.stop, n))
+    shared = theta.ndim == 1
+    if shared:
+        S.theta[:] = theta
+    for j in range(n):
+        S.z0[:] = Z0[:, j]
+        if not shared:
+            S.theta[:] = theta[:, j]
+        S.evaluate()
+        out[:, j] = S.out
+    return out
+
+
 @per_thread_cache
-def _single_solve(tol: float, compiled: bool = False, steps: int = UNROLLED_STEPS,
+def _single_solve(tol: float, compiled: bool = False, steps: int = SINGLE_SOLVE_STEPS,
                   prune_after: int | None = None, trials: int = LINE_SEARCH_TRIALS
                   ) -> _SingleSolve:
-    fn = _unrolled_newton(tol, steps, prune_after, trials)
+    fn = _newton_function(tol, steps, prune_after, trials)
     if compiled:
         from vehstab.models.codegen import compile_function
 
@@ -528,8 +544,9 @@ def _single_solve(tol: float, compiled: bool = False, steps: int = UNROLLED_STEP
 
 
 #: Largest ``max_iter`` whose search runs as one compiled Function per start (its Newton
-#: steps unrolled); larger budgets use the vectorised solver.
-SEARCH_MAX_UNROLLED = 100
+#: step folded ``max_iter`` times, each evaluated even when idle); larger budgets use the
+#: vectorised solver.
+SEARCH_MAX_FOLDED = 100
 
 #: Line-search trials of the all-equilibria search: those of
 #: :func:`~vehstab.region._newton.batch_newton` (12 halvings).
@@ -540,28 +557,21 @@ def _search(Z0: np.ndarray, theta: np.ndarray, settings: EquilibriumSettings
             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
     """Damped Newton from every start (columns of ``Z0``) at one ``theta``, by the rule of
     :func:`~vehstab.region._newton.batch_newton` with ``settings.max_iter`` and
-    ``settings.prune_after``: each start through one compiled Function (the steps
-    unrolled; a start that has converged, stalled or is stuck evaluates nothing more), or
+    ``settings.prune_after``: each start through one compiled Function (the step folded;
+    a start that has converged, stalled or is stuck evaluates nothing more), or
     the vectorised solver where the model is not compiled (in CasADi's virtual machine
     the vectorised solver is faster: 45 against 78 ms for the default start set) or
-    ``max_iter`` exceeds :data:`SEARCH_MAX_UNROLLED`. Returns ``(Z, res, its, packed)``
+    ``max_iter`` exceeds :data:`SEARCH_MAX_FOLDED`. Returns ``(Z, res, its, packed)``
     with the packed certificates (``_P_*`` rows, one column per start) where the compiled
     path ran, else None. Both paths found the same equilibria at 300 random
     ``(vx, delta, Tb)``."""
     compiled = settings.use_compiled
-    if settings.max_iter > SEARCH_MAX_UNROLLED or not compiled:
+    if settings.max_iter > SEARCH_MAX_FOLDED or not compiled:
         Z, res, its = batch_newton(Z0, theta, settings.tol, settings.max_iter,
                                    compiled=compiled, prune_after=settings.prune_after)
         return Z, res, its, None
-    S = _single_solve(settings.tol, True, settings.max_iter, settings.prune_after,
-                      _SEARCH_TRIALS)
-    n = Z0.shape[1]
-    out = np.empty((_P_SL.stop, n))
-    for j in range(n):
-        S.z0[:] = Z0[:, j]
-        S.theta[:] = theta
-        S.evaluate()
-        out[:, j] = S.out
+    out = _each_start(_single_solve(settings.tol, True, settings.max_iter,
+                                    settings.prune_after, _SEARCH_TRIALS), Z0, theta)
     res = np.where(out[_P_OK] == 1.0, out[_P_RES], np.inf)
     return out[1:5], res, out[_P_ITS].astype(int), out
 
@@ -738,7 +748,7 @@ def find_equilibria(
     (vy, r) box with wheel guesses on both sides of the tyre peak; converged points are
     kept if inside the box and de-duplicated, with their residuals and eigenvalues at the
     converged state. With the compiled model each start runs through one generated C
-    Function (``max_iter`` steps unrolled, the stall rule of ``prune_after``); otherwise
+    Function (``max_iter`` steps folded, the stall rule of ``prune_after``); otherwise
     all starts advance together in the vectorised solver. Both follow one rule and find
     the same equilibria.
 
@@ -890,23 +900,19 @@ def solve_equilibria(
 def _solve_each(Z0: np.ndarray, thetas: np.ndarray, settings: EquilibriumSettings
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Each column from its own start through the single solve's compiled damped Newton
-    (:func:`_unrolled_newton`, one call per point); the columns it does not accept go to
+    (:func:`_newton_function`, one call per point); the columns it does not accept go to
     the vectorised damped Newton (:func:`~vehstab.region._newton.batch_newton`, up to
     ``max_iter`` iterations) from the same starts. Returns ``(Z, res, its, vec f_z)``,
     ``f_z`` NaN where not known."""
     n = Z0.shape[1]
-    out = np.empty((_P_SL.stop, n))
-    if settings.method != "ipopt":
-        S = _single_solve(settings.tol, settings.use_compiled)
-        for j in range(n):
-            S.z0[:] = Z0[:, j]
-            S.theta[:] = thetas[:, j]
-            S.evaluate()
-            out[:, j] = S.out
-        ok = out[_P_OK] == 1.0
+    if settings.method == "ipopt":  # (the vectorised damped Newton only, as before)
+        out = np.full((_P_SL.stop, n), np.nan)
+        out[_P_OK] = 0.0
     else:
-        ok = np.zeros(n, bool)
-    Z, res, its = out[1:5].copy(), out[_P_RES].copy(), out[_P_ITS].astype(int)
+        out = _each_start(_single_solve(settings.tol, settings.use_compiled), Z0, thetas)
+    ok = out[_P_OK] == 1.0
+    Z, res, its = out[1:5].copy(), out[_P_RES].copy(), np.zeros(n, int)
+    its[ok] = out[_P_ITS, ok]
     jac = np.where(ok, out[_P_FZ], np.nan)
     bad = np.flatnonzero(~ok)
     if bad.size:

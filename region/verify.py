@@ -43,6 +43,7 @@ from typing import Any
 
 import numpy as np
 
+from vehstab._settings import check_fields
 from vehstab.models import SimulationSettings, Vehicle, paper_vehicle, simulate
 from vehstab.status import Status
 
@@ -94,17 +95,6 @@ def _row(job: tuple[dict[str, Any], float, float, tuple[float, ...], str, float,
     return out
 
 
-def _check_fields(cls: type, d: dict[str, Any], what: str) -> dict[str, Any]:
-    """``d`` must hold exactly the fields of the result dataclass ``cls`` (a ``ValueError``
-    names the unknown and the missing ones)."""
-    known = {f.name for f in dataclasses.fields(cls)}
-    bad, missing = sorted(set(d) - known), sorted(known - set(d))
-    if bad or missing:
-        raise ValueError(f"{what}: unknown field(s) {bad}, missing {missing}; "
-                         f"fields: {sorted(known)}")
-    return dict(d)
-
-
 @dataclass(frozen=True)
 class EnergyMap:
     """Energy-method classification over a (delta, Tb) grid at one initial speed.
@@ -148,7 +138,7 @@ class EnergyMap:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> EnergyMap:
         """Inverse of :meth:`to_dict` (checks that the arrays fit the grid)."""
-        d = _check_fields(cls, d, "energy map")
+        d = check_fields(cls, d, "energy map")
         delta, tb = np.asarray(d["delta"], float), np.asarray(d["Tb"], float)
         arrays = {}
         for k, dtype in (("stable", bool), ("paper", bool), ("spun", bool),
@@ -244,7 +234,7 @@ class Verification:
     def from_dict(cls, d: dict[str, Any]) -> Verification:
         """Inverse of :meth:`to_dict`."""
         d = {k: v for k, v in d.items() if k != "status"}  # derived
-        d = _check_fields(cls, d, "verification")
+        d = check_fields(cls, d, "verification")
         maps = {k: EnergyMap.from_dict(m) for k, m in d["maps"].items()}
         return cls(maps, np.asarray(d["region_connected"], bool),
                    np.asarray(d["region_all"], bool), dict(d["summary"]),

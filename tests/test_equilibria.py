@@ -221,7 +221,7 @@ def test_the_newton_path_reports_its_iterations():
 
 
 def test_single_solve_agrees_with_the_reference_newton_and_the_dataclass(vehicle):
-    """The single solve's unrolled compiled Newton, the same Function interpreted, and the
+    """The single solve's compiled Newton, the same Function interpreted, and the
     python damped Newton (batch_newton) from the same cold start reach the same point;
     the result built without the dataclass's __init__ is the same object as one built
     with it, and its eigenvalues are numpy's of the exact Jacobian, sorted."""

@@ -27,17 +27,12 @@ def eigvals(A: np.ndarray) -> np.ndarray:
     """Eigenvalues of a real square matrix (complex array), as
     :func:`numpy.linalg.eigvals`; non-finite entries give NaNs instead of an error."""
     A = np.asarray(A, float)
-    # finiteness tested on Python floats (a numpy reduction costs more than the sum): a
-    # NaN entry must not reach LAPACK through the ufunc, which then returns numbers
-    if _GUFUNC is not None and math.isfinite(sum(A.ravel().tolist())):
-        ev = _GUFUNC(A, signature="d->D")
-        if math.isfinite(abs(sum(ev.tolist()))):
-            return ev
-    if not np.all(np.isfinite(A)):
-        return np.full(A.shape[0], np.nan + 0j)
-    # LAPACK did not converge (NaN), or the entries' sum overflowed: numpy's own function
-    # answers (or raises LinAlgError)
-    return np.linalg.eigvals(A).astype(complex)
+    # finiteness tested on Python floats (a numpy reduction costs more than the sum; a
+    # sum that overflows is told apart by the full test): a NaN entry must not reach
+    # LAPACK through the ufunc, which then returns numbers
+    if math.isfinite(sum(A.ravel().tolist())) or np.all(np.isfinite(A)):
+        return eigvals_finite(A)
+    return np.full(A.shape[0], np.nan + 0j)
 
 
 def eigvals_finite(A: np.ndarray) -> np.ndarray:
@@ -47,4 +42,5 @@ def eigvals_finite(A: np.ndarray) -> np.ndarray:
         ev = _GUFUNC(A, signature="d->D")
         if math.isfinite(abs(sum(ev.tolist()))):
             return ev
-    return eigvals(A)
+    # LAPACK did not converge (NaN): numpy's own function answers (or raises LinAlgError)
+    return np.linalg.eigvals(A).astype(complex)
