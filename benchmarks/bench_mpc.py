@@ -45,7 +45,8 @@ from vehstab.ocp.task import DriverRequest
 class DoMPCController:
     """The same NMPC written in do-mpc (benchmark only)."""
 
-    def __init__(self, vehicle, table, settings: MPCSettings, warm: bool) -> None:
+    def __init__(self, vehicle, table, settings: MPCSettings, warm: bool,
+                 equal_options: bool = False) -> None:
         warnings.filterwarnings("ignore", module="do_mpc")
         import casadi as ca
         import do_mpc
@@ -75,6 +76,12 @@ class DoMPCController:
             opts.update({"ipopt.warm_start_init_point": "yes",
                          "ipopt.warm_start_bound_push": 1e-8,
                          "ipopt.warm_start_mult_bound_push": 1e-8})
+        if equal_options:  # vehstab's NMPC's own Ipopt options (ocp/transcription.py)
+            opts.update({"ipopt.tol": settings.nlp_tol, "ipopt.acceptable_tol":
+                         10 * settings.nlp_tol, "ipopt.mu_init": 1e-3,
+                         "ipopt.mu_strategy": "adaptive",
+                         "ipopt.max_iter": settings.nlp_max_iter,
+                         "ipopt.linear_solver": "mumps"})
         mpc.set_param(n_horizon=st.horizon, t_step=st.dt, store_full_solution=False,
                       nlpsol_opts=opts)
         vx, vy, r = xs[0], xs[1], xs[2]
@@ -171,7 +178,9 @@ def main() -> None:
 
             runs += [("do-mpc, defaults", lambda: DoMPCController(car, table, st, False)),
                      ("do-mpc, warm_start_init_point",
-                      lambda: DoMPCController(car, table, st, True))]
+                      lambda: DoMPCController(car, table, st, True)),
+                     ("do-mpc, vehstab's Ipopt options",
+                      lambda: DoMPCController(car, table, st, True, equal_options=True))]
         except ImportError:
             print("do-mpc is not installed (pip install '.[bench]'): skipped", file=sys.stderr)
     if args.only:
@@ -206,7 +215,7 @@ def main() -> None:
               f"{m['failed_steps']:5d} {m['nonconverged_solves']:7d} "
               f"{'yes' if m['stable'] else 'no':>6s} {m['stage_cost']:9.2f} {rate_hit:8d}",
               flush=True)
-    if "do-mpc, defaults" in res:
+    if "do-mpc, defaults" in res and "do-mpc, warm_start_init_point" in res:
         d0, dw = res["do-mpc, defaults"], res["do-mpc, warm_start_init_point"]
         lt, nm = res["LTV-MPC, OSQP"], res["NMPC, Ipopt (Gauss-Newton)"]
         print()
@@ -218,6 +227,10 @@ def main() -> None:
               f"(floor >= 5x)")
         print(f"NMPC closed-loop cost / do-mpc warm cost:       {nm[2] / dw[2]:.4f} "
               f"(floor: at most 1.02)")
+        de = res.get("do-mpc, vehstab's Ipopt options")
+        if de is not None:
+            print(f"do-mpc with vehstab's Ipopt options median / NMPC median: "
+                  f"{de[0] / nm[0]:.1f}x, cost ratio NMPC / do-mpc {nm[2] / de[2]:.4f}")
         ex = res.get("NMPC, Ipopt (GN, expanded SX)")
         if ex is not None:
             print(f"NMPC expanded SX median / compiled stages median: {ex[0] / nm[0]:.2f}x, "

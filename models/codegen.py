@@ -13,12 +13,13 @@ import functools
 import hashlib
 import os
 import shutil
-import subprocess
 import tempfile
 import warnings
 from pathlib import Path
 
 import casadi as ca
+
+from vehstab._proc import run_child
 
 __all__ = ["compile_function", "cache_dir", "have_compiler"]
 
@@ -88,8 +89,9 @@ def compile_function(fn: ca.Function, opt: str = "-O2", *,
         if not lib.exists():
             src_path = src_path or _generate(fn, tmp, with_jacobian)
             tmp_lib = lib.with_suffix(f".{os.getpid()}.tmp")
-            res = subprocess.run([cc, opt, "-fPIC", "-shared", str(src_path), "-o", str(tmp_lib),
-                                  "-lm"], capture_output=True, text=True)
+            # a child that dies with this process (a killed run leaves no compiler behind)
+            res = run_child([cc, opt, "-fPIC", "-shared", str(src_path), "-o", str(tmp_lib),
+                             "-lm"])
             if res.returncode != 0:
                 warnings.warn(f"compiling {name} failed ({res.stderr.strip()[:200]}); "
                               "using the interpreted CasADi Function", RuntimeWarning, stacklevel=2)

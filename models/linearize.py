@@ -10,6 +10,8 @@ import numpy as np
 if TYPE_CHECKING:
     import control
 
+from vehstab._settings import typed
+
 from .dynamics import ModelForm, build_model
 from .parameters import Vehicle, paper_vehicle
 
@@ -45,7 +47,7 @@ def linearize(
         ``"original"``, ``"equivalent"`` (needs ``vx`` [m/s]) or ``"paper"`` (needs ``vx0``).
     """
     model = build_model(form)
-    vehicle = vehicle or paper_vehicle()
+    vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
     p = model.p(vehicle, vx=vx, vx0=vx0)
     x = np.asarray(x, float).ravel()
     u = np.asarray(u, float).ravel()

@@ -411,7 +411,15 @@ def load_vehicle(path: str | Path) -> Vehicle:
     if not isinstance(data, Mapping):
         raise ValueError(f"parameter file {str(path)!r} must hold an object of parameter "
                          f"names, got {type(data).__name__}")
-    if "vehicle" in data and isinstance(data["vehicle"], Mapping):
+    if "vehicle" in data:
+        others = sorted(k for k in data if k != "vehicle")
+        if others:
+            raise ValueError(f"parameter file {str(path)!r}: key(s) {others} beside its "
+                             "[vehicle] table; put every parameter in one place (the top "
+                             "level or the [vehicle] table)")
+        if not isinstance(data["vehicle"], Mapping):
+            raise ValueError(f"parameter file {str(path)!r}: 'vehicle' must be a table of "
+                             "parameters")
         data = data["vehicle"]
     try:
         return Vehicle.from_dict(data)

@@ -29,7 +29,7 @@ from typing import Any, Literal
 import casadi as ca
 import numpy as np
 
-from vehstab._settings import check_keys
+from vehstab._settings import check_keys, typed
 from vehstab.status import Status
 
 from .dynamics import ModelForm, VehicleModel, build_model
@@ -262,8 +262,8 @@ class HybridPlant:
             raise TypeError(f"vehicle must be a Vehicle, got {type(vehicle).__name__}")
         if settings is not None and not isinstance(settings, SimulationSettings):
             raise TypeError(f"settings must be SimulationSettings, got {type(settings).__name__}")
-        self.vehicle = vehicle or paper_vehicle()
-        self.settings = settings or SimulationSettings()
+        self.vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
+        self.settings = typed(settings, SimulationSettings, "settings")
         self.model: VehicleModel = build_model(form)
         self.p = self.model.p(self.vehicle, vx=vx, vx0=vx0)
         self.has_vx = self.model.form is not ModelForm.EQUIVALENT
@@ -342,6 +342,9 @@ class HybridPlant:
                 raise ValueError(f"u must be (delta [rad], Tb [N m]), finite, got {u!r}")
             if uc[1] < 0:
                 raise ValueError(f"u: Tb = {uc[1]:g} N m is outside the allowed range [0, inf)")
+            if not abs(uc[0]) < np.pi / 2:
+                raise ValueError(f"u: delta = {uc[0]:g} rad is outside the allowed range "
+                                 "(-pi/2, pi/2)")
             ufun = lambda tt, _c=uc: _c  # noqa: E731
         if not (np.isfinite(t_end) and t_end > state.t):
             raise ValueError(f"t_end = {t_end!r} s must be finite and after t = {state.t:g} s")

@@ -21,6 +21,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from vehstab._settings import typed
 from vehstab.status import Status
 
 from .dynamics import OUTPUT_NAMES, ModelForm
@@ -39,6 +40,8 @@ __all__ = [
     "HybridPlant",
     "PlantState",
 ]
+
+_HALF_PI = float(np.pi / 2)  # |delta| must stay below it: the model's steering domain
 
 #: The paper's simulation cases (MODEL.md): (vx [m/s], vy [m/s], r [rad/s], delta [rad], Tb [N m]).
 PAPER_CASES: dict[int, tuple[float, float, float, float, float]] = {
@@ -79,6 +82,10 @@ class InputSignal:
             i = int(np.argmax(u[:, 1] < 0))
             raise ValueError(f"InputSignal.u: Tb = {u[i, 1]:g} N m at t = {t[i]:g} s is outside "
                              "the allowed range [0, inf)")
+        if np.any(np.abs(u[:, 0]) >= _HALF_PI):
+            i = int(np.argmax(np.abs(u[:, 0]) >= _HALF_PI))
+            raise ValueError(f"InputSignal.u: delta = {u[i, 0]:g} rad at t = {t[i]:g} s is "
+                             "outside the allowed range (-pi/2, pi/2)")
         object.__setattr__(self, "t", t)
         object.__setattr__(self, "u", u)
 
@@ -242,6 +249,9 @@ def _check_u(uv: np.ndarray, t: float) -> None:
         raise ValueError(f"u(t={t:g}) must be two finite numbers (delta, Tb), got {uv!r}")
     if uv[1] < 0:
         raise ValueError(f"Tb = {uv[1]:g} N m at t = {t:g} s is outside the allowed range [0, inf)")
+    if not abs(uv[0]) < _HALF_PI:
+        raise ValueError(f"delta = {uv[0]:g} rad at t = {t:g} s is outside the allowed range "
+                         "(-pi/2, pi/2)")
 
 
 def simulate(
@@ -381,7 +391,7 @@ def paper_case(case: int, vehicle: Vehicle | None = None) -> tuple[np.ndarray, n
     """
     if case not in PAPER_CASES:
         raise ValueError(f"case = {case!r} is outside the allowed set {sorted(PAPER_CASES)}")
-    vehicle = vehicle or paper_vehicle()
+    vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
     vx, vy, r, delta, tb = PAPER_CASES[case]
     w = vx / vehicle.Re
     return np.array([vx, vy, r, w, w]), np.array([delta, tb])

@@ -20,14 +20,20 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from vehstab._proc import check_parent
+from vehstab._settings import typed
 from vehstab.models import HybridPlant, SimulationSettings, Vehicle, paper_vehicle
 
+from .metrics import min_margin, time_outside
 from .region_table import RegionTable
 from .scenarios import PathFollower, Scenario
 from .task import DriverRequest, StepInfo, yaw_rate_reference
 
 __all__ = ["Controller", "DriverController", "ClosedLoopResult", "run_closed_loop",
            "is_stable", "STABLE_SIDESLIP", "SPIN_SIDESLIP", "RUN_COLUMNS"]
+
+#: Largest number of control steps of one run (60 s at 200 Hz).
+MAX_STEPS = 12_000
 
 #: Largest ``|sideslip|`` [rad] of a stable run.
 STABLE_SIDESLIP = 0.15
@@ -61,7 +67,7 @@ class DriverController:
 
     def __init__(self, vehicle: Vehicle | None = None, table: RegionTable | None = None
                  ) -> None:
-        self.vehicle = vehicle or paper_vehicle()
+        self.vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
         self.table = table
         self.n_fallbacks = 0
         self.n_nonconverged = 0
@@ -207,23 +213,41 @@ def run_closed_loop(sc: Scenario, controller: Controller, plant_vehicle: Vehicle
     settings : SimulationSettings, optional
         Plant integrator settings (the pose and the spin stop are always on).
     """
-    plant_vehicle = plant_vehicle or paper_vehicle()
+    if not isinstance(sc, Scenario):
+        raise TypeError(f"sc must be a Scenario (vehstab.ocp.scenario(name, vx)), got "
+                        f"{type(sc).__name__}")
+    if not (callable(getattr(controller, "step", None)) and
+            callable(getattr(controller, "reset", None))):
+        raise TypeError(f"controller must have step(t, x, request) and reset() (an LTVMPC, "
+                        f"NMPC or DriverController), got {type(controller).__name__}")
+    for name, tab in (("table", table), ("plant_table", plant_table)):
+        if tab is not None and not isinstance(tab, RegionTable):
+            raise TypeError(f"{name} must be a RegionTable or None, got {type(tab).__name__}")
+    plant_vehicle = typed(plant_vehicle, Vehicle, "plant_vehicle", paper_vehicle)
     cs = getattr(controller, "settings", None)
     dt = dt or (cs.dt if cs is not None else 0.02)
     n = horizon or (cs.horizon if cs is not None else 30)
-    base = settings or SimulationSettings()
+    base = typed(settings, SimulationSettings, "settings")
     st = dataclasses.replace(base, pose=True, max_sideslip=SPIN_SIDESLIP)
     plant = HybridPlant(plant_vehicle, settings=st)
     s = plant.initial_state(sc.x0)
     controller.reset()
     follower = PathFollower(sc.course, sc.wheelbase) if sc.course is not None else None
     K = int(round(sc.t_final / dt))
+    if K < 1:
+        raise ValueError(f"t_final = {sc.t_final:g} s is shorter than one control step "
+                         f"(dt = {dt:g} s)")
+    if K > MAX_STEPS:
+        raise ValueError(f"t_final / dt = {sc.t_final:g} / {dt:g} = {K} control steps; the "
+                         f"allowed maximum is {MAX_STEPS}")
     rows_t, rows_x, rows_u, rows_d = [], [], [], []
     r_ref, bound, slack, times, sstat, fb = [], [], [], [], [], []
     events: list[dict[str, Any]] = []
     message = f"reached t = {sc.t_final:g} s"
     for k in range(K):
         t = k * dt
+        if k % 25 == 0:
+            check_parent()  # a pool worker whose run was ended stops here
         req = sc.request(t, s.xa, dt, n, follower)
         u, info = controller.step(t, s.xa[:5], req)
         u = np.asarray(u, float).copy()
@@ -263,11 +287,10 @@ def run_closed_loop(sc: Scenario, controller: Controller, plant_vehicle: Vehicle
     return dataclasses.replace(res_obj, metrics=m)
 
 
-def _outside_time(res: ClosedLoopResult, table: RegionTable | None, dt: np.ndarray) -> float:
+def _outside_time(res: ClosedLoopResult, table: RegionTable | None) -> float:
     if table is None:
         return float("nan")
-    b = table(res.u[:-1, 1], res.x[:-1, 0])
-    return float(np.sum(dt[np.abs(res.u[:-1, 0]) > b + 1e-9]))
+    return time_outside(res.t, res.u[:-1, 0], table(res.u[:-1, 1], res.x[:-1, 0]))
 
 
 def metrics(res: ClosedLoopResult, controller: Any, sc: Scenario,
@@ -295,8 +318,7 @@ def metrics(res: ClosedLoopResult, controller: Any, sc: Scenario,
         sat = float(np.sum(dts[at]))
     margin = None
     if table is not None:
-        b = table(res.u[:-1, 1], res.x[:-1, 0])
-        margin = float(np.min(b - np.abs(res.u[:-1, 0])))
+        margin = min_margin(res.u[:-1, 0], table(res.u[:-1, 1], res.x[:-1, 0]))
     path_dev = None
     if sc.course is not None:
         path_dev = float(np.max(np.abs(res.pose[:, 1] - sc.course.y(res.pose[:, 0]))))
@@ -309,10 +331,11 @@ def metrics(res: ClosedLoopResult, controller: Any, sc: Scenario,
         "stopped_by": res.stopped_by or "end_time",
         "max_sideslip_rad": max_beta,
         "yaw_rate_rms_error": float(np.sqrt(np.mean(err**2))) if err.size else None,
-        "time_outside_region_s": _outside_time(res, table, dts) if table is not None else None,
-        "time_outside_plant_region_s": (_outside_time(res, plant_table, dts)
+        "time_outside_region_s": _outside_time(res, table) if table is not None else None,
+        "time_outside_plant_region_s": (_outside_time(res, plant_table)
                                         if plant_table is not None else None),
-        "stopping_distance_m": stop_dist,
+        "braking_distance_m": stop_dist,
+        "stopping_distance_m": stop_dist if res.stopped_by == "low_speed" else None,
         "final_speed_mps": float(speed[-1]),
         "duration_s": float(res.t[-1]),
         "solve_time_ms": {"median": q(st, 50), "p90": q(st, 90), "p99": q(st, 99),

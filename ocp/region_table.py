@@ -44,17 +44,17 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from vehstab._settings import check_keys
+from vehstab._settings import check_keys, typed
 from vehstab.models import Vehicle, paper_vehicle
 
 __all__ = ["TableSettings", "RegionTable", "region_table", "cache_dir", "DEFAULT_SPEEDS",
-           "half_planes"]
+           "half_planes", "spot_check", "SPOT_CHECKS", "SPOT_TOL"]
 
 #: Speeds [m/s] of the default table: dense where the region changes fastest (low speed).
 DEFAULT_SPEEDS = (3.0, 4.0, 5.0, 6.5, 8.0, 10.0, 12.5, 15.0, 17.5, 20.0, 23.0, 26.0, 30.0,
                   35.0, 40.0, 45.0, 50.0)
 
-_SCHEMA = "vehstab.region_table/1"
+_SCHEMA = "vehstab.region_table/2"  # 2: with its content hash
 
 
 @dataclass(frozen=True)
@@ -147,6 +147,49 @@ def _key(vehicle: Vehicle, settings: TableSettings) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()[:24]
 
 
+def _content_hash(d: dict[str, Any]) -> str:
+    """SHA-256 over the canonical JSON of a table's data (its fields but the hash and the
+    file's metadata)."""
+    blob = json.dumps({k: d.get(k) for k in _HASHED}, sort_keys=True, allow_nan=False,
+                      separators=(",", ":"))
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+_HASHED = ("schema", "key", "speeds", "tb", "exact", "check_exact", "margin", "max_violation",
+           "settings", "vehicle")
+
+#: Values of a cached table re-computed by fresh first-loss scans when it is loaded.
+SPOT_CHECKS = 4
+#: Largest difference [rad] between a stored value and a fresh scan (the scans locate their
+#: points to about 1e-9 rad).
+SPOT_TOL = 1e-6
+
+
+def spot_check(table: RegionTable, vehicle: Vehicle, n: int = SPOT_CHECKS) -> list[str]:
+    """Re-compute ``n`` of the table's exact values by fresh first-loss scans (points drawn
+    from the grid and the held-out points, seeded by the table's key, so the same table is
+    always checked at the same points) and return one line per mismatch (empty: all agree
+    to :data:`SPOT_TOL`; NaN, unbounded, must match NaN)."""
+    rng = np.random.default_rng(int(table.key[:12] or "0", 16))
+    nv, nt = table.exact.shape
+    tb_mid = 0.5 * (table.tb[:-1] + table.tb[1:])
+    sp_all = np.r_[table.speeds, 0.5 * (table.speeds[:-1] + table.speeds[1:])]
+    bad = []
+    for k in range(n):
+        if k % 2 == 0:
+            i, j = int(rng.integers(nv)), int(rng.integers(nt))
+            vx, tb, stored = float(table.speeds[i]), float(table.tb[j]), table.exact[i, j]
+        else:
+            i, j = int(rng.integers(2 * nv - 1)), int(rng.integers(nt - 1))
+            vx, tb, stored = float(sp_all[i]), float(tb_mid[j]), table.check_exact[i, j]
+        fresh = _scan((vehicle.to_dict(), vx, (tb,), table.settings.delta_scan))[0]
+        same = (np.isnan(fresh) and np.isnan(stored)) or abs(fresh - stored) <= SPOT_TOL
+        if not same:
+            bad.append(f"vx = {vx:g} m/s, Tb = {tb:g} N m: stored {stored:.9g}, fresh scan "
+                       f"{fresh:.9g} rad")
+    return bad
+
+
 def _scan(job: tuple[dict[str, Any], float, tuple[float, ...], float]) -> list[float]:
     """First-loss ``delta`` [rad] at one speed for each Tb (NaN: unbounded to the scan)."""
     from vehstab.region import RegionSettings, first_loss
@@ -204,10 +247,10 @@ class RegionTable:
         """Scan the grid and the held-out points, fit, validate (no cache)."""
         from vehstab.region.speed import parallel_map
 
-        vehicle = vehicle or paper_vehicle()
+        vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
         if not isinstance(vehicle, Vehicle):
             raise TypeError(f"vehicle must be a Vehicle, got {type(vehicle).__name__}")
-        st = settings or TableSettings()
+        st = typed(settings, TableSettings, "settings")
         tb = st.tb_grid
         tb_mid = 0.5 * (tb[:-1] + tb[1:])
         sp = np.array(st.speeds)
@@ -282,7 +325,9 @@ class RegionTable:
         vxc = ca.fmin(ca.fmax(vx, float(self.speeds[0])), float(self.speeds[-1]))
         s = self.interpolant(ca.vertcat(tbc, vxc)) - self.margin
         eps = 1e-4
-        val = 0.5 * (s + ca.sqrt(s * s + eps * eps)) - 0.5 * eps  # smooth max(s, 0), <= s+
+        # smooth max(s, 0) below s+ (0 at s = 0); without the fmax it would dip to
+        # -eps/2 where s < 0, a negative bound that no |delta| can meet
+        val = ca.fmax(0.5 * (s + ca.sqrt(s * s + eps * eps)) - 0.5 * eps, 0.0)
         fn = ca.Function("delta_max_inner", [tb, vx], [ca.fmin(val, self.settings.delta_cap)],
                          ["Tb", "vx"], ["delta_max"])
         object.__setattr__(self, "_fun", fn)
@@ -309,7 +354,7 @@ class RegionTable:
                + wv * ((1 - wt) * E[i + 1, j] + wt * E[i + 1, j + 1]))
         s = val - self.margin
         eps = 1e-4
-        out = 0.5 * (s + np.sqrt(s * s + eps * eps)) - 0.5 * eps
+        out = np.maximum(0.5 * (s + np.sqrt(s * s + eps * eps)) - 0.5 * eps, 0.0)
         return np.minimum(out, self.settings.delta_cap)
 
     def slope(self, Tb: Any, vx: Any) -> np.ndarray:
@@ -342,32 +387,61 @@ class RegionTable:
 
     # ----------------------------------------------------------------- I/O
     def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-able data with a content hash (``content_sha256``) over every value,
+        the key, the settings and the vehicle: :meth:`from_dict` refuses a file whose
+        content does not match it (edited, truncated, stale)."""
         def enc(a: np.ndarray) -> list[Any]:
             return [[None if np.isnan(x) else float(x) for x in row] for row in a]
 
-        return {"schema": _SCHEMA, "key": self.key, "speeds": self.speeds.tolist(),
-                "tb": self.tb.tolist(), "exact": enc(self.exact),
-                "check_exact": enc(self.check_exact), "margin": self.margin,
-                "max_violation": self.max_violation, "settings": self.settings.to_dict(),
-                "vehicle": self.vehicle,
-                "null_means": "unbounded up to settings.delta_scan (the bound is delta_cap)"}
+        d = {"schema": _SCHEMA, "key": self.key, "speeds": self.speeds.tolist(),
+             "tb": self.tb.tolist(), "exact": enc(self.exact),
+             "check_exact": enc(self.check_exact), "margin": self.margin,
+             "max_violation": self.max_violation, "settings": self.settings.to_dict(),
+             "vehicle": self.vehicle,
+             "null_means": "unbounded up to settings.delta_scan (the bound is delta_cap)"}
+        d["content_sha256"] = _content_hash(d)
+        return d
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> RegionTable:
+        """Inverse of :meth:`to_dict`. Checks, before trusting anything: the schema, the
+        content hash, the shapes, and the derived numbers (the margin and the largest
+        violation are computed again from the values and must equal the stored ones).
+        ``ValueError`` saying which check failed."""
+        if not isinstance(d, dict):
+            raise ValueError(f"a region table must be a JSON object, got {type(d).__name__}")
         if d.get("schema") != _SCHEMA:
             raise ValueError(f"not a region table (schema {d.get('schema')!r})")
+        missing = sorted({"key", "speeds", "tb", "exact", "check_exact", "margin",
+                          "max_violation", "settings", "vehicle", "content_sha256"} - set(d))
+        if missing:
+            raise ValueError(f"region table: missing field(s) {missing}")
+        if d["content_sha256"] != _content_hash(d):
+            raise ValueError("region table: its content does not match its content hash "
+                             "(edited, truncated or written by other code)")
 
         def dec(a: Any) -> np.ndarray:
             return np.array([[np.nan if x is None else x for x in row] for row in a], float)
 
-        t = cls(np.asarray(d["speeds"], float), np.asarray(d["tb"], float), dec(d["exact"]),
-                dec(d["check_exact"]), float(d["margin"]), float(d["max_violation"]),
-                TableSettings.from_dict(d["settings"]), dict(d["vehicle"]), str(d["key"]))
+        try:
+            t = cls(np.asarray(d["speeds"], float), np.asarray(d["tb"], float),
+                    dec(d["exact"]), dec(d["check_exact"]), float(d["margin"]),
+                    float(d["max_violation"]), TableSettings.from_dict(d["settings"]),
+                    dict(d["vehicle"]), str(d["key"]))
+        except (TypeError, KeyError) as e:
+            raise ValueError(f"region table: malformed field ({e})") from None
         nv, nt = t.speeds.size, t.tb.size
         if t.exact.shape != (nv, nt) or t.check_exact.shape != (2 * nv - 1, nt - 1):
             raise ValueError("region table arrays have the wrong shapes")
+        if not (np.array_equal(t.speeds, np.asarray(t.settings.speeds)) and
+                np.array_equal(t.tb, t.settings.tb_grid)):
+            raise ValueError("region table: its grid is not the grid of its settings")
         if not (np.isfinite(t.margin) and t.margin >= 0 and t.max_violation <= 1e-12):
             raise ValueError("region table margin check failed")
+        margin = max(t._overshoot(), 0.0) + t.settings.margin_pad
+        if abs(margin - t.margin) > 1e-12 or \
+                abs(t._overshoot(inner=True) - t.max_violation) > 1e-12:
+            raise ValueError("region table: its stored margin is not the one its values give")
         return t
 
     def save(self, path: str | Path) -> Path:
@@ -392,10 +466,10 @@ def region_table(vehicle: Vehicle | None = None, settings: TableSettings | None 
     progress : bool
         Progress bar while computing.
     """
-    vehicle = vehicle or paper_vehicle()
+    vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
     if not isinstance(vehicle, Vehicle):
         raise TypeError(f"vehicle must be a Vehicle, got {type(vehicle).__name__}")
-    st = settings or TableSettings()
+    st = typed(settings, TableSettings, "settings")
     if cache is False:
         return RegionTable.compute(vehicle, st, executor=executor, progress=progress)
     folder = cache_dir() if cache is True else Path(cache)
@@ -407,8 +481,13 @@ def region_table(vehicle: Vehicle | None = None, settings: TableSettings | None 
             t = RegionTable.from_dict(d)
             if t.key != key or t.vehicle != vehicle.to_dict() or t.settings != st:
                 raise ValueError("its key does not match this vehicle and these settings")
+            bad = spot_check(t, vehicle)
+            if bad:
+                raise ValueError(f"{len(bad)} of {SPOT_CHECKS} values differ from fresh "
+                                 f"first-loss scans (first: {bad[0]})")
             return t
-        except (ValueError, KeyError, TypeError, json.JSONDecodeError, UnicodeDecodeError) as e:
+        except (ValueError, KeyError, TypeError, AttributeError, OSError,
+                json.JSONDecodeError, UnicodeDecodeError) as e:
             warnings.warn(f"ignoring the cached region table {path} ({e}); recomputing",
                           RuntimeWarning, stacklevel=2)
     t = RegionTable.compute(vehicle, st, executor=executor, progress=progress)

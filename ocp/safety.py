@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 
+from vehstab._settings import typed
 from vehstab.models import Vehicle, paper_vehicle
 
 from .region_table import RegionTable
@@ -20,10 +21,10 @@ def controller_arguments(vehicle: Vehicle | None, table: RegionTable | None,
                          settings: MPCSettings | None, what: str
                          ) -> tuple[Vehicle, RegionTable | None, MPCSettings]:
     """Checked ``(vehicle, table, settings)`` of a controller's constructor."""
-    vehicle = vehicle or paper_vehicle()
+    vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
     if not isinstance(vehicle, Vehicle):
         raise TypeError(f"vehicle must be a Vehicle, got {type(vehicle).__name__}")
-    settings = settings or MPCSettings()
+    settings = typed(settings, MPCSettings, "settings")
     if not isinstance(settings, MPCSettings):
         raise TypeError(f"settings must be MPCSettings, got {type(settings).__name__}")
     if settings.region and table is None:

@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from vehstab._settings import typed
 from vehstab.models import Vehicle, paper_vehicle
 
 from .task import DriverRequest
@@ -43,6 +44,11 @@ SCENARIOS: dict[str, str] = {
     "lane-change-brake": "ISO 3888-1-shaped double lane change stretched to 0.2 g, 200 N m "
                          "braking from the start, preview path-following driver",
 }
+
+
+#: Allowed scenario length [s]: at least one control step at the slowest allowed rate,
+#: at most a minute.
+T_FINAL_RANGE = (0.05, 60.0)
 
 
 @lru_cache(maxsize=256)
@@ -214,11 +220,19 @@ def scenario(name: str, vx0: float, vehicle: Vehicle | None = None, t_final: flo
              ) -> Scenario:
     """Build scenario ``name`` at initial speed ``vx0`` [m/s] for ``vehicle`` (the
     nominal car: its exact region defines the steering levels)."""
-    vehicle = vehicle or paper_vehicle()
+    vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
     if name not in SCENARIOS:
         raise ValueError(f"scenario = {name!r} is not one of {', '.join(SCENARIOS)}")
+    if isinstance(vx0, bool) or not isinstance(vx0, (int, float, np.integer, np.floating)):
+        raise TypeError(f"vx0 must be a number [m/s], got {type(vx0).__name__}")
     if not (np.isfinite(vx0) and 3.0 <= vx0 <= 60.0):
         raise ValueError(f"vx0 = {vx0!r} m/s is outside the allowed range [3, 60]")
+    if isinstance(t_final, bool) or not isinstance(t_final, (int, float, np.integer,
+                                                             np.floating)):
+        raise TypeError(f"t_final must be a number [s], got {type(t_final).__name__}")
+    if not (np.isfinite(t_final) and T_FINAL_RANGE[0] <= t_final <= T_FINAL_RANGE[1]):
+        raise ValueError(f"t_final = {t_final!r} s is outside the allowed range "
+                         f"[{T_FINAL_RANGE[0]:g}, {T_FINAL_RANGE[1]:g}] s")
     w = vx0 / vehicle.Re
     L = vehicle.lf + vehicle.lr
     if name == "brake-in-turn":

@@ -13,6 +13,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from vehstab._settings import typed
 from vehstab.models import Vehicle, paper_vehicle
 
 from .closed_loop import ClosedLoopResult, DriverController, run_closed_loop
@@ -27,7 +28,8 @@ __all__ = ["CONTROLLERS", "make_controller", "run_one", "run_suite", "summary_ro
 
 #: Columns of the summary (after scenario, controller, vx).
 SUMMARY_KEYS = ("stable", "stopped_by", "max_sideslip_rad", "yaw_rate_rms_error",
-                "time_outside_region_s", "time_outside_plant_region_s", "stopping_distance_m",
+                "time_outside_region_s", "time_outside_plant_region_s", "braking_distance_m",
+                "stopping_distance_m",
                 "path_deviation_m", "saturation_time_s", "min_region_margin_rad", "wheel_lock",
                 "max_slack", "failed_steps", "nonconverged_solves", "stage_cost",
                 "solve_time_ms_median", "solve_time_ms_p99", "solve_time_ms_max")
@@ -36,7 +38,7 @@ SUMMARY_KEYS = ("stable", "stopped_by", "max_sideslip_rad", "yaw_rate_rms_error"
 def make_controller(name: str, vehicle: Vehicle, table: RegionTable | None,
                     settings: MPCSettings | None = None) -> Any:
     """A controller by name (:data:`CONTROLLERS`) with the controller's vehicle model."""
-    st = settings or MPCSettings()
+    st = typed(settings, MPCSettings, "settings")
     if name == "driver":
         return DriverController(vehicle, table)
     if name == "ltv":
@@ -83,10 +85,10 @@ def run_suite(scenarios: Sequence[str], controllers: Sequence[str], speeds: Sequ
               progress: bool = False, t_final: float = 8.0) -> list[ClosedLoopResult]:
     """Every scenario x controller x speed, in input order. The region tables of the
     controller's and the plant's vehicle are computed (or loaded) first, here."""
-    vehicle = vehicle or paper_vehicle()
+    vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
     plant_vehicle = plant_vehicle or vehicle
-    st = settings or MPCSettings()
-    ts = table_settings or TableSettings()
+    st = typed(settings, MPCSettings, "settings")
+    ts = typed(table_settings, TableSettings, "table_settings")
     for s in scenarios:
         if s not in SCENARIOS:
             raise ValueError(f"scenario = {s!r} is not one of {', '.join(SCENARIOS)}")
@@ -183,9 +185,9 @@ def mismatch_study(scenario_name: str, vx: float, controllers: Sequence[str] = (
     ``controller``, ``belief`` (``"nominal"`` / ``"matched"``), ``plant_mu``, ``belief_mu``,
     ``stable``, ``max_sideslip_rad``, ``time_outside_region_s`` (the controller's region),
     ``time_outside_plant_region_s`` (the plant's true region)."""
-    vehicle = vehicle or paper_vehicle()
-    st = settings or MPCSettings()
-    ts = table_settings or TableSettings()
+    vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
+    st = typed(settings, MPCSettings, "settings")
+    ts = typed(table_settings, TableSettings, "table_settings")
     from vehstab.region.speed import parallel_map
 
     jobs = []
@@ -211,5 +213,6 @@ def mismatch_study(scenario_name: str, vx: float, controllers: Sequence[str] = (
                      "time_outside_region_s": m["time_outside_region_s"],
                      "time_outside_plant_region_s": m["time_outside_plant_region_s"],
                      "yaw_rate_rms_error": m["yaw_rate_rms_error"],
+                     "braking_distance_m": m["braking_distance_m"],
                      "stopping_distance_m": m["stopping_distance_m"]})
     return rows

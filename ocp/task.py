@@ -33,7 +33,8 @@ from vehstab.models import Vehicle
 from vehstab.status import Status
 
 __all__ = ["Limits", "Weights", "MPCSettings", "DriverRequest", "SolveOutcome", "StepInfo",
-           "yaw_rate_reference", "understeer_gradient", "max_lateral_acceleration"]
+           "yaw_rate_reference", "understeer_gradient", "max_lateral_acceleration",
+           "DT_RANGE"]
 
 
 #: Controller names, one line each (the CLI's choices; here, away from the solvers, so that
@@ -44,6 +45,12 @@ CONTROLLERS: dict[str, str] = {
     "ltv": "region-constrained LTV-MPC (OSQP by default)",
     "nmpc": "region-constrained NMPC (Ipopt, Gauss-Newton Hessian, compiled stages)",
 }
+
+
+#: Allowed control step [s]: 20 to 200 Hz. At 0.05 s and 1 m/s the RK4 map of the stiff
+#: wheel modes takes 64 sub-steps (:func:`vehstab.ocp.discretize.substeps`); a 1 s step
+#: would take 1024, a stage Function that gcc compiles for many minutes.
+DT_RANGE = (0.005, 0.05)
 
 
 def _positive(owner: str, name: str, v: Any, allow_zero: bool = False) -> float:
@@ -131,7 +138,7 @@ class MPCSettings:
     horizon : int
         Stages N (default 30).
     dt : float
-        Control step [s] (default 0.02, 50 Hz).
+        Control step [s] (default 0.02, 50 Hz), in :data:`DT_RANGE`.
     limits : Limits
     weights : Weights
     region : bool
@@ -200,8 +207,11 @@ class MPCSettings:
             raise ValueError(f"MPCSettings.horizon = {self.horizon!r} must be an integer in "
                              "[1, 500]")
         _positive("MPCSettings", "dt", self.dt)
-        if self.dt > 1.0:
-            raise ValueError(f"MPCSettings.dt = {self.dt!r} s is outside (0, 1]")
+        if not DT_RANGE[0] <= self.dt <= DT_RANGE[1]:
+            raise ValueError(f"MPCSettings.dt = {self.dt!r} s is outside the allowed range "
+                             f"[{DT_RANGE[0]:g}, {DT_RANGE[1]:g}] s (20 to 200 Hz; a longer "
+                             "step needs more RK4 sub-steps for the stiff wheel modes than a "
+                             "compiled stage can hold)")
         _positive("MPCSettings", "tb_window", self.tb_window)
         if self.qp not in ("osqp", "piqp"):
             raise ValueError(f"MPCSettings.qp = {self.qp!r} must be 'osqp' or 'piqp' (hpipm "

@@ -19,6 +19,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from vehstab._settings import typed
 from vehstab.models import Vehicle, paper_vehicle
 from vehstab.status import Status
 
@@ -68,7 +69,7 @@ def vehicle_problem(theta: np.ndarray, param: str, box: SearchBox | None = None
     ``theta`` fixed. Events: ``left_box`` (``|vy|``, ``|r|`` beyond the box) and ``wheel_lock``
     (a wheel speed reaching 0, i.e. slip -1)."""
     k = theta_index(param)
-    box = box or SearchBox()
+    box = typed(box, SearchBox, "box")
     theta = np.asarray(theta, float)
     # per thread: a problem owns FastFunction buffers, which threads must not share
     key = (threading.get_ident(), k, tuple(np.round(theta, 15)) + (box.vy_max, box.r_max))
@@ -206,9 +207,9 @@ def bifurcation_diagram(
         sought to seed branches; for ``Tb`` over the range below the torque at which no
         wheel can roll (:attr:`~vehstab.models.Vehicle.rolling_torque_limit`).
     """
-    vehicle = vehicle or paper_vehicle()
-    eq_settings = eq_settings or EquilibriumSettings()
-    st = settings or ContinuationSettings()
+    vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
+    eq_settings = typed(eq_settings, EquilibriumSettings, "eq_settings")
+    st = typed(settings, ContinuationSettings, "settings")
     lo, hi = sorted(map(float, lam_range))
     if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
         raise ValueError(f"range must be two finite numbers LO < HI, got {lam_range!r}")

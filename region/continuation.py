@@ -32,7 +32,7 @@ import casadi as ca
 import numpy as np
 
 from vehstab._linalg import eigvals
-from vehstab._settings import check_keys
+from vehstab._settings import check_keys, typed
 from vehstab.models.fastcall import FastFunction, shared_fast_function
 from vehstab.status import Status
 
@@ -782,7 +782,7 @@ def continue_branch(
     -------
     Branch
     """
-    st = settings or ContinuationSettings()
+    st = typed(settings, ContinuationSettings, "settings")
     lo, hi = sorted(map(float, lam_range))
     if not (lo <= lam0 <= hi):
         raise ValueError(f"{problem.param_name} = {lam0:g} is outside the range [{lo:g}, {hi:g}]")

@@ -25,6 +25,7 @@ import casadi as ca
 import numpy as np
 
 from vehstab._linalg import eigvals
+from vehstab._settings import typed
 from vehstab.models.fastcall import shared_fast_function
 
 from .continuation import (
@@ -187,7 +188,7 @@ def curve_problem(kind: str, theta: np.ndarray, p1: str = "delta", p2: str = "Tb
     k1, k2 = pnames.index(p1), pnames.index(p2)
     if k1 == k2:
         raise ValueError("p1 and p2 must differ")
-    box = box or SearchBox()
+    box = typed(box, SearchBox, "box")
     theta = np.asarray(theta, float)
     lo1, hi1 = p1_range if p1_range is not None else (-np.inf, np.inf)
     if vehicle:

@@ -21,7 +21,7 @@ import casadi as ca
 import numpy as np
 
 from vehstab._linalg import eigvals, eigvals_finite
-from vehstab._settings import check_keys
+from vehstab._settings import check_keys, typed
 from vehstab.models import Vehicle, paper_vehicle
 from vehstab.models.fastcall import FastFunction, per_thread_cache
 from vehstab.status import Status
@@ -658,7 +658,7 @@ def solve_equilibrium(
     NotConvergedError
         If no solver reached ``settings.tol`` (the error carries status and residual).
     """
-    vehicle = vehicle or paper_vehicle()
+    vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
     settings = settings or _DEFAULT_SETTINGS
     theta = theta_vector(vehicle, vx, delta, Tb)
     z0 = default_guess(vehicle, vx, delta, Tb) if guess is None else np.asarray(guess, float)
@@ -769,8 +769,8 @@ def find_equilibria(
     >>> len(eqs), sum(e.stable for e in eqs), max(e.residual for e in eqs) < 1e-10
     (3, 1, True)
     """
-    vehicle = vehicle or paper_vehicle()
-    settings = settings or EquilibriumSettings()
+    vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
+    settings = typed(settings, EquilibriumSettings, "settings")
     theta = theta_vector(vehicle, vx, delta, Tb)
     return find_equilibria_at(theta, settings)
 
@@ -855,8 +855,8 @@ def solve_equilibria(
     point. Points that do not converge are flagged (``converged`` False, NaN state), never
     returned as equilibria.
     """
-    vehicle = vehicle or paper_vehicle()
-    settings = settings or EquilibriumSettings()
+    vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
+    settings = typed(settings, EquilibriumSettings, "settings")
     V, D, T = (a.ravel() for a in np.broadcast_arrays(np.asarray(vx, float),
                                                       np.asarray(delta, float),
                                                       np.asarray(Tb, float)))

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from vehstab._settings import typed
 from vehstab.models import Vehicle, paper_vehicle, simulate
 
 from .equilibria import Equilibrium, EquilibriumSettings, find_equilibria_at
@@ -108,7 +109,7 @@ def phase_portrait(
     ``starts``: (vy, r) initial points of the trajectories (default: a ring of 12 around
     the centre of the window).
     """
-    vehicle = vehicle or paper_vehicle()
+    vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
     theta = theta_vector(vehicle, vx, delta, Tb)
     vys = np.linspace(*vy_range, n_grid)
     rs = np.linspace(*r_range, n_grid)

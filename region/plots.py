@@ -108,11 +108,15 @@ def plot_phase_portrait(portrait: Any, ax: Any = None) -> Any:
     else:
         fig = ax.figure
     P = portrait
-    speed = np.hypot(P.dvy / max(np.nanmax(np.abs(P.dvy)), 1e-12),
-                     P.dr / max(np.nanmax(np.abs(P.dr)), 1e-12))
-    sp = ax.streamplot(P.vy, P.r, P.dvy, P.dr, color=speed, cmap="Greys", density=1.2,
-                       linewidth=0.6, arrowsize=0.8)
-    fig.colorbar(sp.lines, ax=ax, label="field speed, wheels relaxed [-] (normalised)")
+    if np.any(np.isfinite(P.dvy) & np.isfinite(P.dr)):
+        speed = np.hypot(P.dvy / max(np.nanmax(np.abs(P.dvy)), 1e-12),
+                         P.dr / max(np.nanmax(np.abs(P.dr)), 1e-12))
+        sp = ax.streamplot(P.vy, P.r, P.dvy, P.dr, color=speed, cmap="Greys", density=1.2,
+                           linewidth=0.6, arrowsize=0.8)
+        fig.colorbar(sp.lines, ax=ax, label="field speed, wheels relaxed [-] (normalised)")
+    else:  # no wheel has a rolling state anywhere in the window (braking past lock)
+        ax.text(0.5, 0.5, "no rolling wheel state in this window:\nthe brakes lock the wheels",
+                transform=ax.transAxes, ha="center", va="center")
     for n, tr in enumerate(P.trajectories):
         ax.plot(tr[:, 0], tr[:, 1], "C0", lw=1.0, alpha=0.8,
                 label="trajectories of the full system" if n == 0 else None)
@@ -130,7 +134,8 @@ def plot_phase_portrait(portrait: Any, ax: Any = None) -> Any:
     ax.set_title(f"Phase portrait: vx = {P.vx:g} m/s, delta = {P.delta:g} rad, "
                  f"Tb = {P.Tb:g} N m")
     # equilibria by type (the colours of TYPE_COLORS), labelled once each
-    ax.legend(loc="best", fontsize="small")
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="best", fontsize="small")
     return fig
 
 
@@ -139,12 +144,14 @@ _KIND_STYLE = {"fold": ("C3", "-"), "hopf": ("C1", "-"), "wheel_lock": ("k", "-"
 
 
 def plot_region(regions: Any, ax: Any = None, show_samples: bool = True,
-                symmetric: bool = True) -> Any:
+                symmetric: bool = True, computed: int | None = None) -> Any:
     """Stability regions (one or several speeds) in the (delta, Tb) plane: the connected
     region filled, its boundary coloured by kind, traced curves thin, codimension-2 points
     marked; where nothing bounds the region up to the delta limit the edge is the
     computation's limit, drawn dotted; where straight running itself is unstable nothing is
-    filled. Several speeds share a colour bar. Returns the figure."""
+    filled. Several speeds share a colour bar; ``computed``, the number of speeds the
+    regions were chosen from, goes into the title when more were computed than shown.
+    Returns the figure."""
     import matplotlib.pyplot as plt
     from matplotlib.cm import ScalarMappable
     from matplotlib.colors import Normalize
@@ -212,7 +219,9 @@ def plot_region(regions: Any, ax: Any = None, show_samples: bool = True,
         ax.set_title(f"Stability region at vx = {r.vx:g} m/s (connected to straight running)")
         ax.set_xlim(-r.settings.delta_limit if symmetric else 0, r.settings.delta_limit * 1.02)
     else:
-        ax.set_title(f"Stability regions at {len(regions)} speeds, {min(speeds):g}-"
+        shown = (f"{len(regions)} of {computed} computed speeds"
+                 if computed and computed > len(regions) else f"{len(regions)} speeds")
+        ax.set_title(f"Stability regions at {shown}, {min(speeds):g}-"
                      f"{max(speeds):g} m/s (connected to straight running)")
         fig.colorbar(ScalarMappable(norm=norm, cmap=cmap), ax=ax, label="speed vx [m/s]")
     handles, labels = ax.get_legend_handles_labels()

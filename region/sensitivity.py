@@ -17,6 +17,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from vehstab._settings import typed
 from vehstab.models import Vehicle, paper_vehicle
 
 from .curves import curve_function, curve_problem
@@ -90,7 +91,7 @@ def boundary_sensitivity(vx: float, Tb: float, vehicle: Vehicle | None = None,
                          settings: RegionSettings | None = None) -> BoundarySensitivity:
     """Sensitivities of ``delta_max`` at ``(vx [m/s], Tb [N m])`` to the speed and every
     vehicle parameter (the boundary point is found by a first-loss scan)."""
-    vehicle = vehicle or paper_vehicle()
+    vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
     fl, _ = first_loss(vx, Tb, vehicle, settings)
     if fl.kind not in ("fold", "wheel_lock", "hopf") or not fl.delta > 0:
         raise ValueError(f"no fold or Hopf boundary at vx = {vx:g}, Tb = {Tb:g} "

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 from numpy.polynomial import legendre
 
+from vehstab._settings import typed
 from vehstab.models import Vehicle, paper_vehicle
 from vehstab.status import Status
 
@@ -59,7 +60,10 @@ def parallel_map(fn: Callable[[Any], Any], items: Sequence[Any], executor: Any =
             return out
         from concurrent.futures import as_completed as cf_completed
 
-        futs = {executor.submit(fn, x): i for i, x in enumerate(items)}
+        from vehstab._proc import guarded
+
+        # each item checks first that the process waiting for it still runs
+        futs = {executor.submit(guarded, fn, x): i for i, x in enumerate(items)}
         for f in cf_completed(futs):
             out[futs[f]] = f.result()
             if bar is not None:
@@ -292,7 +296,7 @@ class Region3D:
                 regs = [self.regions[i] for i in idx]
             else:
                 regs = [self.region(v) for v in speeds]
-            return plot_region(regs, ax=ax)
+            return plot_region(regs, ax=ax, computed=len(self.regions))
         if kind == "3d":
             return plot_region_3d(self)
         raise ValueError(f"kind must be '2d' or '3d', got {kind!r}")
@@ -333,8 +337,8 @@ def region_over_speed(
     """
     if isinstance(speeds, (str, bytes)) or not hasattr(speeds, "__iter__"):
         raise TypeError(f"speeds must be a sequence of speeds [m/s], got {speeds!r}")
-    vehicle = vehicle or paper_vehicle()
-    st = settings or RegionSettings()
+    vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
+    st = typed(settings, RegionSettings, "settings")
     sp = sorted(float(v) for v in speeds)
     if not sp or any(not (np.isfinite(v) and v > 0) for v in sp):
         raise ValueError(f"speeds must be positive and finite [m/s], got {list(speeds)!r}")

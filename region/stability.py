@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from vehstab._settings import check_keys
+from vehstab._settings import check_keys, typed
 from vehstab.models import Vehicle, paper_vehicle
 from vehstab.status import Status
 
@@ -458,7 +458,15 @@ class StabilityRegion:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> StabilityRegion:
+        """Inverse of :meth:`to_dict` (``ValueError`` naming what is missing or malformed)."""
+        if not isinstance(d, dict):
+            raise ValueError(f"a stability region must be a JSON object, got {type(d).__name__}")
+        missing = sorted({"vx", "settings", "samples", "curves", "boundary"} - set(d))
+        if missing:
+            raise ValueError(f"stability region: missing field(s) {missing}")
         b = d["boundary"]
+        if not (isinstance(b, dict) and {"Tb", "delta_max", "kind"} <= set(b)):
+            raise ValueError("stability region: 'boundary' must hold Tb, delta_max and kind")
         return cls(
             vx=d["vx"], settings=RegionSettings.from_dict(d["settings"]),
             samples=tuple(FirstLoss.from_dict(s) for s in d["samples"]),
@@ -532,8 +540,8 @@ def first_loss(vx: float, Tb: float, vehicle: Vehicle | None = None,
     >>> fl.kind, round(fl.delta, 6)
     ('fold', 0.016166)
     """
-    vehicle = vehicle or paper_vehicle()
-    st = settings or RegionSettings()
+    vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
+    st = typed(settings, RegionSettings, "settings")
     th = theta_vector(vehicle, vx, 0.0, Tb)
     w = vx / vehicle.Re
     no_rolling = FirstLoss(Tb, 0.0, "wheel_lock", np.full(4, np.nan), (), "no_rolling_state")
@@ -597,8 +605,8 @@ def stability_region(vx: float, vehicle: Vehicle | None = None,
                      settings: RegionSettings | None = None) -> StabilityRegion:
     """The stability region at speed ``vx`` [m/s] (see the module docstring and
     :mod:`vehstab.region.boundary` for how the boundary is built)."""
-    vehicle = vehicle or paper_vehicle()
-    st = settings or RegionSettings()
+    vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
+    st = typed(settings, RegionSettings, "settings")
     if not (isinstance(vx, (int, float, np.integer, np.floating)) and not isinstance(vx, bool)):
         raise TypeError(f"vx must be a number [m/s], got {type(vx).__name__}")
     if not (np.isfinite(vx) and vx > 0):

@@ -11,6 +11,7 @@ indexed ``[*grid, speed, Tb]``. Dask is an optional dependency (``pip install
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -19,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from vehstab._settings import typed
 from vehstab.models import Vehicle, paper_vehicle
 
 from .speed import parallel_map, region_task
@@ -99,8 +101,8 @@ def sweep(
         Worker processes of the local cluster started when neither ``client`` nor
         ``address`` is given.
     """
-    vehicle = vehicle or paper_vehicle()
-    st = settings or RegionSettings()
+    vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
+    st = typed(settings, RegionSettings, "settings")
     names = tuple(grid)
     values = tuple(np.asarray(grid[n], float) for n in names)
     for n, v in zip(names, values, strict=True):
@@ -140,7 +142,20 @@ def _on_dask(jobs: list[Any], client: Any, address: str | None, n_workers: int,
     if address is not None:
         with Client(address) as c:
             return parallel_map(region_task, jobs, c, progress, desc="sweep")
-    with LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
-                      host="127.0.0.1", dashboard_address=None) as cluster, \
-            Client(cluster) as c:
+    import logging
+
+    # our own local cluster: its workers' and nannies' log lines (task cancellations when a
+    # run is interrupted, a nanny's restart attempts) are not the user's concern; errors
+    # reach the user through the tasks' results
+    from vehstab._proc import signals_deferred
+
+    with contextlib.ExitStack() as stack:
+        # the workers start with Ctrl-C ignored (they leave it to this process, which closes
+        # the cluster, instead of each printing a traceback), and a SIGTERM meanwhile waits
+        # until the cluster is registered for closing
+        with signals_deferred():
+            cluster = stack.enter_context(LocalCluster(
+                n_workers=n_workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                dashboard_address=None, silence_logs=logging.CRITICAL))
+        c = stack.enter_context(Client(cluster))
         return parallel_map(region_task, jobs, c, progress, desc="sweep")

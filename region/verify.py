@@ -50,10 +50,35 @@ from vehstab.status import Status
 from .stability import RegionSettings, StabilityRegion, stability_region
 
 __all__ = ["energy_share_stable", "paper_stable", "EnergyMap", "energy_map",
-           "Verification", "verify_region", "SHARE_LIMIT", "plot_verification"]
+           "Verification", "verify_region", "SHARE_LIMIT", "DELTA_VALID", "plot_verification",
+           "agreement_and_iou"]
 
 #: Largest lateral share of translational kinetic energy of a stable run: sin^2(0.15 rad).
 SHARE_LIMIT = float(np.sin(0.15) ** 2)
+
+#: Largest ``|delta|`` [rad] a verification grid may hold: far beyond the front tyre's
+#: saturation (its lateral force peaks near 0.1 rad) the model is no longer a car, and an
+#: energy map there would mark the sliding front axle as "stable".
+DELTA_VALID = 0.35
+
+
+def _check_grid(d: np.ndarray, t: np.ndarray) -> None:
+    if d.size == 0 or t.size == 0 or not (np.all(np.isfinite(d)) and np.all(np.isfinite(t))):
+        raise ValueError("delta and Tb must be non-empty grids of finite numbers")
+    if np.any(np.abs(d) > DELTA_VALID):
+        raise ValueError(f"delta: {float(np.max(np.abs(d))):g} rad is outside the allowed range "
+                         f"[-{DELTA_VALID:g}, {DELTA_VALID:g}] rad (beyond it the front tyre is "
+                         "far past saturation: the model no longer describes a car)")
+    if np.any(t < 0):
+        raise ValueError("Tb: braking torques must be >= 0 N m")
+
+
+def _check_vehicle(vehicle: Any) -> Vehicle:
+    if vehicle is None:
+        return paper_vehicle()
+    if not isinstance(vehicle, Vehicle):
+        raise TypeError(f"vehicle must be a Vehicle, got {type(vehicle).__name__}")
+    return vehicle
 
 
 def paper_stable(budget: Any) -> bool:
@@ -90,7 +115,8 @@ def _row(job: tuple[dict[str, Any], float, float, tuple[float, ...], str, float,
         failed = not tr.status.ok
         k = E.kinetic
         xi_end = float(k[-1, 1] / max(k[-1, 0] + k[-1, 1], 1e-300))
-        out.append((energy_share_stable(E, spun) and not failed, paper_stable(E), spun,
+        out.append((energy_share_stable(E, spun) and not failed,
+                    paper_stable(E) and not failed, spun,
                     xi_end, E.max_relative_error, failed))
     return out
 
@@ -164,11 +190,10 @@ def energy_map(vx: float, delta: Sequence[float], Tb: Sequence[float],
         raise ValueError(f"form = {form!r} must be 'original' or 'paper' (inertia force)")
     if not (np.isfinite(vx) and vx > 1.0):
         raise ValueError(f"vx = {vx!r} m/s is outside the allowed range (1, inf)")
-    vehicle = vehicle or paper_vehicle()
-    d = np.asarray(delta, float)
-    t = np.asarray(Tb, float)
-    if np.any(t < 0):
-        raise ValueError("Tb: braking torques must be >= 0 N m")
+    vehicle = _check_vehicle(vehicle)
+    d = np.asarray(delta, float).ravel()
+    t = np.asarray(Tb, float).ravel()
+    _check_grid(d, t)
     jobs = [(vehicle.to_dict(), float(vx), float(di), tuple(map(float, t)), form,
              float(t_final), float(rtol)) for di in d]
     rows = parallel_map(_row, jobs, executor, progress, desc=f"energy map ({form})")
@@ -241,7 +266,12 @@ class Verification:
                    {k: np.asarray(r, dtype=object) for k, r in d["reasons"].items()})
 
 
-def _agree_iou(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+def agreement_and_iou(a: Any, b: Any) -> tuple[float, float]:
+    """Two boolean maps of the same grid compared: the share of cells where they agree, and
+    their intersection over union (``|a & b| / |a | b|``; 1 when both are empty)."""
+    a, b = np.asarray(a, bool), np.asarray(b, bool)
+    if a.shape != b.shape:
+        raise ValueError(f"maps of different shapes {a.shape} and {b.shape}")
     inter = np.sum(a & b)
     union = np.sum(a | b)
     return float(np.mean(a == b)), float(inter / union) if union else 1.0
@@ -253,12 +283,21 @@ def verify_region(vx: float, delta: Sequence[float] | None = None,
                   executor: Any = None, progress: bool = False) -> Verification:
     """Energy maps (original and inertia-force systems) against the bifurcation region at
     ``vx`` [m/s]; default grid 30 x 30 over delta 0..0.05 rad, Tb 0..800 N m."""
-    vehicle = vehicle or paper_vehicle()
-    d = np.linspace(0.0, 0.05, 30) if delta is None else np.asarray(delta, float)
-    t = np.linspace(0.0, 800.0, 30) if Tb is None else np.asarray(Tb, float)
+    vehicle = _check_vehicle(vehicle)
+    d = np.linspace(0.0, 0.05, 30) if delta is None else np.asarray(delta, float).ravel()
+    t = np.linspace(0.0, 800.0, 30) if Tb is None else np.asarray(Tb, float).ravel()
+    _check_grid(d, t)
+    dlim = max(0.2, 1.01 * float(np.max(np.abs(d))))
     if region is None:
         region = stability_region(vx, vehicle, RegionSettings(
-            tb_range=(0.0, max(900.0, float(t.max()))), components=True))
+            tb_range=(0.0, max(900.0, float(t.max()))), components=True, delta_limit=dlim))
+    elif not isinstance(region, StabilityRegion):
+        raise TypeError(f"region must be a StabilityRegion, got {type(region).__name__}")
+    elif region.settings.delta_limit < float(np.max(np.abs(d))) or \
+            region.settings.tb_range[1] < float(t.max()):
+        raise ValueError(f"region: it covers |delta| <= {region.settings.delta_limit:g} rad and "
+                         f"Tb <= {region.settings.tb_range[1]:g} N m, the grid reaches "
+                         f"{float(np.max(np.abs(d))):g} rad and {float(t.max()):g} N m")
     conn = np.array([[bool(region.contains(di, ti)) for ti in t] for di in d])
     allc = conn | np.array([[_components_contain(region, di, ti) for ti in t] for di in d])
     maps = {f: energy_map(vx, d, t, vehicle, form=f, t_final=t_final, executor=executor,
@@ -269,14 +308,15 @@ def verify_region(vx: float, delta: Sequence[float] | None = None,
     reasons = {}
     for f, tag in (("original", ""), ("paper", "_equivalent")):
         m = maps[f]
-        summary["agreement" + tag], summary["iou" + tag] = _agree_iou(m.stable, conn)
-        summary["agreement_all" + tag], summary["iou_all" + tag] = _agree_iou(m.stable, allc)
-        summary["paper_criterion_agreement" + tag] = _agree_iou(m.paper, conn)[0]
+        summary["agreement" + tag], summary["iou" + tag] = agreement_and_iou(m.stable, conn)
+        summary["agreement_all" + tag], summary["iou_all" + tag] = agreement_and_iou(m.stable,
+                                                                                     allc)
+        summary["paper_criterion_agreement" + tag] = agreement_and_iou(m.paper, conn)[0]
         r = np.full(m.stable.shape, "", dtype=object)
         r[conn & ~m.stable & m.spun] = "outside_basin"
         r[conn & ~m.stable & ~m.spun] = "transient"
         r[~conn & m.stable] = "slow_divergence"
-        r[conn & m.failed] = "failed_run"
+        r[m.failed] = "failed_run"  # never counted stable, whatever the region says
         reasons[f] = r
         summary["disagreement" + tag] = {k: int(np.sum(r == k)) for k in
                                          ("outside_basin", "transient", "slow_divergence",

@@ -166,15 +166,21 @@ def test_every_option_has_help():
 
 def test_every_writing_command_holds_one_run_per_folder(tmp_path, capsys):
     """Two runs into one --out do not mix: the folder is replaced whole (trust issue)."""
+    from vehstab._io import OUTPUT_MARKER
+
     out = tmp_path / "o"
+
+    def files():
+        assert (out / OUTPUT_MARKER).exists()  # every output folder says who wrote it
+        return sorted(p.name for p in out.iterdir() if p.name != OUTPUT_MARKER)
+
     assert main(["simulate", "--case", "1", "2", "--t-final", "0.2", "--out", str(out)]) == 0
-    assert sorted(p.name for p in out.iterdir()) == ["case1", "case2"]
+    assert files() == ["case1", "case2"]
     assert main(["simulate", "--case", "3", "--t-final", "0.2", "--out", str(out)]) == 0
-    assert sorted(p.name for p in out.iterdir()) == ["trajectory.csv", "trajectory.meta.json",
-                                                     "trajectory.png"]
+    assert files() == ["trajectory.csv", "trajectory.meta.json", "trajectory.png"]
     assert main(["phase", "--vx", "30", "--delta", "0.015", "--tb", "400",
                  "--out", str(out)]) == 0
-    assert sorted(p.name for p in out.iterdir()) == ["phase.json", "phase.png"]
+    assert files() == ["phase.json", "phase.png"]
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temp left
     capsys.readouterr()
 

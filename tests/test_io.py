@@ -35,11 +35,11 @@ def test_fresh_output_dir_replaces_whole_and_checks_first(tmp_path):
         (d / "old.txt").write_text("1")
     with fresh_output_dir(out) as d:
         (d / "new.txt").write_text("2")
-    assert sorted(p.name for p in out.iterdir()) == ["new.txt"]
+    assert sorted(p.name for p in out.iterdir()) == [".vehstab-output", "new.txt"]
     with pytest.raises(RuntimeError), fresh_output_dir(out) as d:
         (d / "half.txt").write_text("3")
         raise RuntimeError("interrupted")
-    assert sorted(p.name for p in out.iterdir()) == ["new.txt"]  # untouched
+    assert sorted(p.name for p in out.iterdir()) == [".vehstab-output", "new.txt"]  # untouched
     f = tmp_path / "file"
     f.write_text("x")
     with pytest.raises(ValueError, match="not a folder"):

@@ -9,7 +9,7 @@ import math
 from collections.abc import Callable, Iterator
 from typing import Any
 
-__all__ = ["UserError", "vehicle_from_args", "add_vehicle_args", "agg", "positive",
+__all__ = ["UserError", "vehicle_from_args", "output_dir", "add_vehicle_args", "agg", "positive",
            "process_pool", "stop_executor", "shut_down_after", "validity_warnings", "angle",
            "torque", "add_steering_ratio", "resolve_units", "Quantity"]
 
@@ -37,6 +37,16 @@ def vehicle_from_args(args: argparse.Namespace, attr: str = "set") -> Any:
             opt = attr.replace("_", "-")
             raise UserError(f"--{opt} {name}: {value!r} is not a number") from None
     return v.with_values(changes) if changes else v
+
+
+def output_dir(args: argparse.Namespace) -> Any:
+    """The run's :class:`~vehstab._io.fresh_output_dir` for ``--out``, checked now (before
+    any computation) against the run's input files and folders (``--params``,
+    ``--plant-params``, ``--cache``), which it must not hold."""
+    from vehstab._io import fresh_output_dir
+
+    inputs = [getattr(args, k, None) for k in ("params", "plant_params", "cache")]
+    return fresh_output_dir(args.out, inputs=inputs, command=getattr(args, "command", ""))
 
 
 def add_vehicle_args(p: argparse.ArgumentParser) -> None:
@@ -68,15 +78,19 @@ def positive(name: str) -> Callable[[str], float]:
 def process_pool(workers: int, serial: bool = False) -> Any:
     """A process pool for ``--workers`` (spawned processes: no state inherited), or None
     to run here (``--serial`` or one worker). ``--workers`` outside [1, 64] is a user
-    error."""
+    error. Its workers die with this process, however it ends (:mod:`vehstab._proc`)."""
     if not 1 <= workers <= 64:
         raise UserError(f"--workers {workers} is outside the allowed range [1, 64]")
     if serial or workers == 1:
         return None
     import multiprocessing as mp
+    import os
     from concurrent.futures import ProcessPoolExecutor
 
-    return ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"))
+    from vehstab._proc import worker_init
+
+    return ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
+                               initializer=worker_init, initargs=(os.getpid(),))
 
 
 def stop_executor(ex: Any, interrupted: bool) -> None:

@@ -13,6 +13,7 @@ from vehstab._cli_common import (
     add_vehicle_args,
     agg,
     angle,
+    output_dir,
     positive,
     torque,
     validity_warnings,
@@ -32,11 +33,11 @@ def _cmd_params(args: argparse.Namespace) -> int:
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
     agg()
-    from vehstab._io import fresh_output_dir, result_metadata, save_figure, write_json
+    from vehstab._io import result_metadata, save_figure, write_json
     from vehstab.models import paper_case, simulate
 
     vehicle = vehicle_from_args(args)
-    dest = fresh_output_dir(args.out)  # --out checked before any computation
+    dest = output_dir(args)  # --out checked before any computation
     out = Path(args.out)
     runs: list[tuple[str, Any, Any]] = []
     if args.case:
@@ -114,8 +115,10 @@ def _register(sub: Any) -> None:
     p.add_argument("--tb", type=torque, help="total braking torque [N m] (or 0.2g)")
     p.add_argument("--wf", type=float, help="initial front wheel speed [rad/s] (default vx/Re)")
     p.add_argument("--wr", type=float, help="initial rear wheel speed [rad/s] (default vx/Re)")
-    p.add_argument("--t-final", type=positive("--t-final"), default=5.0, help="end time [s]")
-    p.add_argument("--dt", type=positive("--dt"), default=0.01, help="output step [s]")
+    p.add_argument("--t-final", type=positive("--t-final"), default=5.0,
+                   help="end time [s] (default 5)")
+    p.add_argument("--dt", type=positive("--dt"), default=0.01,
+                   help="output step [s] (default 0.01)")
     p.add_argument("--out", default="out", metavar="DIR", help="output folder (default out)")
     p.add_argument("--json", action="store_true", help="print a JSON summary")
     add_vehicle_args(p)

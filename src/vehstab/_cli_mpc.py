@@ -11,6 +11,7 @@ from vehstab._cli_common import (
     UserError,
     add_vehicle_args,
     agg,
+    output_dir,
     positive,
     positive_of,
     process_pool,
@@ -65,7 +66,7 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
         for k, v in CONTROLLERS.items():
             print(f"  {k:18s} {v}")
         return 0
-    from vehstab._io import fresh_output_dir, result_metadata, write_json
+    from vehstab._io import result_metadata, write_json
     from vehstab.ocp import MPCSettings, TableSettings, region_table, scenario
     from vehstab.ocp.suite import (
         mismatch_study,
@@ -95,6 +96,20 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
     for v in speeds:
         if not 3.0 <= v <= 60.0:
             raise UserError(f"--vx {v:g} is outside the allowed range [3, 60] m/s")
+    from vehstab.ocp.closed_loop import MAX_STEPS
+    from vehstab.ocp.scenarios import T_FINAL_RANGE
+    from vehstab.ocp.task import DT_RANGE
+
+    if not DT_RANGE[0] <= args.dt <= DT_RANGE[1]:
+        raise UserError(f"--dt {args.dt:g} s is outside the allowed range [{DT_RANGE[0]:g}, "
+                        f"{DT_RANGE[1]:g}] s (20 to 200 Hz)")
+    if not T_FINAL_RANGE[0] <= args.t_final <= T_FINAL_RANGE[1]:
+        raise UserError(f"--t-final {args.t_final:g} s is outside the allowed range "
+                        f"[{T_FINAL_RANGE[0]:g}, {T_FINAL_RANGE[1]:g}] s")
+    if args.t_final < args.dt or round(args.t_final / args.dt) > MAX_STEPS:
+        raise UserError(f"--t-final {args.t_final:g} s with --dt {args.dt:g} s gives "
+                        f"{round(args.t_final / args.dt)} control steps; the allowed range is "
+                        f"[1, {MAX_STEPS}]")
     st = MPCSettings(horizon=args.horizon, dt=args.dt, qp=args.qp, nlp=args.nlp)
     ts = TableSettings(**({"speeds": tuple(args.table_speeds)} if args.table_speeds else {}),
                        tb_step=args.table_tb_step)
@@ -103,13 +118,19 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
                      "controllers": ctrls, "speeds": speeds, "t_final": args.t_final}
     meta = result_metadata(vehicle, command="mpc", **settings_meta)
     meta["plant_vehicle"] = plant.to_dict()
-    out = fresh_output_dir(args.out)  # checks --out before any computation
+    out = output_dir(args)  # checks --out before any computation
     pool = process_pool(args.workers, args.serial)
-    with shut_down_after(pool) as executor, out as tmp:
+    with shut_down_after(pool) as executor:  # computed first: nothing on disk until done
         if args.mismatch:
             rows = mismatch_study(scen[0], speeds[0], [c for c in ctrls if c != "driver"]
                                   or ["ltv"], args.plant_mu, vehicle, st, ts, cache=cache,
                                   executor=executor, progress=not args.json)
+        else:
+            results = run_suite(scen, ctrls, speeds, vehicle, plant, st, ts, cache=cache,
+                                executor=executor, progress=not args.json,
+                                t_final=args.t_final)
+    if args.mismatch:
+        with out as tmp:
             write_json(tmp / "mismatch.json", {"metadata": meta, "runs": rows})
             (tmp / "mismatch.csv").write_text(summary_csv(rows))
             (tmp / "mismatch.md").write_text(summary_markdown(
@@ -121,29 +142,27 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
                 from vehstab.ocp.plots import plot_mismatch
 
                 save_figure(plot_mismatch(rows), tmp / "mismatch.png")
-            if args.json:
-                print(_dumps({"runs": rows}))
-            else:
-                sys.stdout.write(summary_markdown(
-                    rows, ("controller", "belief", "plant_mu", "stable",
-                           "max_sideslip_rad", "time_outside_region_s",
-                           "time_outside_plant_region_s")))
-                print(f"wrote {args.out}/mismatch.csv, .md, .json"
-                      + (", .png" if args.plot else ""))
-            return 0
-        results = run_suite(scen, ctrls, speeds, vehicle, plant, st, ts, cache=cache,
-                            executor=executor, progress=not args.json,
-                            t_final=args.t_final)
-        table = region_table(vehicle, ts, cache=cache)
-        single = len(results) == 1
-        failed = []
+        if args.json:
+            print(_dumps({"runs": rows}))
+        else:
+            sys.stdout.write(summary_markdown(
+                rows, ("controller", "belief", "plant_mu", "stable",
+                       "max_sideslip_rad", "time_outside_region_s",
+                       "time_outside_plant_region_s")))
+            print(f"wrote {args.out}/mismatch.csv, .md, .json"
+                  + (", .png" if args.plot else ""))
+        return 0
+    table = region_table(vehicle, ts, cache=cache)
+    single = len(results) == 1
+    failed = []
+    rows = summary_rows(results)
+    with out as tmp:
         for r in results:
             sc = scenario(r.scenario, r.vx0, vehicle, args.t_final)
             folder = tmp if single else tmp / r.scenario / f"{r.controller}_vx{r.vx0:g}"
             _write_run(folder, r, table, sc, meta, args.plot)
             if r.stopped_by == "failed":
                 failed.append(f"{r.scenario} {r.controller} {r.vx0:g} m/s: {r.message}")
-        rows = summary_rows(results)
         write_json(tmp / "summary.json", {"metadata": meta, "runs": rows})
         (tmp / "summary.csv").write_text(summary_csv(rows))
         (tmp / "summary.md").write_text(summary_markdown(rows))
@@ -185,9 +204,9 @@ def _register(sub: Any) -> None:
                    help="NLP solver of the NMPC (default ipopt)")
     p.add_argument("--horizon", type=int, default=30, help="MPC horizon [steps] (default 30)")
     p.add_argument("--dt", type=positive("--dt"), default=0.02,
-                   help="control step [s] (default 0.02, 50 Hz)")
+                   help="control step [s], 0.005 to 0.05 (default 0.02, 50 Hz)")
     p.add_argument("--t-final", type=positive("--t-final"), default=8.0,
-                   help="end time [s] unless the car stops first (default 8)")
+                   help="end time [s] unless the car stops first, 0.05 to 60 (default 8)")
     p.add_argument("--plant-set", metavar="NAME=VALUE", action="append",
                    help="plant (road) parameter where it differs from the controller's model, "
                         "e.g. --plant-set mu=0.8")

@@ -22,7 +22,8 @@ def _cmd_paper(args: argparse.Namespace) -> int:
     pool = process_pool(args.workers)  # checks --workers first (the error names the option)
     st = PaperSettings(fast=args.fast, workers=args.workers)
     with shut_down_after(pool) as ex:
-        rep = paper_report(args.out, st, vehicle, progress=not args.quiet, executor=ex)
+        rep = paper_report(args.out, st, vehicle, progress=not args.quiet, executor=ex,
+                           inputs=[args.params] if args.params else [])
     print(f"wrote {args.out}/report.md, report.html, report.json, {len(rep.figures)} figures "
           f"and {len(rep.tables)} tables")
     return 0
@@ -40,8 +41,8 @@ def _register(sub: Any) -> None:
         epilog="examples:\n  vehstab paper --out report\n  vehstab paper --fast --out report",
         formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--fast", action="store_true",
-                   help="coarse grids and few closed-loop runs (about a minute on 2 cores; "
-                        "default: the full study, about 10 minutes)")
+                   help="coarse grids and few closed-loop runs (about 30 s on 2 cores; "
+                        "default: the full study, about 2 minutes from an empty cache)")
     p.add_argument("--workers", type=int, default=2,
                    help="worker processes, 1..64 (default 2)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -16,6 +16,7 @@ from vehstab._cli_common import (
     add_vehicle_args,
     agg,
     angle,
+    output_dir,
     positive,
     positive_of,
     process_pool,
@@ -65,11 +66,10 @@ def _cmd_equilibria(args: argparse.Namespace) -> int:
 
 def _cmd_bifurcation(args: argparse.Namespace) -> int:
     _agg()
-    from vehstab._io import fresh_output_dir
     from vehstab.region import bifurcation_diagram, theta_index
 
     vehicle = vehicle_from_args(args)
-    dest = fresh_output_dir(args.out)  # --out checked before any computation
+    dest = output_dir(args)  # --out checked before any computation
     theta_index(args.param)
     lo, hi = args.range
     if not lo < hi:
@@ -143,14 +143,15 @@ def _write_bifurcation(args: argparse.Namespace, d: Any, vehicle: Any, out: Path
 
 def _cmd_phase(args: argparse.Namespace) -> int:
     _agg()
-    from vehstab._io import fresh_output_dir, result_metadata, save_figure, write_json
+    from vehstab._io import result_metadata, save_figure, write_json
     from vehstab.region import phase_portrait
 
     vehicle = vehicle_from_args(args)
-    dest = fresh_output_dir(args.out)  # --out checked before any computation
+    dest = output_dir(args)  # --out checked before any computation
     for opt, (lo, hi) in (("--vy-range", args.vy_range), ("--r-range", args.r_range)):
         if not lo < hi:
             raise UserError(f"{opt} {lo:g} {hi:g}: LOW must be below HIGH")
+    validity_warnings(vehicle, args.delta, args.tb, "phase")
     P = phase_portrait(args.vx, args.delta, args.tb, vehicle, vy_range=tuple(args.vy_range),
                        r_range=tuple(args.r_range))
     fig = P.plot()
@@ -173,11 +174,11 @@ def _cmd_region(args: argparse.Namespace) -> int:
     import os
 
     _agg()
-    from vehstab._io import fresh_output_dir, save_figure
+    from vehstab._io import save_figure
     from vehstab.region import RegionSettings, region_over_speed
 
     vehicle = vehicle_from_args(args)
-    dest = fresh_output_dir(args.out)  # --out checked before any computation
+    dest = output_dir(args)  # --out checked before any computation
     speeds = args.vx if args.vx else [float(v) for v in range(30, 51)]
     if any(v <= 0 for v in speeds):
         raise UserError("--vx: speeds must be > 0 m/s")
@@ -273,11 +274,11 @@ def _fmt(r: Any, tb: float) -> str:
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    from vehstab._io import atomic_write_text, fresh_output_dir
+    from vehstab._io import atomic_write_text
     from vehstab.region import RegionSettings, sweep
 
     vehicle = vehicle_from_args(args)
-    dest = fresh_output_dir(args.out)  # --out checked before any computation
+    dest = output_dir(args)  # --out checked before any computation
     grid: dict[str, list[float]] = {}
     for item in args.grid:
         if "=" not in item:

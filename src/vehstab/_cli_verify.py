@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from typing import Any
 
 from vehstab._cli_common import (
+    UserError,
     add_vehicle_args,
     agg,
     angle,
+    output_dir,
     positive,
     positive_of,
     process_pool,
@@ -19,6 +22,9 @@ from vehstab._cli_common import (
 from vehstab._io import dumps as _dumps
 
 __all__ = ["COMMANDS"]
+
+#: Allowed ``--t-final`` [s] of one cell: at least ten output samples, at most a minute.
+T_FINAL_RANGE = (0.5, 60.0)
 
 
 def _grid(s: str) -> tuple[int, int]:
@@ -35,21 +41,30 @@ def _grid(s: str) -> tuple[int, int]:
 def _cmd_verify(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from vehstab._io import atomic_write_text, fresh_output_dir, result_metadata, write_json
+    from vehstab._io import atomic_write_text, result_metadata, write_json
     from vehstab.region import verify_region
-    from vehstab.region.verify import plot_verification
+    from vehstab.region.verify import DELTA_VALID, plot_verification
 
+    if not args.delta_max <= DELTA_VALID:
+        raise UserError(f"--delta-max {args.delta_max:g} rad is outside the allowed range "
+                        f"(0, {DELTA_VALID:g}] rad (beyond it the front tyre is far past "
+                        "saturation: the model no longer describes a car)")
+    if not T_FINAL_RANGE[0] <= args.t_final <= T_FINAL_RANGE[1]:
+        raise UserError(f"--t-final {args.t_final:g} s is outside the allowed range "
+                        f"[{T_FINAL_RANGE[0]:g}, {T_FINAL_RANGE[1]:g}] s (each cell is sampled "
+                        "every 0.05 s and its last fifth is judged)")
     if args.plot:
         agg()
     vehicle = vehicle_from_args(args)
     nd, nt = args.grid
     delta = np.linspace(0.0, args.delta_max, nd)
     tb = np.linspace(0.0, args.tb_max, nt)
-    out = fresh_output_dir(args.out)
+    out = output_dir(args)
     pool = process_pool(args.workers)
-    with shut_down_after(pool) as ex, out as tmp:
+    with shut_down_after(pool) as ex:  # computed first: nothing on disk until done
         v = verify_region(args.vx, delta, tb, vehicle, t_final=args.t_final, executor=ex,
                           progress=not args.json)
+    with out as tmp:
         meta = result_metadata(vehicle, command="verify", vx=args.vx, grid=[nd, nt],
                                delta_max=args.delta_max, tb_max=args.tb_max,
                                t_final=args.t_final)
@@ -83,8 +98,14 @@ def _cmd_verify(args: argparse.Namespace) -> int:
               f"{s['paper_criterion_agreement']:.3f}; budget closure "
               f"{s['budget_max_rel_error']:.1e}")
         print(f"disagreements (original): {s['disagreement']}")
+        print(f"disagreements (inertia force): {s['disagreement_equivalent']}")
         print(f"wrote {args.out}/summary.json, maps.json, maps.csv"
               + (f", verify_vx{args.vx:g}.png" if args.plot else ""))
+    if s["failed_runs"]:
+        print(f"vehstab verify: {s['failed_runs']} of {s['n_runs']} simulations failed (counted "
+              "unstable, reason failed_run in maps.csv); the result is partial",
+              file=sys.stderr)
+        return 1
     return 0
 
 
@@ -103,11 +124,11 @@ def _register(sub: Any) -> None:
     p.add_argument("--grid", type=_grid, default=(30, 30),
                    help="cells NDxNT in (delta, Tb), each 2..400 (default 30x30)")
     p.add_argument("--delta-max", type=positive_of(angle, "--delta-max"), default=0.05,
-                   help="largest steering angle of the grid [rad] (default 0.05)")
+                   help="largest steering angle of the grid [rad], at most 0.35 (default 0.05)")
     p.add_argument("--tb-max", type=positive_of(torque, "--tb-max"), default=800.0,
                    help="largest braking torque of the grid [N m] (default 800)")
     p.add_argument("--t-final", type=positive("--t-final"), default=5.0,
-                   help="simulated time per cell [s] (default 5)")
+                   help="simulated time per cell [s], 0.5 to 60 (default 5)")
     p.add_argument("--workers", type=int, default=2, help="worker processes, 1..64 (default 2)")
     p.add_argument("--no-plot", dest="plot", action="store_false", help="write no figure")
     p.add_argument("--out", default="out", metavar="DIR",

@@ -6,7 +6,7 @@ import dataclasses
 from collections.abc import Mapping
 from typing import Any
 
-__all__ = ["check_keys", "check_fields"]
+__all__ = ["check_keys", "check_fields", "typed"]
 
 
 def check_keys(cls: type, d: Mapping[str, Any], what: str) -> dict[str, Any]:
@@ -29,3 +29,18 @@ def check_fields(cls: type, d: Mapping[str, Any], what: str) -> dict[str, Any]:
         raise ValueError(f"{what}: unknown field(s) {bad}, missing {missing}; "
                          f"fields: {sorted(known)}")
     return dict(d)
+
+
+def typed(value: Any, cls: type, name: str, default: Any = None) -> Any:
+    """``value`` checked to be a ``cls``; ``None`` gives ``default()`` (``cls()`` when no
+    default is given). A value of another type (a dict where settings are expected, a
+    string where a vehicle is) is a ``TypeError`` that names the argument and the type it
+    expects, never silently replaced by the default."""
+    if value is None:
+        return (default or cls)()
+    if not isinstance(value, cls):
+        hint = " (build it with from_dict)" if isinstance(value, Mapping) and \
+            hasattr(cls, "from_dict") else ""
+        raise TypeError(f"{name} must be a {cls.__name__} or None, got "
+                        f"{type(value).__name__}{hint}")
+    return value

@@ -26,7 +26,7 @@ import base64
 import hashlib
 import json
 import re
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import MappingProxyType
@@ -170,22 +170,30 @@ def _cache_key(part: str, settings: dict[str, Any], vehicle: Any) -> str:
 
 
 def _cached(part: str, settings: dict[str, Any], vehicle: Any,
-            compute: Callable[[], dict[str, Any]]) -> dict[str, Any]:
-    """A part's results (JSON-able), loaded when this part, settings, vehicle and version
-    were computed before, else computed and stored (atomically)."""
+            compute: Callable[[], dict[str, Any]], decode: Callable[[Any], Any]) -> Any:
+    """A part's results, ``decode``d from its JSON: loaded when this part, settings, vehicle
+    and version were computed before, else computed and stored (atomically). An entry that
+    does not read, parse or decode (truncated, edited, another schema) is recomputed and
+    replaced, with one warning that names it."""
+    import warnings
+
     from vehstab._io import atomic_write_text, dumps
     from vehstab.models.codegen import cache_dir
 
     path = cache_dir() / "paper" / f"{part}_{_cache_key(part, settings, vehicle)}.json"
     if path.exists():
         try:
-            return json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError):
-            pass  # a damaged cache entry is recomputed
-    res = compute()
+            return decode(json.loads(path.read_text(encoding="utf-8")))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError, ValueError, KeyError,
+                TypeError, AttributeError, IndexError) as e:
+            warnings.warn(f"ignoring the damaged paper cache entry {path} "
+                          f"({type(e).__name__}: {str(e)[:120]}); recomputing",
+                          RuntimeWarning, stacklevel=2)
+    res = json.loads(dumps(compute()))
+    out = decode(res)  # what is stored must decode
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(path, dumps(res))
-    return json.loads(dumps(res))
+    return out
 
 
 # --------------------------------------------------------------------------- the parts
@@ -296,8 +304,8 @@ def _part_regions(w: _Writer, car: Any, st: PaperSettings, executor: Any) -> str
     text = []
     rows = []
     for vx in (30.0, 40.0, 50.0):
-        d = _cached("region", {"vx": vx}, car, lambda v=vx: stability_region(v, car).to_dict())
-        r = StabilityRegion.from_dict(d)
+        r = _cached("region", {"vx": vx}, car, lambda v=vx: stability_region(v, car).to_dict(),
+                    StabilityRegion.from_dict)
         for sg in r.segments:
             rows.append([vx, sg.kind, sg.tb_lo, sg.tb_hi, float(np.min(sg.delta)),
                          float(np.max(sg.delta))])
@@ -316,10 +324,9 @@ def _part_regions(w: _Writer, car: Any, st: PaperSettings, executor: Any) -> str
 def _part_region3d(w: _Writer, car: Any, st: PaperSettings, executor: Any) -> str:
     from vehstab.region import Region3D, region_over_speed
 
-    d = _cached("region3d", {"speeds": list(st.speeds_3d)}, car,
+    R = _cached("region3d", {"speeds": list(st.speeds_3d)}, car,
                 lambda: region_over_speed(st.speeds_3d, car, executor=executor,
-                                          progress=False).to_dict())
-    R = Region3D.from_dict(d)
+                                          progress=False).to_dict(), Region3D.from_dict)
     f = R.fit
     rows = []
     tbs = np.linspace(0.0, 500.0, 2001)
@@ -365,9 +372,9 @@ def _part_energy(w: _Writer, car: Any, st: PaperSettings, executor: Any) -> str:
     nd, nt = st.verify_grid
     delta = np.linspace(0.0, 0.05, nd)
     tb = np.linspace(0.0, 800.0, nt)
-    v = Verification.from_dict(_cached(
-        "energy", {"vx": 30.0, "grid": [nd, nt], "t_final": 5.0}, car,
-        lambda: verify_region(30.0, delta, tb, car, t_final=5.0, executor=executor).to_dict()))
+    v = _cached("energy", {"vx": 30.0, "grid": [nd, nt], "t_final": 5.0}, car,
+                lambda: verify_region(30.0, delta, tb, car, t_final=5.0,
+                                      executor=executor).to_dict(), Verification.from_dict)
     s = v.summary
     w.numbers["energy"] = {k: s[k] for k in ("agreement", "iou",
                                                     "agreement_equivalent", "iou_equivalent",
@@ -395,11 +402,11 @@ def _part_mpc(w: _Writer, car: Any, st: PaperSettings, executor: Any) -> str:
 
     scen = ("brake-in-turn",) if st.fast else tuple(SCENARIOS)
     ctrl = ("ltv", "driver") if st.fast else tuple(CONTROLLERS)
-    runs = _cached("mpc", {"scenarios": list(scen), "controllers": list(ctrl),
-                           "speeds": list(st.mpc_speeds)}, car,
-                   lambda: {"runs": [r.to_dict() for r in run_suite(
-                       scen, ctrl, st.mpc_speeds, car, executor=executor)]})
-    res = [ClosedLoopResult.from_dict(d) for d in runs["runs"]]
+    res = _cached("mpc", {"scenarios": list(scen), "controllers": list(ctrl),
+                          "speeds": list(st.mpc_speeds)}, car,
+                  lambda: {"runs": [r.to_dict() for r in run_suite(
+                      scen, ctrl, st.mpc_speeds, car, executor=executor)]},
+                  lambda d: [ClosedLoopResult.from_dict(x) for x in d["runs"]])
     rows = summary_rows(res)
     keys = list(rows[0])
     tab = w.table("mpc_summary", keys, [[r[k] for k in keys] for r in rows], fmt="{:.4g}")
@@ -452,7 +459,8 @@ def _html(md: str, out: Path) -> str:
 
 
 def paper_report(out: str | Path, settings: PaperSettings | None = None, vehicle: Any = None,
-                 *, progress: bool = True, executor: Any = None) -> Report:
+                 *, progress: bool = True, executor: Any = None,
+                 inputs: Sequence[str | Path] = ()) -> Report:
     """Run the whole study and write the report into the folder ``out`` (replaced whole).
 
     Parameters
@@ -467,6 +475,9 @@ def paper_report(out: str | Path, settings: PaperSettings | None = None, vehicle
         A progress bar over the seven parts (on stderr).
     executor : concurrent.futures executor, optional
         For the region over speed, the energy maps and the closed-loop suite.
+    inputs : sequence of paths
+        The run's input files (a parameter file): ``out`` may not hold them (it is
+        replaced whole).
 
     Returns
     -------
@@ -474,12 +485,13 @@ def paper_report(out: str | Path, settings: PaperSettings | None = None, vehicle
     """
     import vehstab
     from vehstab._io import atomic_write_text, fresh_output_dir, result_metadata, write_json
-    from vehstab.models import paper_vehicle
+    from vehstab._settings import typed
+    from vehstab.models import Vehicle, paper_vehicle
 
-    st = settings or PaperSettings()
-    car = vehicle or paper_vehicle()
+    st = typed(settings, PaperSettings, "settings")
+    car = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
     sections: list[tuple[str, str]] = []
-    dest = fresh_output_dir(out)
+    dest = fresh_output_dir(out, inputs=inputs, command="paper")
     bar = None
     if progress:
         from tqdm.auto import tqdm

@@ -1,0 +1,106 @@
+"""The closed-loop metrics as plain functions of arrays, each tested on a hand-computed case.
+
+Every function takes the run's per-step samples: ``t`` holds the start of each control step
+and one more entry at the end (``K + 1`` times), per-step quantities (the applied input,
+the bound at that input) hold ``K`` values, one per step, held over ``[t_k, t_{k+1})``
+(zero-order hold, as the plant applies them). None of them looks at the controller that
+produced the run: the bound a run is judged against is handed in by the caller, from the
+plant's own region, never from the controller's table.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+__all__ = ["time_outside", "min_margin", "rms", "integral_of_shortfall", "lock_intervals",
+           "lock_times", "path_length"]
+
+#: Tolerance [rad] of "outside": a steering angle more than this above the bound.
+OUTSIDE_TOL = 1e-9
+
+
+def _steps(t: Any, *per_step: Any) -> tuple[np.ndarray, ...]:
+    t = np.asarray(t, float).ravel()
+    if t.size < 1 or np.any(np.diff(t) < 0):
+        raise ValueError("t must hold non-decreasing times [s]")
+    out = [np.diff(t)]
+    for a in per_step:
+        a = np.asarray(a, float).ravel()
+        if a.size != t.size - 1:
+            raise ValueError(f"per-step values must hold len(t) - 1 = {t.size - 1} entries, "
+                             f"got {a.size}")
+        out.append(a)
+    return tuple(out)
+
+
+def time_outside(t: Any, delta: Any, bound: Any, tol: float = OUTSIDE_TOL) -> float:
+    """Time [s] during which ``|delta| > bound + tol``: the steering angle [rad] applied
+    over each step against the region's bound [rad] at that step. Both signs count (the
+    region is symmetric in delta); a NaN bound counts as no bound."""
+    dt, d, b = _steps(t, delta, bound)
+    out = np.abs(d) > np.where(np.isnan(b), np.inf, b) + tol
+    return float(np.sum(dt[out]))
+
+
+def min_margin(delta: Any, bound: Any) -> float | None:
+    """Smallest ``bound - |delta|`` [rad] over the steps (negative: outside at some step);
+    None without a finite bound."""
+    d = np.abs(np.asarray(delta, float).ravel())
+    b = np.asarray(bound, float).ravel()
+    m = b - d
+    m = m[np.isfinite(m)]
+    return float(np.min(m)) if m.size else None
+
+
+def rms(err: Any) -> float | None:
+    """Root mean square of ``err`` (None when empty)."""
+    e = np.asarray(err, float).ravel()
+    return float(np.sqrt(np.mean(e**2))) if e.size else None
+
+
+def integral_of_shortfall(t: Any, requested: Any, applied: Any) -> float:
+    """``sum_k max(0, requested_k - applied_k) (t_{k+1} - t_k)``: the integral of how much
+    less was applied than requested (e.g. braking torque [N m] over time [s] gives N m s),
+    both held over each step."""
+    dt, r, a = _steps(t, requested, applied)
+    return float(np.sum(np.maximum(r - a, 0.0) * dt))
+
+
+def lock_intervals(events: Sequence[dict[str, Any]], wheel: str, t_end: float
+                   ) -> list[tuple[float, float]]:
+    """The ``(start, end)`` [s] of each lock of ``wheel`` (``"front"``/``"rear"``) from the
+    plant's lock and release events; a lock still held at the end closes at ``t_end``."""
+    out: list[tuple[float, float]] = []
+    start: float | None = None
+    for e in sorted((e for e in events if e.get("wheel") == wheel), key=lambda e: e["t"]):
+        if e["kind"] == "lock" and start is None:
+            start = float(e["t"])
+        elif e["kind"] == "release" and start is not None:
+            out.append((start, float(e["t"])))
+            start = None
+    if start is not None:
+        out.append((start, float(max(t_end, start))))
+    return out
+
+
+def lock_times(events: Sequence[dict[str, Any]], t_end: float) -> dict[str, float]:
+    """Per wheel, the total time locked [s] and the longest single lock [s]:
+    ``{"front": total, "rear": total, "front_longest": ..., "rear_longest": ...,
+    "longest": the larger of the two}``."""
+    out: dict[str, float] = {}
+    for w in ("front", "rear"):
+        iv = lock_intervals(events, w, t_end)
+        lengths = [b - a for a, b in iv]
+        out[w] = float(sum(lengths))
+        out[f"{w}_longest"] = float(max(lengths, default=0.0))
+    out["longest"] = max(out["front_longest"], out["rear_longest"])
+    return out
+
+
+def path_length(X: Any, Y: Any) -> float:
+    """Length [m] of the ground path through the points ``(X, Y)`` [m]."""
+    X, Y = np.asarray(X, float).ravel(), np.asarray(Y, float).ravel()
+    return float(np.sum(np.hypot(np.diff(X), np.diff(Y))))
