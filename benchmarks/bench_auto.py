@@ -85,7 +85,7 @@ def main() -> None:
 
     veh = paper_vehicle()
     e0 = solve_equilibrium(30.0, 0.015, 300.0, veh)
-    th = theta_vector(veh, 30.0, 0.015, 300.0)
+    th = theta_vector(30.0, 0.015, 300.0, veh)
     prob = vehicle_problem(th, "Tb")
 
     def branch():

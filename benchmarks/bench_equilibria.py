@@ -56,7 +56,7 @@ def main() -> None:
 
     ga_t, ga_r = [], []
     for i, tb in enumerate(tbs):
-        th = theta_vector(vehicle, 30.0, 0.015, tb)
+        th = theta_vector(30.0, 0.015, tb, vehicle)
         t0 = time.perf_counter()
         _, r = ga_sqp(fast, th, seed=i)
         ga_t.append(time.perf_counter() - t0)
@@ -125,7 +125,7 @@ def main() -> None:
     # continuation through the fold: from the stable equilibrium at Tb = 400 downwards; it
     # turns at the fold (~267 N m) onto the saddle branch. A naive loop of Newton solves on
     # decreasing Tb (each warm-started from the last) cannot pass the fold.
-    th0 = theta_vector(vehicle, 30.0, 0.015, 400.0)
+    th0 = theta_vector(30.0, 0.015, 400.0, vehicle)
     e0 = [e for e in find_equilibria(30.0, 0.015, 400.0, vehicle) if e.stable][0]
     prob = vehicle_problem(th0, "Tb")
     continue_branch(prob, e0.z, 400.0, (0.0, 800.0), -1.0)

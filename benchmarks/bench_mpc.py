@@ -34,12 +34,12 @@ from vehstab.ocp import (
     NMPC,
     MPCSettings,
     StepInfo,
-    region_table,
     run_closed_loop,
     scenario,
     yaw_rate_reference,
 )
-from vehstab.ocp.task import DriverRequest
+from vehstab.ocp.task import DriverRequest, Fallback
+from vehstab.region import region_bound
 
 
 class DoMPCController:
@@ -103,9 +103,9 @@ class DoMPCController:
         mpc.scaling["_u", "delta"] = lim.delta
         mpc.scaling["_u", "Tb"] = lim.tb_max
         fn = table.function()
-        mpc.set_nl_cons("region_pos", delta - fn(tb, vx) + 1e-5, ub=0.0, soft_constraint=True,
+        mpc.set_nl_cons("region_pos", delta - fn(vx, tb) + 1e-5, ub=0.0, soft_constraint=True,
                         penalty_term_cons=W.slack)
-        mpc.set_nl_cons("region_neg", -delta - fn(tb, vx) + 1e-5, ub=0.0,
+        mpc.set_nl_cons("region_neg", -delta - fn(vx, tb) + 1e-5, ub=0.0,
                         soft_constraint=True, penalty_term_cons=W.slack)
         self._tvp = mpc.get_tvp_template()
         zero = np.zeros(st.horizon)
@@ -142,9 +142,9 @@ class DoMPCController:
         ok = self.mpc.solver_stats["success"]
         if not ok:
             self.n_nonconverged += 1
-        bound = float(self.table(u[1], x[0]))
-        info = StepInfo(None, "", bound, np.zeros(1), float(self._req[2][0]), np.zeros(1),
-                        time.perf_counter() - t0, u[None, :])
+        bound = float(self.table(x[0], u[1]))
+        info = StepInfo(None, Fallback.NONE, bound, np.zeros(1), float(self._req[2][0]),
+                        np.zeros(1), time.perf_counter() - t0, u[None, :])
         return u, info
 
 
@@ -158,7 +158,7 @@ def main() -> None:
     args = ap.parse_args()
     car = paper_vehicle()
     t0 = time.perf_counter()
-    table = region_table(car, progress=True)
+    table = region_bound(car, progress=True)
     t_table = time.perf_counter() - t0
     sc = scenario("brake-in-turn", args.vx, car, args.t_final)
     st = MPCSettings()
@@ -200,7 +200,7 @@ def main() -> None:
         tb = time.perf_counter()
         ctrl = make()
         build = time.perf_counter() - tb
-        r = run_closed_loop(sc, ctrl, car, table=table)
+        r = run_closed_loop(sc, ctrl, car, bound=table)
         m = r.metrics
         stt = r.solve_time_s[1:-1] * 1e3
         du = np.abs(np.diff(r.u[:, 0])) / st.dt

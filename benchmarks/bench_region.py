@@ -73,7 +73,7 @@ def main() -> None:
     pts = [(0.005, 100.0), (0.01, 300.0), (0.02, 500.0)]
     t0 = time.perf_counter()
     for i, (d, tb) in enumerate(pts):
-        ga_sqp(fast, theta_vector(vehicle, vx, d, tb), seed=i)
+        ga_sqp(fast, theta_vector(vx, d, tb, vehicle), seed=i)
     t_ga_point = (time.perf_counter() - t0) / len(pts)
     t_ga_grid = t_ga_point * n_grid
 

@@ -19,7 +19,8 @@ from pathlib import Path
 
 import casadi as ca
 
-from vehstab._proc import run_child
+from vehstab.core.cache import cache_dir as _cache_dir
+from vehstab.core.proc import run_child
 
 __all__ = ["compile_function", "cache_dir", "have_compiler"]
 
@@ -36,11 +37,9 @@ def have_compiler() -> bool:
 
 
 def cache_dir() -> Path:
-    """Folder of compiled libraries: ``$VEHSTAB_CACHE`` or a folder under the temp dir."""
-    root = os.environ.get("VEHSTAB_CACHE")
-    path = Path(root) if root else Path(tempfile.gettempdir()) / f"vehstab-cache-{os.getuid()}"
-    path.mkdir(parents=True, exist_ok=True)
-    return path
+    """Folder of compiled libraries: ``compiled/`` under the one cache root
+    (:func:`vehstab.core.cache.cache_root`)."""
+    return _cache_dir("compiled")
 
 
 _LOADED: dict[str, ca.Function] = {}

@@ -10,7 +10,7 @@ import numpy as np
 if TYPE_CHECKING:
     import control
 
-from vehstab._settings import typed
+from vehstab.core.settings import typed
 
 from .dynamics import ModelForm, build_model
 from .parameters import Vehicle, paper_vehicle

@@ -436,7 +436,7 @@ def vehicle_toml(vehicle: Vehicle) -> str:
 
 def save_vehicle(vehicle: Vehicle, path: str | Path) -> Path:
     """Write a vehicle to TOML or JSON (by suffix), atomically."""
-    from vehstab._io import atomic_write_text
+    from vehstab.core.io import atomic_write_text
 
     path = Path(path)
     suffix = path.suffix.lower()

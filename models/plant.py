@@ -29,8 +29,8 @@ from typing import Any, Literal
 import casadi as ca
 import numpy as np
 
-from vehstab._settings import check_keys, typed
-from vehstab.status import Status
+from vehstab.core.settings import check_keys, typed
+from vehstab.core.status import Status
 
 from .dynamics import ModelForm, VehicleModel, build_model
 from .fastcall import FastFunction

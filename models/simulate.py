@@ -21,8 +21,8 @@ from typing import Any, Literal
 
 import numpy as np
 
-from vehstab._settings import typed
-from vehstab.status import Status
+from vehstab.core.settings import typed
+from vehstab.core.status import Status
 
 from .dynamics import OUTPUT_NAMES, ModelForm
 from .energy import EnergyBudget, kinetic_energies
@@ -191,7 +191,7 @@ class Trajectory:
 
     def to_csv(self, path: str | Path) -> Path:
         """Write the columns of :meth:`columns` as CSV, atomically."""
-        from vehstab._io import atomic_write_text
+        from vehstab.core.io import atomic_write_text
 
         return atomic_write_text(path, self.to_csv_text())
 

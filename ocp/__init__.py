@@ -1,8 +1,10 @@
-"""Region-constrained MPC: discretisation, the region as a constraint set, controllers."""
+"""Region-constrained MPC: discretisation, the OCP builder, controllers, scenarios, the
+closed loop and its metrics. The region's bound they use is
+:class:`vehstab.region.RegionBound`."""
 
 from __future__ import annotations
 
-from vehstab._lazy import lazy_package
+from vehstab.core.lazy import lazy_package
 
 # public name -> the submodule holding it: submodules are imported on first use, so
 # `import vehstab.ocp` costs no more than the package itself (the start-up budget)
@@ -13,6 +15,7 @@ _WHERE: dict[str, str] = {
     "substeps": "discretize",
     "STABLE_SIDESLIP": "closed_loop",
     "ClosedLoopResult": "closed_loop",
+    "StoppedBy": "closed_loop",
     "DriverController": "closed_loop",
     "is_stable": "closed_loop",
     "run_closed_loop": "closed_loop",
@@ -27,12 +30,14 @@ _WHERE: dict[str, str] = {
     "MultipleShootingOCP": "transcription",
     "OCPSolution": "transcription",
     "OCPSolver": "transcription",
+    # deprecated: the region's bound lives in vehstab.region (RegionBound, region_bound)
     "RegionTable": "region_table",
     "TableSettings": "region_table",
     "cache_dir": "region_table",
     "half_planes": "region_table",
     "region_table": "region_table",
     "DriverRequest": "task",
+    "Fallback": "task",
     "Limits": "task",
     "MPCSettings": "task",
     "SolveOutcome": "task",

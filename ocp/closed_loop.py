@@ -14,23 +14,39 @@ time, not by the spin stop. Sideslip is ``atan2(vy, vx)``.
 from __future__ import annotations
 
 import dataclasses
+import enum
 import io
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
 
-from vehstab._proc import check_parent
-from vehstab._settings import typed
+from vehstab.core.proc import check_parent
+from vehstab.core.settings import typed
 from vehstab.models import HybridPlant, SimulationSettings, Vehicle, paper_vehicle
+from vehstab.region.bound import RegionBound
 
 from .metrics import min_margin, time_outside
-from .region_table import RegionTable
+from .safety import as_bound
 from .scenarios import PathFollower, Scenario
-from .task import DriverRequest, StepInfo, yaw_rate_reference
+from .task import DriverRequest, Fallback, StepInfo, yaw_rate_reference
 
 __all__ = ["Controller", "DriverController", "ClosedLoopResult", "run_closed_loop",
-           "is_stable", "STABLE_SIDESLIP", "SPIN_SIDESLIP", "RUN_COLUMNS"]
+           "is_stable", "STABLE_SIDESLIP", "SPIN_SIDESLIP", "RUN_COLUMNS", "StoppedBy"]
+
+
+class StoppedBy(str, enum.Enum):
+    """How a closed-loop run ended."""
+
+    END_TIME = "end_time"
+    LOW_SPEED = "low_speed"
+    SPIN = "spin"
+    FAILED = "failed"
+
+    @classmethod
+    def of_plant(cls, stopped: str) -> StoppedBy:
+        """From a plant state's ``stopped`` (``""`` while running: the end time)."""
+        return cls.END_TIME if not stopped else cls(stopped)
 
 #: Largest number of control steps of one run (60 s at 200 Hz).
 MAX_STEPS = 12_000
@@ -40,7 +56,8 @@ STABLE_SIDESLIP = 0.15
 #: ``|sideslip|`` [rad] at which the plant stops the run as a spin.
 SPIN_SIDESLIP = 0.5
 
-#: Columns of ``run.csv``: the trajectory's columns first, as in ``vehstab simulate``.
+#: Columns of ``run.csv``: the trajectory's columns first, as in ``vehstab simulate``
+#: (``region_bound`` is the column of ``delta_max``, docs/NAMING.md).
 RUN_COLUMNS = ("t", "vx", "vy", "r", "wf", "wr", "delta", "Tb", "X", "Y", "psi",
                "delta_driver", "Tb_driver", "r_ref", "sideslip", "region_bound", "slack",
                "solve_time_ms", "status", "fallback")
@@ -65,10 +82,10 @@ class DriverController:
 
     name = "driver"
 
-    def __init__(self, vehicle: Vehicle | None = None, table: RegionTable | None = None
+    def __init__(self, vehicle: Vehicle | None = None, bound: RegionBound | None = None
                  ) -> None:
         self.vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
-        self.table = table
+        self.bound = as_bound(bound)
         self.n_fallbacks = 0
         self.n_nonconverged = 0
 
@@ -81,15 +98,16 @@ class DriverController:
         t0 = time.perf_counter()
         x = np.asarray(x, float)
         u = np.array([request.delta, max(request.Tb, 0.0)])
-        bound = float(self.table(u[1], x[0])) if self.table is not None else float("nan")
+        dmax = float(self.bound(x[0], u[1])) if self.bound is not None else float("nan")
         r_ref = float(yaw_rate_reference(request.delta, x[0], self.vehicle))
-        return u, StepInfo(None, "", bound, np.zeros(1), r_ref, np.zeros(1),
+        return u, StepInfo(None, Fallback.NONE, dmax, np.zeros(1), r_ref, np.zeros(1),
                            time.perf_counter() - t0, u[None, :])
 
 
 def is_stable(max_sideslip: float, stopped_by: str) -> bool:
     """The stability criterion of the closed loop (module docstring)."""
-    return bool(max_sideslip <= STABLE_SIDESLIP and stopped_by in ("", "low_speed"))
+    return bool(max_sideslip <= STABLE_SIDESLIP and
+                StoppedBy.of_plant(stopped_by) in (StoppedBy.END_TIME, StoppedBy.LOW_SPEED))
 
 
 @dataclass(frozen=True)
@@ -110,10 +128,12 @@ class ClosedLoopResult:
         Applied input over the step from ``t`` (the last row repeats).
     driver : ndarray (K, 2)
         The driver's request.
-    r_ref, region_bound, slack, solve_time_s : ndarray (K,)
-    step_status, fallback : tuple of str
-    stopped_by : str
-        ``""`` (end time), ``"low_speed"``, ``"spin"`` or ``"failed"``.
+    r_ref, delta_max, slack, solve_time_s : ndarray (K,)
+        ``delta_max``: the controller's region bound at the step [rad] (column
+        ``region_bound`` of ``run.csv``).
+    step_status : tuple of str
+    fallback : tuple of Fallback
+    stopped_by : StoppedBy
     message : str
     events : tuple of dict
         Wheel lock / release and stop events of the plant.
@@ -129,12 +149,12 @@ class ClosedLoopResult:
     u: np.ndarray
     driver: np.ndarray
     r_ref: np.ndarray
-    region_bound: np.ndarray
+    delta_max: np.ndarray
     slack: np.ndarray
     solve_time_s: np.ndarray
     step_status: tuple[str, ...]
-    fallback: tuple[str, ...]
-    stopped_by: str
+    fallback: tuple[Fallback, ...]
+    stopped_by: StoppedBy
     message: str
     events: tuple[dict[str, Any], ...]
     metrics: dict[str, Any] = field(default_factory=dict)
@@ -149,7 +169,7 @@ class ClosedLoopResult:
                 "Tb": self.u[:, 1], "X": self.pose[:, 0], "Y": self.pose[:, 1],
                 "psi": self.pose[:, 2], "delta_driver": self.driver[:, 0],
                 "Tb_driver": self.driver[:, 1], "r_ref": self.r_ref, "sideslip": self.sideslip,
-                "region_bound": self.region_bound, "slack": self.slack,
+                "region_bound": self.delta_max, "slack": self.slack,
                 "solve_time_ms": 1e3 * self.solve_time_s}
 
     def to_csv_text(self) -> str:
@@ -159,7 +179,7 @@ class ClosedLoopResult:
         arr = np.column_stack(list(cols.values()))
         for i in range(arr.shape[0]):
             vals = ["" if np.isnan(v) else f"{v:.10g}" for v in arr[i]]
-            buf.write(",".join(vals + [self.step_status[i], self.fallback[i]]) + "\n")
+            buf.write(",".join(vals + [self.step_status[i], self.fallback[i].value]) + "\n")
         return buf.getvalue()
 
     def to_dict(self) -> dict[str, Any]:
@@ -169,10 +189,11 @@ class ClosedLoopResult:
         return {"scenario": self.scenario, "controller": self.controller, "vx0": self.vx0,
                 "t": self.t.tolist(), "x": self.x.tolist(), "pose": self.pose.tolist(),
                 "u": self.u.tolist(), "driver": self.driver.tolist(), "r_ref": enc(self.r_ref),
-                "region_bound": enc(self.region_bound), "slack": enc(self.slack),
+                "delta_max": enc(self.delta_max), "slack": enc(self.slack),
                 "solve_time_s": self.solve_time_s.tolist(),
-                "step_status": list(self.step_status), "fallback": list(self.fallback),
-                "stopped_by": self.stopped_by, "message": self.message,
+                "step_status": list(self.step_status),
+                "fallback": [f.value for f in self.fallback],
+                "stopped_by": self.stopped_by.value, "message": self.message,
                 "events": list(self.events), "metrics": self.metrics}
 
     @classmethod
@@ -183,16 +204,18 @@ class ClosedLoopResult:
         return cls(d["scenario"], d["controller"], float(d["vx0"]), np.asarray(d["t"], float),
                    np.asarray(d["x"], float), np.asarray(d["pose"], float),
                    np.asarray(d["u"], float), np.asarray(d["driver"], float), dec(d["r_ref"]),
-                   dec(d["region_bound"]), dec(d["slack"]),
+                   dec(d["delta_max"]), dec(d["slack"]),
                    np.asarray(d["solve_time_s"], float), tuple(d["step_status"]),
-                   tuple(d["fallback"]), d["stopped_by"], d["message"], tuple(d["events"]),
+                   tuple(Fallback(f) for f in d["fallback"]), StoppedBy(d["stopped_by"]),
+                   d["message"], tuple(d["events"]),
                    dict(d["metrics"]))
 
 
 def run_closed_loop(sc: Scenario, controller: Controller, plant_vehicle: Vehicle | None = None,
                     *, dt: float | None = None, horizon: int | None = None,
-                    table: RegionTable | None = None, plant_table: RegionTable | None = None,
-                    settings: SimulationSettings | None = None) -> ClosedLoopResult:
+                    bound: RegionBound | None = None, plant_bound: RegionBound | None = None,
+                    settings: SimulationSettings | None = None, table: Any = None,
+                    plant_table: Any = None) -> ClosedLoopResult:
     """Run scenario ``sc`` with ``controller`` on the plant ``plant_vehicle``.
 
     Parameters
@@ -206,12 +229,14 @@ def run_closed_loop(sc: Scenario, controller: Controller, plant_vehicle: Vehicle
         Control step [s] (default: the controller's ``settings.dt``, else 0.02).
     horizon : int, optional
         Steps of the driver's preview (default: the controller's horizon, else 30).
-    table : RegionTable, optional
-        The controller's region, for the metrics (time outside, margin).
-    plant_table : RegionTable, optional
-        The plant's true region (road mismatch): time outside it is reported too.
+    bound : RegionBound, optional
+        The controller's region bound, for the metrics (time outside, margin).
+    plant_bound : RegionBound, optional
+        The plant's true region bound (road mismatch): time outside it is reported too.
     settings : SimulationSettings, optional
         Plant integrator settings (the pose and the spin stop are always on).
+    table, plant_table : RegionBound, optional
+        Deprecated names of ``bound`` and ``plant_bound``.
     """
     if not isinstance(sc, Scenario):
         raise TypeError(f"sc must be a Scenario (vehstab.ocp.scenario(name, vx)), got "
@@ -220,9 +245,15 @@ def run_closed_loop(sc: Scenario, controller: Controller, plant_vehicle: Vehicle
             callable(getattr(controller, "reset", None))):
         raise TypeError(f"controller must have step(t, x, request) and reset() (an LTVMPC, "
                         f"NMPC or DriverController), got {type(controller).__name__}")
-    for name, tab in (("table", table), ("plant_table", plant_table)):
-        if tab is not None and not isinstance(tab, RegionTable):
-            raise TypeError(f"{name} must be a RegionTable or None, got {type(tab).__name__}")
+    if table is not None or plant_table is not None:
+        import warnings
+
+        warnings.warn("run_closed_loop(table=, plant_table=) are deprecated: pass bound=, "
+                      "plant_bound=; the old names go in the next release",
+                      DeprecationWarning, stacklevel=2)
+        bound = bound if table is None else table
+        plant_bound = plant_bound if plant_table is None else plant_table
+    bound, plant_bound = as_bound(bound, "bound"), as_bound(plant_bound, "plant_bound")
     plant_vehicle = typed(plant_vehicle, Vehicle, "plant_vehicle", paper_vehicle)
     cs = getattr(controller, "settings", None)
     dt = dt or (cs.dt if cs is not None else 0.02)
@@ -241,7 +272,7 @@ def run_closed_loop(sc: Scenario, controller: Controller, plant_vehicle: Vehicle
         raise ValueError(f"t_final / dt = {sc.t_final:g} / {dt:g} = {K} control steps; the "
                          f"allowed maximum is {MAX_STEPS}")
     rows_t, rows_x, rows_u, rows_d = [], [], [], []
-    r_ref, bound, slack, times, sstat, fb = [], [], [], [], [], []
+    r_ref, dmax, slack, times, sstat, fb = [], [], [], [], [], []
     events: list[dict[str, Any]] = []
     message = f"reached t = {sc.t_final:g} s"
     for k in range(K):
@@ -256,7 +287,7 @@ def run_closed_loop(sc: Scenario, controller: Controller, plant_vehicle: Vehicle
         rows_u.append(u)
         rows_d.append([req.delta, req.Tb])
         r_ref.append(info.r_ref)
-        bound.append(info.region_bound)
+        dmax.append(info.delta_max)
         slack.append(float(np.max(info.slack)) if info.slack.size else 0.0)
         times.append(info.step_time_s)
         sstat.append(info.outcome.status.value if info.outcome is not None else "")
@@ -272,29 +303,30 @@ def run_closed_loop(sc: Scenario, controller: Controller, plant_vehicle: Vehicle
     rows_x.append(s.xa.copy())
     rows_u.append(rows_u[-1])
     rows_d.append(rows_d[-1])
-    for lst in (r_ref, bound, slack):
+    for lst in (r_ref, dmax, slack):
         lst.append(lst[-1])
     times.append(float("nan"))
     sstat.append("")
-    fb.append("")
+    fb.append(Fallback.NONE)
     X = np.array(rows_x)
     res_obj = ClosedLoopResult(
         sc.name, getattr(controller, "name", type(controller).__name__), sc.vx0,
         np.array(rows_t), X[:, :5], X[:, 5:8], np.array(rows_u), np.array(rows_d),
-        np.array(r_ref, float), np.array(bound, float), np.array(slack, float),
-        np.array(times, float), tuple(sstat), tuple(fb), s.stopped, message, tuple(events))
-    m = metrics(res_obj, controller, sc, table, plant_table)
+        np.array(r_ref, float), np.array(dmax, float), np.array(slack, float),
+        np.array(times, float), tuple(sstat), tuple(Fallback(f) for f in fb),
+        StoppedBy.of_plant(s.stopped), message, tuple(events))
+    m = metrics(res_obj, controller, sc, bound, plant_bound)
     return dataclasses.replace(res_obj, metrics=m)
 
 
-def _outside_time(res: ClosedLoopResult, table: RegionTable | None) -> float:
-    if table is None:
+def _outside_time(res: ClosedLoopResult, bound: RegionBound | None) -> float:
+    if bound is None:
         return float("nan")
-    return time_outside(res.t, res.u[:-1, 0], table(res.u[:-1, 1], res.x[:-1, 0]))
+    return time_outside(res.t, res.u[:-1, 0], bound(res.x[:-1, 0], res.u[:-1, 1]))
 
 
 def metrics(res: ClosedLoopResult, controller: Any, sc: Scenario,
-            table: RegionTable | None = None, plant_table: RegionTable | None = None
+            bound: RegionBound | None = None, plant_bound: RegionBound | None = None
             ) -> dict[str, Any]:
     """The run's metrics (see the README's list); NaN-free JSON (null where undefined)."""
     beta = np.abs(res.sideslip)
@@ -317,8 +349,8 @@ def metrics(res: ClosedLoopResult, controller: Any, sc: Scenario,
               lim.tb_max) | (du >= 0.999 * lim.delta_rate) | (dT >= 0.999 * lim.tb_rate))
         sat = float(np.sum(dts[at]))
     margin = None
-    if table is not None:
-        margin = min_margin(res.u[:-1, 0], table(res.u[:-1, 1], res.x[:-1, 0]))
+    if bound is not None:
+        margin = min_margin(res.u[:-1, 0], bound(res.x[:-1, 0], res.u[:-1, 1]))
     path_dev = None
     if sc.course is not None:
         path_dev = float(np.max(np.abs(res.pose[:, 1] - sc.course.y(res.pose[:, 0]))))
@@ -328,14 +360,14 @@ def metrics(res: ClosedLoopResult, controller: Any, sc: Scenario,
 
     m: dict[str, Any] = {
         "stable": is_stable(max_beta, res.stopped_by),
-        "stopped_by": res.stopped_by or "end_time",
+        "stopped_by": res.stopped_by.value,
         "max_sideslip_rad": max_beta,
         "yaw_rate_rms_error": float(np.sqrt(np.mean(err**2))) if err.size else None,
-        "time_outside_region_s": _outside_time(res, table) if table is not None else None,
-        "time_outside_plant_region_s": (_outside_time(res, plant_table)
-                                        if plant_table is not None else None),
+        "time_outside_region_s": _outside_time(res, bound) if bound is not None else None,
+        "time_outside_plant_region_s": (_outside_time(res, plant_bound)
+                                        if plant_bound is not None else None),
         "braking_distance_m": stop_dist,
-        "stopping_distance_m": stop_dist if res.stopped_by == "low_speed" else None,
+        "stopping_distance_m": stop_dist if res.stopped_by is StoppedBy.LOW_SPEED else None,
         "final_speed_mps": float(speed[-1]),
         "duration_s": float(res.t[-1]),
         "solve_time_ms": {"median": q(st, 50), "p90": q(st, 90), "p99": q(st, 99),

@@ -7,13 +7,14 @@ Each step:
    plan) from the measured state, and the model is linearised exactly (CasADi) along that
    rollout: ``x_{k+1} ~ F(xb_k, ub_k) + A_k (x_k - xb_k) + B_k (u_k - ub_k)``;
 2. the region ``|delta| <= delta_max(Tb, vx)`` becomes, per stage, two half-planes at the
-   planned ``Tb`` and speed (:func:`~vehstab.ocp.region_table.half_planes`), valid over a
+   planned ``Tb`` and speed (:func:`~vehstab.region.bound.half_planes`), valid over a
    trust window of Tb that is enforced as a bound; a slack ``s_k >= 0`` with an exact L1
    penalty keeps the QP feasible;
 3. the QP, in variables scaled to order one (states by their speed-dependent sizes, inputs
    by their limits), is updated **in place**: its sparsity pattern is fixed at set-up from
    the structural sparsity of the linearisation (entries that are exactly zero at
-   ``delta = 0`` stay in the pattern), only the numbers change; OSQP is warm-started;
+   ``delta = 0`` stay in the pattern), only the numbers change; OSQP is warm-started with
+   the previous primal (shifted by one stage) and dual;
 4. if the back-end does not converge within its iteration cap the controller falls back to
    the shifted previous plan, or, without one, to a safe input inside the region, and
    counts it.
@@ -31,21 +32,19 @@ import casadi as ca
 import numpy as np
 import scipy.sparse as sp
 
+from vehstab.core.outcome import SolveOutcome, casadi_outcome, osqp_outcome
 from vehstab.models import ModelForm, Vehicle
-from vehstab.status import Status
+from vehstab.region.bound import REGION_TOL, RegionBound, half_planes
 
 from .discretize import discrete_step, substeps
-from .region_table import RegionTable, half_planes
 from .safety import controller_arguments, fallback_input, step_inputs
-from .task import DriverRequest, MPCSettings, SolveOutcome, StepInfo, yaw_rate_reference
+from .task import DriverRequest, Fallback, MPCSettings, StepInfo, yaw_rate_reference
 
 __all__ = ["LTVMPC", "QPData"]
 
 _NX, _NU = 5, 2
 _SLACK_SCALE = 0.01  # rad per unit of scaled slack
 _SLACK_QUAD = 1.0    # quadratic weight on the scaled slack
-_REGION_TOL = 1e-5   # rad: half-planes tightened by the QP's tolerance, so applied inputs
-#                      lie inside the region, not on it within the solver's precision
 
 
 class QPData:
@@ -89,9 +88,11 @@ class LTVMPC:
     ----------
     vehicle : Vehicle, optional
         The controller's model of the vehicle (its belief; the plant may differ).
-    table : RegionTable, optional
-        The region; required when ``settings.region`` is true.
+    bound : RegionBound, optional
+        The region's bound; required when ``settings.region`` is true.
     settings : MPCSettings, optional
+    table : RegionBound, optional
+        Deprecated name of ``bound``.
 
     Examples
     --------
@@ -104,10 +105,10 @@ class LTVMPC:
 
     name = "ltv"
 
-    def __init__(self, vehicle: Vehicle | None = None, table: RegionTable | None = None,
-                 settings: MPCSettings | None = None) -> None:
-        self.vehicle, self.table, self.settings = controller_arguments(vehicle, table, settings,
-                                                                       "LTV-MPC")
+    def __init__(self, vehicle: Vehicle | None = None, bound: RegionBound | None = None,
+                 settings: MPCSettings | None = None, *, table: Any = None) -> None:
+        self.vehicle, self.bound, self.settings = controller_arguments(vehicle, bound, settings,
+                                                                       "LTVMPC", table)
         if self.settings.discretization != "rk4":
             raise ValueError(f"MPCSettings.discretization = {self.settings.discretization!r}: "
                              "the LTV-MPC linearises the RK4 map; collocation is for the NMPC")
@@ -240,7 +241,7 @@ class LTVMPC:
         self._fill(x, xb, xb_next, ub, Fv, Av, Bv, d_req, t_req, u_prev)
         outcome, z = self._solve()
         info_area = self.last_qp.get("area", np.zeros(N))
-        fallback = ""
+        fallback = Fallback.NONE
         if outcome.ok and z is not None:
             U = z[self._idx()[1]:self._idx()[2]].reshape(N, _NU) * self._us
             S = z[self._idx()[2]:] * _SLACK_SCALE
@@ -253,12 +254,12 @@ class LTVMPC:
             self.n_fallbacks += 1
             S = np.zeros(N)
             u, self._plan_u, fallback = fallback_input(self._plan_u, x, request, u_prev, st,
-                                                       self.table)
+                                                       self.bound)
         self._u_prev = u.copy()
-        bound = float(self.table(u[1], x[0])) if (st.region and self.table is not None) \
+        delta_max = float(self.bound(x[0], u[1])) if (st.region and self.bound is not None) \
             else float("nan")
         r_ref = float(yaw_rate_reference(request.delta, x[0], self.vehicle))
-        info = StepInfo(outcome, fallback, bound, np.maximum(S, 0.0), r_ref, info_area,
+        info = StepInfo(outcome, fallback, delta_max, np.maximum(S, 0.0), r_ref, info_area,
                         time.perf_counter() - t0, self._plan_u.copy())
         return u, info
 
@@ -323,7 +324,7 @@ class LTVMPC:
         r0 += _NU * N
         # region half-planes: sgn*delta - a Tb - s <= c - a Tb_bar
         if st.region:
-            c, a, area = half_planes(self.table, ub[:, 1], xb[0, :], st.tb_window)
+            c, a, area = half_planes(self.bound, xb[0, :], ub[:, 1], st.tb_window)
         else:
             c, a, area = np.full(N, 1e3), np.zeros(N), np.zeros(N)
         self.last_qp["area"] = area
@@ -333,7 +334,7 @@ class LTVMPC:
                 a_vals.append(np.array([sgn * us[0], -a[k] * us[1], -_SLACK_SCALE]))
                 rr = r0 + 2 * k + (0 if sgn > 0 else 1)
                 lo[rr] = -np.inf
-                hi[rr] = c[k] - a[k] * ub[k, 1] - _REGION_TOL
+                hi[rr] = c[k] - a[k] * ub[k, 1] - REGION_TOL
         r0 += 2 * N
         a_vals.append(np.ones(N))
         lo[r0:r0 + N] = 0.0
@@ -388,26 +389,15 @@ class LTVMPC:
             self._backend.setup(qp.P, qp.q, qp.A, qp.l, qp.u, **opts)
         else:
             self._backend.update(q=qp.q, l=qp.l, u=qp.u, Px=qp.P.data, Ax=qp.A.data)
-            zprev = self.last_qp.get("z")
-            if zprev is not None:  # the previous solution shifted by one stage
-                self._backend.warm_start(x=self._shift(zprev))
+            zprev, yprev = self.last_qp.get("z"), self.last_qp.get("y")
+            if zprev is not None:
+                # the previous primal shifted by one stage, and the previous dual as it was:
+                # measured over the suite's scenarios at 30 and 50 m/s, the dual shifted by
+                # a stage too costs 15 % more OSQP iterations (109,200 against 95,020)
+                self._backend.warm_start(x=self._shift(zprev), y=yprev)
         res = self._backend.solve(raise_error=False)
-        info = res.info
-        text = str(info.status)
-        solved = text in ("solved",)
-        if solved:
-            status = Status.SUCCESS
-        elif "max_iter" in text or "maximum iterations" in text:
-            status = Status.MAX_ITERATIONS
-        elif "infeasible" in text:
-            status = Status.INFEASIBLE
-        elif "inaccurate" in text:
-            status = Status.NOT_CONVERGED
-        else:
-            status = Status.FAILED
-        out = SolveOutcome(status, int(info.iter), float(info.solve_time),
-                           float(info.prim_res), float(info.dual_res), text, text)
-        z = np.asarray(res.x, float) if solved else None
+        out = osqp_outcome(res.info)
+        z = np.asarray(res.x, float) if out.ok else None
         if z is not None:
             self.last_qp["z"], self.last_qp["y"] = z, np.asarray(res.y, float)
         return out, z
@@ -442,16 +432,11 @@ class LTVMPC:
         sol = self._backend(h=ca.DM(self._h_sp, hv), g=qp.q, a=ca.DM(self._a_sp, qp.A.data),
                             lba=lba, uba=uba, lbx=-np.inf, ubx=np.inf)
         dt = time.perf_counter() - t0
-        stats = self._backend.stats()
-        text = str(stats.get("return_status", ""))
-        ok = bool(stats.get("success", False))
         z = np.asarray(sol["x"], float).ravel()
         Az = qp.A @ z
         pres = float(np.max(np.maximum(np.maximum(lba - Az, Az - uba), 0.0)))
-        status = Status.SUCCESS if ok else (Status.MAX_ITERATIONS if "iter" in text.lower()
-                                            else Status.NOT_CONVERGED)
-        out = SolveOutcome(status, int(stats.get("iter_count", stats.get("iter", -1)) or -1),
-                           dt, pres, float("nan"), text, text)
+        out = casadi_outcome(self._backend.stats(), st.qp, dt, pres)
+        ok = out.ok
         if ok:
             self.last_qp["z"] = z
             self.last_qp["y"] = np.asarray(sol["lam_a"], float).ravel()

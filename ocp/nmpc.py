@@ -3,7 +3,7 @@
 Multiple shooting (:class:`~vehstab.ocp.transcription.MultipleShootingOCP`) over the 5-state
 model discretised by RK4 with sub-steps for the lowest speed of the horizon (one NLP per
 sub-step count, built on first use), the smooth region constraint
-``|delta_k| <= delta_max(Tb_k, vx_k)`` as a CasADi expression of the region table with an
+``|delta_k| <= delta_max(vx_k, Tb_k)`` as a CasADi expression of the region's bound with an
 exact L1 slack, Ipopt warm-started from the shifted previous solution (or CasADi's SQP
 method with a QP back-end). By default the NLP is built from one compiled stage Function
 mapped over the horizon (:meth:`MultipleShootingOCP.build_stagewise`, Gauss-Newton
@@ -22,16 +22,15 @@ import casadi as ca
 import numpy as np
 
 from vehstab.models import ModelForm, Vehicle
+from vehstab.region.bound import REGION_TOL, RegionBound, clip_to_bound
 
 from .discretize import collocation_step, rk4_step, substeps
-from .region_table import RegionTable
-from .safety import controller_arguments, fallback_input, step_inputs
-from .task import DriverRequest, MPCSettings, StepInfo, yaw_rate_reference
+from .safety import SAFE_SHARE, controller_arguments, fallback_input, step_inputs
+from .task import DriverRequest, Fallback, MPCSettings, StepInfo, yaw_rate_reference
 from .transcription import MultipleShootingOCP, OCPSolver
 
 __all__ = ["NMPC"]
 
-_REGION_TOL = 1e-5
 
 
 class NMPC:
@@ -41,17 +40,19 @@ class NMPC:
     ----------
     vehicle : Vehicle, optional
         The controller's model (its belief).
-    table : RegionTable, optional
-        Required when ``settings.region`` is true.
+    bound : RegionBound, optional
+        The region's bound; required when ``settings.region`` is true.
     settings : MPCSettings, optional
+    table : RegionBound, optional
+        Deprecated name of ``bound``.
     """
 
     name = "nmpc"
 
-    def __init__(self, vehicle: Vehicle | None = None, table: RegionTable | None = None,
-                 settings: MPCSettings | None = None) -> None:
-        self.vehicle, self.table, self.settings = controller_arguments(vehicle, table, settings,
-                                                                       "NMPC")
+    def __init__(self, vehicle: Vehicle | None = None, bound: RegionBound | None = None,
+                 settings: MPCSettings | None = None, *, table: Any = None) -> None:
+        self.vehicle, self.bound, self.settings = controller_arguments(vehicle, bound, settings,
+                                                                       "NMPC", table)
         self.p = self.vehicle.to_vector()
         self._solvers: dict[int, OCPSolver] = {}
         self._active: int | None = None
@@ -88,7 +89,7 @@ class NMPC:
         def residuals(x: Any, u: Any, k: int) -> Any:
             xn = ocp.x(k + 1)  # cost on the state at the end of the stage
             beta = xn[1] / ca.fmax(xn[0], 1.0)
-            prev = ocp.u(k - 1) if k > 0 else ocp._uprev
+            prev = ocp.u(k - 1) if k > 0 else ocp.u_prev
             du = u - prev
             return ca.vertcat((xn[2] - r_ref[k]) / W.yaw_rate, beta / W.sideslip,
                               (u[0] - d_req[k]) / W.delta, (u[1] - t_req[k]) / W.tb,
@@ -96,7 +97,7 @@ class NMPC:
 
         ocp.bounds(u_lb=[-lim.delta, 0.0], u_ub=[lim.delta, lim.tb_max],
                    x_lb=[0.5, -np.inf, -np.inf, 0.0, 0.0])
-        region = bool(st.region and self.table is not None)
+        region = bool(st.region and self.bound is not None)
         kind = "ipopt" if st.nlp == "ipopt" else "sqp"
         if self.stagewise:
             stage = self._stage_function(F, ocp.xs, ocp.us, region)
@@ -114,10 +115,10 @@ class NMPC:
         ocp.least_squares(residuals)
         ocp.rate_limit([lim.delta_rate * st.dt, lim.tb_rate * st.dt])
         if region:
-            fn = self.table.function()
-            # |delta| <= bound, as two smooth inequalities; slack costs W.slack per rad
+            fn = self.bound.function()
+            # |delta| <= delta_max, as two smooth inequalities; slack costs W.slack per rad
             ocp.path_constraint(lambda x, u, k: ca.vertcat(
-                u[0] - fn(u[1], x[0]) + _REGION_TOL, -u[0] - fn(u[1], x[0]) + _REGION_TOL),
+                u[0] - fn(x[0], u[1]) + REGION_TOL, -u[0] - fn(x[0], u[1]) + REGION_TOL),
                 -np.inf, 0.0, soft=W.slack)
         opts: dict[str, Any] = {"expand": True}  # SX graph: 2-3x faster than MX here
         opts.update(st.solver_options)
@@ -140,8 +141,8 @@ class NMPC:
         X, Uu, Xn, Up = x * xs, u * us, xn * xs, up * us
         g = [xn - F(X, Uu, p) / xs, u - up]
         if region:
-            b = self.table.function()(Uu[1], X[0])
-            g.append(ca.vertcat(Uu[0] - b + _REGION_TOL - s, -Uu[0] - b + _REGION_TOL - s))
+            dmax = self.bound.function()(X[0], Uu[1])
+            g.append(ca.vertcat(Uu[0] - dmax + REGION_TOL - s, -Uu[0] - dmax + REGION_TOL - s))
         beta = Xn[1] / ca.fmax(Xn[0], 1.0)
         du = Uu - Up
         r = ca.vertcat((Xn[2] - q[0]) / W.yaw_rate, beta / W.sideslip,
@@ -175,15 +176,14 @@ class NMPC:
         r_ref = yaw_rate_reference(d_req, vx_plan, self.vehicle)
         params = {"r_ref": r_ref, "delta_req": d_req, "Tb_req": t_req}
         guess = None
-        if solver._last is None:
+        if not solver.warm:
             ug = np.column_stack([np.clip(d_req, -lim.delta, lim.delta),
                                   np.clip(t_req, 0, lim.tb_max)])
-            if st.region and self.table is not None:
-                b = self.table(ug[:, 1], np.full(N, x[0]))
-                ug[:, 0] = np.clip(ug[:, 0], -0.9 * b, 0.9 * b)
+            if st.region and self.bound is not None:
+                ug[:, 0] = clip_to_bound(self.bound, ug[:, 0], x[0], ug[:, 1], SAFE_SHARE)
             guess = (np.tile(x, (N + 1, 1)), ug)
         sol = solver.solve(x, self.p, u_prev, params, guess)
-        fallback = ""
+        fallback = Fallback.NONE
         slack = np.zeros(N)
         if sol.outcome.ok:
             self._plan_u, self._plan_x = sol.u.copy(), sol.x.copy()
@@ -194,14 +194,14 @@ class NMPC:
             self.n_nonconverged += 1
             self.n_fallbacks += 1
             u, self._plan_u, fallback = fallback_input(self._plan_u, x, request, u_prev, st,
-                                                       self.table)
+                                                       self.bound)
             solver.reset()
         u[0] = float(np.clip(u[0], -lim.delta, lim.delta))
         u[1] = float(np.clip(u[1], 0.0, lim.tb_max))
         self._u_prev = u.copy()
-        bound = float(self.table(u[1], x[0])) if (st.region and self.table is not None) \
+        delta_max = float(self.bound(x[0], u[1])) if (st.region and self.bound is not None) \
             else float("nan")
-        info = StepInfo(sol.outcome, fallback, bound, np.maximum(slack, 0.0),
+        info = StepInfo(sol.outcome, fallback, delta_max, np.maximum(slack, 0.0),
                         float(yaw_rate_reference(request.delta, x[0], self.vehicle)),
                         np.zeros(N), time.perf_counter() - t0, self._plan_u.copy())
         return u, info

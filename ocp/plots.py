@@ -8,8 +8,9 @@ from typing import Any
 
 import numpy as np
 
+from vehstab.region.bound import RegionBound
+
 from .closed_loop import STABLE_SIDESLIP, ClosedLoopResult
-from .region_table import RegionTable
 
 __all__ = ["plot_run", "plot_region_path", "plot_ground_path", "plot_mismatch"]
 
@@ -22,7 +23,7 @@ def _title(res: ClosedLoopResult) -> str:
             f"ended by {m.get('stopped_by', '?')})")
 
 
-def plot_run(res: ClosedLoopResult, table: RegionTable | None = None, fig: Any = None) -> Any:
+def plot_run(res: ClosedLoopResult, bound: RegionBound | None = None, fig: Any = None) -> Any:
     """Time histories: speed, sideslip, yaw rate and its reference, steering with the
     region's bound at the current speed and torque, braking torque, and
     ``|delta| / delta_max(Tb(t), vx(t))``."""
@@ -44,19 +45,19 @@ def plot_run(res: ClosedLoopResult, table: RegionTable | None = None, fig: Any =
     ax[2].set_ylabel("yaw rate [rad/s]")
     ax[3].plot(t, res.u[:, 0], label="applied delta")
     ax[3].plot(t, res.driver[:, 0], ":", label="driver's delta")
-    bound = res.region_bound
-    if table is not None:
-        bound = table(res.u[:, 1], res.x[:, 0])
-    if np.any(np.isfinite(bound)):
-        ax[3].fill_between(t, -bound, bound, color="g", alpha=0.15,
-                           label="region |delta| < delta_max(Tb, vx)")
+    dmax = res.delta_max
+    if bound is not None:
+        dmax = bound(res.x[:, 0], res.u[:, 1])
+    if np.any(np.isfinite(dmax)):
+        ax[3].fill_between(t, -dmax, dmax, color="g", alpha=0.15,
+                           label="region |delta| < delta_max(vx, Tb)")
     ax[3].set_ylabel("steering angle [rad]")
     ax[4].plot(t, res.u[:, 1], label="applied Tb")
     ax[4].plot(t, res.driver[:, 1], ":", label="driver's Tb")
     ax[4].set_ylabel("braking torque [N m]")
     ax[4].set_xlabel("time [s]")
     with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = np.abs(res.u[:, 0]) / bound
+        ratio = np.abs(res.u[:, 0]) / dmax
     ax[5].plot(t, ratio, label="|delta| / delta_max(vx(t), Tb(t))")
     ax[5].axhline(1.0, color="r", ls=":", lw=1, label="region boundary")
     ax[5].set_ylabel("region use [-]")
@@ -69,17 +70,17 @@ def plot_run(res: ClosedLoopResult, table: RegionTable | None = None, fig: Any =
     return fig
 
 
-def plot_region_path(res: ClosedLoopResult, table: RegionTable, fig: Any = None) -> Any:
+def plot_region_path(res: ClosedLoopResult, bound: RegionBound, fig: Any = None) -> Any:
     """The run's (delta, Tb) path over the region at its first and last speeds."""
     import matplotlib.pyplot as plt
 
     fig = fig or plt.figure(figsize=(7, 5))
     ax = fig.add_subplot(111)
-    tb = np.linspace(table.tb[0], table.tb[-1], 401)
+    tb = np.linspace(bound.tb[0], bound.tb[-1], 401)
     for v, style in ((res.x[0, 0], "-"), (res.x[-1, 0], "--")):
-        b = table(tb, np.full_like(tb, v))
-        ax.plot(b, tb, "k" + style, label=f"region bound at {v:.1f} m/s")
-        ax.plot(-b, tb, "k" + style)
+        dmax = bound(np.full_like(tb, v), tb)
+        ax.plot(dmax, tb, "k" + style, label=f"region bound delta_max at {v:.1f} m/s")
+        ax.plot(-dmax, tb, "k" + style)
     sc = ax.scatter(res.u[:, 0], res.u[:, 1], c=res.t, s=6, cmap="viridis", label="applied")
     ax.plot(res.driver[:, 0], res.driver[:, 1], "r:", lw=1, label="driver's request")
     fig.colorbar(sc, ax=ax, label="time [s]")

@@ -3,36 +3,55 @@ fallback input when its solver does not converge."""
 
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 import numpy as np
 
-from vehstab._settings import typed
+from vehstab.core.settings import typed
 from vehstab.models import Vehicle, paper_vehicle
+from vehstab.region.bound import RegionBound, clip_to_bound
 
-from .region_table import RegionTable
-from .task import DriverRequest, Limits, MPCSettings
+from .task import DriverRequest, Fallback, Limits, MPCSettings
 
 __all__ = ["controller_arguments", "rate_limit", "safe_input", "fallback_input", "as_state",
-           "step_inputs"]
+           "step_inputs", "SAFE_SHARE"]
+
+#: Share of the region's bound a safe input's steering may use (a margin for the speed and
+#: torque changing within the step).
+SAFE_SHARE = 0.9
 
 
-def controller_arguments(vehicle: Vehicle | None, table: RegionTable | None,
-                         settings: MPCSettings | None, what: str
-                         ) -> tuple[Vehicle, RegionTable | None, MPCSettings]:
-    """Checked ``(vehicle, table, settings)`` of a controller's constructor."""
+def as_bound(bound: Any, name: str = "bound") -> RegionBound | None:
+    """``bound`` checked to be a RegionBound (a deprecated ``RegionTable`` is unwrapped)."""
+    if bound is None:
+        return None
+    inner = getattr(bound, "bound", None)
+    if isinstance(inner, RegionBound):  # the deprecated RegionTable wrapper
+        return inner
+    if not isinstance(bound, RegionBound):
+        raise TypeError(f"{name} must be a RegionBound, got {type(bound).__name__}")
+    return bound
+
+
+def controller_arguments(vehicle: Vehicle | None, bound: RegionBound | None,
+                         settings: MPCSettings | None, what: str, table: Any = None
+                         ) -> tuple[Vehicle, RegionBound | None, MPCSettings]:
+    """Checked ``(vehicle, bound, settings)`` of a controller's constructor (``table=`` is
+    the deprecated name of ``bound=``)."""
+    if table is not None:
+        warnings.warn(f"{what}(table=...) is deprecated: pass bound=... (a RegionBound); the "
+                      "old name goes in the next release", DeprecationWarning, stacklevel=3)
+        if bound is not None:
+            raise TypeError("give bound= or the deprecated table=, not both")
+        bound = table
     vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
-    if not isinstance(vehicle, Vehicle):
-        raise TypeError(f"vehicle must be a Vehicle, got {type(vehicle).__name__}")
     settings = typed(settings, MPCSettings, "settings")
-    if not isinstance(settings, MPCSettings):
-        raise TypeError(f"settings must be MPCSettings, got {type(settings).__name__}")
-    if settings.region and table is None:
-        raise ValueError(f"table: the region-constrained {what} needs a RegionTable "
+    bound = as_bound(bound)
+    if settings.region and bound is None:
+        raise ValueError(f"bound: the region-constrained {what} needs a RegionBound "
                          "(or settings.region = False)")
-    if table is not None and not isinstance(table, RegionTable):
-        raise TypeError(f"table must be a RegionTable, got {type(table).__name__}")
-    return vehicle, table, settings
+    return vehicle, bound, settings
 
 
 def rate_limit(u: np.ndarray, u_prev: np.ndarray, limits: Limits, dt: float) -> np.ndarray:
@@ -47,35 +66,34 @@ def rate_limit(u: np.ndarray, u_prev: np.ndarray, limits: Limits, dt: float) -> 
 
 
 def safe_input(x: np.ndarray, request: DriverRequest, u_prev: np.ndarray,
-               settings: MPCSettings, table: RegionTable | None) -> np.ndarray:
+               settings: MPCSettings, bound: RegionBound | None) -> np.ndarray:
     """A safe input inside the region: the driver's torque (rate-limited), and the driver's
-    steering clipped to 90 % of the region's bound at that torque and the current speed."""
+    steering clipped to :data:`SAFE_SHARE` of the region's bound at that torque and the
+    current speed."""
     u = rate_limit(np.array([request.delta, request.Tb]), u_prev, settings.limits, settings.dt)
-    if settings.region and table is not None:
-        b = 0.9 * float(table(u[1], x[0]))
-        u[0] = float(np.clip(u[0], -b, b))
+    if settings.region and bound is not None:
+        u[0] = float(clip_to_bound(bound, u[0], x[0], u[1], SAFE_SHARE))
     return u
 
 
 def fallback_input(plan_u: np.ndarray | None, x: np.ndarray, request: DriverRequest,
-                   u_prev: np.ndarray, settings: MPCSettings, table: RegionTable | None
-                   ) -> tuple[np.ndarray, np.ndarray, str]:
+                   u_prev: np.ndarray, settings: MPCSettings, bound: RegionBound | None
+                   ) -> tuple[np.ndarray, np.ndarray, Fallback]:
     """The input when a solve failed: the shifted previous plan's first input, else a safe
     input; rate-limited and, with the region, clipped to its bound. Returns ``(u, new plan,
-    kind)`` with kind ``"shifted_plan"`` or ``"safe_input"``."""
+    kind)``."""
     N = settings.horizon
     if plan_u is not None:
-        kind = "shifted_plan"
+        kind = Fallback.SHIFTED_PLAN
         u = plan_u[min(1, N - 1)].copy()
         plan = np.vstack([plan_u[1:], plan_u[-1:]])
     else:
-        kind = "safe_input"
-        u = safe_input(x, request, u_prev, settings, table)
+        kind = Fallback.SAFE_INPUT
+        u = safe_input(x, request, u_prev, settings, bound)
         plan = np.tile(u, (N, 1))
     u = rate_limit(u, u_prev, settings.limits, settings.dt)
-    if settings.region and table is not None:
-        b = float(table(u[1], x[0]))
-        u[0] = float(np.clip(u[0], -b, b))
+    if settings.region and bound is not None:
+        u[0] = float(clip_to_bound(bound, u[0], x[0], u[1]))
     return u, plan, kind
 
 

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from vehstab._settings import typed
+from vehstab.core.settings import typed
 from vehstab.models import Vehicle, paper_vehicle
 
 from .task import DriverRequest

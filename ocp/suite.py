@@ -2,8 +2,8 @@
 
 Runs are independent and deterministic (no randomness; the same inputs give the same
 metrics, solve times aside), so they are spread over processes (or a Dask client) with
-:func:`vehstab.region.speed.parallel_map`. Each worker loads the region tables from the
-disk cache the parent filled.
+:func:`vehstab.core.executor.parallel_map`. The region bounds are built or loaded once, here,
+and handed to the workers as objects (their arrays), so a worker reads no file.
 """
 
 from __future__ import annotations
@@ -13,13 +13,14 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from vehstab._settings import typed
+from vehstab.core.executor import parallel_map
+from vehstab.core.settings import typed
 from vehstab.models import Vehicle, paper_vehicle
+from vehstab.region.bound import BoundSettings, RegionBound, region_bound
 
 from .closed_loop import ClosedLoopResult, DriverController, run_closed_loop
 from .ltv import LTVMPC
 from .nmpc import NMPC
-from .region_table import RegionTable, TableSettings, region_table
 from .scenarios import SCENARIOS, scenario
 from .task import CONTROLLERS, MPCSettings
 
@@ -35,20 +36,20 @@ SUMMARY_KEYS = ("stable", "stopped_by", "max_sideslip_rad", "yaw_rate_rms_error"
                 "solve_time_ms_median", "solve_time_ms_p99", "solve_time_ms_max")
 
 
-def make_controller(name: str, vehicle: Vehicle, table: RegionTable | None,
+def make_controller(name: str, vehicle: Vehicle, bound: RegionBound | None,
                     settings: MPCSettings | None = None) -> Any:
     """A controller by name (:data:`CONTROLLERS`) with the controller's vehicle model."""
     st = typed(settings, MPCSettings, "settings")
     if name == "driver":
-        return DriverController(vehicle, table)
+        return DriverController(vehicle, bound)
     if name == "ltv":
-        return LTVMPC(vehicle, table, _replace(st, region=True))
+        return LTVMPC(vehicle, bound, _replace(st, region=True))
     if name == "ltv-noregion":
-        c = LTVMPC(vehicle, table, _replace(st, region=False))
+        c = LTVMPC(vehicle, bound, _replace(st, region=False))
         c.name = "ltv-noregion"
         return c
     if name == "nmpc":
-        return NMPC(vehicle, table, _replace(st, region=True))
+        return NMPC(vehicle, bound, _replace(st, region=True))
     raise ValueError(f"controller = {name!r} is not one of {', '.join(CONTROLLERS)}")
 
 
@@ -59,52 +60,63 @@ def _replace(st: MPCSettings, **kw: Any) -> MPCSettings:
 
 
 def run_one(job: dict[str, Any]) -> dict[str, Any]:
-    """One run from plain data (for worker processes): keys ``scenario``, ``vx``,
-    ``controller``, ``vehicle``, ``plant_vehicle`` (dicts), ``settings`` (MPCSettings
-    dict), ``table_settings``, ``cache`` (folder or True). Returns the result's dict."""
+    """One run from plain data and the bounds themselves (for worker processes): keys
+    ``scenario``, ``vx``, ``controller``, ``vehicle``, ``plant_vehicle`` (dicts),
+    ``settings`` (MPCSettings dict), ``bound``, ``plant_bound`` (RegionBound objects,
+    pickled as their arrays: a worker reads no file), ``t_final``. Returns the result's
+    dict."""
     vehicle = Vehicle.from_dict(job["vehicle"])
     plant = Vehicle.from_dict(job["plant_vehicle"])
-    ts = TableSettings.from_dict(job["table_settings"])
-    cache = job.get("cache", True)
-    table = region_table(vehicle, ts, cache=cache)
-    plant_table = table if plant == vehicle else region_table(plant, ts, cache=cache)
+    bound, plant_bound = job["bound"], job["plant_bound"]
     st = MPCSettings.from_dict(job["settings"])
-    ctrl = make_controller(job["controller"], vehicle, table, st)
+    ctrl = make_controller(job["controller"], vehicle, bound, st)
     sc = scenario(job["scenario"], float(job["vx"]), vehicle, float(job.get("t_final", 8.0)))
-    res = run_closed_loop(sc, ctrl, plant, table=table, plant_table=plant_table)
+    res = run_closed_loop(sc, ctrl, plant, bound=bound, plant_bound=plant_bound)
     d = res.to_dict()
     d["metrics"]["belief_mu"] = vehicle.mu
     d["metrics"]["plant_mu"] = plant.mu
     return d
 
 
+def _bound_settings(bound_settings: Any, table_settings: Any) -> BoundSettings:
+    if table_settings is not None:
+        import warnings
+
+        warnings.warn("table_settings= is deprecated: pass bound_settings=; the old name goes "
+                      "in the next release", DeprecationWarning, stacklevel=3)
+        bound_settings = table_settings
+    return typed(bound_settings, BoundSettings, "bound_settings")
+
+
 def run_suite(scenarios: Sequence[str], controllers: Sequence[str], speeds: Sequence[float],
               vehicle: Vehicle | None = None, plant_vehicle: Vehicle | None = None,
-              settings: MPCSettings | None = None, table_settings: TableSettings | None = None,
-              *, cache: bool | str | Path = True, executor: Any = None,
-              progress: bool = False, t_final: float = 8.0) -> list[ClosedLoopResult]:
-    """Every scenario x controller x speed, in input order. The region tables of the
-    controller's and the plant's vehicle are computed (or loaded) first, here."""
+              settings: MPCSettings | None = None, bound_settings: BoundSettings | None = None,
+              *, bound: RegionBound | None = None, plant_bound: RegionBound | None = None,
+              cache: bool | str | Path = True, executor: Any = None,
+              progress: bool = False, t_final: float = 8.0,
+              table_settings: Any = None) -> list[ClosedLoopResult]:
+    """Every scenario x controller x speed, in input order. The region bounds of the
+    controller's and the plant's vehicle are taken as given, or computed (or loaded from
+    the cache) once, here, and handed to every run."""
     vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
-    plant_vehicle = plant_vehicle or vehicle
+    plant_vehicle = typed(plant_vehicle, Vehicle, "plant_vehicle", lambda: vehicle)
     st = typed(settings, MPCSettings, "settings")
-    ts = typed(table_settings, TableSettings, "table_settings")
+    bs = _bound_settings(bound_settings, table_settings)
     for s in scenarios:
         if s not in SCENARIOS:
             raise ValueError(f"scenario = {s!r} is not one of {', '.join(SCENARIOS)}")
     for c in controllers:
         if c not in CONTROLLERS:
             raise ValueError(f"controller = {c!r} is not one of {', '.join(CONTROLLERS)}")
-    region_table(vehicle, ts, cache=cache, executor=executor, progress=progress)
-    if plant_vehicle != vehicle:
-        region_table(plant_vehicle, ts, cache=cache, executor=executor, progress=progress)
+    if bound is None:
+        bound = region_bound(vehicle, bs, cache=cache, executor=executor, progress=progress)
+    if plant_bound is None:
+        plant_bound = bound if plant_vehicle == vehicle else region_bound(
+            plant_vehicle, bs, cache=cache, executor=executor, progress=progress)
     jobs = [{"scenario": s, "vx": float(v), "controller": c, "vehicle": vehicle.to_dict(),
              "plant_vehicle": plant_vehicle.to_dict(), "settings": st.to_dict(),
-             "table_settings": ts.to_dict(), "cache": str(cache) if not isinstance(cache, bool)
-             else cache, "t_final": t_final}
+             "bound": bound, "plant_bound": plant_bound, "t_final": t_final}
             for s in scenarios for v in speeds for c in controllers]
-    from vehstab.region.speed import parallel_map
-
     out = parallel_map(run_one, jobs, executor, progress, desc="closed-loop runs")
     return [ClosedLoopResult.from_dict(d) for d in out]
 
@@ -177,9 +189,10 @@ def summary_markdown(rows: Sequence[dict[str, Any]],
 def mismatch_study(scenario_name: str, vx: float, controllers: Sequence[str] = ("ltv", "nmpc"),
                    plant_mus: Sequence[float] = (0.9, 0.8, 0.7), vehicle: Vehicle | None = None,
                    settings: MPCSettings | None = None,
-                   table_settings: TableSettings | None = None, *,
+                   bound_settings: BoundSettings | None = None, *,
                    cache: bool | str | Path = True, executor: Any = None,
-                   progress: bool = False) -> list[dict[str, Any]]:
+                   progress: bool = False, table_settings: Any = None
+                   ) -> list[dict[str, Any]]:
     """Road mismatch: the plant at each ``plant_mus``; the controller believing the
     vehicle's own mu (1.0 by default), and believing the plant's mu. One row per run with
     ``controller``, ``belief`` (``"nominal"`` / ``"matched"``), ``plant_mu``, ``belief_mu``,
@@ -187,22 +200,19 @@ def mismatch_study(scenario_name: str, vx: float, controllers: Sequence[str] = (
     ``time_outside_plant_region_s`` (the plant's true region)."""
     vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
     st = typed(settings, MPCSettings, "settings")
-    ts = typed(table_settings, TableSettings, "table_settings")
-    from vehstab.region.speed import parallel_map
-
+    bs = _bound_settings(bound_settings, table_settings)
+    nominal = region_bound(vehicle, bs, cache=cache, executor=executor, progress=progress)
     jobs = []
     tags = []
     for mu in plant_mus:
         plant = vehicle.with_values({"mu": float(mu)})
-        region_table(plant, ts, cache=cache, executor=executor, progress=progress)
+        pb = region_bound(plant, bs, cache=cache, executor=executor, progress=progress)
         for c in controllers:
-            for belief, model in (("nominal", vehicle), ("matched", plant)):
+            for belief, model, b in (("nominal", vehicle, nominal), ("matched", plant, pb)):
                 jobs.append({"scenario": scenario_name, "vx": float(vx), "controller": c,
                              "vehicle": model.to_dict(), "plant_vehicle": plant.to_dict(),
-                             "settings": st.to_dict(), "table_settings": ts.to_dict(),
-                             "cache": str(cache) if not isinstance(cache, bool) else cache})
+                             "settings": st.to_dict(), "bound": b, "plant_bound": pb})
                 tags.append((c, belief, float(mu), model.mu))
-    region_table(vehicle, ts, cache=cache, executor=executor, progress=progress)
     out = parallel_map(run_one, jobs, executor, progress, desc="road mismatch")
     rows = []
     for (c, belief, mu, bmu), d in zip(tags, out, strict=True):

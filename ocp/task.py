@@ -23,16 +23,18 @@ with ``sideslip = vy / vx`` and ``d`` the change over one control step; the ``s_
 from __future__ import annotations
 
 import dataclasses
+import enum
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from vehstab._settings import check_keys
+from vehstab.core.outcome import SolveOutcome
+from vehstab.core.settings import check_keys
 from vehstab.models import Vehicle
-from vehstab.status import Status
 
 __all__ = ["Limits", "Weights", "MPCSettings", "DriverRequest", "SolveOutcome", "StepInfo",
+           "Fallback",
            "yaw_rate_reference", "understeer_gradient", "max_lateral_acceleration",
            "DT_RANGE"]
 
@@ -290,38 +292,18 @@ class DriverRequest:
         return d, np.maximum(t, 0.0)
 
 
-@dataclass(frozen=True)
-class SolveOutcome:
-    """One solve's outcome, the same for every back-end.
+class Fallback(str, enum.Enum):
+    """Which input a controller applied when it did not use its solution: ``NONE`` (the
+    solution was used), ``SHIFTED_PLAN`` (the previous plan, shifted by one step) or
+    ``SAFE_INPUT`` (the driver's request, the steering clipped to the region's bound, both
+    rate-limited)."""
 
-    Attributes
-    ----------
-    status : Status
-    iterations : int
-    solve_time_s : float
-        The back-end's own solve time [s].
-    primal_residual, dual_residual : float
-    message : str
-    backend_status : str
-        The back-end's own status text.
-    """
+    NONE = ""
+    SHIFTED_PLAN = "shifted_plan"
+    SAFE_INPUT = "safe_input"
 
-    status: Status
-    iterations: int
-    solve_time_s: float
-    primal_residual: float
-    dual_residual: float
-    message: str
-    backend_status: str
-
-    @property
-    def ok(self) -> bool:
-        return self.status is Status.SUCCESS
-
-    def to_dict(self) -> dict[str, Any]:
-        d = dataclasses.asdict(self)
-        d["status"] = self.status.value
-        return d
+    def __bool__(self) -> bool:  # "was a fallback used?"
+        return self is not Fallback.NONE
 
 
 @dataclass(frozen=True)
@@ -332,11 +314,11 @@ class StepInfo:
     ----------
     outcome : SolveOutcome or None
         ``None`` for controllers without a solver (the driver).
-    fallback : str
-        ``""`` (the solution was used), ``"shifted_plan"`` or ``"safe_input"``.
-    region_bound : float
-        The region's inner bound ``delta_max`` [rad] at the applied Tb and current speed
-        (NaN without the region).
+    fallback : Fallback
+        Which input was applied instead of the solution (``Fallback.NONE``: the solution).
+    delta_max : float
+        The region's bound ``delta_max`` [rad] at the current speed and the applied Tb (NaN
+        without the region).
     slack : ndarray (N,)
         Region slack [rad] per stage (0 without the region).
     r_ref : float
@@ -350,8 +332,8 @@ class StepInfo:
     """
 
     outcome: SolveOutcome | None
-    fallback: str
-    region_bound: float
+    fallback: Fallback
+    delta_max: float
     slack: np.ndarray
     r_ref: float
     area_given_up: np.ndarray
@@ -360,11 +342,12 @@ class StepInfo:
 
 
 def understeer_gradient(vehicle: Vehicle) -> float:
-    """``K = m (lr / Cf - lf / Cr) / L^2`` [s^2/m^2] with ``C = mu B C D`` (lateral)."""
-    L = vehicle.lf + vehicle.lr
-    cf = vehicle.mu * vehicle.front.cornering_stiffness
-    cr = vehicle.mu * vehicle.rear.cornering_stiffness
-    return vehicle.m * (vehicle.lr / cf - vehicle.lf / cr) / L**2
+    """Deprecated: :attr:`vehstab.models.Vehicle.understeer_gradient` (the one formula)."""
+    import warnings
+
+    warnings.warn("vehstab.ocp.understeer_gradient(v) is deprecated: use "
+                  "v.understeer_gradient", DeprecationWarning, stacklevel=2)
+    return vehicle.understeer_gradient
 
 
 def max_lateral_acceleration(vehicle: Vehicle) -> float:
@@ -379,6 +362,6 @@ def yaw_rate_reference(delta: Any, vx: Any, vehicle: Vehicle, share: float = 0.8
     delta, vx = np.broadcast_arrays(np.asarray(delta, float), np.asarray(vx, float))
     v = np.maximum(vx, 0.5)
     L = vehicle.lf + vehicle.lr
-    r = v * delta / (L * (1.0 + understeer_gradient(vehicle) * v**2))
+    r = v * delta / (L * (1.0 + vehicle.understeer_gradient * v**2))
     lim = share * max_lateral_acceleration(vehicle) / v
     return np.clip(r, -lim, lim)

@@ -32,21 +32,10 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from vehstab.status import Status
-
-from .task import SolveOutcome
+from vehstab.core.outcome import SolveOutcome, casadi_outcome, ipopt_outcome
+from vehstab.core.status import Status
 
 __all__ = ["MultipleShootingOCP", "OCPSolver", "OCPSolution"]
-
-_IPOPT_STATUS = {
-    "Solve_Succeeded": Status.SUCCESS,
-    "Solved_To_Acceptable_Level": Status.SUCCESS,
-    "Maximum_Iterations_Exceeded": Status.MAX_ITERATIONS,
-    "Infeasible_Problem_Detected": Status.INFEASIBLE,
-    "Restoration_Failed": Status.NOT_CONVERGED,
-    "Maximum_CpuTime_Exceeded": Status.MAX_ITERATIONS,
-}
-
 
 @dataclass(frozen=True)
 class OCPSolution:
@@ -103,7 +92,7 @@ class MultipleShootingOCP:
         self._U = ca.MX.sym("U", self.nu, N)
         self._p = ca.MX.sym("p", self.np_)
         self._x0 = ca.MX.sym("x0", self.nx)
-        self._uprev = ca.MX.sym("u_prev", self.nu)
+        self.u_prev = ca.MX.sym("u_prev", self.nu)
         self._params: dict[str, ca.MX] = {}
         self._stage: list[Callable[..., Any]] = []
         self._lsq: list[Callable[..., Any]] = []
@@ -229,7 +218,7 @@ class MultipleShootingOCP:
                 resid.append(r)
                 J = J + ca.sumsqr(r)
             if self._rate is not None:
-                prev = self.u(k - 1) if k > 0 else self._uprev
+                prev = self.u(k - 1) if k > 0 else self.u_prev
                 g.append((uk - prev) / self.us)
                 lbg.append(-self._rate / self.us)
                 ubg.append(self._rate / self.us)
@@ -270,7 +259,7 @@ class MultipleShootingOCP:
             J = J + c
             J_other = J_other + c
         w = ca.vertcat(ca.vec(X), ca.vec(U), ca.vec(S))
-        pars = [self._p, self._x0, self._uprev, *self._params.values()]
+        pars = [self._p, self._x0, self.u_prev, *self._params.values()]
         P = ca.vertcat(*[ca.vec(q) for q in pars])
         G = ca.vertcat(*g)
         nlp = {"x": w, "f": J, "g": G, "p": P}
@@ -455,10 +444,10 @@ class MultipleShootingOCP:
         S = ca.MX.sym("S", ns, N) if ns else ca.MX(0, N)
         q = [self._params[nm] for nm in stage_params]
         Q = ca.horzcat(*q).T if q else ca.MX(0, N)
-        Up = ca.horzcat(self._uprev / self.us, U[:, :N - 1])
+        Up = ca.horzcat(self.u_prev / self.us, U[:, :N - 1])
         args = (X[:, :N], U, X[:, 1:], Up, ca.repmat(self._p, 1, N), Q, S)
         w = ca.vertcat(ca.vec(X), ca.vec(U), ca.vec(S))
-        pars = [self._p, self._x0, self._uprev, *self._params.values()]
+        pars = [self._p, self._x0, self.u_prev, *self._params.values()]
         P = ca.vertcat(*[ca.vec(v) for v in pars])
         Gm, Cm = f_val.map(N)(*args)
         nlp = {"x": w, "f": ca.sum2(Cm), "g": ca.vec(Gm), "p": P}
@@ -508,6 +497,11 @@ class OCPSolver:
         self.lbw, self.ubw, self.lbg, self.ubg = lbw, ubw, lbg, ubg
         self.n_soft, self.sizes, self.kind = n_soft, sizes, kind
         self._last: dict[str, np.ndarray] | None = None
+
+    @property
+    def warm(self) -> bool:
+        """Does the next solve start from the previous solution (shifted)?"""
+        return self._last is not None
 
     def reset(self) -> None:
         self._last = None
@@ -559,25 +553,18 @@ class OCPSolver:
                      lam_x0=lam_x0, lam_g0=lam_g0)
         dt = time.perf_counter() - t0
         st = self.nlp.stats()
-        text = str(st.get("return_status", ""))
         w = np.asarray(r["x"], float).ravel()
         gval = np.asarray(r["g"], float).ravel()
         pres = float(np.max(np.maximum(np.maximum(self.lbg - gval, gval - self.ubg), 0.0),
                             initial=0.0))
-        if self.kind == "ipopt":
-            status = _IPOPT_STATUS.get(text, Status.FAILED if not st.get("success")
-                                       else Status.SUCCESS)
-            iters = int(st.get("iter_count", -1))
-        else:
-            status = Status.SUCCESS if st.get("success") else (
-                Status.MAX_ITERATIONS if "iter" in text.lower() else Status.NOT_CONVERGED)
-            iters = int(st.get("iter_count", -1))
-        if status is Status.SUCCESS and pres > 1e-4:
-            status = Status.NOT_CONVERGED
         lam_g = np.asarray(r["lam_g"], float).ravel()
         grad = st.get("iterations", {}) if isinstance(st.get("iterations"), dict) else {}
         dres = float(grad.get("inf_du", [np.nan])[-1]) if grad.get("inf_du") else float("nan")
-        out = SolveOutcome(status, iters, dt, pres, dres, text, text)
+        out = (ipopt_outcome(st, dt, pres, dres) if self.kind == "ipopt"
+               else casadi_outcome(st, "sqpmethod", dt, pres, dres))
+        if out.ok and pres > 1e-4:  # "success" with constraints violated: not a solution
+            out = out.replace(status=Status.NOT_CONVERGED,
+                              message=f"{out.message}; constraints violated by {pres:.2g}")
         self._last = {"w": w, "lam_x": np.asarray(r["lam_x"], float).ravel(), "lam_g": lam_g}
         nx, nu = o.nx, o.nu
         X = w[:nx * (N + 1)].reshape(N + 1, nx) * o.xs

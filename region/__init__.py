@@ -7,11 +7,16 @@ Main entry points: :func:`solve_equilibrium`, :func:`find_equilibria`,
 
 from __future__ import annotations
 
-from vehstab._lazy import lazy_package
+from vehstab.core.lazy import lazy_package
 
 # public name -> the submodule holding it: submodules are imported on first use, so
 # `import vehstab.region` costs no more than the package itself (the start-up budget)
 _WHERE: dict[str, str] = {
+    "BoundSettings": "bound",
+    "RegionBound": "bound",
+    "clip_to_bound": "bound",
+    "half_planes": "bound",
+    "region_bound": "bound",
     "BifurcationDiagram": "bifurcation",
     "bifurcation_diagram": "bifurcation",
     "vehicle_problem": "bifurcation",

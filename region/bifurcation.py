@@ -19,9 +19,9 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from vehstab._settings import typed
+from vehstab.core.settings import typed
+from vehstab.core.status import Status
 from vehstab.models import Vehicle, paper_vehicle
-from vehstab.status import Status
 
 from .continuation import (
     Branch,
@@ -217,7 +217,7 @@ def bifurcation_diagram(
         raise ValueError(f"n_seeds = {n_seeds!r} must be >= 1")
     k = theta_index(param)
     _check_param_range(param, lo, hi)
-    theta0 = theta_vector(vehicle, vx, delta, Tb)
+    theta0 = theta_vector(vx, delta, Tb, vehicle)
     branches: list[Branch] = []
     seed_hi = hi
     if param == "Tb":

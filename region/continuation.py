@@ -31,10 +31,10 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from vehstab._linalg import eigvals
-from vehstab._settings import check_keys, typed
+from vehstab.core.linalg import eigvals
+from vehstab.core.settings import check_keys, typed
+from vehstab.core.status import Status
 from vehstab.models.fastcall import FastFunction, shared_fast_function
-from vehstab.status import Status
 
 __all__ = [
     "ContinuationProblem",

@@ -24,8 +24,8 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from vehstab._linalg import eigvals
-from vehstab._settings import typed
+from vehstab.core.linalg import eigvals
+from vehstab.core.settings import typed
 from vehstab.models.fastcall import shared_fast_function
 
 from .continuation import (

@@ -20,11 +20,11 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from vehstab._linalg import eigvals, eigvals_finite
-from vehstab._settings import check_keys, typed
+from vehstab.core.linalg import eigvals, eigvals_finite
+from vehstab.core.settings import check_keys, typed
+from vehstab.core.status import Status
 from vehstab.models import Vehicle, paper_vehicle
 from vehstab.models.fastcall import FastFunction, per_thread_cache
-from vehstab.status import Status
 
 from ._newton import PRUNE_WINDOW, batch_newton, mapped
 from .system import (
@@ -247,7 +247,6 @@ class Equilibrium:
     stable : bool
         All real parts < 0.
     type : EqType
-    status : Status
     slips : ndarray (4,)
         ``kappa_f, kappa_r`` [-], ``alpha_f, alpha_r`` [rad].
     iterations : int
@@ -263,7 +262,6 @@ class Equilibrium:
     eigenvalues: np.ndarray
     stable: bool
     type: EqType
-    status: Status = Status.SUCCESS
     slips: np.ndarray = field(default_factory=lambda: np.zeros(4))
     iterations: int = 0
     method: str = "newton"
@@ -272,6 +270,18 @@ class Equilibrium:
     def z(self) -> np.ndarray:
         """The 4 states of the equivalent system ``(vy, r, wf, wr)``."""
         return self.x[1:]
+
+    @property
+    def status(self) -> Status:
+        """Deprecated: an ``Equilibrium`` is always a converged solve (a solve that did not
+        converge raises :class:`NotConvergedError`, with its status and residual), so this
+        field could only ever be ``SUCCESS``; it goes in the next release."""
+        import warnings
+
+        warnings.warn("Equilibrium.status is deprecated: an Equilibrium is always converged "
+                      "(a failed solve raises NotConvergedError with its status)",
+                      DeprecationWarning, stacklevel=2)
+        return Status.SUCCESS
 
     @property
     def vy(self) -> float:
@@ -297,7 +307,7 @@ class Equilibrium:
             "eigenvalues": [[float(e.real), float(e.imag)] for e in self.eigenvalues],
             "kappa_f": float(self.slips[0]), "kappa_r": float(self.slips[1]),
             "alpha_f": float(self.slips[2]), "alpha_r": float(self.slips[3]),
-            "status": self.status.value, "iterations": self.iterations, "method": self.method,
+            "iterations": self.iterations, "method": self.method,
         }
 
     @classmethod
@@ -307,7 +317,7 @@ class Equilibrium:
             vx=d["vx"], delta=d["delta"], Tb=d["Tb"],
             x=np.array([d["vx"], d["vy"], d["r"], d["wf"], d["wr"]], float),
             residual=d["residual"], eigenvalues=ev, stable=bool(d["stable"]),
-            type=EqType(d["type"]), status=Status(d.get("status", "success")),
+            type=EqType(d["type"]),
             slips=np.array([d.get(k, np.nan)
                             for k in ("kappa_f", "kappa_r", "alpha_f", "alpha_r")]),
             iterations=int(d.get("iterations", 0)), method=d.get("method", "newton"),
@@ -376,7 +386,7 @@ def _equilibrium(x: np.ndarray, theta: np.ndarray, residual: float, fz: np.ndarr
     eq.__dict__.update(
         vx=float(theta[0]), delta=float(theta[1]), Tb=float(theta[2]), x=x,
         residual=residual, eigenvalues=np.array(evl, complex), stable=evl[0].real < 0,
-        type=_classify_sorted(evl), status=Status.SUCCESS, slips=slips,
+        type=_classify_sorted(evl), slips=slips,
         iterations=iterations, method=method)
     return eq
 
@@ -660,7 +670,7 @@ def solve_equilibrium(
     """
     vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
     settings = settings or _DEFAULT_SETTINGS
-    theta = theta_vector(vehicle, vx, delta, Tb)
+    theta = theta_vector(vx, delta, Tb, vehicle)
     z0 = default_guess(vehicle, vx, delta, Tb) if guess is None else np.asarray(guess, float)
     if z0.shape != (4,) or not math.isfinite(sum(z0.tolist())):
         raise ValueError(f"guess must be 4 finite numbers (vy, r, wf, wr), got {guess!r}")
@@ -771,7 +781,7 @@ def find_equilibria(
     """
     vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
     settings = typed(settings, EquilibriumSettings, "settings")
-    theta = theta_vector(vehicle, vx, delta, Tb)
+    theta = theta_vector(vx, delta, Tb, vehicle)
     return find_equilibria_at(theta, settings)
 
 
@@ -832,7 +842,18 @@ class EquilibriumGrid:
 
     @property
     def status(self) -> Status:
-        return Status.SUCCESS if bool(np.all(self.converged)) else Status.NOT_CONVERGED
+        """``SUCCESS`` when every point converged, ``NOT_CONVERGED`` when none did, else
+        ``PARTIAL`` (the points that did not are :attr:`point_status` ``NOT_CONVERGED``, NaN
+        in ``x`` and never stable)."""
+        if bool(np.all(self.converged)):
+            return Status.SUCCESS
+        return Status.PARTIAL if bool(np.any(self.converged)) else Status.NOT_CONVERGED
+
+    @property
+    def point_status(self) -> tuple[Status, ...]:
+        """Each point's outcome: ``SUCCESS`` or ``NOT_CONVERGED`` (the same vocabulary as
+        every solver's)."""
+        return tuple(Status.SUCCESS if c else Status.NOT_CONVERGED for c in self.converged)
 
     def to_dict(self) -> dict[str, Any]:
         return {k: (v.tolist() if not np.iscomplexobj(v) else [[[float(c.real), float(c.imag)]

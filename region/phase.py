@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from vehstab._settings import typed
+from vehstab.core.settings import typed
 from vehstab.models import Vehicle, paper_vehicle, simulate
 
 from .equilibria import Equilibrium, EquilibriumSettings, find_equilibria_at
@@ -110,7 +110,7 @@ def phase_portrait(
     the centre of the window).
     """
     vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
-    theta = theta_vector(vehicle, vx, delta, Tb)
+    theta = theta_vector(vx, delta, Tb, vehicle)
     vys = np.linspace(*vy_range, n_grid)
     rs = np.linspace(*r_range, n_grid)
     VY, R = np.meshgrid(vys, rs)

@@ -17,7 +17,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from vehstab._settings import typed
+from vehstab.core.settings import typed
 from vehstab.models import Vehicle, paper_vehicle
 
 from .curves import curve_function, curve_problem
@@ -97,7 +97,7 @@ def boundary_sensitivity(vx: float, Tb: float, vehicle: Vehicle | None = None,
         raise ValueError(f"no fold or Hopf boundary at vx = {vx:g}, Tb = {Tb:g} "
                          f"(first loss: {fl.kind})")
     kind = "hopf" if fl.kind == "hopf" else "fold"
-    th = theta_vector(vehicle, vx, fl.delta, Tb)
+    th = theta_vector(vx, fl.delta, Tb, vehicle)
     prob = curve_problem(kind, th)  # for the determinant scale used in the system
     q = prob.q
     x = np.r_[fl.z, fl.delta]

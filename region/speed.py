@@ -14,7 +14,7 @@ speeds not used in the fit.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -22,56 +22,27 @@ from typing import Any
 import numpy as np
 from numpy.polynomial import legendre
 
-from vehstab._settings import typed
+from vehstab.core.executor import parallel_map
+from vehstab.core.settings import typed
+from vehstab.core.status import Status
 from vehstab.models import Vehicle, paper_vehicle
-from vehstab.status import Status
 
 from .stability import RegionSettings, StabilityRegion, stability_region
 
-__all__ = ["RegionFit", "Region3D", "region_over_speed", "fit_region", "parallel_map"]
+__all__ = ["RegionFit", "Region3D", "region_over_speed", "fit_region"]
 
 
-def parallel_map(fn: Callable[[Any], Any], items: Sequence[Any], executor: Any = None,
-                 progress: bool = False, desc: str = "") -> list[Any]:
-    """``[fn(x) for x in items]`` serially (``executor=None``), on a
-    ``concurrent.futures`` executor, or on a Dask ``Client``; results in input order."""
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
+def __getattr__(name: str) -> Any:
+    if name == "parallel_map":  # moved to the ground floor
+        import warnings
 
-        bar = tqdm(total=len(items), desc=desc, unit="item", leave=False)
-    out: list[Any] = [None] * len(items)
-    try:
-        if executor is None:
-            for i, x in enumerate(items):
-                out[i] = fn(x)
-                if bar is not None:
-                    bar.update(1)
-            return out
-        if hasattr(executor, "gather") and hasattr(executor, "scheduler"):  # dask Client
-            from dask.distributed import as_completed
+        warnings.warn("vehstab.region.speed.parallel_map moved to "
+                      "vehstab.core.executor.parallel_map; the old name goes in the next "
+                      "release", DeprecationWarning, stacklevel=2)
+        from vehstab.core.executor import parallel_map
 
-            futs = executor.map(fn, list(items), pure=False)
-            index = {f.key: i for i, f in enumerate(futs)}
-            for f in as_completed(futs):
-                out[index[f.key]] = f.result()
-                if bar is not None:
-                    bar.update(1)
-            return out
-        from concurrent.futures import as_completed as cf_completed
-
-        from vehstab._proc import guarded
-
-        # each item checks first that the process waiting for it still runs
-        futs = {executor.submit(guarded, fn, x): i for i, x in enumerate(items)}
-        for f in cf_completed(futs):
-            out[futs[f]] = f.result()
-            if bar is not None:
-                bar.update(1)
-        return out
-    finally:
-        if bar is not None:
-            bar.close()
+        return parallel_map
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 @dataclass(frozen=True)
@@ -267,7 +238,7 @@ class Region3D:
 
     def save(self, path: str | Path, **metadata: Any) -> Path:
         """Write JSON (atomically) with package versions, the vehicle and the settings."""
-        from vehstab._io import result_metadata, write_json
+        from vehstab.core.io import result_metadata, write_json
 
         from ..models import Vehicle as _V
 

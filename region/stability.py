@@ -31,9 +31,9 @@ from typing import Any
 
 import numpy as np
 
-from vehstab._settings import check_keys, typed
+from vehstab.core.settings import check_keys, typed
+from vehstab.core.status import Status
 from vehstab.models import Vehicle, paper_vehicle
-from vehstab.status import Status
 
 from .bifurcation import Z_SCALE, merge_halves, vehicle_problem
 from .boundary import (
@@ -101,10 +101,12 @@ class RegionSettings:
     refine : int
         Bisection steps (first-loss scans) that locate in Tb where the kind of the boundary
         changes between two table points (each halves the uncertainty).
-    solver_options : dict
-        Passed to :class:`~vehstab.region.ContinuationSettings` of the first-loss scans
-        (keys of its fields), on top of their defaults ``h_max=0.5``, ``h0=0.05``,
-        ``guard_stability=True``.
+    scan_options : dict
+        Fields of the :class:`~vehstab.region.ContinuationSettings` of the first-loss scans
+        (unknown keys rejected), on top of their defaults ``h_max=0.5``, ``h0=0.05``,
+        ``guard_stability=True``. (``solver_options``, its old name, is accepted for one
+        release with a ``DeprecationWarning``: these are continuation settings, not a
+        back-end's pass-through.)
     equilibrium : EquilibriumSettings
         How equilibria are solved (straight running, the other-components search); its
         ``box`` is replaced by :attr:`box`, so one box reaches every solver.
@@ -121,11 +123,22 @@ class RegionSettings:
     box: SearchBox = field(default_factory=SearchBox)
     wheel_share: float = 0.9
     refine: int = 4
-    solver_options: dict[str, Any] = field(default_factory=dict)
+    scan_options: dict[str, Any] = field(default_factory=dict)
     equilibrium: EquilibriumSettings = field(default_factory=EquilibriumSettings)
     curve_options: dict[str, Any] = field(default_factory=dict)
+    solver_options: dataclasses.InitVar[dict[str, Any] | None] = None
 
-    def __post_init__(self) -> None:
+    def __post_init__(self, solver_options: dict[str, Any] | None = None) -> None:
+        if solver_options:
+            import warnings
+
+            warnings.warn("RegionSettings(solver_options=...) is deprecated: the first-loss "
+                          "scans' continuation settings are scan_options=...",
+                          DeprecationWarning, stacklevel=3)
+            if self.scan_options:
+                raise ValueError("give scan_options or the deprecated solver_options, not "
+                                 "both")
+            object.__setattr__(self, "scan_options", dict(solver_options))
         if not (isinstance(self.refine, int) and 0 <= self.refine <= 20):
             raise ValueError(f"refine = {self.refine!r} must be an integer in [0, 20]")
         lo, hi = self.tb_range
@@ -137,7 +150,7 @@ class RegionSettings:
             raise ValueError(f"delta_limit = {self.delta_limit!r} rad is outside (0, pi/2)")
         if not (0 < self.wheel_share < 1):
             raise ValueError(f"wheel_share = {self.wheel_share!r} is outside (0, 1)")
-        ContinuationSettings.from_dict(dict(self.solver_options))  # rejects unknown keys
+        ContinuationSettings.from_dict(dict(self.scan_options))  # rejects unknown keys
         if not isinstance(self.equilibrium, EquilibriumSettings):
             raise ValueError("equilibrium must be an EquilibriumSettings")
         self.curve_settings()  # rejects unknown keys
@@ -145,6 +158,10 @@ class RegionSettings:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> RegionSettings:
+        d = dict(d)
+        if "solver_options" in d:  # files written before scan_options had its name
+            old = d.pop("solver_options") or {}
+            d.setdefault("scan_options", old)
         d = check_keys(cls, d, "region")
         if isinstance(d.get("box"), dict):
             d["box"] = SearchBox(**d["box"])
@@ -181,7 +198,7 @@ class RegionSettings:
         def make() -> ContinuationSettings:
             # the guard: a Hopf pair 1e-3 rad apart fits in one 0.5 step (docs/REGION.md)
             base = {"h_max": 0.5, "h0": 0.05, "guard_stability": True}
-            base.update(self.solver_options)
+            base.update(self.scan_options)
             base.update(changes)
             return ContinuationSettings.from_dict(base)
 
@@ -191,7 +208,7 @@ class RegionSettings:
         """A derived settings object, made once per instance (first-loss scans ask for
         them thousands of times); keyed with the option dicts' contents as well, so a
         dict changed in place (against the frozen contract) is still honoured."""
-        key = (what, repr(sorted(self.solver_options.items())),
+        key = (what, repr(sorted(self.scan_options.items())),
                repr(sorted(self.curve_options.items())))
         memo = self.__dict__.setdefault("_derived_memo", {})
         hit = memo.get(key)
@@ -438,7 +455,7 @@ class StabilityRegion:
         return "\n".join(lines) + "\n"
 
     def to_csv(self, path: str | Path) -> Path:
-        from vehstab._io import atomic_write_text
+        from vehstab.core.io import atomic_write_text
 
         return atomic_write_text(path, self.to_csv_text())
 
@@ -542,7 +559,7 @@ def first_loss(vx: float, Tb: float, vehicle: Vehicle | None = None,
     """
     vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
     st = typed(settings, RegionSettings, "settings")
-    th = theta_vector(vehicle, vx, 0.0, Tb)
+    th = theta_vector(vx, 0.0, Tb, vehicle)
     w = vx / vehicle.Re
     no_rolling = FirstLoss(Tb, 0.0, "wheel_lock", np.full(4, np.nan), (), "no_rolling_state")
     if Tb > vehicle.rolling_torque_limit * (1 + 1e-12):
@@ -675,7 +692,7 @@ class _Builder:
     def trace(self, kind: str, z: np.ndarray, delta: float, tb: float, seed_kind: str,
               origin: str) -> None:
         st = self.st
-        th = theta_vector(self.vehicle, self.vx, delta, tb)
+        th = theta_vector(self.vx, delta, tb, self.vehicle)
         what = (f"{kind} curve seeded at Tb = {tb:.6g} N m, delta = {delta:.6g} rad "
                 f"({origin}) at vx = {self.vx:g} m/s")
         try:
@@ -952,7 +969,7 @@ def _other_components(vx: float, vehicle: Vehicle, st: RegionSettings,
         dmax = s.delta if not np.isnan(s.delta) else st.delta_limit
         seen: list[tuple[float, float]] = []
         for d0 in (0.5 * st.delta_limit, st.delta_limit):
-            th = theta_vector(vehicle, vx, d0, s.Tb)
+            th = theta_vector(vx, d0, s.Tb, vehicle)
             for e in find_equilibria_at(th, st.equilibrium_settings(n_vy=11, n_r=11)):
                 if not e.stable or d0 < dmax:
                     continue

@@ -20,10 +20,11 @@ from typing import Any
 
 import numpy as np
 
-from vehstab._settings import typed
+from vehstab.core.executor import parallel_map
+from vehstab.core.settings import typed
 from vehstab.models import Vehicle, paper_vehicle
 
-from .speed import parallel_map, region_task
+from .speed import region_task
 from .stability import RegionSettings, StabilityRegion
 
 __all__ = ["SweepResult", "sweep"]
@@ -66,7 +67,7 @@ class SweepResult:
                 "area": self.area.tolist(), "regions": [r.to_dict() for r in self.regions]}
 
     def save(self, path: str | Path, vehicle: Vehicle | None = None) -> Path:
-        from vehstab._io import result_metadata, write_json
+        from vehstab.core.io import result_metadata, write_json
 
         return write_json(path, {"metadata": result_metadata(vehicle, command="sweep"),
                                  "sweep": self.to_dict()})
@@ -147,7 +148,7 @@ def _on_dask(jobs: list[Any], client: Any, address: str | None, n_workers: int,
     # our own local cluster: its workers' and nannies' log lines (task cancellations when a
     # run is interrupted, a nanny's restart attempts) are not the user's concern; errors
     # reach the user through the tasks' results
-    from vehstab._proc import signals_deferred
+    from vehstab.core.proc import signals_deferred
 
     with contextlib.ExitStack() as stack:
         # the workers start with Ctrl-C ignored (they leave it to this process, which closes

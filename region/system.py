@@ -62,9 +62,22 @@ def theta_index(name: str) -> int:
         raise ValueError(f"unknown parameter {name!r}; allowed: {', '.join(THETA_NAMES)}") from None
 
 
-def theta_vector(vehicle: Vehicle, vx: float, delta: float, Tb: float) -> np.ndarray:
-    """``theta`` for a vehicle at frozen speed ``vx`` [m/s], steering ``delta`` [rad] and
-    total braking torque ``Tb`` [N m]; checks the ranges."""
+def theta_vector(vx: float, delta: float, Tb: float, vehicle: Vehicle | None = None
+                 ) -> np.ndarray:
+    """``theta`` at frozen speed ``vx`` [m/s], steering ``delta`` [rad] and total braking
+    torque ``Tb`` [N m] for ``vehicle`` (default the paper's); checks the ranges. The
+    vehicle comes last, as ``p`` does everywhere (``theta_vector(vehicle, vx, delta, Tb)``,
+    the old order, works for one release with a ``DeprecationWarning``)."""
+    if isinstance(vx, Vehicle):  # the old argument order
+        import warnings
+
+        warnings.warn("theta_vector(vehicle, vx, delta, Tb) is deprecated: call "
+                      "theta_vector(vx, delta, Tb, vehicle)", DeprecationWarning, stacklevel=2)
+        vx, delta, Tb, vehicle = delta, Tb, vehicle, vx  # type: ignore[assignment]
+    if vehicle is None:
+        from vehstab.models import paper_vehicle
+
+        vehicle = paper_vehicle()
     vx, delta, Tb = float(vx), float(delta), float(Tb)
     if not (0 < vx < math.inf and 0 <= Tb < math.inf and -_HALF_PI < delta < _HALF_PI):
         _check_operating_point(vx, delta, Tb)  # (NaN fails every comparison above)

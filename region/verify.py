@@ -43,9 +43,9 @@ from typing import Any
 
 import numpy as np
 
-from vehstab._settings import check_fields
+from vehstab.core.settings import check_fields
+from vehstab.core.status import Status
 from vehstab.models import SimulationSettings, Vehicle, paper_vehicle, simulate
-from vehstab.status import Status
 
 from .stability import RegionSettings, StabilityRegion, stability_region
 
@@ -184,7 +184,7 @@ def energy_map(vx: float, delta: Sequence[float], Tb: Sequence[float],
     """Simulate every (delta [rad], Tb [N m]) cell from the paper's initial state at ``vx``
     [m/s] and classify it (module docstring). ``executor``: processes or a Dask client
     (one job per delta row)."""
-    from .speed import parallel_map
+    from vehstab.core.executor import parallel_map
 
     if form not in ("original", "paper"):
         raise ValueError(f"form = {form!r} must be 'original' or 'paper' (inertia force)")

@@ -32,20 +32,20 @@ def central_jacobian(fun, z, h=1e-6):
     return J
 
 
-#: Coarse region-table grid for the tests (the default grid takes ~30 s on 2 cores).
-TEST_TABLE = {"speeds": (10.0, 20.0, 30.0, 40.0, 50.0), "tb_step": 25.0}
+#: Coarse region-bound grid for the tests (the default grid takes ~5 s on 2 cores).
+TEST_BOUND = {"speeds": (10.0, 20.0, 30.0, 40.0, 50.0), "tb_step": 25.0}
 
 
 @pytest.fixture(scope="session")
-def table_cache(tmp_path_factory):
+def bound_cache(tmp_path_factory):
     return tmp_path_factory.mktemp("region_cache")
 
 
 @pytest.fixture(scope="session")
-def table(table_cache):
-    from vehstab.ocp import TableSettings, region_table
+def bound(bound_cache):
+    from vehstab.region import BoundSettings, region_bound
 
-    return region_table(settings=TableSettings(**TEST_TABLE), cache=table_cache)
+    return region_bound(settings=BoundSettings(**TEST_BOUND), cache=bound_cache)
 
 
 @pytest.fixture(scope="session")
@@ -59,6 +59,6 @@ def augmented_fold():
     car = paper_vehicle()
     eqs = [e for e in find_equilibria(30.0, 0.015, 280.0, car) if e.vy < 0]
     start = max(eqs, key=lambda e: max(e.eigenvalues.real))  # the saddle of the new pair
-    prob = vehicle_problem(theta_vector(car, 30.0, 0.015, 280.0), "Tb")
+    prob = vehicle_problem(theta_vector(30.0, 0.015, 280.0, car), "Tb")
     z, lam, _ = solve_fold(prob, start.z, 280.0)
     return float(lam), np.asarray(z)

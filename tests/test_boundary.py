@@ -116,10 +116,10 @@ def test_a_piece_seeded_at_a_bogdanov_takens_point_starts_on_it():
     point, where the critical pair is a double zero: real or complex by rounding. The
     piece starts on it either way (a 9e-12 N m shift of the located point once moved the
     piece's start to the next curve point, and split the boundary's Hopf segment)."""
+    from vehstab.core.status import Status
     from vehstab.region.boundary import curve_pieces
     from vehstab.region.continuation import Branch, SpecialPoint
     from vehstab.region.stability import _loses_stability
-    from vehstab.status import Status
 
     lam = np.array([588.56, 588.70, 589.0, 589.3])
     z = np.column_stack([np.zeros((4, 4)), [0.0456, 0.0462, 0.0475, 0.0490]])
@@ -142,11 +142,11 @@ def test_the_stability_guard_finds_a_hopf_pair_inside_one_step():
     zero inside it. The scan then finds the pair that a 25x finer step finds, at one more
     point's cost, and the region is bounded by the Hopf curve up to its turning point in
     Tb, located exactly."""
-    off = RegionSettings(solver_options={"guard_stability": False})
+    off = RegionSettings(scan_options={"guard_stability": False})
     unguarded = first_loss(30.0, 589.75, None, off)
     guarded = first_loss(30.0, 589.75)
     fine = first_loss(30.0, 589.75, None,
-                      RegionSettings(solver_options={"h_max": 0.02, "h0": 0.02,
+                      RegionSettings(scan_options={"h_max": 0.02, "h0": 0.02,
                                                      "guard_stability": False}))[0]
     assert np.isnan(unguarded[0].delta)  # what the guard is for
     assert guarded[0].kind == fine.kind == "hopf"
@@ -165,7 +165,7 @@ def test_the_stability_guard_finds_a_hopf_pair_inside_one_step():
             if sp.kind == "turning_point"]
     assert float(r.delta_max(589.75)) == pytest.approx(fine.delta, abs=1e-6)
     past = first_loss(30.0, hopf_seg.tb_hi + 2 * SWITCH_TOL, None,
-                      RegionSettings(solver_options={"h_max": 0.02, "h0": 0.02}))[0]
+                      RegionSettings(scan_options={"h_max": 0.02, "h0": 0.02}))[0]
     assert np.isnan(past.delta) and 589.755 < hopf_seg.tb_hi < 589.765, (hopf_seg, turn)
     assert min(abs(t - hopf_seg.tb_hi) for t in turn) < SWITCH_TOL
 

@@ -166,7 +166,7 @@ def test_every_option_has_help():
 
 def test_every_writing_command_holds_one_run_per_folder(tmp_path, capsys):
     """Two runs into one --out do not mix: the folder is replaced whole (trust issue)."""
-    from vehstab._io import OUTPUT_MARKER
+    from vehstab.core.io import OUTPUT_MARKER
 
     out = tmp_path / "o"
 

@@ -2,6 +2,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
+from vehstab.core.status import Status
 from vehstab.region import (
     ContinuationProblem,
     ContinuationSettings,
@@ -13,7 +14,6 @@ from vehstab.region import (
     vehicle_problem,
 )
 from vehstab.region.system import theta_vector
-from vehstab.status import Status
 
 
 def _problem(expr_fn, n):
@@ -154,7 +154,7 @@ def test_fold_agrees_with_augmented_system(vehicle, paper_diagram, augmented_fol
     lam0, z0 = augmented_fold
     assert abs(lam0 - fold.value) < 1e-8 * fold.value
     assert np.allclose(z0, fold.z, atol=1e-6)
-    th = theta_vector(vehicle, 30, 0.015, fold.value)
+    th = theta_vector(30, 0.015, fold.value, vehicle)
     z, lam, v = solve_fold(vehicle_problem(th, "Tb"), z0, lam0)  # the null vector there
     assert np.allclose(v / np.linalg.norm(v) * np.sign(v[0] * fold.null_vector[0]),
                        fold.null_vector, atol=1e-6)
@@ -179,7 +179,7 @@ def test_wheel_lock_end_satisfies_the_lock_condition(vehicle, paper_diagram):
     assert len(locks) == 1
     s = locks[0]
     assert s.z[2] == pytest.approx(0.0, abs=1e-5)
-    th = theta_vector(vehicle, 30, 0.015, s.value)
+    th = theta_vector(30, 0.015, s.value, vehicle)
     alpha_f = float(np.asarray(system_functions()["Y"](s.z, th)).ravel()[2])
     fx, _ = tyre_forces(-1.0, alpha_f, vehicle, "front")
     assert -vehicle.Re * float(fx) == pytest.approx(vehicle.beta * s.value, rel=1e-5)
@@ -194,7 +194,7 @@ def test_delta_branches_are_symmetric(vehicle):
 
 def test_vehicle_hopf_point_is_a_pure_imaginary_pair(vehicle):
     """At 50 m/s and 600 N m the branch loses stability in a Hopf point as delta grows."""
-    th = theta_vector(vehicle, 50.0, 0.03, 600.0)
+    th = theta_vector(50.0, 0.03, 600.0, vehicle)
     stable = [q for q in find_equilibria(50.0, 0.03, 600.0, vehicle) if q.stable]
     assert len(stable) == 1
     e = stable[0]
@@ -210,7 +210,7 @@ def test_vehicle_hopf_point_is_a_pure_imaginary_pair(vehicle):
 
 
 def test_unconverged_start_is_reported(vehicle):
-    th = theta_vector(vehicle, 30, 0.015, 100.0)
+    th = theta_vector(30, 0.015, 100.0, vehicle)
     b = continue_branch(vehicle_problem(th, "Tb"), [9.0, 0.9, 1.0, 1.0], 100.0, (0, 800))
     assert b.status is Status.NOT_CONVERGED and b.stop_reason == "start_not_converged"
 
@@ -316,7 +316,7 @@ def test_engines_agree_on_a_branch(vehicle, engine):
     """The one-Function corrector (compiled C or CasADi's virtual machine) and the python
     reference locate the same folds and neutral saddle (1e-9 N m) and lie on the same
     branch (re-corrected points equal to 1e-12)."""
-    th = theta_vector(vehicle, 30.0, 0.015, 300.0)
+    th = theta_vector(30.0, 0.015, 300.0, vehicle)
     prob = vehicle_problem(th, "Tb")
     z0 = find_equilibria(30.0, 0.015, 300.0, vehicle)[0].z
     ref = [continue_branch(prob, z0, 300.0, (0.0, 800.0), d,
@@ -336,7 +336,7 @@ def test_engines_agree_on_a_hopf_point(vehicle, engine):
     """A Hopf point in delta at 50 m/s: the compiled engine's test function (the
     bialternate determinant of the Jacobian, no eigenvalues) and the python engine's
     (the product of eigenvalue sums) vanish at the same point."""
-    th = theta_vector(vehicle, 50.0, 0.03, 600.0)
+    th = theta_vector(50.0, 0.03, 600.0, vehicle)
     e = [q for q in find_equilibria(50.0, 0.03, 600.0, vehicle) if q.stable][0]
     prob = vehicle_problem(th, "delta")
     a = continue_branch(prob, e.z, 0.03, (0.0, 0.2), settings=ContinuationSettings(engine=engine))
@@ -354,18 +354,18 @@ def test_engines_agree_on_fold_and_hopf_curves(vehicle, kind, vx, tb):
     from vehstab.region.curves import curve_problem, trace_curve
 
     if kind == "fold":
-        th = theta_vector(vehicle, vx, 0.015, 300.0)
+        th = theta_vector(vx, 0.015, 300.0, vehicle)
         z0 = find_equilibria(vx, 0.015, 300.0, vehicle)[0].z
         br = continue_branch(vehicle_problem(th, "Tb"), z0, 300.0, (0.0, 800.0), -1)
         sp = [s for s in br.special_points if s.kind == "fold"][0]
         p1 = 0.015
     else:
-        th = theta_vector(vehicle, vx, 0.03, tb)
+        th = theta_vector(vx, 0.03, tb, vehicle)
         e = [q for q in find_equilibria(vx, 0.03, tb, vehicle) if q.stable][0]
         br = continue_branch(vehicle_problem(th, "delta"), e.z, 0.03, (0.0, 0.2))
         sp = [s for s in br.special_points if s.kind == "hopf"][0]
         p1 = sp.value
-        th = theta_vector(vehicle, vx, p1, tb)
+        th = theta_vector(vx, p1, tb, vehicle)
     p2 = sp.value if kind == "fold" else tb
     curves = {}
     for engine in ("compiled", "python"):

@@ -56,10 +56,10 @@ def test_compiled_libraries_are_keyed_by_content(tmp_path, monkeypatch):
         return ca.Function("keyed", [x], [ca.sin(x) * c])
 
     a, b = compile_function(make(2.0)), compile_function(make(2.0))
-    assert len(list(tmp_path.glob("keyed_*.so"))) == 1 and a is b
+    assert len(list((tmp_path / "compiled").glob("keyed_*.so"))) == 1 and a is b
     c = compile_function(make(3.0))
     d = compile_function(make(2.0), "-O1")
-    assert len(list(tmp_path.glob("keyed_*.so"))) == 3
+    assert len(list((tmp_path / "compiled").glob("keyed_*.so"))) == 3
     x = [0.3, -1.2]
     for fn, k in ((a, 2.0), (c, 3.0), (d, 2.0)):
         assert np.allclose(np.asarray(fn(x)).ravel(), k * np.sin(x), rtol=0, atol=1e-15)

@@ -7,8 +7,8 @@ import os
 import numpy as np
 import pytest
 
-from vehstab._io import atomic_write_text, dumps, fresh_output_dir, write_json
 from vehstab.cli import main
+from vehstab.core.io import atomic_write_text, dumps, fresh_output_dir, write_json
 
 
 def test_strict_json_has_no_nan():

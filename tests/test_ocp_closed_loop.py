@@ -5,7 +5,7 @@ import json
 
 import numpy as np
 import pytest
-from conftest import TEST_TABLE
+from conftest import TEST_BOUND
 
 from vehstab.cli import main
 from vehstab.models import HybridPlant, SimulationSettings, paper_vehicle
@@ -67,40 +67,40 @@ def test_lane_change_course(vx, length):
 
 
 @pytest.mark.parametrize("vx", [30.0, 40.0, 50.0])
-def test_driver_spins_in_brake_in_turn(vx, table):
-    r = run_closed_loop(scenario("brake-in-turn", vx), DriverController(table=table),
-                        table=table)
+def test_driver_spins_in_brake_in_turn(vx, bound):
+    r = run_closed_loop(scenario("brake-in-turn", vx), DriverController(bound=bound),
+                        bound=bound)
     assert r.stopped_by == "spin" and not r.metrics["stable"]
     assert r.metrics["max_sideslip_rad"] == pytest.approx(0.5, abs=1e-6)
 
 
-def test_constrained_ltv_stays_inside_the_region(table):
+def test_constrained_ltv_stays_inside_the_region(bound):
     sc = scenario("brake-in-turn", 40.0)
-    mpc = LTVMPC(table=table, settings=MPCSettings(horizon=20))
-    r = run_closed_loop(sc, mpc, table=table)
-    b = table(r.u[:-1, 1], r.x[:-1, 0])
+    mpc = LTVMPC(bound=bound, settings=MPCSettings(horizon=20))
+    r = run_closed_loop(sc, mpc, bound=bound)
+    b = bound(r.x[:-1, 0], r.u[:-1, 1])
     assert np.all(np.abs(r.u[:-1, 0]) <= b)  # every step, no tolerance
     m = r.metrics
     assert m["stable"] and m["time_outside_region_s"] == 0 and m["failed_steps"] == 0
     assert m["min_region_margin_rad"] >= 0
     # the same controller without the region leaves it
-    free = run_closed_loop(sc, LTVMPC(table=table, settings=MPCSettings(horizon=20,
+    free = run_closed_loop(sc, LTVMPC(bound=bound, settings=MPCSettings(horizon=20,
                                                                         region=False)),
-                           table=table)
+                           bound=bound)
     assert free.metrics["time_outside_region_s"] > 0.5
 
 
-def test_mismatch_uses_plant_and_controller_parameters(table, table_cache):
+def test_mismatch_uses_plant_and_controller_parameters(bound, bound_cache):
     """Replaying the applied inputs open loop on the plant's parameters gives the run's
     states; on the controller's parameters it does not (a swap would be caught)."""
-    from vehstab.ocp import TableSettings, region_table
+    from vehstab.region import BoundSettings, region_bound
 
     car = paper_vehicle()
     road = car.with_values({"mu": 0.8})
     sc = scenario("step-steer-brake", 30.0, t_final=3.0)
-    mpc = LTVMPC(car, table, MPCSettings(horizon=15))
-    plant_table = region_table(road, TableSettings(**TEST_TABLE), cache=table_cache)
-    r = run_closed_loop(sc, mpc, road, table=table, plant_table=plant_table)
+    mpc = LTVMPC(car, bound, MPCSettings(horizon=15))
+    plant_bound = region_bound(road, BoundSettings(**TEST_BOUND), cache=bound_cache)
+    r = run_closed_loop(sc, mpc, road, bound=bound, plant_bound=plant_bound)
     assert mpc.vehicle.mu == 1.0
 
     def replay(vehicle):
@@ -126,10 +126,10 @@ def test_stability_criterion():
     assert not is_stable(0.1, "failed")
 
 
-def test_suite_is_deterministic(table_cache):
-    from vehstab.ocp import TableSettings
+def test_suite_is_deterministic(bound_cache):
+    from vehstab.region import BoundSettings
 
-    kw = dict(table_settings=TableSettings(**TEST_TABLE), cache=table_cache, t_final=2.5)
+    kw = dict(bound_settings=BoundSettings(**TEST_BOUND), cache=bound_cache, t_final=2.5)
     a = summary_rows(run_suite(["step-steer-brake"], ["ltv", "driver"], [40.0], **kw))
     b = summary_rows(run_suite(["step-steer-brake"], ["ltv", "driver"], [40.0], **kw))
     strip = [{k: v for k, v in r.items() if not k.startswith("solve_time")} for r in a]
@@ -137,14 +137,14 @@ def test_suite_is_deterministic(table_cache):
                      for r in b]
 
 
-def _cli(tmp_path, table_cache, *extra):
-    return main(["mpc", "--table-speeds", *map(str, TEST_TABLE["speeds"]), "--table-tb-step",
-                 str(TEST_TABLE["tb_step"]), "--cache", str(table_cache), *extra])
+def _cli(tmp_path, bound_cache, *extra):
+    return main(["mpc", "--table-speeds", *map(str, TEST_BOUND["speeds"]), "--table-tb-step",
+                 str(TEST_BOUND["tb_step"]), "--cache", str(bound_cache), *extra])
 
 
-def test_cli_mpc_single_run(tmp_path, table_cache, capsys):
+def test_cli_mpc_single_run(tmp_path, bound_cache, capsys):
     out = tmp_path / "run"
-    rc = _cli(tmp_path, table_cache, "--scenario", "brake-in-turn", "--vx", "40",
+    rc = _cli(tmp_path, bound_cache, "--scenario", "brake-in-turn", "--vx", "40",
               "--controller", "ltv", "--t-final", "3", "--horizon", "15", "--out", str(out),
               "--json")
     assert rc == 0
@@ -167,7 +167,7 @@ def test_cli_mpc_single_run(tmp_path, table_cache, capsys):
     assert oct((out / "run.csv").stat().st_mode & 0o777) == "0o644"
 
 
-def test_cli_mpc_list_and_errors(tmp_path, table_cache, capsys):
+def test_cli_mpc_list_and_errors(tmp_path, bound_cache, capsys):
     assert main(["mpc", "--list"]) == 0
     text = capsys.readouterr().out
     for name in ("brake-in-turn", "lane-change-brake", "step-steer-brake", "ltv-noregion",
@@ -175,25 +175,25 @@ def test_cli_mpc_list_and_errors(tmp_path, table_cache, capsys):
         assert name in text
     f = tmp_path / "file"
     f.write_text("x")
-    assert _cli(tmp_path, table_cache, "--out", str(f)) == 2
+    assert _cli(tmp_path, bound_cache, "--out", str(f)) == 2
     assert "not a folder" in capsys.readouterr().err
-    assert _cli(tmp_path, table_cache, "--vx", "30", "30", "--out", str(tmp_path / "o")) == 2
+    assert _cli(tmp_path, bound_cache, "--vx", "30", "30", "--out", str(tmp_path / "o")) == 2
     assert "repeated" in capsys.readouterr().err
-    assert _cli(tmp_path, table_cache, "--vx", "80", "--out", str(tmp_path / "o")) == 2
+    assert _cli(tmp_path, bound_cache, "--vx", "80", "--out", str(tmp_path / "o")) == 2
     assert "[3, 60]" in capsys.readouterr().err
-    assert _cli(tmp_path, table_cache, "--workers", "0", "--out", str(tmp_path / "o")) == 2
+    assert _cli(tmp_path, bound_cache, "--workers", "0", "--out", str(tmp_path / "o")) == 2
     assert "--workers" in capsys.readouterr().err
     assert main(["mpc", "--controller", "pid"]) == 2  # returned, one line
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "(see vehstab mpc --help)" in err
 
 
-def test_cli_output_folder_holds_one_run(tmp_path, table_cache, capsys):
+def test_cli_output_folder_holds_one_run(tmp_path, bound_cache, capsys):
     out = tmp_path / "o"
     base = ["--scenario", "step-steer-brake", "--t-final", "1", "--horizon", "10",
             "--no-plot", "--serial", "--out", str(out)]
-    assert _cli(tmp_path, table_cache, *base, "--controller", "ltv", "driver") == 0
+    assert _cli(tmp_path, bound_cache, *base, "--controller", "ltv", "driver") == 0
     assert (out / "step-steer-brake" / "driver_vx40").is_dir()
-    assert _cli(tmp_path, table_cache, *base, "--controller", "ltv") == 0
+    assert _cli(tmp_path, bound_cache, *base, "--controller", "ltv") == 0
     assert not (out / "step-steer-brake").exists() and (out / "run.csv").exists()
     assert not list(tmp_path.glob(".o.*"))

@@ -8,6 +8,7 @@ import osqp
 import pytest
 from conftest import central_jacobian
 
+from vehstab.core.status import Status
 from vehstab.models import SimulationSettings, paper_vehicle, simulate
 from vehstab.ocp import (
     LTVMPC,
@@ -19,11 +20,9 @@ from vehstab.ocp import (
     discrete_step,
     scenario,
     substeps,
-    understeer_gradient,
     yaw_rate_reference,
 )
 from vehstab.ocp import transcription as tr
-from vehstab.status import Status
 
 
 def _drive(mpc, n, delta=0.03, tb=300.0, vx=30.0):
@@ -114,8 +113,8 @@ def _dense_qp(L, st, table_rows):
     return np.array(rows), np.array(lo), np.array(hi)
 
 
-def test_ltv_qp_equals_hand_built_dense_qp(table):
-    mpc = LTVMPC(table=table, settings=MPCSettings(horizon=12))
+def test_ltv_qp_equals_hand_built_dense_qp(bound):
+    mpc = LTVMPC(bound=bound, settings=MPCSettings(horizon=12))
     _drive(mpc, 15)
     L = mpc.last_qp
     Ad, lod, hid = _dense_qp(L, mpc.settings, L["half_planes"])
@@ -129,11 +128,11 @@ def test_ltv_qp_equals_hand_built_dense_qp(table):
     assert np.abs(mpc.qp.u[fin] - hid[fin]).max() < 1e-9
 
 
-def test_ltv_cost_equals_the_task_cost(table):
+def test_ltv_cost_equals_the_task_cost(bound):
     """1/2 z'Pz + q'z + const is the stage cost of the task module's docstring, evaluated
     directly in physical units at random z."""
     st = MPCSettings(horizon=8)
-    mpc = LTVMPC(table=table, settings=st)
+    mpc = LTVMPC(bound=bound, settings=st)
     _drive(mpc, 6)
     L, N, W = mpc.last_qp, st.horizon, st.weights
     P = mpc.qp.P.toarray()
@@ -166,14 +165,14 @@ def test_ltv_cost_equals_the_task_cost(table):
         assert qp_val + c0 == pytest.approx(task_cost(z), rel=1e-9, abs=1e-6)
 
 
-def test_updated_problem_equals_a_fresh_one(table):
+def test_updated_problem_equals_a_fresh_one(bound):
     st = MPCSettings(horizon=10)
-    a = LTVMPC(table=table, settings=st)
+    a = LTVMPC(bound=bound, settings=st)
     s, u, _ = _drive(a, 20)
     plan, uprev = a._plan_u.copy(), a._u_prev.copy()
     req = DriverRequest(0.03, 300.0)
     ua, _ = a.step(s.t, s.xa, req)
-    b = LTVMPC(table=table, settings=st)
+    b = LTVMPC(bound=bound, settings=st)
     b._plan_u, b._u_prev = plan, uprev
     ub, _ = b.step(s.t, s.xa, req)
     for name in ("l", "u", "q"):
@@ -183,10 +182,10 @@ def test_updated_problem_equals_a_fresh_one(table):
     assert np.abs(ua - ub).max() < 1e-6 * np.array([0.1, 1000]).max()
 
 
-def test_pattern_keeps_structural_zeros(table):
+def test_pattern_keeps_structural_zeros(bound):
     """At delta = 0 and vy = r = 0 the lateral-longitudinal couplings are exactly zero;
     they stay in the pattern so later values fit in place."""
-    mpc = LTVMPC(table=table, settings=MPCSettings(horizon=5))
+    mpc = LTVMPC(bound=bound, settings=MPCSettings(horizon=5))
     car = paper_vehicle()
     w = 30 / car.Re
     mpc.step(0.0, [30.0, 0.0, 0.0, w, w], DriverRequest(0.0, 0.0))
@@ -196,8 +195,8 @@ def test_pattern_keeps_structural_zeros(table):
     assert mpc.qp.A.nnz == nnz
 
 
-def test_ltv_solution_meets_kkt(table):
-    mpc = LTVMPC(table=table, settings=MPCSettings(horizon=15, eps=1e-7))
+def test_ltv_solution_meets_kkt(bound):
+    mpc = LTVMPC(bound=bound, settings=MPCSettings(horizon=15, eps=1e-7))
     _drive(mpc, 25, delta=0.05)
     z, y = mpc.last_qp["z"], mpc.last_qp["y"]
     P = mpc.qp.P.toarray()
@@ -214,10 +213,10 @@ def test_ltv_solution_meets_kkt(table):
     assert np.all(np.abs(Az[act_lo] - lo[act_lo]) < 1e-5)
 
 
-def test_exact_penalty_equals_hard_constraint_when_feasible(table):
+def test_exact_penalty_equals_hard_constraint_when_feasible(bound):
     """With the slacks forced to zero (hard region constraint) the QP has the same
     solution as with the L1-penalised slacks: the penalty is exact."""
-    mpc = LTVMPC(table=table, settings=MPCSettings(horizon=12))
+    mpc = LTVMPC(bound=bound, settings=MPCSettings(horizon=12))
     _drive(mpc, 30, delta=0.05)
     qp = mpc.qp
     N = mpc.settings.horizon
@@ -241,36 +240,36 @@ def test_exact_penalty_equals_hard_constraint_when_feasible(table):
     assert np.abs(sols[0] - sols[1]).max() < 1e-5
 
 
-def test_fallback_under_injected_failure(table):
+def test_fallback_under_injected_failure(bound):
     st = MPCSettings(horizon=10, max_iter=1)
-    mpc = LTVMPC(table=table, settings=st)
+    mpc = LTVMPC(bound=bound, settings=st)
     car = paper_vehicle()
     w = 30 / car.Re
     x = [30.0, 0.0, 0.0, w, w]
     u, info = mpc.step(0.0, x, DriverRequest(0.08, 400.0))
     assert info.fallback == "safe_input" and info.outcome.status is Status.MAX_ITERATIONS
     assert mpc.n_fallbacks == 1 and mpc.n_nonconverged == 1
-    assert abs(u[0]) <= table(u[1], 30.0) + 1e-12
+    assert abs(u[0]) <= bound(30.0, u[1]) + 1e-12
     u2, info2 = mpc.step(0.02, x, DriverRequest(0.08, 400.0))
     assert info2.fallback == "shifted_plan" and mpc.n_fallbacks == 2
     assert abs(u2[0] - u[0]) <= st.limits.delta_rate * st.dt + 1e-12
 
 
 @pytest.mark.parametrize("qp", ["osqp", "piqp"])
-def test_qp_backends_agree(table, qp):
+def test_qp_backends_agree(bound, qp):
     st = MPCSettings(horizon=10, qp=qp, eps=1e-8)
-    mpc = LTVMPC(table=table, settings=st)
+    mpc = LTVMPC(bound=bound, settings=st)
     _, u, info = _drive(mpc, 10)
-    ref = LTVMPC(table=table, settings=dataclasses.replace(st, qp="osqp"))
+    ref = LTVMPC(bound=bound, settings=dataclasses.replace(st, qp="osqp"))
     _, uref, _ = _drive(ref, 10)
     assert info.outcome.ok and mpc.n_fallbacks == 0
     assert abs(u[0] - uref[0]) < 1e-5 and abs(u[1] - uref[1]) < 1e-2
 
 
-def test_nmpc_meets_the_region_constraint_and_matches_ltv(table):
+def test_nmpc_meets_the_region_constraint_and_matches_ltv(bound):
     sc = scenario("brake-in-turn", 40.0)
     st = MPCSettings(horizon=15)
-    n = NMPC(table=table, settings=st)
+    n = NMPC(bound=bound, settings=st)
     from vehstab.models import HybridPlant
 
     plant = HybridPlant(paper_vehicle(), settings=SimulationSettings(pose=True))
@@ -283,19 +282,19 @@ def test_nmpc_meets_the_region_constraint_and_matches_ltv(table):
     solver = n._solvers[n._active]
     X = solver._last["w"][:5 * (st.horizon + 1)].reshape(-1, 5) * solver.ocp.xs
     U = n._plan_u
-    bound = table(U[:, 1], X[:-1, 0])
-    assert np.all(np.abs(U[:, 0]) <= bound + 1e-7)
-    assert np.min(bound - np.abs(U[:, 0])) < 1e-4  # it binds at t = 2.6 s
+    dmax = bound(X[:-1, 0], U[:, 1])
+    assert np.all(np.abs(U[:, 0]) <= dmax + 1e-7)
+    assert np.min(dmax - np.abs(U[:, 0])) < 1e-4  # it binds at t = 2.6 s
     assert n.n_fallbacks == 0
 
 
-def test_nmpc_exact_and_gauss_newton_hessians_agree(table):
+def test_nmpc_exact_and_gauss_newton_hessians_agree(bound):
     car = paper_vehicle()
     w = 40 / car.Re
     x = [40.0, -0.3, 0.04, w, w]
     us = []
     for h in ("gauss-newton", "exact"):
-        n = NMPC(table=table, settings=MPCSettings(horizon=10, hessian=h, nlp_tol=1e-9))
+        n = NMPC(bound=bound, settings=MPCSettings(horizon=10, hessian=h, nlp_tol=1e-9))
         u, info = n.step(0.0, x, DriverRequest(0.03, 300.0))
         assert info.outcome.ok
         us.append(u)
@@ -319,12 +318,12 @@ def _nlp_point(solver, rng):
     return w, P
 
 
-def test_nmpc_stagewise_nlp_equals_the_expanded_one(table, rng):
+def test_nmpc_stagewise_nlp_equals_the_expanded_one(bound, rng):
     """The stage-wise NLP (one compiled stage, derivatives scattered by fixed sparse maps)
     has the value, constraint Jacobian, gradient and Gauss-Newton Hessian of the NLP the
     generic builder writes stage by stage and CasADi differentiates (1e-9)."""
     st = MPCSettings(horizon=8)
-    solvers = {m: NMPC(table=table, settings=dataclasses.replace(st, nlp_functions=m)).build(1)
+    solvers = {m: NMPC(bound=bound, settings=dataclasses.replace(st, nlp_functions=m)).build(1)
                for m in ("compiled", "interpreted", "expanded")}
     ref = solvers["expanded"].nlp
     for _ in range(3):
@@ -345,10 +344,10 @@ def test_nmpc_stagewise_nlp_equals_the_expanded_one(table, rng):
             assert np.abs(np.triu(h1) - np.triu(h0)).max() < 1e-9 * np.abs(h0).max()
 
 
-def test_nmpc_stagewise_gradient_against_finite_differences(table, rng):
+def test_nmpc_stagewise_gradient_against_finite_differences(bound, rng):
     """The scattered gradient and Jacobian are the derivatives of the stage-wise NLP's own
     f and g (central differences), independently of the expanded build."""
-    solver = NMPC(table=table, settings=MPCSettings(horizon=5)).build(1)
+    solver = NMPC(bound=bound, settings=MPCSettings(horizon=5)).build(1)
     w, P = _nlp_point(solver, rng)
     nl = solver.nlp
     fg = nl.get_function("nlp_jac_g")
@@ -363,14 +362,14 @@ def test_nmpc_stagewise_gradient_against_finite_differences(table, rng):
         1e-5 * max(1.0, np.abs(g_fd).max())
 
 
-def test_nmpc_modes_give_the_same_input(table):
+def test_nmpc_modes_give_the_same_input(bound):
     """compiled, interpreted and expanded NLP functions reach the same KKT point."""
     car = paper_vehicle()
     w = 40 / car.Re
     x = [40.0, -0.3, 0.04, w, w]
     us = {}
     for m in ("compiled", "interpreted", "expanded"):
-        n = NMPC(table=table, settings=MPCSettings(horizon=10, nlp_functions=m, nlp_tol=1e-9))
+        n = NMPC(bound=bound, settings=MPCSettings(horizon=10, nlp_functions=m, nlp_tol=1e-9))
         u, info = n.step(0.0, x, DriverRequest(0.03, 300.0))
         assert info.outcome.ok, m
         us[m] = u
@@ -435,8 +434,11 @@ def test_substeps_scale_with_speed():
 
 def test_yaw_reference_analytic():
     car = paper_vehicle()
-    K = understeer_gradient(car)
-    assert K == pytest.approx(1.23e-3, rel=0.02)
+    cf = car.mu * car.front.By * car.front.Cy * car.front.Dy  # by hand, not the code's
+    cr = car.mu * car.rear.By * car.rear.Cy * car.rear.Dy
+    K = car.m * (car.lr / cf - car.lf / cr) / (car.lf + car.lr) ** 2
+    assert K == pytest.approx(1.23e-3, rel=0.02) and car.understeer_gradient == \
+        pytest.approx(K, rel=1e-12)
     L = car.lf + car.lr
     assert yaw_rate_reference(0.001, 30.0, car) == pytest.approx(30 * 0.001 / (L * (1 + K * 900)))
     amax = car.mu * (car.front.Dy + car.rear.Dy) / car.m
@@ -456,19 +458,19 @@ def test_bad_settings_named(kw, field):
         MPCSettings(**kw)
 
 
-def test_nmpc_iteration_cap_reaches_the_solver(table):
+def test_nmpc_iteration_cap_reaches_the_solver(bound):
     """nlp_max_iter is Ipopt's cap (it was silently min(max_iter, 200))."""
     car = paper_vehicle()
     w = 40 / car.Re
-    n = NMPC(table=table, settings=MPCSettings(horizon=10, nlp_max_iter=1))
+    n = NMPC(bound=bound, settings=MPCSettings(horizon=10, nlp_max_iter=1))
     u, info = n.step(0.0, [40.0, -0.3, 0.04, w, w], DriverRequest(0.03, 300.0))
     assert info.outcome.status is Status.MAX_ITERATIONS and info.outcome.iterations == 1
     assert info.fallback == "safe_input" and n.n_fallbacks == 1
 
 
-def test_ltv_refuses_a_discretisation_it_does_not_use(table):
+def test_ltv_refuses_a_discretisation_it_does_not_use(bound):
     with pytest.raises(ValueError, match="discretization"):
-        LTVMPC(table=table, settings=MPCSettings(discretization="collocation"))
+        LTVMPC(bound=bound, settings=MPCSettings(discretization="collocation"))
 
 
 def test_bad_weights_limits_and_keys():
@@ -480,7 +482,7 @@ def test_bad_weights_limits_and_keys():
         MPCSettings.from_dict({"horizn": 30})
     with pytest.raises(ValueError, match="unknown weights setting"):
         MPCSettings.from_dict({"weights": {"yaw": 1}})
-    with pytest.raises(ValueError, match="table"):
+    with pytest.raises(ValueError, match="bound"):
         LTVMPC(settings=MPCSettings(region=True))
     with pytest.raises(TypeError, match="vehicle"):
         NMPC("car")

@@ -67,9 +67,9 @@ def test_a_second_run_reuses_the_cached_parts(report, tmp_path, monkeypatch):
     """Cached regions are reused: a second run computes no region (both functions made to
     fail) and gives the same numbers."""
     import vehstab.region
-    from vehstab.models.codegen import cache_dir
+    from vehstab.core.cache import cache_dir
 
-    assert list((cache_dir() / "paper").glob("region3d_*.json"))
+    assert list(cache_dir("paper").glob("region3d_*.json"))
 
     def boom(*a, **k):
         raise AssertionError("recomputed a cached region")

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
+from vehstab.core.status import Status
 from vehstab.models import HybridPlant, InputSignal, SimulationSettings, simulate
 from vehstab.region import solve_equilibrium
-from vehstab.status import Status
 
 
 def _zoh_signal(t_steps, rng):

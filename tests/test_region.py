@@ -69,13 +69,13 @@ def test_fold_curve_passes_through_the_paper_fold(region30, vehicle):
     (267.0794 N m, test_continuation): solved exactly on the curve, with delta fixed."""
     fold = [c for c in region30.curves if c.kind == "fold"][0]
     k = int(np.argmin(np.abs(fold.delta - 0.015) + 1e3 * ~fold.on_boundary))
-    th = theta_vector(vehicle, 30.0, 0.015, fold.Tb[k])
+    th = theta_vector(30.0, 0.015, fold.Tb[k], vehicle)
     prob = curve_problem("fold", th, p1="Tb", p2="delta")
     x = solve_at_fixed(prob, np.r_[fold.z[k], fold.Tb[k]], 0.015, 1e-10, 30)
     assert x is not None
     # the same fold by one-parameter continuation in Tb at delta = 0.015
     e = [q for q in find_equilibria(30.0, 0.015, 400.0, vehicle) if q.stable][0]
-    b = continue_branch(vehicle_problem(theta_vector(vehicle, 30.0, 0.015, 400.0), "Tb"), e.z,
+    b = continue_branch(vehicle_problem(theta_vector(30.0, 0.015, 400.0, vehicle), "Tb"), e.z,
                         400.0, (0.0, 800.0), -1.0)
     tb_fold = [s for s in b.special_points if s.kind == "fold"][0].value
     assert x[4] == pytest.approx(tb_fold, abs=1e-6)
@@ -88,7 +88,7 @@ def test_symmetry_in_delta(region30, vehicle):
     for tb in (100.0, 400.0):
         w = 30.0 / vehicle.Re
         e = solve_equilibrium(30.0, 0.0, tb, vehicle, guess=[0, 0, 0.97 * w, 0.97 * w])
-        b = continue_branch(vehicle_problem(theta_vector(vehicle, 30.0, 0.0, tb), "delta"), e.z,
+        b = continue_branch(vehicle_problem(theta_vector(30.0, 0.0, tb, vehicle), "delta"), e.z,
                             0.0, (-0.2, 0.0), -1.0)
         fold = [s for s in b.special_points if s.kind == "fold"][0]
         assert -fold.value == pytest.approx(float(region30.delta_max(tb)), rel=1e-7)
@@ -164,7 +164,7 @@ def test_settings_validation():
     with pytest.raises(ValueError, match="unknown region setting"):
         RegionSettings.from_dict({"ntb": 3})
     with pytest.raises(ValueError, match="unknown continuation setting"):
-        RegionSettings(solver_options={"stepsize": 1})
+        RegionSettings(scan_options={"stepsize": 1})
     with pytest.raises(ValueError, match="delta_limit"):
         RegionSettings(delta_limit=0.0)
 
@@ -357,7 +357,7 @@ def test_failed_boundary_piece_is_reported_not_dropped(monkeypatch, tmp_path, ca
 
     import vehstab.region.stability as stab
     from vehstab.cli import main
-    from vehstab.status import Status
+    from vehstab.core.status import Status
 
     def broken(*a, **k):
         raise np.linalg.LinAlgError("singular matrix (injected)")
@@ -421,9 +421,9 @@ def test_the_rolling_limit_shortcut_agrees_with_the_solver():
     w = 30.0 / car.Re
     z0 = np.array([0.0, 0.0, 0.97 * w, 0.97 * w])
     st = EquilibriumSettings()
-    below = solve_equilibrium_at(theta_vector(car, 30.0, 0.0, lim * (1 - 1e-6)), z0, st)
+    below = solve_equilibrium_at(theta_vector(30.0, 0.0, lim * (1 - 1e-6), car), z0, st)
     assert below.residual < 1e-10 and min(below.wf, below.wr) > 0
     with pytest.raises(NotConvergedError):
-        solve_equilibrium_at(theta_vector(car, 30.0, 0.0, lim * (1 + 1e-6)), z0, st)
+        solve_equilibrium_at(theta_vector(30.0, 0.0, lim * (1 + 1e-6), car), z0, st)
     fl, branch = first_loss(30.0, lim * (1 + 1e-6))
     assert fl.branch_stop == "no_rolling_state" and fl.kind == "wheel_lock" and branch is None

@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 
+from vehstab.core.status import Status
 from vehstab.models import (
     InputSignal,
     SimulationSettings,
@@ -10,7 +11,6 @@ from vehstab.models import (
     simulate,
     tyre_forces,
 )
-from vehstab.status import Status
 
 
 @pytest.mark.parametrize("case", [1, 2, 3])

@@ -71,43 +71,43 @@ def test_a_params_file_uses_or_refuses_every_key(tmp_path, capsys):
     assert "mu = 0.5" in capsys.readouterr().out
 
 
-def test_an_altered_region_table_cache_is_caught_and_replaced(table, table_cache):
+def test_an_altered_region_bound_cache_is_caught_and_replaced(bound, bound_cache):
     """A well-formed but altered cache (values x3, all null, +0.01 rad) was accepted."""
-    from vehstab.ocp import region_table
-    from vehstab.ocp.region_table import RegionTable, _content_hash, spot_check
+    from vehstab.region import RegionBound, region_bound
+    from vehstab.region.bound import _content_hash, spot_check
 
-    d = table.to_dict()
-    assert RegionTable.from_dict(json.loads(json.dumps(d))).key == table.key  # round trip
+    d = bound.layer_dicts()[0]
+    assert RegionBound.from_dict(json.loads(json.dumps(d))).keys == bound.keys  # round trip
     for alter in (lambda a: 3 * a, lambda a: a + 0.01, lambda a: np.full_like(a, np.nan)):
         bad = dict(d, exact=[[None if np.isnan(x) else float(x) for x in row]
-                             for row in alter(table.exact)])
+                             for row in alter(bound.exact[0])])
         with pytest.raises(ValueError, match="content hash"):
-            RegionTable.from_dict(bad)
+            RegionBound.from_dict(bad)
         # written by other code (its hash made to fit): fresh scans disagree
         bad["content_sha256"] = _content_hash(bad)
         try:
-            t2 = RegionTable.from_dict(bad)
+            t2 = RegionBound.from_dict(bad)
         except ValueError as e:  # the stored margin no longer fits the values
             assert "margin" in str(e)
             continue
-        assert spot_check(t2, paper_vehicle())
-    assert spot_check(table, paper_vehicle()) == []
+        assert spot_check(t2)
+    assert spot_check(bound) == []
     # end to end: the loader warns once, recomputes and replaces the file atomically
-    path = next(table_cache.glob(f"region_table_{table.key}.json"))
+    path = next(bound_cache.glob(f"region_bound_{bound.keys[0]}.json"))
     saved = path.read_text()
     try:
         bad = json.loads(saved)
         bad["exact"][2][3] = 0.5
         path.write_text(json.dumps(bad))
         with pytest.warns(RuntimeWarning, match="content does not match"):
-            t = region_table(settings=table.settings, cache=table_cache)
-        assert np.array_equal(t.exact, table.exact, equal_nan=True)
+            t = region_bound(settings=bound.settings, cache=bound_cache)
+        assert np.array_equal(t.exact, bound.exact, equal_nan=True)
         assert json.loads(path.read_text())["content_sha256"] == d["content_sha256"]
         for junk in ("[]", '"hello"', "{}", "\xff\xfe"):
             path.write_bytes(junk.encode("latin-1"))
-            with pytest.warns(RuntimeWarning, match="ignoring the cached region table"):
-                t = region_table(settings=table.settings, cache=table_cache)
-            assert t.key == table.key
+            with pytest.warns(RuntimeWarning, match="ignoring the cached region bound"):
+                t = region_bound(settings=bound.settings, cache=bound_cache)
+            assert t.keys == bound.keys
     finally:
         path.write_text(saved)
 
@@ -115,7 +115,7 @@ def test_an_altered_region_table_cache_is_caught_and_replaced(table, table_cache
 @pytest.mark.parametrize("call", [
     lambda: __import__("vehstab.region", fromlist=["x"]).stability_region(30, settings={}),
     lambda: __import__("vehstab.region", fromlist=["x"]).stability_region(30, vehicle="x"),
-    lambda: __import__("vehstab.ocp", fromlist=["x"]).region_table(settings={}),
+    lambda: __import__("vehstab.region", fromlist=["x"]).region_bound(settings={}),
     lambda: __import__("vehstab.ocp", fromlist=["x"]).scenario("brake-in-turn", 40.0,
                                                                vehicle="x"),
     lambda: __import__("vehstab.models", fromlist=["x"]).simulate([30, 0, 0, 134, 134],
@@ -207,7 +207,7 @@ def test_out_is_checked_before_computing(tmp_path, capsys, monkeypatch):
     assert main([*base, "--params", str(proj / "car.toml"), "--out", str(proj)]) == 2
     assert "did not write" in capsys.readouterr().err
     (proj / "notes.txt").unlink()
-    from vehstab._io import OUTPUT_MARKER
+    from vehstab.core.io import OUTPUT_MARKER
 
     (proj / OUTPUT_MARKER).write_text("{}")
     assert main([*base, "--params", str(proj / "car.toml"), "--out", str(proj)]) == 2
@@ -293,7 +293,7 @@ def test_many_speeds_plot_says_how_many_were_computed():
 # --------------------------------------------------------------------------- planted bugs
 
 
-def test_the_table_stays_inside_the_region_across_the_wheel_lock_drop(table):
+def test_the_bound_stays_inside_the_region_across_the_wheel_lock_drop(bound):
     """Planted bug: the erosion ignoring the right-hand Tb neighbour made the inner bound
     read 0.0012 rad just past front lock, where the exact first loss is 0. The drop is
     scanned finely at every table speed and between two of them."""
@@ -301,26 +301,26 @@ def test_the_table_stays_inside_the_region_across_the_wheel_lock_drop(table):
 
     car = paper_vehicle()
     lock = car.lock_torques[0]
-    step = table.settings.tb_step
-    tbs = np.unique(np.r_[np.linspace(lock - 2 * step, min(lock + step, table.tb[-1]), 33),
+    step = bound.settings.tb_step
+    tbs = np.unique(np.r_[np.linspace(lock - 2 * step, min(lock + step, bound.tb[-1]), 33),
                           lock + np.array([1e-3, 0.01, 0.1, 0.3, 1.0, 2.0])])
-    st = RegionSettings(tb_range=(0.0, float(table.tb[-1])), delta_limit=0.15)
-    for vx in (*table.speeds, 15.0):
+    st = RegionSettings(tb_range=(0.0, float(bound.tb[-1])), delta_limit=0.15)
+    for vx in (*bound.speeds, 15.0):
         exact = np.array([first_loss(float(vx), float(t), car, st)[0].delta for t in tbs])
-        exact = np.where(np.isnan(exact), table.settings.delta_cap, exact)
-        inner = table(tbs, vx)
+        exact = np.where(np.isnan(exact), bound.settings.delta_cap, exact)
+        inner = bound(vx, tbs)
         assert np.all(inner <= exact + 1e-9), (vx, tbs[inner > exact + 1e-9])
         assert np.all(inner >= 0.0)
 
 
-def test_the_table_bound_is_never_negative(table):
+def test_the_bound_is_never_negative(bound):
     """Past wheel lock the smoothed maximum dipped to -3.8e-5 rad: an input clipped to it
     failed |delta| <= bound."""
-    tbs = np.linspace(0.0, table.tb[-1], 801)
+    tbs = np.linspace(0.0, bound.tb[-1], 801)
     for vx in (10.0, 25.0, 50.0):
-        assert np.min(table(tbs, vx)) >= 0.0
-        f = table.function()
-        assert min(float(f(t, vx)) for t in tbs[::20]) >= 0.0
+        assert np.min(bound(vx, tbs)) >= 0.0
+        f = bound.function()
+        assert min(float(f(vx, t)) for t in tbs[::20]) >= 0.0
 
 
 def test_time_outside_counts_both_signs_by_hand():
@@ -336,7 +336,7 @@ def test_time_outside_counts_both_signs_by_hand():
     assert time_outside(t, delta, [np.nan] * 5) == 0.0
 
 
-def test_the_fallback_clips_to_the_bound_at_the_applied_torque(table):
+def test_the_fallback_clips_to_the_bound_at_the_applied_torque(bound):
     """Planted bug: the shifted plan's input clipped at the wrong argument (the existing
     test reached only the path that had already clipped)."""
     from vehstab.ocp import DriverRequest, MPCSettings
@@ -346,12 +346,12 @@ def test_the_fallback_clips_to_the_bound_at_the_applied_torque(table):
     x = np.array([30.0, 0.0, 0.0, 30 / 0.224, 30 / 0.224])
     # near front lock the bound is small, smaller than at a torque near 0: clipping at the
     # wrong argument (the steering angle read as a torque) lets the angle through
-    tb = table.settings.tb_grid[np.searchsorted(table.settings.tb_grid, 790.0)]
-    assert float(table(tb, x[0])) < float(table(0.09, x[0]))
+    tb = bound.settings.tb_grid[np.searchsorted(bound.settings.tb_grid, 790.0)]
+    assert float(bound(x[0], tb)) < float(bound(x[0], 0.09))
     plan = np.tile([0.09, tb], (5, 1))  # far outside the region
     u_prev = np.array([0.089, tb])
-    u, _, _ = fallback_input(plan, x, DriverRequest(0.09, tb), u_prev, st, table)
-    assert abs(u[0]) <= float(table(u[1], x[0])) + 1e-12
+    u, _, _ = fallback_input(plan, x, DriverRequest(0.09, tb), u_prev, st, bound)
+    assert abs(u[0]) <= float(bound(x[0], u[1])) + 1e-12
 
 
 def test_agreement_and_iou_by_hand():

@@ -4,10 +4,11 @@
 from __future__ import annotations
 
 import argparse
-import contextlib
 import math
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from typing import Any
+
+from vehstab.core.executor import process_pool, shut_down_after, stop_executor
 
 __all__ = ["UserError", "vehicle_from_args", "output_dir", "add_vehicle_args", "agg", "positive",
            "process_pool", "stop_executor", "shut_down_after", "validity_warnings", "angle",
@@ -40,10 +41,10 @@ def vehicle_from_args(args: argparse.Namespace, attr: str = "set") -> Any:
 
 
 def output_dir(args: argparse.Namespace) -> Any:
-    """The run's :class:`~vehstab._io.fresh_output_dir` for ``--out``, checked now (before
+    """The run's :class:`~vehstab.core.io.fresh_output_dir` for ``--out``, checked now (before
     any computation) against the run's input files and folders (``--params``,
     ``--plant-params``, ``--cache``), which it must not hold."""
-    from vehstab._io import fresh_output_dir
+    from vehstab.core.io import fresh_output_dir
 
     inputs = [getattr(args, k, None) for k in ("params", "plant_params", "cache")]
     return fresh_output_dir(args.out, inputs=inputs, command=getattr(args, "command", ""))
@@ -73,60 +74,6 @@ def positive(name: str) -> Callable[[str], float]:
         return v
 
     return conv
-
-
-def process_pool(workers: int, serial: bool = False) -> Any:
-    """A process pool for ``--workers`` (spawned processes: no state inherited), or None
-    to run here (``--serial`` or one worker). ``--workers`` outside [1, 64] is a user
-    error. Its workers die with this process, however it ends (:mod:`vehstab._proc`)."""
-    if not 1 <= workers <= 64:
-        raise UserError(f"--workers {workers} is outside the allowed range [1, 64]")
-    if serial or workers == 1:
-        return None
-    import multiprocessing as mp
-    import os
-    from concurrent.futures import ProcessPoolExecutor
-
-    from vehstab._proc import worker_init
-
-    return ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
-                               initializer=worker_init, initargs=(os.getpid(),))
-
-
-def stop_executor(ex: Any, interrupted: bool) -> None:
-    """Shut a pool down: after normal work wait for it; on an error or Ctrl-C cancel what
-    is queued and end the workers now (a pool's shutdown would otherwise finish every
-    running task first). Dask clients are closed."""
-    if ex is None:
-        return
-    if hasattr(ex, "gather") and hasattr(ex, "scheduler"):
-        # a Dask client: close our connection only (its shutdown() would end the user's
-        # scheduler and workers)
-        ex.close()
-        return
-    if not interrupted:
-        ex.shutdown()
-        return
-    procs = list(getattr(ex, "_processes", {}).values())  # no public API before 3.14
-    ex.shutdown(wait=False, cancel_futures=True)
-    for pr in procs:
-        if pr.is_alive():
-            pr.terminate()
-    for pr in procs:
-        pr.join(timeout=2)
-
-
-@contextlib.contextmanager
-def shut_down_after(ex: Any) -> Iterator[Any]:
-    """``with shut_down_after(pool) as ex:`` the pool ``ex`` (or None) is shut down when the
-    block ends: waited for after normal work, stopped at once (:func:`stop_executor`) on an
-    error or Ctrl-C, closed if a Dask client."""
-    try:
-        yield ex
-    except BaseException:
-        stop_executor(ex, interrupted=True)
-        raise
-    stop_executor(ex, interrupted=False)
 
 
 #: Steering angle [rad] far beyond the tyres' saturation (their lateral force peaks at a

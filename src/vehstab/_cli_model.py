@@ -19,7 +19,7 @@ from vehstab._cli_common import (
     validity_warnings,
     vehicle_from_args,
 )
-from vehstab._io import dumps as _dumps
+from vehstab.core.io import dumps as _dumps
 
 __all__ = ["COMMANDS"]
 
@@ -33,7 +33,7 @@ def _cmd_params(args: argparse.Namespace) -> int:
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
     agg()
-    from vehstab._io import result_metadata, save_figure, write_json
+    from vehstab.core.io import result_metadata, save_figure, write_json
     from vehstab.models import paper_case, simulate
 
     vehicle = vehicle_from_args(args)

@@ -19,7 +19,7 @@ from vehstab._cli_common import (
     torque,
     vehicle_from_args,
 )
-from vehstab._io import dumps as _dumps
+from vehstab.core.io import dumps as _dumps
 
 __all__ = ["COMMANDS"]
 
@@ -33,9 +33,9 @@ _EPILOG = """examples:
 """
 
 
-def _write_run(folder: Path, res: Any, table: Any, sc: Any, meta: dict[str, Any],
+def _write_run(folder: Path, res: Any, bound: Any, sc: Any, meta: dict[str, Any],
                plot: bool) -> list[str]:
-    from vehstab._io import atomic_write_text, save_figure, write_json
+    from vehstab.core.io import atomic_write_text, save_figure, write_json
 
     folder.mkdir(parents=True, exist_ok=True)
     atomic_write_text(folder / "run.csv", res.to_csv_text())
@@ -47,8 +47,8 @@ def _write_run(folder: Path, res: Any, table: Any, sc: Any, meta: dict[str, Any]
     if plot:
         from vehstab.ocp.plots import plot_ground_path, plot_region_path, plot_run
 
-        save_figure(plot_run(res, table), folder / "timeseries.png")
-        save_figure(plot_region_path(res, table), folder / "region_path.png")
+        save_figure(plot_run(res, bound), folder / "timeseries.png")
+        save_figure(plot_region_path(res, bound), folder / "region_path.png")
         save_figure(plot_ground_path(res, sc.course), folder / "ground_path.png")
         files += ["timeseries.png", "region_path.png", "ground_path.png"]
     return files
@@ -66,8 +66,8 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
         for k, v in CONTROLLERS.items():
             print(f"  {k:18s} {v}")
         return 0
-    from vehstab._io import result_metadata, write_json
-    from vehstab.ocp import MPCSettings, TableSettings, region_table, scenario
+    from vehstab.core.io import result_metadata, write_json
+    from vehstab.ocp import MPCSettings, scenario
     from vehstab.ocp.suite import (
         mismatch_study,
         run_suite,
@@ -75,6 +75,7 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
         summary_markdown,
         summary_rows,
     )
+    from vehstab.region.bound import BoundSettings, region_bound
 
     if not 1 <= args.workers <= 64:
         raise UserError(f"--workers {args.workers} is outside the allowed range [1, 64]")
@@ -111,10 +112,10 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
                         f"{round(args.t_final / args.dt)} control steps; the allowed range is "
                         f"[1, {MAX_STEPS}]")
     st = MPCSettings(horizon=args.horizon, dt=args.dt, qp=args.qp, nlp=args.nlp)
-    ts = TableSettings(**({"speeds": tuple(args.table_speeds)} if args.table_speeds else {}),
+    ts = BoundSettings(**({"speeds": tuple(args.table_speeds)} if args.table_speeds else {}),
                        tb_step=args.table_tb_step)
     cache: Any = args.cache if args.cache else True
-    settings_meta = {"mpc": st.to_dict(), "table": ts.to_dict(), "scenarios": scen,
+    settings_meta = {"mpc": st.to_dict(), "bound": ts.to_dict(), "scenarios": scen,
                      "controllers": ctrls, "speeds": speeds, "t_final": args.t_final}
     meta = result_metadata(vehicle, command="mpc", **settings_meta)
     meta["plant_vehicle"] = plant.to_dict()
@@ -126,9 +127,14 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
                                   or ["ltv"], args.plant_mu, vehicle, st, ts, cache=cache,
                                   executor=executor, progress=not args.json)
         else:
-            results = run_suite(scen, ctrls, speeds, vehicle, plant, st, ts, cache=cache,
-                                executor=executor, progress=not args.json,
-                                t_final=args.t_final)
+            # the bounds built or loaded once, here, and handed to every run and figure
+            bound = region_bound(vehicle, ts, cache=cache, executor=executor,
+                                 progress=not args.json)
+            plant_bound = bound if plant == vehicle else region_bound(
+                plant, ts, cache=cache, executor=executor, progress=not args.json)
+            results = run_suite(scen, ctrls, speeds, vehicle, plant, st, ts, bound=bound,
+                                plant_bound=plant_bound, executor=executor,
+                                progress=not args.json, t_final=args.t_final)
     if args.mismatch:
         with out as tmp:
             write_json(tmp / "mismatch.json", {"metadata": meta, "runs": rows})
@@ -138,7 +144,7 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
                        "max_sideslip_rad", "time_outside_region_s",
                        "time_outside_plant_region_s")))
             if args.plot:
-                from vehstab._io import save_figure
+                from vehstab.core.io import save_figure
                 from vehstab.ocp.plots import plot_mismatch
 
                 save_figure(plot_mismatch(rows), tmp / "mismatch.png")
@@ -152,7 +158,6 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
             print(f"wrote {args.out}/mismatch.csv, .md, .json"
                   + (", .png" if args.plot else ""))
         return 0
-    table = region_table(vehicle, ts, cache=cache)
     single = len(results) == 1
     failed = []
     rows = summary_rows(results)
@@ -160,7 +165,7 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
         for r in results:
             sc = scenario(r.scenario, r.vx0, vehicle, args.t_final)
             folder = tmp if single else tmp / r.scenario / f"{r.controller}_vx{r.vx0:g}"
-            _write_run(folder, r, table, sc, meta, args.plot)
+            _write_run(folder, r, bound, sc, meta, args.plot)
             if r.stopped_by == "failed":
                 failed.append(f"{r.scenario} {r.controller} {r.vx0:g} m/s: {r.message}")
         write_json(tmp / "summary.json", {"metadata": meta, "runs": rows})
@@ -222,12 +227,13 @@ def _register(sub: Any) -> None:
                    help="worker processes for several runs (default 2)")
     p.add_argument("--serial", action="store_true", help="run here, one after another")
     p.add_argument("--table-speeds", type=positive("--table-speeds"), nargs="+",
-                   help="speeds [m/s] of the region table's grid (default 3 ... 50 m/s, 17 "
+                   help="speeds [m/s] of the region bound's grid (default 3 ... 50 m/s, 17 "
                         "speeds)")
     p.add_argument("--table-tb-step", type=positive_of(torque, "--table-tb-step"), default=10.0,
-                   help="Tb step [N m] of the region table's grid (default 10)")
+                   help="Tb step [N m] of the region bound's grid (default 10)")
     p.add_argument("--cache", metavar="DIR",
-                   help="region-table cache folder (default $VEHSTAB_CACHE or ~/.cache/vehstab)")
+                   help="region-bound cache folder (default tables/ under $VEHSTAB_CACHE or "
+                        "~/.cache/vehstab)")
     p.add_argument("--no-plot", dest="plot", action="store_false", help="write no figures")
     p.add_argument("--out", default="out", metavar="DIR",
                    help="output folder, replaced whole by this run's files (default out)")

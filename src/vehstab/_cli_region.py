@@ -25,7 +25,7 @@ from vehstab._cli_common import (
     validity_warnings,
     vehicle_from_args,
 )
-from vehstab._io import dumps as _dumps
+from vehstab.core.io import dumps as _dumps
 
 
 def _agg() -> None:
@@ -114,7 +114,7 @@ def _bifurcation_summary(args: argparse.Namespace, d: Any) -> dict[str, Any]:
 
 def _write_bifurcation(args: argparse.Namespace, d: Any, vehicle: Any, out: Path, lo: float,
                        hi: float) -> None:
-    from vehstab._io import atomic_write_text, result_metadata, save_figure, write_json
+    from vehstab.core.io import atomic_write_text, result_metadata, save_figure, write_json
 
     summary = _bifurcation_summary(args, d)
     vx, delta, tb = args.vx, args.delta, args.tb
@@ -143,7 +143,7 @@ def _write_bifurcation(args: argparse.Namespace, d: Any, vehicle: Any, out: Path
 
 def _cmd_phase(args: argparse.Namespace) -> int:
     _agg()
-    from vehstab._io import result_metadata, save_figure, write_json
+    from vehstab.core.io import result_metadata, save_figure, write_json
     from vehstab.region import phase_portrait
 
     vehicle = vehicle_from_args(args)
@@ -174,7 +174,7 @@ def _cmd_region(args: argparse.Namespace) -> int:
     import os
 
     _agg()
-    from vehstab._io import save_figure
+    from vehstab.core.io import save_figure
     from vehstab.region import RegionSettings, region_over_speed
 
     vehicle = vehicle_from_args(args)
@@ -274,7 +274,7 @@ def _fmt(r: Any, tb: float) -> str:
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    from vehstab._io import atomic_write_text
+    from vehstab.core.io import atomic_write_text
     from vehstab.region import RegionSettings, sweep
 
     vehicle = vehicle_from_args(args)

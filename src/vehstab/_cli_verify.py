@@ -19,7 +19,7 @@ from vehstab._cli_common import (
     torque,
     vehicle_from_args,
 )
-from vehstab._io import dumps as _dumps
+from vehstab.core.io import dumps as _dumps
 
 __all__ = ["COMMANDS"]
 
@@ -41,7 +41,7 @@ def _grid(s: str) -> tuple[int, int]:
 def _cmd_verify(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from vehstab._io import atomic_write_text, result_metadata, write_json
+    from vehstab.core.io import atomic_write_text, result_metadata, write_json
     from vehstab.region import verify_region
     from vehstab.region.verify import DELTA_VALID, plot_verification
 
@@ -85,7 +85,7 @@ def _cmd_verify(args: argparse.Namespace) -> int:
                              f"{v.reasons['paper'][i, j]}")
         atomic_write_text(tmp / "maps.csv", "\n".join(lines) + "\n")
         if args.plot:
-            from vehstab._io import save_figure
+            from vehstab.core.io import save_figure
 
             save_figure(plot_verification(v), tmp / f"verify_vx{args.vx:g}.png")
     s = v.summary

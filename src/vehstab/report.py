@@ -117,7 +117,7 @@ class _Writer:
         (tmp / "tables").mkdir(exist_ok=True)
 
     def figure(self, fig: Any, name: str, caption: str) -> str:
-        from vehstab._io import save_figure
+        from vehstab.core.io import save_figure
 
         path = save_figure(fig, self.tmp / "figures" / f"{name}.png")
         self.figures.append(Path("figures") / path.name)
@@ -125,7 +125,7 @@ class _Writer:
 
     def table(self, name: str, header: list[str], rows: list[list[Any]], fmt: str = "{:.6g}"
               ) -> str:
-        from vehstab._io import atomic_write_text
+        from vehstab.core.io import atomic_write_text
 
         def cell(v: Any) -> str:
             if isinstance(v, (float, np.floating)):
@@ -177,10 +177,10 @@ def _cached(part: str, settings: dict[str, Any], vehicle: Any,
     replaced, with one warning that names it."""
     import warnings
 
-    from vehstab._io import atomic_write_text, dumps
-    from vehstab.models.codegen import cache_dir
+    from vehstab.core.cache import cache_dir
+    from vehstab.core.io import atomic_write_text, dumps
 
-    path = cache_dir() / "paper" / f"{part}_{_cache_key(part, settings, vehicle)}.json"
+    path = cache_dir("paper") / f"{part}_{_cache_key(part, settings, vehicle)}.json"
     if path.exists():
         try:
             return decode(json.loads(path.read_text(encoding="utf-8")))
@@ -484,8 +484,8 @@ def paper_report(out: str | Path, settings: PaperSettings | None = None, vehicle
     Report
     """
     import vehstab
-    from vehstab._io import atomic_write_text, fresh_output_dir, result_metadata, write_json
-    from vehstab._settings import typed
+    from vehstab.core.io import atomic_write_text, fresh_output_dir, result_metadata, write_json
+    from vehstab.core.settings import typed
     from vehstab.models import Vehicle, paper_vehicle
 
     st = typed(settings, PaperSettings, "settings")

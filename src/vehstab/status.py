@@ -1,33 +1,23 @@
-"""One status vocabulary for every solver of vehstab (rootfinder, Ipopt, OSQP, ODE)."""
+"""Deprecated: :class:`Status` lives in :mod:`vehstab.core.status` (the ground floor).
+
+``from vehstab.status import Status`` keeps working for one release, with a
+``DeprecationWarning``.
+"""
 
 from __future__ import annotations
 
-import enum
+from typing import Any
 
-__all__ = ["Status"]
+__all__: list[str] = []  # Status is reached through __getattr__ (deprecated)
 
 
-class Status(str, enum.Enum):
-    """Outcome of a computation.
+def __getattr__(name: str) -> Any:
+    if name == "Status":
+        import warnings
 
-    ``SUCCESS``          converged / reached the end as asked.
-    ``EVENT_STOP``       an ODE run stopped at a terminal event (e.g. low speed).
-    ``NOT_CONVERGED``    a solver stopped without meeting its tolerance.
-    ``MAX_ITERATIONS``   an iteration or step limit was hit.
-    ``INFEASIBLE``       the problem has no solution in the allowed set.
-    ``PARTIAL``          a composite result with a failed piece (its ``failures`` say which).
-    ``FAILED``           anything else (the message says what).
-    """
+        warnings.warn("vehstab.status moved to vehstab.core.status; the old module goes in "
+                      "the next release", DeprecationWarning, stacklevel=2)
+        from vehstab.core.status import Status
 
-    SUCCESS = "success"
-    EVENT_STOP = "event_stop"
-    NOT_CONVERGED = "not_converged"
-    MAX_ITERATIONS = "max_iterations"
-    INFEASIBLE = "infeasible"
-    PARTIAL = "partial"
-    FAILED = "failed"
-
-    @property
-    def ok(self) -> bool:
-        """True for ``SUCCESS`` and ``EVENT_STOP`` (a result you may use)."""
-        return self in (Status.SUCCESS, Status.EVENT_STOP)
+        return Status
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
