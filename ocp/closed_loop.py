@@ -6,9 +6,16 @@ step (zero-order hold), with the pose and a spin stop at ``|sideslip| = 0.5`` ra
 controller sees the plant's state; its model may use other parameters (``--set`` is the
 controller's belief, ``--plant-set`` the road).
 
-**Stability criterion** (one definition, used everywhere): a run is *stable* when
-``max |sideslip| <= 0.15 rad`` over the run and it ends by stopping or by reaching its end
-time, not by the spin stop. Sideslip is ``atan2(vy, vx)``.
+**Stability criterion** (one definition, used everywhere): a run is *stable* when it is
+not spun (``max |sideslip| <= 0.15 rad`` over the run, no spin stop), no braked wheel stays
+locked, or slides past its peak (slip below -0.3), longer than 0.5 s in one stretch (a
+plough-out: the car no longer steers), and it ends by
+stopping or by reaching its end time, not by a failure. Each part is reported beside the
+verdict (``stable_parts``). Sideslip is ``atan2(vy, vx)``.
+
+The time outside the region is measured against the **plant's** exact region: first-loss
+scans at the plant's parameters at the step's speed and applied torque
+(:func:`plant_inside`), never against the controller's own bound.
 """
 
 from __future__ import annotations
@@ -26,8 +33,16 @@ from vehstab.core.settings import typed
 from vehstab.models import HybridPlant, SimulationSettings, Vehicle, paper_vehicle
 from vehstab.region.bound import RegionBound
 
-from .metrics import min_margin, time_outside
-from .safety import as_bound
+from .metrics import (
+    integral_of_shortfall,
+    lock_times,
+    longest_stretch,
+    min_margin,
+    rms,
+    time_outside,
+    time_where,
+)
+from .safety import KAPPA_LOCK, as_bound, wheel_slips
 from .scenarios import PathFollower, Scenario
 from .task import DriverRequest, Fallback, StepInfo, yaw_rate_reference
 
@@ -55,6 +70,8 @@ MAX_STEPS = 12_000
 STABLE_SIDESLIP = 0.15
 #: ``|sideslip|`` [rad] at which the plant stops the run as a spin.
 SPIN_SIDESLIP = 0.5
+#: Longest single wheel lock [s] of a stable run.
+MAX_LOCK_S = 0.5
 
 #: Columns of ``run.csv``: the trajectory's columns first, as in ``vehstab simulate``
 #: (``region_bound`` is the column of ``delta_max``, docs/NAMING.md).
@@ -104,9 +121,9 @@ class DriverController:
                            time.perf_counter() - t0, u[None, :])
 
 
-def is_stable(max_sideslip: float, stopped_by: str) -> bool:
+def is_stable(max_sideslip: float, stopped_by: str, longest_lock_s: float = 0.0) -> bool:
     """The stability criterion of the closed loop (module docstring)."""
-    return bool(max_sideslip <= STABLE_SIDESLIP and
+    return bool(max_sideslip <= STABLE_SIDESLIP and longest_lock_s <= MAX_LOCK_S and
                 StoppedBy.of_plant(stopped_by) in (StoppedBy.END_TIME, StoppedBy.LOW_SPEED))
 
 
@@ -315,20 +332,62 @@ def run_closed_loop(sc: Scenario, controller: Controller, plant_vehicle: Vehicle
         np.array(r_ref, float), np.array(dmax, float), np.array(slack, float),
         np.array(times, float), tuple(sstat), tuple(Fallback(f) for f in fb),
         StoppedBy.of_plant(s.stopped), message, tuple(events))
-    m = metrics(res_obj, controller, sc, bound, plant_bound)
+    m = metrics(res_obj, controller, sc, bound, plant_bound, plant_vehicle)
     return dataclasses.replace(res_obj, metrics=m)
 
 
-def _outside_time(res: ClosedLoopResult, bound: RegionBound | None) -> float:
+def _controller_excess(res: ClosedLoopResult, bound: RegionBound | None) -> float | None:
+    """Time [s] the applied steering spent beyond the controller's own bound."""
     if bound is None:
-        return float("nan")
+        return None
     return time_outside(res.t, res.u[:-1, 0], bound(res.x[:-1, 0], res.u[:-1, 1]))
 
 
+#: Share of the plant's validated inner bound below which a step counts as inside the
+#: plant's region without an exact scan (the inner bound lies below the exact one at every
+#: point checked; halving it leaves a wide margin for points between them).
+PREFILTER_SHARE = 0.5
+
+
+def plant_inside(res: ClosedLoopResult, plant_vehicle: Vehicle,
+                 plant_bound: RegionBound | None = None) -> np.ndarray:
+    """Is each control step's applied ``(delta, Tb)`` inside the plant's **exact** region at
+    the step's speed? Decided by first-loss scans at the plant's parameters
+    (:func:`vehstab.region.first_loss`, continued up to the step's ``|delta|``: inside when
+    no loss of stability is met before it). Steps whose steering is below
+    :data:`PREFILTER_SHARE` of the plant's validated inner bound (when given) are inside
+    for sure and need no scan. Past wheel lock (no rolling state) every steering is
+    outside."""
+    from vehstab.region import RegionSettings, first_loss
+
+    vx, tb = res.x[:-1, 0], res.u[:-1, 1]
+    d = np.abs(res.u[:-1, 0])
+    inside = np.ones(d.shape, bool)
+    need = np.ones(d.shape, bool)
+    if plant_bound is not None:
+        lo, hi = plant_bound.vx_range
+        ok = (vx >= lo) & (vx <= hi)
+        inner = np.zeros(d.shape)
+        inner[ok] = plant_bound(vx[ok], tb[ok])
+        need = ~(ok & (d <= PREFILTER_SHARE * inner))
+    top = max(float(np.max(tb)), 1.0) if tb.size else 1.0
+    for k in np.flatnonzero(need):
+        lim = min(max(float(d[k]) * (1 + 1e-9) + 1e-9, 1e-6), 1.5)
+        fl = first_loss(float(vx[k]), float(tb[k]), plant_vehicle,
+                        RegionSettings(tb_range=(0.0, top), delta_limit=lim))[0]
+        # NaN: no loss up to |delta|; a loss at delta_max <= |delta| (0: no stable state)
+        inside[k] = bool(np.isnan(fl.delta)) or (fl.delta > d[k] and fl.delta > 0)
+    return inside
+
+
 def metrics(res: ClosedLoopResult, controller: Any, sc: Scenario,
-            bound: RegionBound | None = None, plant_bound: RegionBound | None = None
-            ) -> dict[str, Any]:
-    """The run's metrics (see the README's list); NaN-free JSON (null where undefined)."""
+            bound: RegionBound | None = None, plant_bound: RegionBound | None = None,
+            plant_vehicle: Vehicle | None = None) -> dict[str, Any]:
+    """The run's metrics (docs/MPC.md lists them); NaN-free JSON (null where undefined).
+
+    Judged by what the run did, never by the controller's own bound: the time outside the
+    region is measured against the plant's exact region (first-loss scans at the plant's
+    parameters), the wheel locks come from the plant's events."""
     beta = np.abs(res.sideslip)
     dts = np.diff(res.t)
     max_beta = float(np.max(beta))
@@ -354,30 +413,60 @@ def metrics(res: ClosedLoopResult, controller: Any, sc: Scenario,
     path_dev = None
     if sc.course is not None:
         path_dev = float(np.max(np.abs(res.pose[:, 1] - sc.course.y(res.pose[:, 0]))))
+    locks = lock_times(res.events, float(res.t[-1]))
+    slide = {"front": 0.0, "rear": 0.0}
+    longest_slide = 0.0
+    if plant_vehicle is not None and res.t.size > 1:
+        # a braked wheel sliding past its peak (slip below KAPPA_LOCK): locked in all but
+        # the wheel speed, which on a slippery road runs down to 0 for seconds
+        k = wheel_slips(res.x[:-1], res.u[:-1, 0], plant_vehicle)
+        braked = (plant_vehicle.beta > 0, plant_vehicle.beta < 1)
+        for j, w in enumerate(("front", "rear")):
+            mask = (k[:, j] < KAPPA_LOCK) & braked[j] & (res.u[:-1, 1] > 0)
+            slide[w] = time_where(res.t, mask)
+            longest_slide = max(longest_slide, longest_stretch(res.t, mask))
+    fb = np.array([bool(f) for f in res.fallback[:-1]])
+    req, app = res.driver[:-1, 1], res.u[:-1, 1]
+    short_fault = integral_of_shortfall(res.t, np.where(fb, req, 0.0), np.where(fb, app, 0.0))
+    short_prot = integral_of_shortfall(res.t, np.where(fb, 0.0, req), np.where(fb, 0.0, app))
+    outside_plant = None
+    if plant_vehicle is not None:
+        outside_plant = time_where(res.t, ~plant_inside(res, plant_vehicle, plant_bound))
+    parts = {"not_spun": bool(max_beta <= STABLE_SIDESLIP and
+                              res.stopped_by is not StoppedBy.SPIN),
+             "no_long_wheel_lock": bool(max(locks["longest"], longest_slide) <= MAX_LOCK_S),
+             "ended_normally": res.stopped_by in (StoppedBy.END_TIME, StoppedBy.LOW_SPEED)}
 
     def q(a: np.ndarray, p: float) -> float | None:
         return float(np.percentile(a, p)) if a.size else None
 
     m: dict[str, Any] = {
-        "stable": is_stable(max_beta, res.stopped_by),
+        "stable": all(parts.values()),
+        "stable_parts": parts,
         "stopped_by": res.stopped_by.value,
         "max_sideslip_rad": max_beta,
-        "yaw_rate_rms_error": float(np.sqrt(np.mean(err**2))) if err.size else None,
-        "time_outside_region_s": _outside_time(res, bound) if bound is not None else None,
-        "time_outside_plant_region_s": (_outside_time(res, plant_bound)
-                                        if plant_bound is not None else None),
+        "yaw_rate_rms_error": rms(err),
+        "time_outside_plant_region_s": outside_plant,
+        "time_outside_controller_bound_s": _controller_excess(res, bound),
         "braking_distance_m": stop_dist,
         "stopping_distance_m": stop_dist if res.stopped_by is StoppedBy.LOW_SPEED else None,
         "final_speed_mps": float(speed[-1]),
         "duration_s": float(res.t[-1]),
         "solve_time_ms": {"median": q(st, 50), "p90": q(st, 90), "p99": q(st, 99),
                           "max": float(np.max(st)) if st.size else None},
-        "failed_steps": int(sum(1 for f in res.fallback if f)),
+        "failed_steps": int(np.sum(fb)),
         "nonconverged_solves": int(getattr(controller, "n_nonconverged", 0)),
         "path_deviation_m": path_dev,
         "saturation_time_s": sat,
-        "min_region_margin_rad": margin,
+        "min_controller_bound_margin_rad": margin,
         "wheel_lock": any(e.get("kind") == "lock" for e in res.events),
+        "wheel_lock_time_s": {"front": locks["front"], "rear": locks["rear"]},
+        "longest_wheel_lock_s": locks["longest"],
+        "wheel_slide_time_s": slide,
+        "longest_wheel_slide_s": longest_slide,
+        "brake_shortfall_Nms": short_fault + short_prot,
+        "brake_shortfall_protection_Nms": short_prot,
+        "brake_shortfall_fault_Nms": short_fault,
         "max_slack": float(np.nanmax(res.slack)) if res.slack.size else 0.0,
         "stage_cost": stage_cost(res, controller),
     }

@@ -37,7 +37,13 @@ from vehstab.models import ModelForm, Vehicle
 from vehstab.region.bound import REGION_TOL, RegionBound, half_planes
 
 from .discretize import discrete_step, substeps
-from .safety import controller_arguments, fallback_input, step_inputs
+from .safety import (
+    brake_cap,
+    controller_arguments,
+    fallback_input,
+    injected_outcome,
+    step_inputs,
+)
 from .task import DriverRequest, Fallback, MPCSettings, StepInfo, yaw_rate_reference
 
 __all__ = ["LTVMPC", "QPData"]
@@ -117,6 +123,7 @@ class LTVMPC:
         self.n_fallbacks = 0
         self.n_nonconverged = 0
         self._plan_u: np.ndarray | None = None
+        self._plan_age = 0  # steps since the plan was solved (the fallback's reach)
         self._u_prev: np.ndarray | None = None
         self._funcs: dict[int, tuple[ca.Function, ca.Function]] = {}
         self._build_pattern(N)
@@ -218,6 +225,7 @@ class LTVMPC:
     def reset(self) -> None:
         """Forget the plan, the warm start and the counters."""
         self._plan_u = None
+        self._plan_age = 0
         self._u_prev = None
         self.n_fallbacks = 0
         self.n_nonconverged = 0
@@ -229,32 +237,41 @@ class LTVMPC:
         t0 = time.perf_counter()
         st, N, lim = self.settings, self.settings.horizon, self.settings.limits
         x, d_req, t_req, u_prev, vx_low = step_inputs(x, request, self._u_prev, st)
+        cap, cap_now = brake_cap(x, u_prev, self.vehicle, st)  # wheel-lock protection
         if self._plan_u is None:
             ub = np.column_stack([np.clip(d_req, -lim.delta, lim.delta),
                                   np.clip(t_req, 0, lim.tb_max)])
         else:
             ub = np.vstack([self._plan_u[1:], self._plan_u[-1:]])
+        ub[:, 1] = np.minimum(ub[:, 1], cap)
+        ub[0, 1] = min(ub[0, 1], cap_now)
         roll, lin = self._functions(substeps(st.dt, vx_low))
         xb_next = np.asarray(roll(x, ub.T, self.p))          # (5, N): xb_1..xb_N
         xb = np.column_stack([x, xb_next[:, :-1]])             # xb_0..xb_{N-1}
         Fv, Av, Bv = (np.asarray(m) for m in lin(xb, ub.T, self.p))
-        self._fill(x, xb, xb_next, ub, Fv, Av, Bv, d_req, t_req, u_prev)
-        outcome, z = self._solve()
+        self._fill(x, xb, xb_next, ub, Fv, Av, Bv, d_req, t_req, u_prev, (cap, cap_now))
+        outcome = injected_outcome(st, t)
+        z = None
+        if outcome is None:
+            outcome, z = self._solve()
         info_area = self.last_qp.get("area", np.zeros(N))
         fallback = Fallback.NONE
         if outcome.ok and z is not None:
             U = z[self._idx()[1]:self._idx()[2]].reshape(N, _NU) * self._us
             S = z[self._idx()[2]:] * _SLACK_SCALE
             U[:, 0] = np.clip(U[:, 0], -lim.delta, lim.delta)
-            U[:, 1] = np.clip(U[:, 1], 0.0, lim.tb_max)
+            U[:, 1] = np.clip(U[:, 1], 0.0, np.minimum(lim.tb_max, cap))
+            U[0, 1] = min(U[0, 1], cap_now)
             self._plan_u = U
+            self._plan_age = 0
             u = U[0].copy()
         else:
             self.n_nonconverged += 1
             self.n_fallbacks += 1
             S = np.zeros(N)
             u, self._plan_u, fallback = fallback_input(self._plan_u, x, request, u_prev, st,
-                                                       self.bound)
+                                                       self.bound, self._plan_age, cap_now)
+            self._plan_age += 1
         self._u_prev = u.copy()
         delta_max = float(self.bound(x[0], u[1])) if (st.region and self.bound is not None) \
             else float("nan")
@@ -273,7 +290,8 @@ class LTVMPC:
 
     def _fill(self, x0: np.ndarray, xb: np.ndarray, xb_next: np.ndarray, ub: np.ndarray,
               Fv: np.ndarray, Aall: np.ndarray, Ball: np.ndarray, d_req: np.ndarray,
-              t_req: np.ndarray, u_prev: np.ndarray) -> None:
+              t_req: np.ndarray, u_prev: np.ndarray,
+              caps: tuple[float, float] = (np.inf, np.inf)) -> None:
         st, N, lim, W = self.settings, self.settings.horizon, self.settings.limits, \
             self.settings.weights
         xs, us = self._scales(x0)
@@ -301,10 +319,12 @@ class LTVMPC:
         # input bounds with the Tb trust window
         a_vals.append(np.ones(_NU * N))
         tb_lo = np.zeros(N)
-        tb_hi = np.full(N, lim.tb_max)
+        tb_hi = np.full(N, min(lim.tb_max, caps[0]))  # the lock protection's caps
+        tb_hi[0] = min(tb_hi[0], caps[1])
         if st.region:
             tb_lo = np.maximum(tb_lo, ub[:, 1] - st.tb_window)
             tb_hi = np.minimum(tb_hi, ub[:, 1] + st.tb_window)
+        tb_lo = np.minimum(tb_lo, tb_hi)
         lo[r0:r0 + _NU * N] = np.column_stack([np.full(N, -lim.delta), tb_lo]).ravel() / \
             np.tile(us, N)
         hi[r0:r0 + _NU * N] = np.column_stack([np.full(N, lim.delta), tb_hi]).ravel() / \
@@ -324,7 +344,8 @@ class LTVMPC:
         r0 += _NU * N
         # region half-planes: sgn*delta - a Tb - s <= c - a Tb_bar
         if st.region:
-            c, a, area = half_planes(self.bound, xb[0, :], ub[:, 1], st.tb_window)
+            c, a, area = half_planes(self.bound, xb[0, :], ub[:, 1], st.tb_window,
+                                     tb_max=tb_hi)
         else:
             c, a, area = np.full(N, 1e3), np.zeros(N), np.zeros(N)
         self.last_qp["area"] = area

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 __all__ = ["time_outside", "min_margin", "rms", "integral_of_shortfall", "lock_intervals",
-           "lock_times", "path_length"]
+           "lock_times", "path_length", "time_where", "longest_stretch"]
 
 #: Tolerance [rad] of "outside": a steering angle more than this above the bound.
 OUTSIDE_TOL = 1e-9
@@ -36,12 +36,17 @@ def _steps(t: Any, *per_step: Any) -> tuple[np.ndarray, ...]:
     return tuple(out)
 
 
-def time_outside(t: Any, delta: Any, bound: Any, tol: float = OUTSIDE_TOL) -> float:
+def time_outside(t: Any, delta: Any, bound: Any, tol: float = OUTSIDE_TOL,
+                 empty_outside: bool = False) -> float:
     """Time [s] during which ``|delta| > bound + tol``: the steering angle [rad] applied
     over each step against the region's bound [rad] at that step. Both signs count (the
-    region is symmetric in delta); a NaN bound counts as no bound."""
+    region is symmetric in delta); a NaN bound counts as no bound. With
+    ``empty_outside``, a bound of 0 (no stable steady state at that torque, e.g. past wheel
+    lock: the region ``|delta| < 0`` is empty) counts as outside whatever the steering."""
     dt, d, b = _steps(t, delta, bound)
     out = np.abs(d) > np.where(np.isnan(b), np.inf, b) + tol
+    if empty_outside:
+        out |= b <= 0.0
     return float(np.sum(dt[out]))
 
 
@@ -104,3 +109,19 @@ def path_length(X: Any, Y: Any) -> float:
     """Length [m] of the ground path through the points ``(X, Y)`` [m]."""
     X, Y = np.asarray(X, float).ravel(), np.asarray(Y, float).ravel()
     return float(np.sum(np.hypot(np.diff(X), np.diff(Y))))
+
+
+def time_where(t: Any, mask: Any) -> float:
+    """Total time [s] of the steps where ``mask`` holds (each held over its step)."""
+    dt, m = _steps(t, mask)
+    return float(np.sum(dt[m.astype(bool)]))
+
+
+def longest_stretch(t: Any, mask: Any) -> float:
+    """The longest run of consecutive steps where ``mask`` holds, in seconds."""
+    dt, m = _steps(t, mask)
+    best = cur = 0.0
+    for d, on in zip(dt, m.astype(bool), strict=True):
+        cur = cur + d if on else 0.0
+        best = max(best, cur)
+    return float(best)

@@ -25,7 +25,14 @@ from vehstab.models import ModelForm, Vehicle
 from vehstab.region.bound import REGION_TOL, RegionBound, clip_to_bound
 
 from .discretize import collocation_step, rk4_step, substeps
-from .safety import SAFE_SHARE, controller_arguments, fallback_input, step_inputs
+from .safety import (
+    SAFE_SHARE,
+    brake_cap,
+    controller_arguments,
+    fallback_input,
+    injected_outcome,
+    step_inputs,
+)
 from .task import DriverRequest, Fallback, MPCSettings, StepInfo, yaw_rate_reference
 from .transcription import MultipleShootingOCP, OCPSolver
 
@@ -59,11 +66,13 @@ class NMPC:
         self.n_fallbacks = 0
         self.n_nonconverged = 0
         self._plan_u: np.ndarray | None = None
+        self._plan_age = 0  # steps since the plan was solved (the fallback's reach)
         self._plan_x: np.ndarray | None = None
         self._u_prev: np.ndarray | None = None
 
     def reset(self) -> None:
         self._plan_u = self._plan_x = self._u_prev = None
+        self._plan_age = 0
         self.n_fallbacks = self.n_nonconverged = 0
         for s in self._solvers.values():
             s.reset()
@@ -166,6 +175,7 @@ class NMPC:
         t0 = time.perf_counter()
         st, N, lim = self.settings, self.settings.horizon, self.settings.limits
         x, d_req, t_req, u_prev, vx_low = step_inputs(x, request, self._u_prev, st)
+        cap, cap_now = brake_cap(x, u_prev, self.vehicle, st)  # wheel-lock protection
         n_sub = substeps(st.dt, vx_low)
         solver = self.build(n_sub)
         if self._active is not None and self._active != n_sub:
@@ -178,15 +188,24 @@ class NMPC:
         guess = None
         if not solver.warm:
             ug = np.column_stack([np.clip(d_req, -lim.delta, lim.delta),
-                                  np.clip(t_req, 0, lim.tb_max)])
+                                  np.clip(t_req, 0, min(lim.tb_max, cap))])
+            ug[0, 1] = min(ug[0, 1], cap_now)
             if st.region and self.bound is not None:
                 ug[:, 0] = clip_to_bound(self.bound, ug[:, 0], x[0], ug[:, 1], SAFE_SHARE)
             guess = (np.tile(x, (N + 1, 1)), ug)
-        sol = solver.solve(x, self.p, u_prev, params, guess)
+        u_ub = np.tile([lim.delta, min(lim.tb_max, cap)], (N, 1))
+        u_ub[0, 1] = min(u_ub[0, 1], cap_now)
+        injected = injected_outcome(st, t)
+        if injected is None:
+            sol = solver.solve(x, self.p, u_prev, params, guess, u_ub=u_ub)
+            outcome = sol.outcome
+        else:
+            sol, outcome = None, injected
         fallback = Fallback.NONE
         slack = np.zeros(N)
-        if sol.outcome.ok:
+        if sol is not None and outcome.ok:
             self._plan_u, self._plan_x = sol.u.copy(), sol.x.copy()
+            self._plan_age = 0
             u = sol.u[0].copy()
             if sol.slack.size:
                 slack = np.max(sol.slack, axis=1)
@@ -194,14 +213,15 @@ class NMPC:
             self.n_nonconverged += 1
             self.n_fallbacks += 1
             u, self._plan_u, fallback = fallback_input(self._plan_u, x, request, u_prev, st,
-                                                       self.bound)
+                                                       self.bound, self._plan_age, cap_now)
+            self._plan_age += 1
             solver.reset()
         u[0] = float(np.clip(u[0], -lim.delta, lim.delta))
-        u[1] = float(np.clip(u[1], 0.0, lim.tb_max))
+        u[1] = float(np.clip(u[1], 0.0, min(lim.tb_max, cap_now)))
         self._u_prev = u.copy()
         delta_max = float(self.bound(x[0], u[1])) if (st.region and self.bound is not None) \
             else float("nan")
-        info = StepInfo(sol.outcome, fallback, delta_max, np.maximum(slack, 0.0),
+        info = StepInfo(outcome, fallback, delta_max, np.maximum(slack, 0.0),
                         float(yaw_rate_reference(request.delta, x[0], self.vehicle)),
                         np.zeros(N), time.perf_counter() - t0, self._plan_u.copy())
         return u, info

@@ -15,7 +15,8 @@ from vehstab.region.bound import RegionBound, clip_to_bound
 from .task import DriverRequest, Fallback, Limits, MPCSettings
 
 __all__ = ["controller_arguments", "rate_limit", "safe_input", "fallback_input", "as_state",
-           "step_inputs", "SAFE_SHARE"]
+           "step_inputs", "SAFE_SHARE", "brake_cap", "wheel_slips", "KAPPA_LOCK",
+           "injected_outcome"]
 
 #: Share of the region's bound a safe input's steering may use (a margin for the speed and
 #: torque changing within the step).
@@ -66,35 +67,87 @@ def rate_limit(u: np.ndarray, u_prev: np.ndarray, limits: Limits, dt: float) -> 
 
 
 def safe_input(x: np.ndarray, request: DriverRequest, u_prev: np.ndarray,
-               settings: MPCSettings, bound: RegionBound | None) -> np.ndarray:
-    """A safe input inside the region: the driver's torque (rate-limited), and the driver's
-    steering clipped to :data:`SAFE_SHARE` of the region's bound at that torque and the
-    current speed."""
+               settings: MPCSettings, bound: RegionBound | None,
+               tb_cap: float | None = None) -> np.ndarray:
+    """A safe input inside the region: the driver's request rate-limited (the torque also
+    within ``tb_cap`` [N m], the lock protection), the steering clipped to
+    :data:`SAFE_SHARE` of the region's bound at that torque and the current speed."""
     u = rate_limit(np.array([request.delta, request.Tb]), u_prev, settings.limits, settings.dt)
+    if tb_cap is not None:
+        u[1] = min(u[1], tb_cap)
     if settings.region and bound is not None:
         u[0] = float(clip_to_bound(bound, u[0], x[0], u[1], SAFE_SHARE))
     return u
 
 
 def fallback_input(plan_u: np.ndarray | None, x: np.ndarray, request: DriverRequest,
-                   u_prev: np.ndarray, settings: MPCSettings, bound: RegionBound | None
+                   u_prev: np.ndarray, settings: MPCSettings, bound: RegionBound | None,
+                   plan_age: int = 0, tb_cap: float | None = None
                    ) -> tuple[np.ndarray, np.ndarray, Fallback]:
-    """The input when a solve failed: the shifted previous plan's first input, else a safe
-    input; rate-limited and, with the region, clipped to its bound. Returns ``(u, new plan,
-    kind)``."""
+    """The input when a solve failed.
+
+    The previous plan is used only as far as it reaches: ``plan_u`` is the plan as
+    shifted to this step, ``plan_age`` the steps since it was solved; while ``plan_age <
+    horizon - 1`` its next input is applied. After that, and without a plan, the input is
+    the driver's request (:func:`safe_input`): never an old input held for ever. Either way
+    the input is rate-limited, its torque kept within ``tb_cap`` [N m] and, with the region,
+    its steering clipped to the bound at that torque. Returns ``(u, the plan shifted by one
+    step, kind)``."""
     N = settings.horizon
-    if plan_u is not None:
+    if plan_u is not None and plan_age < N - 1:
         kind = Fallback.SHIFTED_PLAN
         u = plan_u[min(1, N - 1)].copy()
         plan = np.vstack([plan_u[1:], plan_u[-1:]])
     else:
         kind = Fallback.SAFE_INPUT
-        u = safe_input(x, request, u_prev, settings, bound)
+        u = safe_input(x, request, u_prev, settings, bound, tb_cap)
         plan = np.tile(u, (N, 1))
     u = rate_limit(u, u_prev, settings.limits, settings.dt)
+    if tb_cap is not None:
+        u[1] = min(u[1], tb_cap)
     if settings.region and bound is not None:
         u[0] = float(clip_to_bound(bound, u[0], x[0], u[1]))
     return u, plan, kind
+
+
+#: Longitudinal slip [-] below which a wheel counts as locking (well past the tyre's peak
+#: near -0.14 on the paper car: on the falling side of its curve the wheel runs down to 0).
+KAPPA_LOCK = -0.3
+
+
+def wheel_slips(x: Any, delta: Any, vehicle: Vehicle) -> np.ndarray:
+    """Longitudinal slips ``(kappa_f, kappa_r)`` [-] of states ``x = (vx, vy, r, wf, wr)``
+    (one row, or one per row) at steering ``delta`` [rad]: the model's own outputs (one
+    formula, :func:`vehstab.models.build_model`), negative braking, -1 a locked wheel.
+    Returns shape ``(2,)`` or ``(n, 2)``."""
+    from vehstab.models import build_model
+
+    X = np.atleast_2d(np.asarray(x, float))
+    d = np.broadcast_to(np.asarray(delta, float), (X.shape[0],))
+    U = np.vstack([d, np.zeros(X.shape[0])])
+    model = build_model("original")
+    y = np.asarray(model.outputs(X.T, U, vehicle.to_vector()), float)  # (n_outputs, n)
+    k = y.reshape(-1, X.shape[0])[:2].T
+    return k[0] if np.ndim(x) == 1 else k
+
+
+def brake_cap(x: np.ndarray, u_prev: np.ndarray, vehicle: Vehicle, settings: MPCSettings
+              ) -> tuple[float, float]:
+    """The lock protection: ``(cap over the horizon, cap of this step)`` [N m].
+
+    The cap over the horizon is ``(1 - lock_margin)`` times the rolling-torque limit of the
+    road the controller assumes (``vehicle``), within the actuator's ``tb_max``. While a
+    braked wheel is locking (slip below :data:`KAPPA_LOCK`, or stopped), the cap of this
+    step releases it as an ABS would: the torque comes down at the actuator's rate until
+    the wheel rolls again."""
+    lim = settings.limits
+    cap = min((1.0 - settings.lock_margin) * vehicle.rolling_torque_limit, lim.tb_max)
+    now = cap
+    kf, kr = (float(v) for v in wheel_slips(x, float(u_prev[0]), vehicle))
+    front_braked, rear_braked = vehicle.beta > 0, vehicle.beta < 1
+    if (front_braked and kf < KAPPA_LOCK) or (rear_braked and kr < KAPPA_LOCK):
+        now = min(cap, max(float(u_prev[1]) - lim.tb_rate * settings.dt, 0.0))
+    return float(cap), float(now)
 
 
 def step_inputs(x: Any, request: DriverRequest, u_prev: np.ndarray | None,
@@ -118,3 +171,16 @@ def as_state(x: Any) -> np.ndarray:
     if x.size != 5 or not np.all(np.isfinite(x)):
         raise ValueError(f"x must be 5 finite numbers (vx, vy, r, wf, wr), got {x!r}")
     return x
+
+
+def injected_outcome(settings: MPCSettings, t: float) -> Any:
+    """The outcome an injected fault gives the solve that starts at ``t`` [s] (None: no
+    fault acts then)."""
+    if not settings.faults:
+        return None
+    from vehstab.core.outcome import injected_fault
+
+    from .faults import active_fault
+
+    f = active_fault(settings.fault_list, t)
+    return None if f is None else injected_fault(f.kind)

@@ -17,7 +17,10 @@ manoeuvres are scaled to it:
     driver is a preview (pure-pursuit) path follower on the pose.
 
 Every scenario runs until the car stops or 8 s. ``delta_max`` here is the exact first loss
-of stability (:func:`vehstab.region.first_loss`) of the scenario's vehicle.
+of stability (:func:`vehstab.region.first_loss`) of the nominal car: the scenario's
+vehicle on the dry road ``mu = 1``. The driver does not know the road, so a scenario is the
+same on every road (``--plant-set mu=0.3`` runs it on ice-like snow); brake-in-turn starts
+from the road's own steady turn.
 """
 
 from __future__ import annotations
@@ -34,7 +37,7 @@ from vehstab.models import Vehicle, paper_vehicle
 from .task import DriverRequest
 
 __all__ = ["Scenario", "scenario", "SCENARIOS", "LaneChangeCourse", "exact_delta_max",
-           "PathFollower"]
+           "PathFollower", "nominal_car", "NOMINAL_MU"]
 
 SCENARIOS: dict[str, str] = {
     "brake-in-turn": "steady turn at 0.7 delta_max(vx0, 0), brake ramp to 300 N m from 1 s, "
@@ -45,6 +48,9 @@ SCENARIOS: dict[str, str] = {
                          "braking from the start, preview path-following driver",
 }
 
+
+#: Road adhesion [-] of the nominal dry road the driver's requests are scaled on.
+NOMINAL_MU = 1.0
 
 #: Allowed scenario length [s]: at least one control step at the slowest allowed rate,
 #: at most a minute.
@@ -216,11 +222,25 @@ class Scenario:
         return DriverRequest(float(d[0]), float(tb[0]), d, tb)
 
 
-def scenario(name: str, vx0: float, vehicle: Vehicle | None = None, t_final: float = 8.0
-             ) -> Scenario:
-    """Build scenario ``name`` at initial speed ``vx0`` [m/s] for ``vehicle`` (the
-    nominal car: its exact region defines the steering levels)."""
+def nominal_car(vehicle: Vehicle | None = None) -> Vehicle:
+    """The car a scenario's requests are scaled on: ``vehicle`` on the nominal dry road
+    (``mu =`` :data:`NOMINAL_MU`). The driver does not know the road."""
     vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
+    return vehicle if vehicle.mu == NOMINAL_MU else vehicle.with_values({"mu": NOMINAL_MU})
+
+
+def scenario(name: str, vx0: float, vehicle: Vehicle | None = None, t_final: float = 8.0,
+             road: Vehicle | None = None) -> Scenario:
+    """Build scenario ``name`` at initial speed ``vx0`` [m/s] for ``vehicle``.
+
+    The driver's requests are scaled on the nominal car (``vehicle`` on the dry road
+    ``mu =`` :data:`NOMINAL_MU`; its exact region defines the steering levels): the
+    driver does not know the road, so the same scenario runs on any road. ``road`` is the
+    car the run starts on (default the nominal car): brake-in-turn starts from that car's
+    steady turn, at the nominal turn's steering or, on a road too slippery to hold it, at
+    ``0.7 delta_max`` of the road's own region (``params["delta0"]``)."""
+    vehicle = nominal_car(vehicle)
+    road = typed(road, Vehicle, "road", lambda: vehicle)
     if name not in SCENARIOS:
         raise ValueError(f"scenario = {name!r} is not one of {', '.join(SCENARIOS)}")
     if isinstance(vx0, bool) or not isinstance(vx0, (int, float, np.integer, np.floating)):
@@ -239,8 +259,10 @@ def scenario(name: str, vx0: float, vehicle: Vehicle | None = None, t_final: flo
         from vehstab.region import solve_equilibrium
 
         d0 = 0.7 * exact_delta_max(vehicle, vx0, 0.0)
+        if road.mu < vehicle.mu:  # a road that cannot hold the nominal turn
+            d0 = min(d0, 0.7 * exact_delta_max(road, vx0, 0.0))
         d1 = 1.5 * exact_delta_max(vehicle, vx0, 300.0)
-        e = solve_equilibrium(vx0, d0, 0.0, vehicle, guess=[0.0, 0.3 * vx0 * d0 / L, w, w])
+        e = solve_equilibrium(vx0, d0, 0.0, road, guess=[0.0, 0.3 * vx0 * d0 / L, w, w])
         if not e.stable:
             raise RuntimeError(f"brake-in-turn: the steady turn at {d0:.5f} rad is not stable")
         return Scenario(name, float(vx0), np.asarray(e.x, float), t_final,

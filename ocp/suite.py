@@ -29,11 +29,14 @@ __all__ = ["CONTROLLERS", "make_controller", "run_one", "run_suite", "summary_ro
 
 #: Columns of the summary (after scenario, controller, vx).
 SUMMARY_KEYS = ("stable", "stopped_by", "max_sideslip_rad", "yaw_rate_rms_error",
-                "time_outside_region_s", "time_outside_plant_region_s", "braking_distance_m",
-                "stopping_distance_m",
-                "path_deviation_m", "saturation_time_s", "min_region_margin_rad", "wheel_lock",
-                "max_slack", "failed_steps", "nonconverged_solves", "stage_cost",
-                "solve_time_ms_median", "solve_time_ms_p99", "solve_time_ms_max")
+                "time_outside_plant_region_s", "time_outside_controller_bound_s",
+                "braking_distance_m", "stopping_distance_m", "final_speed_mps",
+                "wheel_lock_time_front_s", "wheel_lock_time_rear_s", "longest_wheel_lock_s",
+                "brake_shortfall_Nms", "brake_shortfall_protection_Nms",
+                "brake_shortfall_fault_Nms", "path_deviation_m", "saturation_time_s",
+                "min_controller_bound_margin_rad", "max_slack", "failed_steps",
+                "nonconverged_solves", "stage_cost", "solve_time_ms_median",
+                "solve_time_ms_p99", "solve_time_ms_max")
 
 
 def make_controller(name: str, vehicle: Vehicle, bound: RegionBound | None,
@@ -70,7 +73,10 @@ def run_one(job: dict[str, Any]) -> dict[str, Any]:
     bound, plant_bound = job["bound"], job["plant_bound"]
     st = MPCSettings.from_dict(job["settings"])
     ctrl = make_controller(job["controller"], vehicle, bound, st)
-    sc = scenario(job["scenario"], float(job["vx"]), vehicle, float(job.get("t_final", 8.0)))
+    # the driver's requests come from the nominal car (the driver does not know the road);
+    # the run starts on the plant's road
+    sc = scenario(job["scenario"], float(job["vx"]), vehicle, float(job.get("t_final", 8.0)),
+                  road=plant)
     res = run_closed_loop(sc, ctrl, plant, bound=bound, plant_bound=plant_bound)
     d = res.to_dict()
     d["metrics"]["belief_mu"] = vehicle.mu
@@ -131,6 +137,8 @@ def summary_rows(results: Sequence[ClosedLoopResult]) -> list[dict[str, Any]]:
         for k in SUMMARY_KEYS:
             if k.startswith("solve_time_ms_"):
                 row[k] = m["solve_time_ms"].get(k.rsplit("_", 1)[1])
+            elif k.startswith("wheel_lock_time_"):
+                row[k] = m["wheel_lock_time_s"][k.split("_")[3]]
             else:
                 row[k] = m.get(k)
         for k in ("belief_mu", "plant_mu"):
@@ -165,15 +173,18 @@ def summary_csv(rows: Sequence[dict[str, Any]]) -> str:
 def summary_markdown(rows: Sequence[dict[str, Any]],
                      keys: Sequence[str] = ("scenario", "vx", "controller", "stable",
                                             "max_sideslip_rad", "yaw_rate_rms_error",
-                                            "time_outside_region_s", "path_deviation_m",
-                                            "failed_steps", "max_slack",
+                                            "time_outside_plant_region_s",
+                                            "longest_wheel_lock_s", "brake_shortfall_Nms",
+                                            "path_deviation_m", "failed_steps",
                                             "solve_time_ms_median", "solve_time_ms_p99")
                      ) -> str:
     """A Markdown table of the chosen columns (units in the header)."""
     units = {"vx": "vx [m/s]", "max_sideslip_rad": "max abs sideslip [rad]",
              "yaw_rate_rms_error": "yaw-rate rms error [rad/s]",
-             "time_outside_region_s": "time outside region [s]",
-             "time_outside_plant_region_s": "time outside plant's region [s]",
+             "time_outside_controller_bound_s": "time beyond the controller's bound [s]",
+             "time_outside_plant_region_s": "time outside the plant's region [s]",
+             "longest_wheel_lock_s": "longest wheel lock [s]",
+             "brake_shortfall_Nms": "brake shortfall [N m s]",
              "path_deviation_m": "path deviation [m]", "max_slack": "max slack [rad]",
              "solve_time_ms_median": "step time median [ms]",
              "solve_time_ms_p99": "step time p99 [ms]", "failed_steps": "fallback steps",
@@ -196,8 +207,8 @@ def mismatch_study(scenario_name: str, vx: float, controllers: Sequence[str] = (
     """Road mismatch: the plant at each ``plant_mus``; the controller believing the
     vehicle's own mu (1.0 by default), and believing the plant's mu. One row per run with
     ``controller``, ``belief`` (``"nominal"`` / ``"matched"``), ``plant_mu``, ``belief_mu``,
-    ``stable``, ``max_sideslip_rad``, ``time_outside_region_s`` (the controller's region),
-    ``time_outside_plant_region_s`` (the plant's true region)."""
+    ``stable``, ``max_sideslip_rad``, ``time_outside_controller_bound_s`` (the controller's
+    bound), ``time_outside_plant_region_s`` (the plant's true region)."""
     vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
     st = typed(settings, MPCSettings, "settings")
     bs = _bound_settings(bound_settings, table_settings)
@@ -220,8 +231,10 @@ def mismatch_study(scenario_name: str, vx: float, controllers: Sequence[str] = (
         rows.append({"scenario": scenario_name, "vx": float(vx), "controller": c,
                      "belief": belief, "plant_mu": mu, "belief_mu": bmu,
                      "stable": m["stable"], "max_sideslip_rad": m["max_sideslip_rad"],
-                     "time_outside_region_s": m["time_outside_region_s"],
+                     "time_outside_controller_bound_s": m["time_outside_controller_bound_s"],
                      "time_outside_plant_region_s": m["time_outside_plant_region_s"],
+                     "longest_wheel_lock_s": m["longest_wheel_lock_s"],
+                     "brake_shortfall_Nms": m["brake_shortfall_Nms"],
                      "yaw_rate_rms_error": m["yaw_rate_rms_error"],
                      "braking_distance_m": m["braking_distance_m"],
                      "stopping_distance_m": m["stopping_distance_m"]})

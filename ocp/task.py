@@ -182,6 +182,18 @@ class MPCSettings:
         points). ``interpreted``: the same stage Function in CasADi's virtual machine (no
         compiler needed). ``expanded``: the whole NLP as one SX graph (required by
         ``hessian="exact"`` and ``discretization="collocation"``).
+    lock_margin : float
+        Share of the road's rolling-torque limit the brake torque keeps free (default
+        0.1): the controllers brake at most ``(1 - lock_margin)`` times the torque above
+        which a wheel cannot roll in steady state on the road they assume
+        (:attr:`vehstab.models.Vehicle.rolling_torque_limit`). At 90 % of it, every steady
+        turn up to the 0.1 rad steering limit keeps both wheels rolling (the region's
+        wheel-lock boundary lies at 0.11-0.13 rad there, at 10-50 m/s on mu 0.3 to 1), so
+        the cap keeps wheel lock out of the actuator's reach at a cost of 10 % of the
+        deceleration the road allows; a wheel that locks anyway (a transient, a wrong mu)
+        is released as an ABS would (:func:`vehstab.ocp.safety.brake_cap`).
+    faults : tuple of str
+        Injected faults, ``KIND@T0-T1`` (:mod:`vehstab.ocp.faults`; default none).
     solver_options : dict
         Passed unchanged to the back-end (OSQP settings, CasADi conic / nlpsol options).
     """
@@ -201,6 +213,8 @@ class MPCSettings:
     discretization: str = "rk4"
     hessian: str = "gauss-newton"
     nlp_functions: str = "auto"
+    lock_margin: float = 0.1
+    faults: tuple[str, ...] = ()
     solver_options: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -251,6 +265,15 @@ class MPCSettings:
             raise ValueError("MPCSettings.weights must be a Weights")
         if not isinstance(self.solver_options, dict):
             raise ValueError("MPCSettings.solver_options must be a dict")
+        if isinstance(self.lock_margin, bool) or not isinstance(self.lock_margin, (int, float)) \
+                or not 0.0 <= self.lock_margin < 0.5:
+            raise ValueError(f"MPCSettings.lock_margin = {self.lock_margin!r} is outside the "
+                             "allowed range [0, 0.5)")
+        if isinstance(self.faults, str):
+            raise ValueError("MPCSettings.faults must be a tuple of KIND@T0-T1 strings")
+        from .faults import parse_faults
+
+        object.__setattr__(self, "faults", tuple(str(f) for f in parse_faults(self.faults)))
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> MPCSettings:
@@ -259,10 +282,21 @@ class MPCSettings:
             d["limits"] = Limits(**check_keys(Limits, d["limits"], "limits"))
         if isinstance(d.get("weights"), dict):
             d["weights"] = Weights(**check_keys(Weights, d["weights"], "weights"))
+        if "faults" in d:
+            d["faults"] = tuple(d["faults"])
         return cls(**d)
 
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        d = dataclasses.asdict(self)
+        d["faults"] = list(self.faults)
+        return d
+
+    @property
+    def fault_list(self) -> tuple[Any, ...]:
+        """The injected faults as :class:`~vehstab.ocp.faults.Fault` objects."""
+        from .faults import parse_faults
+
+        return parse_faults(self.faults)
 
 
 @dataclass(frozen=True)

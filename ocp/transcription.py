@@ -523,17 +523,25 @@ class OCPSolver:
         return np.concatenate(out)
 
     def solve(self, x0: Any, p: Any, u_prev: Any = None, params: dict[str, Any] | None = None,
-              guess: tuple[np.ndarray, np.ndarray] | None = None) -> OCPSolution:
+              guess: tuple[np.ndarray, np.ndarray] | None = None,
+              u_ub: np.ndarray | None = None) -> OCPSolution:
         """Solve from the measured state ``x0`` with model parameters ``p``.
 
         ``guess = (x_plan (N+1, nx), u_plan (N, nu))`` overrides the warm start (default:
-        the previous solution shifted by one stage; at the first solve, ``x0`` held)."""
+        the previous solution shifted by one stage; at the first solve, ``x0`` held).
+        ``u_ub`` (N, nu), physical units, tightens the inputs' upper bounds for this solve
+        (a bound looser than the built one is ignored; the lower bounds hold)."""
         o, N = self.ocp, self.ocp.N
         x0 = np.asarray(x0, float).ravel()
         u_prev = np.zeros(o.nu) if u_prev is None else np.asarray(u_prev, float).ravel()
         P = self._pack(p, x0, u_prev, params or {})
         lbw, ubw = self.lbw.copy(), self.ubw.copy()
         lbw[:o.nx] = ubw[:o.nx] = x0 / o.xs
+        if u_ub is not None:
+            a, b = o.nx * (N + 1), o.nx * (N + 1) + o.nu * N
+            ub_u = np.minimum(ubw[a:b], (np.asarray(u_ub, float).reshape(N, o.nu)
+                                         / o.us).ravel())
+            ubw[a:b] = np.maximum(ub_u, lbw[a:b])
         nw = lbw.size
         if guess is not None:
             xg, ug = guess

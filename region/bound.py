@@ -27,7 +27,8 @@ From each layer's exact values:
 * where nothing bounds the region up to the scan limit, the bound is ``delta_cap`` (the
   actuator limit by default): "unbounded" and "outside the grid" are told apart;
 * a speed or a road outside the grid is refused (``ValueError`` naming the range), never
-  clamped.
+  clamped (the CasADi function alone clamps the speed, for predictions that run below the
+  grid at the end of a stop).
 
 Layers are cached on disk (plain JSON, never pickle) under ``tables/`` of the one cache
 root (:func:`vehstab.core.cache.cache_root`), keyed by the vehicle's parameters, the model
@@ -58,9 +59,11 @@ from vehstab.models import Vehicle, paper_vehicle
 __all__ = ["BoundSettings", "RegionBound", "region_bound", "half_planes", "clip_to_bound",
            "spot_check", "DEFAULT_SPEEDS", "REGION_TOL", "SPOT_CHECKS", "SPOT_TOL", "MODEL"]
 
-#: Speeds [m/s] of the default grid: dense where the region changes fastest (low speed).
-DEFAULT_SPEEDS = (3.0, 4.0, 5.0, 6.5, 8.0, 10.0, 12.5, 15.0, 17.5, 20.0, 23.0, 26.0, 30.0,
-                  35.0, 40.0, 45.0, 50.0)
+#: Speeds [m/s] of the default grid: dense where the region changes fastest (low speed),
+#: from below the slowest a closed loop runs (it stops at a total speed of 1 m/s with
+#: a sideslip of at most 0.5 rad, so vx >= 0.88 m/s) to the top speed the command line accepts.
+DEFAULT_SPEEDS = (0.5, 1.0, 2.0, 3.0, 4.0, 5.0, 6.5, 8.0, 10.0, 12.5, 15.0, 17.5, 20.0, 23.0,
+                  26.0, 30.0, 35.0, 40.0, 45.0, 50.0, 55.0, 60.0)
 
 #: Tolerance [rad] by which a controller keeps its steering inside the bound (constraints
 #: are tightened by it, so applied inputs lie inside the region, not on it within the
@@ -461,9 +464,11 @@ class RegionBound:
     def delta_max(self, vx: Any, Tb: Any, mu: float | None = None) -> np.ndarray:
         """The inner bound ``delta_max`` [rad] at speed ``vx`` [m/s] and braking torque
         ``Tb`` [N m] (broadcast) on the road ``mu`` (default: the bound's only road): the
-        same formula as :meth:`function`, in numpy. Tb and vx beyond the grid hold the
-        grid's ends."""
+        same formula as :meth:`function`, in numpy. Tb beyond the grid holds the grid's end
+        (the last torque's bound); a speed outside the grid is a ``ValueError`` naming the
+        range, never clamped."""
         vx, Tb = np.broadcast_arrays(np.asarray(vx, float), np.asarray(Tb, float))
+        self._check_vx(vx)
         k = self._layer(mu)
         s = _bilinear(self.eroded(mu), self.speeds, self.tb, vx, Tb) - self.margin[k]
         return np.minimum(_smooth_floor(s, np), self.settings.delta_cap)
@@ -685,7 +690,8 @@ def clip_to_bound(bound: RegionBound, delta: Any, vx: Any, Tb: Any, share: float
 
 
 def half_planes(bound: RegionBound, vx_bar: np.ndarray, Tb_bar: np.ndarray, window: float,
-                mu: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                mu: float | None = None, tb_max: Any = None
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-stage half-planes ``|delta| <= offset + slope (Tb - Tb_bar)`` valid on the Tb
     window.
 
@@ -697,7 +703,9 @@ def half_planes(bound: RegionBound, vx_bar: np.ndarray, Tb_bar: np.ndarray, wind
     chord value over pairs bracketing it), ``slope`` a slope in the interval of supporting
     slopes there (its middle). Where the bound is convex in Tb (the fold-bounded part) this
     is the tangent; across a drop (a change of boundary kind, wheel lock) it is the chord
-    under it. The line lies below the bound on the whole window. Returns ``(offset [rad],
+    under it. The line lies below the bound on the whole window. ``tb_max`` [N m] (per
+    stage or one number) ends the window where the torque cannot go anyway (a brake cap):
+    the bound beyond it is never asked for. Returns ``(offset [rad],
     slope [rad/(N m)], area [rad N m])``, ``area`` the area between bound and line over the
     window (what the stage gives up).
     """
@@ -705,9 +713,10 @@ def half_planes(bound: RegionBound, vx_bar: np.ndarray, Tb_bar: np.ndarray, wind
     vx_bar = np.asarray(vx_bar, float).ravel()
     vx_bar = np.clip(vx_bar, *bound.vx_range)  # the plan's end of a stop: the lowest speed
     tb = bound.tb
-    lo = np.clip(Tb_bar - window, tb[0], tb[-1])
-    hi = np.clip(Tb_bar + window, tb[0], tb[-1])
-    tbar = np.clip(Tb_bar, tb[0], tb[-1])
+    top = tb[-1] if tb_max is None else np.minimum(np.asarray(tb_max, float), tb[-1])
+    lo = np.clip(Tb_bar - window, tb[0], top)
+    hi = np.clip(Tb_bar + window, tb[0], top)
+    tbar = np.clip(Tb_bar, tb[0], top)
     # the nodes strictly inside each window (a fixed count per stage; extra slots repeat
     # the planned Tb)
     k = int(np.ceil(2 * window / float(np.min(np.diff(tb))))) + 2

@@ -81,13 +81,14 @@ def test_constrained_ltv_stays_inside_the_region(bound):
     b = bound(r.x[:-1, 0], r.u[:-1, 1])
     assert np.all(np.abs(r.u[:-1, 0]) <= b)  # every step, no tolerance
     m = r.metrics
-    assert m["stable"] and m["time_outside_region_s"] == 0 and m["failed_steps"] == 0
-    assert m["min_region_margin_rad"] >= 0
+    assert m["stable"] and m["time_outside_controller_bound_s"] == 0 and \
+        m["time_outside_plant_region_s"] == 0 and m["failed_steps"] == 0
+    assert m["min_controller_bound_margin_rad"] >= 0
     # the same controller without the region leaves it
     free = run_closed_loop(sc, LTVMPC(bound=bound, settings=MPCSettings(horizon=20,
                                                                         region=False)),
                            bound=bound)
-    assert free.metrics["time_outside_region_s"] > 0.5
+    assert free.metrics["time_outside_plant_region_s"] > 0.5
 
 
 def test_mismatch_uses_plant_and_controller_parameters(bound, bound_cache):
@@ -117,7 +118,7 @@ def test_mismatch_uses_plant_and_controller_parameters(bound, bound_cache):
     # the plant's true region is smaller: time outside it is at least that of the
     # controller's region
     m = r.metrics
-    assert m["time_outside_plant_region_s"] >= m["time_outside_region_s"]
+    assert m["time_outside_plant_region_s"] >= m["time_outside_controller_bound_s"]
 
 
 def test_stability_criterion():
@@ -150,7 +151,7 @@ def test_cli_mpc_single_run(tmp_path, bound_cache, capsys):
     assert rc == 0
     js = json.loads(capsys.readouterr().out)
     m = js["metrics"]
-    for k in ("stable", "max_sideslip_rad", "yaw_rate_rms_error", "time_outside_region_s",
+    for k in ("stable", "max_sideslip_rad", "yaw_rate_rms_error", "time_outside_plant_region_s",
               "stopping_distance_m", "solve_time_ms", "failed_steps", "nonconverged_solves"):
         assert k in m
     assert set(m["solve_time_ms"]) >= {"median", "p99", "max"}

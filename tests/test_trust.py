@@ -391,6 +391,12 @@ def test_closed_loop_metrics_by_hand():
           {"t": 2.5, "kind": "lock", "wheel": "rear"},
           {"t": 2.7, "kind": "release", "wheel": "rear"}]
     assert lock_intervals(ev, "front", 3.0) == [(1.0, 1.3), (2.0, 3.0)]
+    from vehstab.ocp.metrics import longest_stretch, time_where
+
+    mask = [True, True, False, True]
+    tt = [0.0, 0.1, 0.3, 0.4, 1.0]
+    assert time_where(tt, mask) == pytest.approx(0.9)
+    assert longest_stretch(tt, mask) == pytest.approx(0.6)
     lt = lock_times(ev, 3.0)
     assert lt["front"] == pytest.approx(1.3) and lt["front_longest"] == pytest.approx(1.0)
     assert lt["rear"] == pytest.approx(0.2) and lt["longest"] == pytest.approx(1.0)

@@ -111,7 +111,8 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
         raise UserError(f"--t-final {args.t_final:g} s with --dt {args.dt:g} s gives "
                         f"{round(args.t_final / args.dt)} control steps; the allowed range is "
                         f"[1, {MAX_STEPS}]")
-    st = MPCSettings(horizon=args.horizon, dt=args.dt, qp=args.qp, nlp=args.nlp)
+    st = MPCSettings(horizon=args.horizon, dt=args.dt, qp=args.qp, nlp=args.nlp,
+                     faults=tuple(args.fault or ()))
     ts = BoundSettings(**({"speeds": tuple(args.table_speeds)} if args.table_speeds else {}),
                        tb_step=args.table_tb_step)
     cache: Any = args.cache if args.cache else True
@@ -141,7 +142,7 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
             (tmp / "mismatch.csv").write_text(summary_csv(rows))
             (tmp / "mismatch.md").write_text(summary_markdown(
                 rows, ("controller", "belief", "belief_mu", "plant_mu", "stable",
-                       "max_sideslip_rad", "time_outside_region_s",
+                       "max_sideslip_rad", "time_outside_controller_bound_s",
                        "time_outside_plant_region_s")))
             if args.plot:
                 from vehstab.core.io import save_figure
@@ -153,7 +154,7 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
         else:
             sys.stdout.write(summary_markdown(
                 rows, ("controller", "belief", "plant_mu", "stable",
-                       "max_sideslip_rad", "time_outside_region_s",
+                       "max_sideslip_rad", "time_outside_controller_bound_s",
                        "time_outside_plant_region_s")))
             print(f"wrote {args.out}/mismatch.csv, .md, .json"
                   + (", .png" if args.plot else ""))
@@ -163,7 +164,7 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
     rows = summary_rows(results)
     with out as tmp:
         for r in results:
-            sc = scenario(r.scenario, r.vx0, vehicle, args.t_final)
+            sc = scenario(r.scenario, r.vx0, vehicle, args.t_final, road=plant)
             folder = tmp if single else tmp / r.scenario / f"{r.controller}_vx{r.vx0:g}"
             _write_run(folder, r, bound, sc, meta, args.plot)
             if r.stopped_by == "failed":
@@ -217,6 +218,10 @@ def _register(sub: Any) -> None:
                         "e.g. --plant-set mu=0.8")
     p.add_argument("--plant-params", metavar="FILE",
                    help="plant parameters file (default: the controller's --params)")
+    p.add_argument("--fault", metavar="KIND@T0-T1", action="append",
+                   help="inject a fault into every solve that starts in [T0, T1] s: "
+                        "solver (it reports failure) or stall (it exceeds its budget); "
+                        "repeatable, e.g. --fault solver@2-4")
     p.add_argument("--mismatch", action="store_true",
                    help="road-mismatch study: plant at each --plant-mu, controller at its own "
                         "mu and at the plant's")
