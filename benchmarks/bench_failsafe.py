@@ -17,7 +17,9 @@ import time
 
 from vehstab.core.executor import process_pool, shut_down_after
 from vehstab.models import paper_vehicle
+from vehstab.models.actuators import ActuatorSettings
 from vehstab.ocp import MPCSettings
+from vehstab.ocp.closed_loop import RunSettings
 from vehstab.ocp.suite import run_suite
 
 
@@ -40,10 +42,12 @@ def main() -> None:
     with shut_down_after(process_pool(args.workers)) as ex:
         for mu, faults in cases:
             road = car.with_values({"mu": mu})
-            st = MPCSettings(faults=faults)
+            # ideal information and actuators (issue 21's floors; issue 22's realistic
+            # runs are in bench_realcar.py)
+            st = MPCSettings(faults=faults, actuators=ActuatorSettings.none())
             res = run_suite(["brake-in-turn", "step-steer-brake"], ["ltv", "nmpc"],
                             [30.0, 40.0, 50.0], road, road, st, executor=ex,
-                            t_final=args.t_final)
+                            t_final=args.t_final, run=RunSettings.ideal())
             for r in res:
                 m = r.metrics
                 lock = sum(m["wheel_lock_time_s"].values())

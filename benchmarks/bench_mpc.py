@@ -20,6 +20,7 @@ the vehstab controllers either: checked below).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import platform
 import sys
@@ -29,6 +30,7 @@ import warnings
 import numpy as np
 
 from vehstab.models import paper_vehicle, vehicle_equations
+from vehstab.models.actuators import ActuatorSettings
 from vehstab.ocp import (
     LTVMPC,
     NMPC,
@@ -38,6 +40,7 @@ from vehstab.ocp import (
     scenario,
     yaw_rate_reference,
 )
+from vehstab.ocp.closed_loop import RunSettings
 from vehstab.ocp.task import DriverRequest, Fallback
 from vehstab.region import region_bound
 
@@ -161,17 +164,20 @@ def main() -> None:
     table = region_bound(car, progress=True)
     t_table = time.perf_counter() - t0
     sc = scenario("brake-in-turn", args.vx, car, args.t_final)
-    st = MPCSettings()
+    # ideal runs (perfect information, commands that act at once): what do-mpc's NMPC is
+    # given too; the realistic run's cost against this one is in bench_realcar.py
+    st = MPCSettings(actuators=ActuatorSettings.none())
+    rep = dataclasses.replace
     runs = [("LTV-MPC, OSQP", lambda: LTVMPC(car, table, st)),
-            ("LTV-MPC, piqp", lambda: LTVMPC(car, table, MPCSettings(qp="piqp"))),
+            ("LTV-MPC, piqp", lambda: LTVMPC(car, table, rep(st, qp="piqp"))),
             ("NMPC, Ipopt (Gauss-Newton)", lambda: NMPC(car, table, st)),
-            ("NMPC, Ipopt (GN, expanded SX)", lambda: NMPC(car, table, MPCSettings(
-                nlp_functions="expanded"))),
-            ("NMPC, Ipopt (GN, interpreted)", lambda: NMPC(car, table, MPCSettings(
-                nlp_functions="interpreted"))),
+            ("NMPC, Ipopt (GN, expanded SX)", lambda: NMPC(car, table, rep(
+                st, nlp_functions="expanded"))),
+            ("NMPC, Ipopt (GN, interpreted)", lambda: NMPC(car, table, rep(
+                st, nlp_functions="interpreted"))),
             ("NMPC, Ipopt (exact Hessian)", lambda: NMPC(car, table,
-                                                           MPCSettings(hessian="exact"))),
-            ("NMPC, SQP + piqp", lambda: NMPC(car, table, MPCSettings(nlp="sqp")))]
+                                                           rep(st, hessian="exact"))),
+            ("NMPC, SQP + piqp", lambda: NMPC(car, table, rep(st, nlp="sqp")))]
     if not args.skip_dompc:
         try:
             import do_mpc  # noqa: F401
@@ -200,7 +206,7 @@ def main() -> None:
         tb = time.perf_counter()
         ctrl = make()
         build = time.perf_counter() - tb
-        r = run_closed_loop(sc, ctrl, car, bound=table)
+        r = run_closed_loop(sc, ctrl, car, bound=table, run=RunSettings.ideal())
         m = r.metrics
         stt = r.solve_time_s[1:-1] * 1e3
         du = np.abs(np.diff(r.u[:, 0])) / st.dt

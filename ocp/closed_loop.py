@@ -29,10 +29,13 @@ from typing import Any, Protocol
 import numpy as np
 
 from vehstab.core.proc import check_parent
-from vehstab.core.settings import typed
+from vehstab.core.settings import check_keys, typed
 from vehstab.models import HybridPlant, SimulationSettings, Vehicle, paper_vehicle
-from vehstab.region.bound import RegionBound
+from vehstab.models.actuators import Actuators, ActuatorSettings
+from vehstab.models.sensors import Sensors, SensorSettings
+from vehstab.region.bound import RegionBound, held_bound
 
+from .estimator import EKF, EKFSettings
 from .metrics import (
     integral_of_shortfall,
     lock_times,
@@ -42,12 +45,13 @@ from .metrics import (
     time_outside,
     time_where,
 )
-from .safety import KAPPA_LOCK, as_bound, wheel_slips
+from .safety import KAPPA_LOCK, as_bound, band_for, wheel_slips
 from .scenarios import PathFollower, Scenario
-from .task import DriverRequest, Fallback, StepInfo, yaw_rate_reference
+from .task import Belief, DriverRequest, Fallback, StepInfo, yaw_rate_reference
 
 __all__ = ["Controller", "DriverController", "ClosedLoopResult", "run_closed_loop",
-           "is_stable", "STABLE_SIDESLIP", "SPIN_SIDESLIP", "RUN_COLUMNS", "StoppedBy"]
+           "is_stable", "STABLE_SIDESLIP", "SPIN_SIDESLIP", "RUN_COLUMNS", "StoppedBy",
+           "RunSettings"]
 
 
 class StoppedBy(str, enum.Enum):
@@ -77,7 +81,8 @@ MAX_LOCK_S = 0.5
 #: (``region_bound`` is the column of ``delta_max``, docs/NAMING.md).
 RUN_COLUMNS = ("t", "vx", "vy", "r", "wf", "wr", "delta", "Tb", "X", "Y", "psi",
                "delta_driver", "Tb_driver", "r_ref", "sideslip", "region_bound", "slack",
-               "solve_time_ms", "status", "fallback")
+               "solve_time_ms", "delta_cmd", "Tb_cmd", "vx_est", "vy_est", "r_est",
+               "mu_est", "road_mu", "status", "fallback")
 
 
 class Controller(Protocol):
@@ -87,7 +92,12 @@ class Controller(Protocol):
     n_fallbacks: int
     n_nonconverged: int
 
-    def step(self, t: float, x: Any, request: DriverRequest) -> tuple[np.ndarray, StepInfo]:
+    def step(self, t: float, x: Any, request: DriverRequest, belief: Belief | None = None
+             ) -> tuple[np.ndarray, StepInfo]:
+        """``x`` is the controller's state (the estimate, or the true state with
+        ``estimator="none"``); ``belief`` what it knows beside it (the road's mu and its band,
+        the measured actuator positions) or None. A controller whose ``step`` takes three
+        arguments is called without the belief."""
         ...
 
     def reset(self) -> None:
@@ -109,13 +119,17 @@ class DriverController:
     def reset(self) -> None:
         pass
 
-    def step(self, t: float, x: Any, request: DriverRequest) -> tuple[np.ndarray, StepInfo]:
+    def step(self, t: float, x: Any, request: DriverRequest, belief: Any = None
+             ) -> tuple[np.ndarray, StepInfo]:
         import time
 
         t0 = time.perf_counter()
         x = np.asarray(x, float)
         u = np.array([request.delta, max(request.Tb, 0.0)])
-        dmax = float(self.bound(x[0], u[1])) if self.bound is not None else float("nan")
+        dmax = float("nan")
+        if self.bound is not None:
+            band = band_for(self.bound, (self.vehicle.mu,) * 2)
+            dmax = float(held_bound(self.bound, x[0], u[1], band))
         r_ref = float(yaw_rate_reference(request.delta, x[0], self.vehicle))
         return u, StepInfo(None, Fallback.NONE, dmax, np.zeros(1), r_ref, np.zeros(1),
                            time.perf_counter() - t0, u[None, :])
@@ -155,6 +169,14 @@ class ClosedLoopResult:
     events : tuple of dict
         Wheel lock / release and stop events of the plant.
     metrics : dict
+    u_cmd : ndarray (K, 2) or None
+        The controller's commands (``u`` is what the actuators applied at each step's
+        start); None where they are the same (ideal actuators).
+    estimate : ndarray (K, 7) or None
+        The estimator's ``(vx, vy, r, wf, wr, gyro_bias, mu)`` at each step (None: perfect
+        information).
+    road_mu : ndarray (K,) or None
+        The road's true adhesion at each step (None: the plant's own throughout).
     """
 
     scenario: str
@@ -175,6 +197,9 @@ class ClosedLoopResult:
     message: str
     events: tuple[dict[str, Any], ...]
     metrics: dict[str, Any] = field(default_factory=dict)
+    u_cmd: np.ndarray | None = None
+    estimate: np.ndarray | None = None
+    road_mu: np.ndarray | None = None
 
     @property
     def sideslip(self) -> np.ndarray:
@@ -187,7 +212,20 @@ class ClosedLoopResult:
                 "psi": self.pose[:, 2], "delta_driver": self.driver[:, 0],
                 "Tb_driver": self.driver[:, 1], "r_ref": self.r_ref, "sideslip": self.sideslip,
                 "region_bound": self.delta_max, "slack": self.slack,
-                "solve_time_ms": 1e3 * self.solve_time_s}
+                "solve_time_ms": 1e3 * self.solve_time_s,
+                "delta_cmd": self._cmd[:, 0], "Tb_cmd": self._cmd[:, 1],
+                "vx_est": self._est[:, 0], "vy_est": self._est[:, 1], "r_est": self._est[:, 2],
+                "mu_est": self._est[:, 6],
+                "road_mu": (self.road_mu if self.road_mu is not None
+                            else np.full(self.t.size, np.nan))}
+
+    @property
+    def _cmd(self) -> np.ndarray:
+        return self.u if self.u_cmd is None else self.u_cmd
+
+    @property
+    def _est(self) -> np.ndarray:
+        return np.full((self.t.size, 7), np.nan) if self.estimate is None else self.estimate
 
     def to_csv_text(self) -> str:
         cols = self.columns()
@@ -211,7 +249,10 @@ class ClosedLoopResult:
                 "step_status": list(self.step_status),
                 "fallback": [f.value for f in self.fallback],
                 "stopped_by": self.stopped_by.value, "message": self.message,
-                "events": list(self.events), "metrics": self.metrics}
+                "events": list(self.events), "metrics": self.metrics,
+                "u_cmd": None if self.u_cmd is None else self.u_cmd.tolist(),
+                "estimate": None if self.estimate is None else self.estimate.tolist(),
+                "road_mu": None if self.road_mu is None else self.road_mu.tolist()}
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> ClosedLoopResult:
@@ -225,21 +266,90 @@ class ClosedLoopResult:
                    np.asarray(d["solve_time_s"], float), tuple(d["step_status"]),
                    tuple(Fallback(f) for f in d["fallback"]), StoppedBy(d["stopped_by"]),
                    d["message"], tuple(d["events"]),
-                   dict(d["metrics"]))
+                   dict(d["metrics"]),
+                   *(None if d.get(k) is None else np.asarray(d[k], float)
+                     for k in ("u_cmd", "estimate", "road_mu")))
+
+
+@dataclass(frozen=True)
+class RunSettings:
+    """What a run is made of beside the controller and the plant.
+
+    Attributes
+    ----------
+    estimator : {"ekf", "none"}
+        ``ekf`` (default): the controller acts on the estimate of an EKF fed by the
+        sensors, and on the estimated road (:mod:`vehstab.ocp.estimator`); ``none``:
+        perfect information (the plant's true state and actuator positions; the road its
+        own model's), today's ideal runs.
+    sensors : SensorSettings
+        The sensors' noise and seed (``SensorSettings.none()``: exact measurements).
+    actuators : ActuatorSettings
+        The plant's steering and brake actuators (``ActuatorSettings.none()``: the command
+        acts at once).
+    ekf : EKFSettings or None
+        The filter's tuning (default: :class:`~vehstab.ocp.estimator.EKFSettings` assuming
+        these sensors).
+    """
+
+    estimator: str = "ekf"
+    sensors: SensorSettings = field(default_factory=SensorSettings)
+    actuators: ActuatorSettings = field(default_factory=ActuatorSettings)
+    ekf: EKFSettings | None = None
+
+    def __post_init__(self) -> None:
+        if self.estimator not in ("ekf", "none"):
+            raise ValueError(f"RunSettings.estimator = {self.estimator!r} must be 'ekf' or "
+                             "'none'")
+        for name, cls in (("sensors", SensorSettings), ("actuators", ActuatorSettings)):
+            if not isinstance(getattr(self, name), cls):
+                raise ValueError(f"RunSettings.{name} must be a {cls.__name__}")
+        if self.ekf is not None and not isinstance(self.ekf, EKFSettings):
+            raise ValueError("RunSettings.ekf must be an EKFSettings or None")
+
+    @classmethod
+    def ideal(cls) -> RunSettings:
+        """Perfect information and ideal actuators."""
+        return cls("none", SensorSettings.none(), ActuatorSettings.none())
+
+    def ekf_settings(self, mu0: float = 1.0) -> EKFSettings:
+        """The filter's tuning: ``ekf``, or the default one assuming these sensors and
+        starting from the road ``mu0`` (the controller's own model's)."""
+        if self.ekf is not None:
+            return self.ekf
+        lo, hi = EKFSettings().mu_range
+        return EKFSettings(sensors=self.sensors, mu0=min(max(float(mu0), lo), hi))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"estimator": self.estimator, "sensors": self.sensors.to_dict(),
+                "actuators": self.actuators.to_dict(),
+                "ekf": None if self.ekf is None else self.ekf.to_dict()}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> RunSettings:
+        d = check_keys(cls, d, "run")
+        if isinstance(d.get("sensors"), dict):
+            d["sensors"] = SensorSettings.from_dict(d["sensors"])
+        if isinstance(d.get("actuators"), dict):
+            d["actuators"] = ActuatorSettings.from_dict(d["actuators"])
+        if isinstance(d.get("ekf"), dict):
+            d["ekf"] = EKFSettings.from_dict(d["ekf"])
+        return cls(**d)
 
 
 def run_closed_loop(sc: Scenario, controller: Controller, plant_vehicle: Vehicle | None = None,
                     *, dt: float | None = None, horizon: int | None = None,
                     bound: RegionBound | None = None, plant_bound: RegionBound | None = None,
-                    settings: SimulationSettings | None = None, table: Any = None,
-                    plant_table: Any = None) -> ClosedLoopResult:
+                    settings: SimulationSettings | None = None, run: RunSettings | None = None,
+                    table: Any = None, plant_table: Any = None) -> ClosedLoopResult:
     """Run scenario ``sc`` with ``controller`` on the plant ``plant_vehicle``.
 
     Parameters
     ----------
     sc : Scenario
+        Its ``roads`` change the plant's road during the run (``mu-step``).
     controller : Controller
-        ``step(t, x, request) -> (u, info)``.
+        ``step(t, x, request, belief) -> (u, info)``.
     plant_vehicle : Vehicle, optional
         The road and car the plant simulates (default the paper vehicle).
     dt : float, optional
@@ -247,11 +357,14 @@ def run_closed_loop(sc: Scenario, controller: Controller, plant_vehicle: Vehicle
     horizon : int, optional
         Steps of the driver's preview (default: the controller's horizon, else 30).
     bound : RegionBound, optional
-        The controller's region bound, for the metrics (time outside, margin).
+        The controller's region bound, for the metrics (its own excess, margin).
     plant_bound : RegionBound, optional
-        The plant's true region bound (road mismatch): time outside it is reported too.
+        The plant's region bound: only a prefilter of the exact membership test.
     settings : SimulationSettings, optional
         Plant integrator settings (the pose and the spin stop are always on).
+    run : RunSettings, optional
+        Sensors, estimator and actuators (default: the realistic run, an EKF on the default
+        sensors and the default actuators; ``RunSettings.ideal()``: perfect information).
     table, plant_table : RegionBound, optional
         Deprecated names of ``bound`` and ``plant_bound``.
     """
@@ -272,14 +385,17 @@ def run_closed_loop(sc: Scenario, controller: Controller, plant_vehicle: Vehicle
         plant_bound = plant_bound if plant_table is None else plant_table
     bound, plant_bound = as_bound(bound, "bound"), as_bound(plant_bound, "plant_bound")
     plant_vehicle = typed(plant_vehicle, Vehicle, "plant_vehicle", paper_vehicle)
+    run = typed(run, RunSettings, "run")
     cs = getattr(controller, "settings", None)
     dt = dt or (cs.dt if cs is not None else 0.02)
     n = horizon or (cs.horizon if cs is not None else 30)
     base = typed(settings, SimulationSettings, "settings")
     st = dataclasses.replace(base, pose=True, max_sideslip=SPIN_SIDESLIP)
-    plant = HybridPlant(plant_vehicle, settings=st)
+    roads = _road_plants(sc, plant_vehicle, st)
+    plant, road = roads[0][1], roads[0][2]
     s = plant.initial_state(sc.x0)
     controller.reset()
+    takes_belief = _takes_belief(controller)
     follower = PathFollower(sc.course, sc.wheelbase) if sc.course is not None else None
     K = int(round(sc.t_final / dt))
     if K < 1:
@@ -288,28 +404,59 @@ def run_closed_loop(sc: Scenario, controller: Controller, plant_vehicle: Vehicle
     if K > MAX_STEPS:
         raise ValueError(f"t_final / dt = {sc.t_final:g} / {dt:g} = {K} control steps; the "
                          f"allowed maximum is {MAX_STEPS}")
-    rows_t, rows_x, rows_u, rows_d = [], [], [], []
-    r_ref, dmax, slack, times, sstat, fb = [], [], [], [], [], []
+    req0 = sc.request(0.0, s.xa, dt, n, follower)
+    act = Actuators(run.actuators, [req0.delta, max(req0.Tb, 0.0)])
+    ideal_act = run.actuators.ideal
+    sensors = Sensors(run.sensors) if run.estimator == "ekf" else None
+    cvehicle = getattr(controller, "vehicle", plant_vehicle)
+    ekf = EKF(cvehicle, dt, run.ekf_settings(cvehicle.mu)) if sensors is not None else None
+    rows_t, rows_x, rows_u, rows_c, rows_d, rows_e, rows_m = [], [], [], [], [], [], []
+    r_ref, dmax, slack, times, sstat, fb, est_ms = [], [], [], [], [], [], []
     events: list[dict[str, Any]] = []
     message = f"reached t = {sc.t_final:g} s"
     for k in range(K):
         t = k * dt
         if k % 25 == 0:
             check_parent()  # a pool worker whose run was ended stops here
+        while len(roads) > 1 and t >= roads[1][0] - 1e-12:  # the road changes
+            roads.pop(0)
+            plant, road = roads[0][1], roads[0][2]
+        if ekf is not None and sensors is not None:
+            y = sensors.measure(s.xa[:5], act.a, plant.p)
+            est = ekf.start(y) if k == 0 else ekf.step(y)
+            est_ms.append(1e3 * ekf.last_step_s)
+            lo, hi = est.mu_band(2.0)
+            belief = Belief(est.mu, (lo, hi), y[5:7].copy())
+            x_c = est.x
+            rows_e.append(np.r_[est.x, est.gyro_bias, est.mu])
+        else:
+            belief = None if ideal_act else Belief(float(cvehicle.mu), (float(cvehicle.mu),
+                                                   float(cvehicle.mu)), act.a.copy())
+            x_c = s.xa[:5]
         req = sc.request(t, s.xa, dt, n, follower)
-        u, info = controller.step(t, s.xa[:5], req)
+        u, info = (controller.step(t, x_c, req, belief) if takes_belief
+                   else controller.step(t, x_c, req))
         u = np.asarray(u, float).copy()
         rows_t.append(t)
         rows_x.append(s.xa.copy())
-        rows_u.append(u)
+        rows_c.append(u)
         rows_d.append([req.delta, req.Tb])
+        rows_m.append(road.mu)
         r_ref.append(info.r_ref)
         dmax.append(info.delta_max)
         slack.append(float(np.max(info.slack)) if info.slack.size else 0.0)
         times.append(info.step_time_s)
         sstat.append(info.outcome.status.value if info.outcome is not None else "")
         fb.append(info.fallback)
-        res = plant.advance(s, u, (k + 1) * dt)
+        act.command(t, u)
+        if ideal_act:
+            applied = u
+            res = plant.advance(s, u, (k + 1) * dt)
+        else:
+            applied = act.value_at(t, t)
+            res = plant.advance(s, act.input_function(t, (k + 1) * dt), (k + 1) * dt)
+            act.advance(res.state.t)
+        rows_u.append(np.asarray(applied, float).copy())
         events.extend(e.to_dict() for e in res.events)
         s = res.state
         if not s.running:
@@ -319,7 +466,11 @@ def run_closed_loop(sc: Scenario, controller: Controller, plant_vehicle: Vehicle
     rows_t.append(s.t)
     rows_x.append(s.xa.copy())
     rows_u.append(rows_u[-1])
+    rows_c.append(rows_c[-1])
     rows_d.append(rows_d[-1])
+    rows_m.append(rows_m[-1])
+    if rows_e:
+        rows_e.append(rows_e[-1])
     for lst in (r_ref, dmax, slack):
         lst.append(lst[-1])
     times.append(float("nan"))
@@ -331,16 +482,48 @@ def run_closed_loop(sc: Scenario, controller: Controller, plant_vehicle: Vehicle
         np.array(rows_t), X[:, :5], X[:, 5:8], np.array(rows_u), np.array(rows_d),
         np.array(r_ref, float), np.array(dmax, float), np.array(slack, float),
         np.array(times, float), tuple(sstat), tuple(Fallback(f) for f in fb),
-        StoppedBy.of_plant(s.stopped), message, tuple(events))
+        StoppedBy.of_plant(s.stopped), message, tuple(events), {},
+        None if ideal_act else np.array(rows_c),
+        np.array(rows_e) if rows_e else None,
+        np.array(rows_m, float) if len(sc.roads) else None)
     m = metrics(res_obj, controller, sc, bound, plant_bound, plant_vehicle)
+    if est_ms:
+        m["estimator_step_ms"] = {"median": float(np.median(est_ms[1:] or est_ms)),
+                                  "max": float(np.max(est_ms[1:] or est_ms))}
     return dataclasses.replace(res_obj, metrics=m)
 
 
+def _takes_belief(controller: Any) -> bool:
+    """Whether ``controller.step`` takes the fourth argument (the belief)."""
+    import inspect
+
+    try:
+        sig = inspect.signature(controller.step)
+    except (TypeError, ValueError):
+        return True
+    ps = list(sig.parameters.values())
+    if any(p.kind is p.VAR_POSITIONAL for p in ps):
+        return True
+    return sum(p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD) for p in ps) >= 4
+
+
+def _road_plants(sc: Scenario, vehicle: Vehicle, st: SimulationSettings
+                 ) -> list[tuple[float, HybridPlant, Vehicle]]:
+    """``(from time [s], plant, its vehicle)`` for each road of the run, in time order."""
+    out = [(0.0, HybridPlant(vehicle, settings=st), vehicle)]
+    for t, mu in sc.roads:
+        v = vehicle.with_values({"mu": float(mu)})
+        out.append((float(t), HybridPlant(v, settings=st), v))
+    return out
+
+
 def _controller_excess(res: ClosedLoopResult, bound: RegionBound | None) -> float | None:
-    """Time [s] the applied steering spent beyond the controller's own bound."""
-    if bound is None:
+    """Time [s] the commanded steering spent beyond the controller's own bound, as the
+    controller read it at each step (its ``delta_max``: on the roads it believed in)."""
+    if bound is None or not np.any(np.isfinite(res.delta_max)):
         return None
-    return time_outside(res.t, res.u[:-1, 0], bound(res.x[:-1, 0], res.u[:-1, 1]))
+    cmd = res.u if res.u_cmd is None else res.u_cmd
+    return time_outside(res.t, cmd[:-1, 0], res.delta_max[:-1])
 
 
 #: Share of the plant's validated inner bound below which a step counts as inside the
@@ -362,18 +545,28 @@ def plant_inside(res: ClosedLoopResult, plant_vehicle: Vehicle,
 
     vx, tb = res.x[:-1, 0], res.u[:-1, 1]
     d = np.abs(res.u[:-1, 0])
+    mus = (np.full(d.shape, plant_vehicle.mu) if res.road_mu is None
+           else np.asarray(res.road_mu[:-1], float))
     inside = np.ones(d.shape, bool)
     need = np.ones(d.shape, bool)
     if plant_bound is not None:
         lo, hi = plant_bound.vx_range
         ok = (vx >= lo) & (vx <= hi)
         inner = np.zeros(d.shape)
-        inner[ok] = plant_bound(vx[ok], tb[ok])
+        for mu in np.unique(mus):
+            if plant_bound.mu.size == 1 and abs(mu - plant_bound.mu[0]) > 1e-12:
+                continue  # a road the prefilter does not know: scanned
+            if plant_bound.mu.size > 1 and not (plant_bound.mu[0] <= mu <= plant_bound.mu[-1]):
+                continue
+            sel = ok & (mus == mu)
+            inner[sel] = plant_bound(vx[sel], tb[sel], None if plant_bound.mu.size == 1
+                                     else float(mu))
         need = ~(ok & (d <= PREFILTER_SHARE * inner))
     top = max(float(np.max(tb)), 1.0) if tb.size else 1.0
+    cars = {float(m): plant_vehicle.with_values({"mu": float(m)}) for m in np.unique(mus)}
     for k in np.flatnonzero(need):
         lim = min(max(float(d[k]) * (1 + 1e-9) + 1e-9, 1e-6), 1.5)
-        fl = first_loss(float(vx[k]), float(tb[k]), plant_vehicle,
+        fl = first_loss(float(vx[k]), float(tb[k]), cars[float(mus[k])],
                         RegionSettings(tb_range=(0.0, top), delta_limit=lim))[0]
         # NaN: no loss up to |delta|; a loss at delta_max <= |delta| (0: no stable state)
         inside[k] = bool(np.isnan(fl.delta)) or (fl.delta > d[k] and fl.delta > 0)
@@ -391,7 +584,20 @@ def metrics(res: ClosedLoopResult, controller: Any, sc: Scenario,
     beta = np.abs(res.sideslip)
     dts = np.diff(res.t)
     max_beta = float(np.max(beta))
-    err = res.x[:-1, 2] - res.r_ref[:-1]
+    # the yaw-rate error against the driver's intent on the true road, not the controller's
+    # own reference (a controller that lowered its reference would judge itself)
+    truth = plant_vehicle if plant_vehicle is not None else getattr(controller, "vehicle",
+                                                                     None)
+    if truth is not None:
+        mus = None if res.road_mu is None else res.road_mu[:-1]
+        ref = yaw_rate_reference(res.driver[:-1, 0], res.x[:-1, 0], truth, mu=None) \
+            if mus is None else np.array([float(yaw_rate_reference(dd, vv, truth, mu=mm))
+                                          for dd, vv, mm in zip(res.driver[:-1, 0],
+                                                                res.x[:-1, 0], mus,
+                                                                strict=True)])
+        err = res.x[:-1, 2] - ref
+    else:
+        err = res.x[:-1, 2] - res.r_ref[:-1]
     st = res.solve_time_s[1:-1] * 1e3  # first call excluded
     st = st[np.isfinite(st)]
     speed = np.hypot(res.x[:, 0], res.x[:, 1])
@@ -408,8 +614,9 @@ def metrics(res: ClosedLoopResult, controller: Any, sc: Scenario,
               lim.tb_max) | (du >= 0.999 * lim.delta_rate) | (dT >= 0.999 * lim.tb_rate))
         sat = float(np.sum(dts[at]))
     margin = None
-    if bound is not None:
-        margin = min_margin(res.u[:-1, 0], bound(res.x[:-1, 0], res.u[:-1, 1]))
+    if bound is not None and np.any(np.isfinite(res.delta_max)):
+        cmd = res.u if res.u_cmd is None else res.u_cmd
+        margin = min_margin(cmd[:-1, 0], res.delta_max[:-1])
     path_dev = None
     if sc.course is not None:
         path_dev = float(np.max(np.abs(res.pose[:, 1] - sc.course.y(res.pose[:, 0]))))
@@ -426,9 +633,15 @@ def metrics(res: ClosedLoopResult, controller: Any, sc: Scenario,
             slide[w] = time_where(res.t, mask)
             longest_slide = max(longest_slide, longest_stretch(res.t, mask))
     fb = np.array([bool(f) for f in res.fallback[:-1]])
+    # the controller's shortfall is its command's (the actuators' lag behind it is their
+    # own, and the driver's braking has it as well)
     req, app = res.driver[:-1, 1], res.u[:-1, 1]
-    short_fault = integral_of_shortfall(res.t, np.where(fb, req, 0.0), np.where(fb, app, 0.0))
-    short_prot = integral_of_shortfall(res.t, np.where(fb, 0.0, req), np.where(fb, 0.0, app))
+    cmd_tb = app if res.u_cmd is None else res.u_cmd[:-1, 1]
+    short_fault = integral_of_shortfall(res.t, np.where(fb, req, 0.0),
+                                        np.where(fb, cmd_tb, 0.0))
+    short_prot = integral_of_shortfall(res.t, np.where(fb, 0.0, req),
+                                       np.where(fb, 0.0, cmd_tb))
+    short_act = integral_of_shortfall(res.t, cmd_tb, app)
     outside_plant = None
     if plant_vehicle is not None:
         outside_plant = time_where(res.t, ~plant_inside(res, plant_vehicle, plant_bound))
@@ -467,10 +680,54 @@ def metrics(res: ClosedLoopResult, controller: Any, sc: Scenario,
         "brake_shortfall_Nms": short_fault + short_prot,
         "brake_shortfall_protection_Nms": short_prot,
         "brake_shortfall_fault_Nms": short_fault,
+        "brake_shortfall_actuators_Nms": short_act,
         "max_slack": float(np.nanmax(res.slack)) if res.slack.size else 0.0,
         "stage_cost": stage_cost(res, controller),
     }
+    m.update(estimation_metrics(res, plant_vehicle))
     return m
+
+
+#: A mu estimate counts as found once within this of the road's [-] ...
+MU_FOUND = 0.05
+#: ... for this long [s].
+MU_HOLD = 0.5
+
+
+def estimation_metrics(res: ClosedLoopResult, plant_vehicle: Vehicle | None
+                       ) -> dict[str, Any]:
+    """How well the estimator knew the car: sideslip estimate error rms and max [rad] over
+    the run, the mu estimate's error at the end, and after each change of road the time
+    [s] until the estimate came within :data:`MU_FOUND` of the new road for at least
+    :data:`MU_HOLD` s (or to the end of the run) (None without an estimator; the time None
+    if it never did)."""
+    if res.estimate is None:
+        return {"sideslip_estimate_error_rms_rad": None,
+                "sideslip_estimate_error_max_rad": None,
+                "mu_estimate_error_end": None, "mu_found_after_s": None}
+    est = res.estimate[:-1]
+    e = np.arctan2(est[:, 1], est[:, 0]) - np.arctan2(res.x[:-1, 1], res.x[:-1, 0])
+    true_mu = (np.full(len(est), plant_vehicle.mu if plant_vehicle is not None else np.nan)
+               if res.road_mu is None else res.road_mu[:-1])
+    found = None
+    if res.road_mu is not None:
+        changes = np.flatnonzero(np.diff(res.road_mu[:-1]) != 0) + 1
+        found = []
+        for c in changes:
+            close = np.abs(est[c:, 6] - true_mu[c:]) <= MU_FOUND
+            tt = res.t[c:c + close.size]
+            hit = None
+            for i in np.flatnonzero(close):
+                # close from step i on for MU_HOLD seconds (or to the end)
+                j = np.searchsorted(tt, tt[i] + MU_HOLD - 1e-9)
+                if np.all(close[i:j]):
+                    hit = float(tt[i] - tt[0])
+                    break
+            found.append(hit)
+    return {"sideslip_estimate_error_rms_rad": rms(e),
+            "sideslip_estimate_error_max_rad": float(np.max(np.abs(e))) if e.size else None,
+            "mu_estimate_error_end": float(est[-1, 6] - true_mu[-1]),
+            "mu_found_after_s": found}
 
 
 def stage_cost(res: ClosedLoopResult, controller: Any) -> float | None:

@@ -22,7 +22,8 @@ import casadi as ca
 
 from vehstab.models import ModelForm, build_model
 
-__all__ = ["substeps", "rk4_step", "collocation_step", "discrete_step", "WHEEL_RATE"]
+__all__ = ["substeps", "rk4_step", "actuated_rk4_step", "collocation_step", "discrete_step",
+           "WHEEL_RATE"]
 
 #: Magnitude of the stiff wheel eigenvalue times speed, ``|lambda| vx`` [m/s^2], with a
 #: margin over the -1136/vx of MODEL.md (slips off zero raise it a little).
@@ -61,6 +62,40 @@ def rk4_step(form: ModelForm | str, h: float, n_sub: int) -> ca.Function:
         xk = xk + hs / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
     return ca.Function(f"rk4_{model.form.value}_{n_sub}", [x, u, p], [xk], ["x", "u", "p"],
                        ["x_next"])
+
+
+@cache
+def actuated_rk4_step(h: float, n_sub: int, tau_steer: float, tau_brake: float
+                      ) -> ca.Function:
+    """``F(x, c, p) -> x_next`` of the car behind its actuators: ``x = (vx, vy, r, wf, wr,
+    delta, Tb)`` holds the actual steering [rad] and brake torque [N m], which follow the
+    commands ``c`` through first-order lags (:func:`vehstab.models.actuators.lag_rates`,
+    the plant's own formula) and drive the vehicle model; RK4 over ``h`` [s] in ``n_sub``
+    sub-steps (command held). The actuators' dead time is not in ``F``: a controller
+    predicts through it with its own past commands."""
+    from vehstab.models.actuators import ActuatorSettings, lag_rates
+
+    if not (tau_steer > 0 and tau_brake > 0):
+        raise ValueError("actuated_rk4_step: both lags must be > 0 s")
+    act = ActuatorSettings(0.0, tau_steer, tau_brake)
+    model = build_model(ModelForm.ORIGINAL)
+    x = ca.SX.sym("x", model.n_x + 2)
+    c = ca.SX.sym("c", 2)
+    p = ca.SX.sym("p", model.n_p)
+
+    def f(xx: ca.SX) -> ca.SX:
+        a = xx[model.n_x:]
+        return ca.vertcat(model.f(xx[:model.n_x], a, p), lag_rates(a, c, act))
+
+    hs = h / n_sub
+    xk = x
+    for _ in range(n_sub):
+        k1 = f(xk)
+        k2 = f(xk + 0.5 * hs * k1)
+        k3 = f(xk + 0.5 * hs * k2)
+        k4 = f(xk + hs * k3)
+        xk = xk + hs / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return ca.Function(f"rk4_actuated_{n_sub}", [x, c, p], [xk], ["x", "u", "p"], ["x_next"])
 
 
 @cache

@@ -25,7 +25,6 @@ QP variables ``z = (X_1..X_N, U_0..U_{N-1}, S_0..S_{N-1})`` (scaled states, inpu
 from __future__ import annotations
 
 import time
-from functools import cache
 from typing import Any
 
 import casadi as ca
@@ -33,22 +32,27 @@ import numpy as np
 import scipy.sparse as sp
 
 from vehstab.core.outcome import SolveOutcome, casadi_outcome, osqp_outcome
-from vehstab.models import ModelForm, Vehicle
-from vehstab.region.bound import REGION_TOL, RegionBound, half_planes
+from vehstab.models import Vehicle
+from vehstab.region.bound import REGION_TOL, RegionBound, half_planes, held_bound
 
-from .discretize import discrete_step, substeps
+from .discretize import substeps
+from .prediction import Prediction
 from .safety import (
+    _MU,
+    band_for,
+    belief_of,
     brake_cap,
+    cap_road,
     controller_arguments,
     fallback_input,
     injected_outcome,
     step_inputs,
 )
-from .task import DriverRequest, Fallback, MPCSettings, StepInfo, yaw_rate_reference
+from .task import Belief, DriverRequest, Fallback, MPCSettings, StepInfo, yaw_rate_reference
 
 __all__ = ["LTVMPC", "QPData"]
 
-_NX, _NU = 5, 2
+_NU = 2
 _SLACK_SCALE = 0.01  # rad per unit of scaled slack
 _SLACK_QUAD = 1.0    # quadratic weight on the scaled slack
 
@@ -119,6 +123,10 @@ class LTVMPC:
             raise ValueError(f"MPCSettings.discretization = {self.settings.discretization!r}: "
                              "the LTV-MPC linearises the RK4 map; collocation is for the NMPC")
         self.p = self.vehicle.to_vector()
+        self.pred = Prediction(self.settings)  # the car behind its actuators, dead time
+        self.nx = self.pred.nx
+        self._band: Any = None  # the roads the bound is read for (None: its own)
+        self._mu = float(self.vehicle.mu)  # the road its model uses now
         N = self.settings.horizon
         self.n_fallbacks = 0
         self.n_nonconverged = 0
@@ -133,12 +141,11 @@ class LTVMPC:
     # ----------------------------------------------------------------- structure
     def _idx(self) -> tuple[int, int, int]:
         N = self.settings.horizon
-        return 0, _NX * N, _NX * N + _NU * N  # offsets of X, U, S
+        return 0, self.nx * N, self.nx * N + _NU * N  # offsets of X, U, S
 
     def _build_pattern(self, N: int) -> None:
         """Fixed sparsity of P and A, from the structural sparsity of the linearisation."""
-        F = rk4_jac_structure(self.settings.dt)
-        a_sp, b_sp = F
+        a_sp, b_sp = jac_structure(self.pred.step_function(1))
         ox, ou, os_ = self._idx()
         n = os_ + N
         rows: list[np.ndarray] = []
@@ -148,15 +155,15 @@ class LTVMPC:
         ai, aj = np.nonzero(a_sp)
         bi, bj = np.nonzero(b_sp)
         for k in range(N):
-            rr = r0 + _NX * k
-            rows.append(rr + np.arange(_NX))
-            cols.append(ox + _NX * k + np.arange(_NX))  # identity on X_{k+1}
+            rr = r0 + self.nx * k
+            rows.append(rr + np.arange(self.nx))
+            cols.append(ox + self.nx * k + np.arange(self.nx))  # identity on X_{k+1}
             if k > 0:
                 rows.append(rr + ai)
-                cols.append(ox + _NX * (k - 1) + aj)
+                cols.append(ox + self.nx * (k - 1) + aj)
             rows.append(rr + bi)
             cols.append(ou + _NU * k + bj)
-        self._n_dyn = _NX * N
+        self._n_dyn = self.nx * N
         r0 = self._n_dyn
         # input bounds (and Tb trust window): U_k
         rows.append(r0 + np.arange(_NU * N))
@@ -189,8 +196,8 @@ class LTVMPC:
         pc: list[int] = []
         for k in range(N):
             for j in (1, 2):
-                pr.append(ox + _NX * k + j)
-                pc.append(ox + _NX * k + j)
+                pr.append(ox + self.nx * k + j)
+                pc.append(ox + self.nx * k + j)
         for k in range(N):
             for j in range(_NU):
                 pr.append(ou + _NU * k + j)
@@ -210,10 +217,8 @@ class LTVMPC:
         """Rollout (mapaccum) and mapped linearisation for one sub-step count."""
         if n_sub not in self._funcs:
             N = self.settings.horizon
-            from .discretize import rk4_step
-
-            F = rk4_step(ModelForm.ORIGINAL, float(self.settings.dt), n_sub)
-            x, u, p = ca.SX.sym("x", _NX), ca.SX.sym("u", _NU), ca.SX.sym("p", self.p.size)
+            F = self.pred.step_function(n_sub)
+            x, u, p = ca.SX.sym("x", self.nx), ca.SX.sym("u", _NU), ca.SX.sym("p", self.p.size)
             xn = F(x, u, p)
             lin = ca.Function("lin", [x, u, p], [xn, ca.densify(ca.jacobian(xn, x)),
                                                  ca.densify(ca.jacobian(xn, u))])
@@ -229,15 +234,28 @@ class LTVMPC:
         self._u_prev = None
         self.n_fallbacks = 0
         self.n_nonconverged = 0
+        self.pred.reset()
         if self.settings.qp == "osqp":
             self._backend = None
 
-    def step(self, t: float, x: Any, request: DriverRequest) -> tuple[np.ndarray, StepInfo]:
-        """Control input ``u = (delta [rad], Tb [N m])`` for state ``x`` at time ``t`` [s]."""
+    def step(self, t: float, x: Any, request: DriverRequest, belief: Belief | None = None
+             ) -> tuple[np.ndarray, StepInfo]:
+        """Command ``u = (delta [rad], Tb [N m])`` for state ``x`` at time ``t`` [s], with
+        what the controller is told beside it (``belief``: the road's estimate and band,
+        the actuators' position; default its own model's road and its last command)."""
         t0 = time.perf_counter()
         st, N, lim = self.settings, self.settings.horizon, self.settings.limits
-        x, d_req, t_req, u_prev, vx_low = step_inputs(x, request, self._u_prev, st)
-        cap, cap_now = brake_cap(x, u_prev, self.vehicle, st)  # wheel-lock protection
+        d = self.pred.delay
+        x, d_req, t_req, u_prev, vx_low = step_inputs(x, request, self._u_prev, st, d)
+        mu, band, actual = belief_of(belief, self.vehicle, u_prev)
+        self.p[_MU] = mu
+        # wheel-lock protection on the lowest road believed in
+        cap, cap_now = brake_cap(x, np.r_[actual[0], u_prev[1]], self.vehicle, st,
+                                 cap_road(self.bound, band[0]))
+        self._band = band_for(self.bound, band)
+        self._mu = mu
+        n_sub = substeps(st.dt, vx_low)
+        x = self.pred.ahead(self.pred.state(x, actual), self.p, n_sub, u_prev)
         if self._plan_u is None:
             ub = np.column_stack([np.clip(d_req, -lim.delta, lim.delta),
                                   np.clip(t_req, 0, lim.tb_max)])
@@ -245,7 +263,7 @@ class LTVMPC:
             ub = np.vstack([self._plan_u[1:], self._plan_u[-1:]])
         ub[:, 1] = np.minimum(ub[:, 1], cap)
         ub[0, 1] = min(ub[0, 1], cap_now)
-        roll, lin = self._functions(substeps(st.dt, vx_low))
+        roll, lin = self._functions(n_sub)
         xb_next = np.asarray(roll(x, ub.T, self.p))          # (5, N): xb_1..xb_N
         xb = np.column_stack([x, xb_next[:, :-1]])             # xb_0..xb_{N-1}
         Fv, Av, Bv = (np.asarray(m) for m in lin(xb, ub.T, self.p))
@@ -270,21 +288,21 @@ class LTVMPC:
             self.n_fallbacks += 1
             S = np.zeros(N)
             u, self._plan_u, fallback = fallback_input(self._plan_u, x, request, u_prev, st,
-                                                       self.bound, self._plan_age, cap_now)
+                                                       self.bound, self._plan_age, cap_now,
+                                                       self._band)
             self._plan_age += 1
         self._u_prev = u.copy()
-        delta_max = float(self.bound(x[0], u[1])) if (st.region and self.bound is not None) \
-            else float("nan")
-        r_ref = float(yaw_rate_reference(request.delta, x[0], self.vehicle))
+        self.pred.issued(u)
+        delta_max = float(held_bound(self.bound, x[0], u[1], self._band)) \
+            if (st.region and self.bound is not None) else float("nan")
+        r_ref = float(yaw_rate_reference(request.delta, x[0], self.vehicle, mu=mu))
         info = StepInfo(outcome, fallback, delta_max, np.maximum(S, 0.0), r_ref, info_area,
                         time.perf_counter() - t0, self._plan_u.copy())
         return u, info
 
     # ----------------------------------------------------------------- QP values
     def _scales(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        v = max(abs(x[0]), 3.0)
-        w = v / self.vehicle.Re
-        xs = np.array([v, 1.0, 0.5, w, w])
+        xs = self.pred.scales(x, self.vehicle.Re, self.settings.limits)
         us = np.array([self.settings.limits.delta, self.settings.limits.tb_max])
         return xs, us
 
@@ -297,7 +315,7 @@ class LTVMPC:
         xs, us = self._scales(x0)
         self._xs, self._us = xs, us
         ox, ou, os_ = self._idx()
-        A_k = [Aall[:, _NX * k:_NX * (k + 1)] for k in range(N)]
+        A_k = [Aall[:, self.nx * k:self.nx * (k + 1)] for k in range(N)]
         B_k = [Ball[:, _NU * k:_NU * (k + 1)] for k in range(N)]
         a_vals: list[np.ndarray] = []
         lo = np.zeros(self.qp.m)
@@ -305,7 +323,7 @@ class LTVMPC:
         for k in range(N):
             At = A_k[k] * xs[None, :] / xs[:, None]   # S^-1 A S
             Bt = B_k[k] * us[None, :] / xs[:, None]
-            a_vals.append(np.ones(_NX))
+            a_vals.append(np.ones(self.nx))
             c = Fv[:, k] - A_k[k] @ xb[:, k] - B_k[k] @ ub[k]
             if k > 0:
                 a_vals.append(-At[self._ai, self._aj])
@@ -313,8 +331,8 @@ class LTVMPC:
             else:
                 rhs = (A_k[0] @ x0 + c) / xs
             a_vals.append(-Bt[self._bi, self._bj])
-            lo[_NX * k:_NX * (k + 1)] = rhs
-            hi[_NX * k:_NX * (k + 1)] = rhs
+            lo[self.nx * k:self.nx * (k + 1)] = rhs
+            hi[self.nx * k:self.nx * (k + 1)] = rhs
         r0 = self._n_dyn
         # input bounds with the Tb trust window
         a_vals.append(np.ones(_NU * N))
@@ -345,7 +363,7 @@ class LTVMPC:
         # region half-planes: sgn*delta - a Tb - s <= c - a Tb_bar
         if st.region:
             c, a, area = half_planes(self.bound, xb[0, :], ub[:, 1], st.tb_window,
-                                     tb_max=tb_hi)
+                                     mu=self._band, tb_max=tb_hi)
         else:
             c, a, area = np.full(N, 1e3), np.zeros(N), np.zeros(N)
         self.last_qp["area"] = area
@@ -363,13 +381,13 @@ class LTVMPC:
         # cost
         p_vals: list[float] = []
         q = np.zeros(self.qp.n)
-        r_ref = yaw_rate_reference(d_req, xb_next[0, :], self.vehicle)
+        r_ref = yaw_rate_reference(d_req, xb_next[0, :], self.vehicle, mu=self._mu)
         for k in range(N):
             vk = max(abs(xb_next[0, k]), 1.0)
             wb = (xs[1] / (vk * W.sideslip)) ** 2            # sideslip = vy / vx
             wr = (xs[2] / W.yaw_rate) ** 2
             p_vals += [2 * wb, 2 * wr]
-            q[ox + _NX * k + 2] = -2 * wr * r_ref[k] / xs[2]
+            q[ox + self.nx * k + 2] = -2 * wr * r_ref[k] / xs[2]
         wd = np.array([(us[0] / W.delta) ** 2, (us[1] / W.tb) ** 2])
         wdd = np.array([(us[0] / W.delta_rate) ** 2, (us[1] / W.tb_rate) ** 2])
         ureq = np.column_stack([d_req, t_req]) / us
@@ -427,7 +445,7 @@ class LTVMPC:
         N = self.settings.horizon
         ox, ou, os_ = self._idx()
         out = z.copy()
-        for a, w in ((ox, _NX), (ou, _NU), (os_, 1)):
+        for a, w in ((ox, self.nx), (ou, _NU), (os_, 1)):
             blk = z[a:a + w * N].reshape(N, w)
             out[a:a + w * N] = np.vstack([blk[1:], blk[-1:]]).ravel()
         return out
@@ -478,13 +496,12 @@ def _upper_to_full_map(P: sp.csc_matrix, H: sp.csc_matrix) -> np.ndarray:
                                                                       strict=True)])
 
 
-@cache
-def rk4_jac_structure(dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """Structural sparsity (bool arrays) of ``dF/dx`` and ``dF/du`` of the discrete model:
-    every entry that can be non-zero anywhere (CasADi's sparsity of the symbolic Jacobian,
-    not the values at one point)."""
-    F = discrete_step(ModelForm.ORIGINAL, dt, 30.0, "rk4")
-    x, u, p = ca.SX.sym("x", _NX), ca.SX.sym("u", _NU), ca.SX.sym("p", F.size1_in(2))
+def jac_structure(F: ca.Function) -> tuple[np.ndarray, np.ndarray]:
+    """Structural sparsity (bool arrays) of ``dF/dx`` and ``dF/du`` of a discrete model
+    ``F(x, u, p)``: every entry that can be non-zero anywhere (CasADi's sparsity of the
+    symbolic Jacobian, not the values at one point)."""
+    x, u, p = (ca.SX.sym("x", F.size1_in(0)), ca.SX.sym("u", F.size1_in(1)),
+               ca.SX.sym("p", F.size1_in(2)))
     xn = F(x, u, p)
     ja = ca.jacobian(xn, x).sparsity()
     jb = ca.jacobian(xn, u).sparsity()

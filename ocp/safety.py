@@ -9,14 +9,14 @@ from typing import Any
 import numpy as np
 
 from vehstab.core.settings import typed
-from vehstab.models import Vehicle, paper_vehicle
+from vehstab.models import Vehicle, paper_vehicle, param_names
 from vehstab.region.bound import RegionBound, clip_to_bound
 
 from .task import DriverRequest, Fallback, Limits, MPCSettings
 
 __all__ = ["controller_arguments", "rate_limit", "safe_input", "fallback_input", "as_state",
            "step_inputs", "SAFE_SHARE", "brake_cap", "wheel_slips", "KAPPA_LOCK",
-           "injected_outcome"]
+           "injected_outcome", "belief_of", "band_for", "cap_road"]
 
 #: Share of the region's bound a safe input's steering may use (a margin for the speed and
 #: torque changing within the step).
@@ -68,7 +68,7 @@ def rate_limit(u: np.ndarray, u_prev: np.ndarray, limits: Limits, dt: float) -> 
 
 def safe_input(x: np.ndarray, request: DriverRequest, u_prev: np.ndarray,
                settings: MPCSettings, bound: RegionBound | None,
-               tb_cap: float | None = None) -> np.ndarray:
+               tb_cap: float | None = None, mu: Any = None) -> np.ndarray:
     """A safe input inside the region: the driver's request rate-limited (the torque also
     within ``tb_cap`` [N m], the lock protection), the steering clipped to
     :data:`SAFE_SHARE` of the region's bound at that torque and the current speed."""
@@ -76,13 +76,13 @@ def safe_input(x: np.ndarray, request: DriverRequest, u_prev: np.ndarray,
     if tb_cap is not None:
         u[1] = min(u[1], tb_cap)
     if settings.region and bound is not None:
-        u[0] = float(clip_to_bound(bound, u[0], x[0], u[1], SAFE_SHARE))
+        u[0] = float(clip_to_bound(bound, u[0], x[0], u[1], SAFE_SHARE, mu))
     return u
 
 
 def fallback_input(plan_u: np.ndarray | None, x: np.ndarray, request: DriverRequest,
                    u_prev: np.ndarray, settings: MPCSettings, bound: RegionBound | None,
-                   plan_age: int = 0, tb_cap: float | None = None
+                   plan_age: int = 0, tb_cap: float | None = None, mu: Any = None
                    ) -> tuple[np.ndarray, np.ndarray, Fallback]:
     """The input when a solve failed.
 
@@ -100,13 +100,13 @@ def fallback_input(plan_u: np.ndarray | None, x: np.ndarray, request: DriverRequ
         plan = np.vstack([plan_u[1:], plan_u[-1:]])
     else:
         kind = Fallback.SAFE_INPUT
-        u = safe_input(x, request, u_prev, settings, bound, tb_cap)
+        u = safe_input(x, request, u_prev, settings, bound, tb_cap, mu)
         plan = np.tile(u, (N, 1))
     u = rate_limit(u, u_prev, settings.limits, settings.dt)
     if tb_cap is not None:
         u[1] = min(u[1], tb_cap)
     if settings.region and bound is not None:
-        u[0] = float(clip_to_bound(bound, u[0], x[0], u[1]))
+        u[0] = float(clip_to_bound(bound, u[0], x[0], u[1], 1.0, mu))
     return u, plan, kind
 
 
@@ -131,17 +131,19 @@ def wheel_slips(x: Any, delta: Any, vehicle: Vehicle) -> np.ndarray:
     return k[0] if np.ndim(x) == 1 else k
 
 
-def brake_cap(x: np.ndarray, u_prev: np.ndarray, vehicle: Vehicle, settings: MPCSettings
-              ) -> tuple[float, float]:
+def brake_cap(x: np.ndarray, u_prev: np.ndarray, vehicle: Vehicle, settings: MPCSettings,
+              mu: float | None = None) -> tuple[float, float]:
     """The lock protection: ``(cap over the horizon, cap of this step)`` [N m].
 
     The cap over the horizon is ``(1 - lock_margin)`` times the rolling-torque limit of the
-    road the controller assumes (``vehicle``), within the actuator's ``tb_max``. While a
+    road the controller assumes (``vehicle``, or the road ``mu``: the limit scales with
+    it), within the actuator's ``tb_max``. While a
     braked wheel is locking (slip below :data:`KAPPA_LOCK`, or stopped), the cap of this
     step releases it as an ABS would: the torque comes down at the actuator's rate until
     the wheel rolls again."""
     lim = settings.limits
-    cap = min((1.0 - settings.lock_margin) * vehicle.rolling_torque_limit, lim.tb_max)
+    scale = 1.0 if mu is None else float(mu) / vehicle.mu
+    cap = min((1.0 - settings.lock_margin) * vehicle.rolling_torque_limit * scale, lim.tb_max)
     now = cap
     kf, kr = (float(v) for v in wheel_slips(x, float(u_prev[0]), vehicle))
     front_braked, rear_braked = vehicle.beta > 0, vehicle.beta < 1
@@ -151,17 +153,19 @@ def brake_cap(x: np.ndarray, u_prev: np.ndarray, vehicle: Vehicle, settings: MPC
 
 
 def step_inputs(x: Any, request: DriverRequest, u_prev: np.ndarray | None,
-                settings: MPCSettings
+                settings: MPCSettings, delay: int = 0
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
     """What every controller's ``step`` starts from: the checked state, the driver's
-    request over the horizon (delta [rad], Tb [N m]), the previous applied input (the
-    request at the first step) and the lowest speed [m/s] the horizon can reach (braking
-    at 2 m/s^2 at most, not below 1 m/s), which sets the RK4 sub-steps."""
+    request over the horizon (delta [rad], Tb [N m]) from ``delay`` steps on (when the
+    command issued now acts), the previous command (the request at the first step) and the
+    lowest speed [m/s] the horizon can reach (braking at 2 m/s^2 at most, not below 1 m/s),
+    which sets the RK4 sub-steps."""
     x = as_state(x)
     N = settings.horizon
-    d_req, t_req = request.preview(N)
+    d_req, t_req = request.preview(N + delay)
+    d_req, t_req = d_req[delay:], t_req[delay:]
     up = np.array([request.delta, request.Tb]) if u_prev is None else u_prev
-    vx_low = max(x[0] - 2.0 * N * settings.dt, 1.0)
+    vx_low = max(x[0] - 2.0 * (N + delay) * settings.dt, 1.0)
     return x, d_req, t_req, up, vx_low
 
 
@@ -184,3 +188,41 @@ def injected_outcome(settings: MPCSettings, t: float) -> Any:
 
     f = active_fault(settings.fault_list, t)
     return None if f is None else injected_fault(f.kind)
+
+
+_MU = param_names().index("mu")
+
+
+def belief_of(belief: Any, vehicle: Vehicle, u_prev: np.ndarray
+              ) -> tuple[float, tuple[float, float], np.ndarray]:
+    """``(mu for the model, (lo, hi) band of roads, actual steering and torque)`` from a
+    :class:`~vehstab.ocp.task.Belief`, or, without one, the controller's own road and its
+    last command."""
+    if belief is None:
+        return float(vehicle.mu), (float(vehicle.mu), float(vehicle.mu)), \
+            np.asarray(u_prev, float).copy()
+    lo, hi = belief.mu_band
+    actual = np.asarray(u_prev if belief.actuators is None else belief.actuators, float)
+    return float(belief.mu), (float(min(lo, belief.mu)), float(max(hi, belief.mu))), \
+        actual.copy()
+
+
+def band_for(bound: RegionBound | None, band: tuple[float, float]) -> Any:
+    """The ``mu`` argument of ``bound`` for the band of roads: None for a bound of one road
+    (it is the road it was built for), else the band clipped to the roads it holds."""
+    if bound is None or bound.mu.size == 1:
+        return None
+    a, b = bound.mu_range
+    lo, hi = min(max(band[0], a), b), max(min(band[1], b), a)
+    return (lo, max(hi, lo))
+
+
+def cap_road(bound: RegionBound | None, lo: float) -> float:
+    """The road the brake cap is set for when the controller believes in roads from
+    ``lo`` up: the lowest road of the bound that the band reaches down to (the region
+    of a road drops to 0 past that road's lock torque, so the cap must lie below the
+    lowest road whose bound the controller uses), or ``lo`` for a bound of one road."""
+    if bound is None or bound.mu.size == 1:
+        return float(lo)
+    k = int(np.searchsorted(bound.mu, float(lo) + 1e-12, side="right") - 1)
+    return float(bound.mu[max(k, 0)])

@@ -10,6 +10,9 @@ manoeuvres are scaled to it:
 ``step-steer-brake``
     Straight running; 300 N m braking from t = 0.5 s (a step); a steering step (ISO 7401
     style, 0.1 s ramp) to ``1.5 delta_max(vx0, 300)`` at t = 1 s.
+``mu-step``
+    Brake-in-turn on a road whose adhesion falls from 1.0 to 0.4 at t = 2 s (a wet patch,
+    packed snow): the estimator has to find the new road while the car brakes in the turn.
 ``lane-change-brake``
     A double lane change shaped like ISO 3888-1 (entry lane, offset lane, exit lane)
     stretched so that a cosine transition asks for at most 0.2 g at vx0 (transition length
@@ -46,7 +49,11 @@ SCENARIOS: dict[str, str] = {
                         "1.5 delta_max(vx0, 300) at 1 s (ISO 7401 style)",
     "lane-change-brake": "ISO 3888-1-shaped double lane change stretched to 0.2 g, 200 N m "
                          "braking from the start, preview path-following driver",
+    "mu-step": "brake-in-turn with the road going from mu 1.0 to 0.4 at t = 2 s",
 }
+
+#: Road changes of the scenarios that have them: ``(time [s], mu [-])``.
+ROAD_CHANGES: dict[str, tuple[tuple[float, float], ...]] = {"mu-step": ((2.0, 0.4),)}
 
 
 #: Road adhesion [-] of the nominal dry road the driver's requests are scaled on.
@@ -183,6 +190,10 @@ class Scenario:
     params : dict
         The scenario's defining numbers (delta levels [rad], torques [N m], times [s]).
     course : LaneChangeCourse or None
+    wheelbase : float [m]
+    roads : tuple of (float, float)
+        Changes of the road during the run: ``(time [s], mu [-])`` (``mu-step``: the road
+        goes to 0.4 at 2 s); none by default.
     """
 
     name: str
@@ -192,13 +203,14 @@ class Scenario:
     params: dict[str, float] = field(default_factory=dict)
     course: LaneChangeCourse | None = None
     wheelbase: float = 2.5
+    roads: tuple[tuple[float, float], ...] = ()
 
     def open_loop(self, t: Any) -> tuple[np.ndarray, np.ndarray]:
         """The driver's open-loop ``(delta [rad], Tb [N m])`` at times ``t`` (not for the
         lane change, whose steering closes the loop on the pose)."""
         P = self.params
         t = np.asarray(t, float)
-        if self.name == "brake-in-turn":
+        if self.name in ("brake-in-turn", "mu-step"):
             tb = _ramp(t, 1.0, 2.0, 0.0, P["tb"])
             d = _ramp(t, 2.0, 2.2, P["delta0"], P["delta1"])
             return d, tb
@@ -255,7 +267,7 @@ def scenario(name: str, vx0: float, vehicle: Vehicle | None = None, t_final: flo
                          f"[{T_FINAL_RANGE[0]:g}, {T_FINAL_RANGE[1]:g}] s")
     w = vx0 / vehicle.Re
     L = vehicle.lf + vehicle.lr
-    if name == "brake-in-turn":
+    if name in ("brake-in-turn", "mu-step"):
         from vehstab.region import solve_equilibrium
 
         d0 = 0.7 * exact_delta_max(vehicle, vx0, 0.0)
@@ -266,7 +278,8 @@ def scenario(name: str, vx0: float, vehicle: Vehicle | None = None, t_final: flo
         if not e.stable:
             raise RuntimeError(f"brake-in-turn: the steady turn at {d0:.5f} rad is not stable")
         return Scenario(name, float(vx0), np.asarray(e.x, float), t_final,
-                        {"delta0": d0, "delta1": d1, "tb": 300.0}, None, L)
+                        {"delta0": d0, "delta1": d1, "tb": 300.0}, None, L,
+                        ROAD_CHANGES.get(name, ()))
     x0 = np.array([vx0, 0.0, 0.0, w, w])
     if name == "step-steer-brake":
         d1 = 1.5 * exact_delta_max(vehicle, vx0, 300.0)

@@ -16,16 +16,17 @@ from typing import Any
 from vehstab.core.executor import parallel_map
 from vehstab.core.settings import typed
 from vehstab.models import Vehicle, paper_vehicle
-from vehstab.region.bound import BoundSettings, RegionBound, region_bound
+from vehstab.region.bound import DEFAULT_ROADS, BoundSettings, RegionBound, region_bound
 
-from .closed_loop import ClosedLoopResult, DriverController, run_closed_loop
+from .closed_loop import ClosedLoopResult, DriverController, RunSettings, run_closed_loop
 from .ltv import LTVMPC
 from .nmpc import NMPC
 from .scenarios import SCENARIOS, scenario
 from .task import CONTROLLERS, MPCSettings
 
 __all__ = ["CONTROLLERS", "make_controller", "run_one", "run_suite", "summary_rows",
-           "summary_csv", "summary_markdown", "SUMMARY_KEYS", "mismatch_study"]
+           "summary_csv", "summary_markdown", "SUMMARY_KEYS", "mismatch_study",
+           "controller_bound"]
 
 #: Columns of the summary (after scenario, controller, vx).
 SUMMARY_KEYS = ("stable", "stopped_by", "max_sideslip_rad", "yaw_rate_rms_error",
@@ -35,8 +36,9 @@ SUMMARY_KEYS = ("stable", "stopped_by", "max_sideslip_rad", "yaw_rate_rms_error"
                 "brake_shortfall_Nms", "brake_shortfall_protection_Nms",
                 "brake_shortfall_fault_Nms", "path_deviation_m", "saturation_time_s",
                 "min_controller_bound_margin_rad", "max_slack", "failed_steps",
-                "nonconverged_solves", "stage_cost", "solve_time_ms_median",
-                "solve_time_ms_p99", "solve_time_ms_max")
+                "nonconverged_solves", "stage_cost", "sideslip_estimate_error_rms_rad",
+                "sideslip_estimate_error_max_rad", "mu_estimate_error_end", "mu_found_after_s",
+                "solve_time_ms_median", "solve_time_ms_p99", "solve_time_ms_max")
 
 
 def make_controller(name: str, vehicle: Vehicle, bound: RegionBound | None,
@@ -72,16 +74,30 @@ def run_one(job: dict[str, Any]) -> dict[str, Any]:
     plant = Vehicle.from_dict(job["plant_vehicle"])
     bound, plant_bound = job["bound"], job["plant_bound"]
     st = MPCSettings.from_dict(job["settings"])
+    run = RunSettings.from_dict(job["run"]) if job.get("run") else RunSettings.ideal()
     ctrl = make_controller(job["controller"], vehicle, bound, st)
     # the driver's requests come from the nominal car (the driver does not know the road);
     # the run starts on the plant's road
     sc = scenario(job["scenario"], float(job["vx"]), vehicle, float(job.get("t_final", 8.0)),
                   road=plant)
-    res = run_closed_loop(sc, ctrl, plant, bound=bound, plant_bound=plant_bound)
+    res = run_closed_loop(sc, ctrl, plant, bound=bound, plant_bound=plant_bound, run=run)
     d = res.to_dict()
     d["metrics"]["belief_mu"] = vehicle.mu
     d["metrics"]["plant_mu"] = plant.mu
     return d
+
+
+def controller_bound(vehicle: Vehicle, settings: BoundSettings, run: RunSettings, *,
+                     cache: bool | str | Path = True, executor: Any = None,
+                     progress: bool = False) -> RegionBound:
+    """The bound a controller needs in ``run``: over the roads it may come to believe in
+    (:data:`~vehstab.region.bound.DEFAULT_ROADS` and its own) when it estimates the road,
+    else its own road's."""
+    mus = None
+    if run.estimator == "ekf":
+        mus = sorted({*DEFAULT_ROADS, float(vehicle.mu)})
+    return region_bound(vehicle, settings, mus=mus, cache=cache, executor=executor,
+                        progress=progress)
 
 
 def _bound_settings(bound_settings: Any, table_settings: Any) -> BoundSettings:
@@ -99,11 +115,13 @@ def run_suite(scenarios: Sequence[str], controllers: Sequence[str], speeds: Sequ
               settings: MPCSettings | None = None, bound_settings: BoundSettings | None = None,
               *, bound: RegionBound | None = None, plant_bound: RegionBound | None = None,
               cache: bool | str | Path = True, executor: Any = None,
-              progress: bool = False, t_final: float = 8.0,
+              progress: bool = False, t_final: float = 8.0, run: RunSettings | None = None,
               table_settings: Any = None) -> list[ClosedLoopResult]:
-    """Every scenario x controller x speed, in input order. The region bounds of the
+    """Every scenario x controller x speed, in input order, with ``run``'s sensors,
+    estimator and actuators (default the realistic run). The region bounds of the
     controller's and the plant's vehicle are taken as given, or computed (or loaded from
-    the cache) once, here, and handed to every run."""
+    the cache) once, here, and handed to every run (the controller's over the roads
+    :data:`~vehstab.region.bound.DEFAULT_ROADS` when it estimates the road)."""
     vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
     plant_vehicle = typed(plant_vehicle, Vehicle, "plant_vehicle", lambda: vehicle)
     st = typed(settings, MPCSettings, "settings")
@@ -114,14 +132,17 @@ def run_suite(scenarios: Sequence[str], controllers: Sequence[str], speeds: Sequ
     for c in controllers:
         if c not in CONTROLLERS:
             raise ValueError(f"controller = {c!r} is not one of {', '.join(CONTROLLERS)}")
+    run = typed(run, RunSettings, "run")
     if bound is None:
-        bound = region_bound(vehicle, bs, cache=cache, executor=executor, progress=progress)
+        bound = controller_bound(vehicle, bs, run, cache=cache, executor=executor,
+                                 progress=progress)
     if plant_bound is None:
-        plant_bound = bound if plant_vehicle == vehicle else region_bound(
-            plant_vehicle, bs, cache=cache, executor=executor, progress=progress)
+        plant_bound = region_bound(plant_vehicle, bs, cache=cache, executor=executor,
+                                   progress=progress)
     jobs = [{"scenario": s, "vx": float(v), "controller": c, "vehicle": vehicle.to_dict(),
              "plant_vehicle": plant_vehicle.to_dict(), "settings": st.to_dict(),
-             "bound": bound, "plant_bound": plant_bound, "t_final": t_final}
+             "bound": bound, "plant_bound": plant_bound, "t_final": t_final,
+             "run": run.to_dict()}
             for s in scenarios for v in speeds for c in controllers]
     out = parallel_map(run_one, jobs, executor, progress, desc="closed-loop runs")
     return [ClosedLoopResult.from_dict(d) for d in out]
@@ -139,6 +160,9 @@ def summary_rows(results: Sequence[ClosedLoopResult]) -> list[dict[str, Any]]:
                 row[k] = m["solve_time_ms"].get(k.rsplit("_", 1)[1])
             elif k.startswith("wheel_lock_time_"):
                 row[k] = m["wheel_lock_time_s"][k.split("_")[3]]
+            elif k == "mu_found_after_s":  # one road change at most in the scenarios
+                v = m.get(k)
+                row[k] = v[0] if v else None
             else:
                 row[k] = m.get(k)
         for k in ("belief_mu", "plant_mu"):
@@ -202,8 +226,8 @@ def mismatch_study(scenario_name: str, vx: float, controllers: Sequence[str] = (
                    settings: MPCSettings | None = None,
                    bound_settings: BoundSettings | None = None, *,
                    cache: bool | str | Path = True, executor: Any = None,
-                   progress: bool = False, table_settings: Any = None
-                   ) -> list[dict[str, Any]]:
+                   progress: bool = False, run: RunSettings | None = None,
+                   table_settings: Any = None) -> list[dict[str, Any]]:
     """Road mismatch: the plant at each ``plant_mus``; the controller believing the
     vehicle's own mu (1.0 by default), and believing the plant's mu. One row per run with
     ``controller``, ``belief`` (``"nominal"`` / ``"matched"``), ``plant_mu``, ``belief_mu``,
@@ -212,17 +236,22 @@ def mismatch_study(scenario_name: str, vx: float, controllers: Sequence[str] = (
     vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
     st = typed(settings, MPCSettings, "settings")
     bs = _bound_settings(bound_settings, table_settings)
-    nominal = region_bound(vehicle, bs, cache=cache, executor=executor, progress=progress)
+    run = typed(run, RunSettings, "run")
+    nominal = controller_bound(vehicle, bs, run, cache=cache, executor=executor,
+                               progress=progress)
     jobs = []
     tags = []
     for mu in plant_mus:
         plant = vehicle.with_values({"mu": float(mu)})
         pb = region_bound(plant, bs, cache=cache, executor=executor, progress=progress)
+        mb = controller_bound(plant, bs, run, cache=cache, executor=executor,
+                              progress=progress)
         for c in controllers:
-            for belief, model, b in (("nominal", vehicle, nominal), ("matched", plant, pb)):
+            for belief, model, b in (("nominal", vehicle, nominal), ("matched", plant, mb)):
                 jobs.append({"scenario": scenario_name, "vx": float(vx), "controller": c,
                              "vehicle": model.to_dict(), "plant_vehicle": plant.to_dict(),
-                             "settings": st.to_dict(), "bound": b, "plant_bound": pb})
+                             "settings": st.to_dict(), "bound": b, "plant_bound": pb,
+                             "run": run.to_dict()})
                 tags.append((c, belief, float(mu), model.mu))
     out = parallel_map(run_one, jobs, executor, progress, desc="road mismatch")
     rows = []

@@ -32,9 +32,10 @@ import numpy as np
 from vehstab.core.outcome import SolveOutcome
 from vehstab.core.settings import check_keys
 from vehstab.models import Vehicle
+from vehstab.models.actuators import ActuatorSettings
 
 __all__ = ["Limits", "Weights", "MPCSettings", "DriverRequest", "SolveOutcome", "StepInfo",
-           "Fallback",
+           "Fallback", "Belief",
            "yaw_rate_reference", "understeer_gradient", "max_lateral_acceleration",
            "DT_RANGE"]
 
@@ -182,6 +183,13 @@ class MPCSettings:
         points). ``interpreted``: the same stage Function in CasADi's virtual machine (no
         compiler needed). ``expanded``: the whole NLP as one SX graph (required by
         ``hessian="exact"`` and ``discretization="collocation"``).
+    actuators : ActuatorSettings
+        The controller's nominal model of the steering and brake actuators (default: a 20 ms
+        dead time, 50 ms and 80 ms lags; ``ActuatorSettings.none()``: commands act at once).
+        With lags, the prediction carries the actual steering and torque as states
+        (:func:`vehstab.ocp.discretize.actuated_rk4_step`); with a dead time, it starts from
+        the state the car will have when the first command acts, predicted through the
+        commands already issued.
     lock_margin : float
         Share of the road's rolling-torque limit the brake torque keeps free (default
         0.1): the controllers brake at most ``(1 - lock_margin)`` times the torque above
@@ -213,6 +221,7 @@ class MPCSettings:
     discretization: str = "rk4"
     hessian: str = "gauss-newton"
     nlp_functions: str = "auto"
+    actuators: ActuatorSettings = field(default_factory=ActuatorSettings)
     lock_margin: float = 0.1
     faults: tuple[str, ...] = ()
     solver_options: dict[str, Any] = field(default_factory=dict)
@@ -269,6 +278,12 @@ class MPCSettings:
                 or not 0.0 <= self.lock_margin < 0.5:
             raise ValueError(f"MPCSettings.lock_margin = {self.lock_margin!r} is outside the "
                              "allowed range [0, 0.5)")
+        if not isinstance(self.actuators, ActuatorSettings):
+            raise ValueError("MPCSettings.actuators must be an ActuatorSettings")
+        taus = (self.actuators.tau_steer, self.actuators.tau_brake)
+        if not (taus == (0.0, 0.0) or min(taus) >= 0.01):
+            raise ValueError(f"MPCSettings.actuators: the lags {taus} s must both be 0 (no "
+                             "lag) or both at least 0.01 s (the prediction's RK4 resolves them)")
         if isinstance(self.faults, str):
             raise ValueError("MPCSettings.faults must be a tuple of KIND@T0-T1 strings")
         from .faults import parse_faults
@@ -284,6 +299,8 @@ class MPCSettings:
             d["weights"] = Weights(**check_keys(Weights, d["weights"], "weights"))
         if "faults" in d:
             d["faults"] = tuple(d["faults"])
+        if isinstance(d.get("actuators"), dict):
+            d["actuators"] = ActuatorSettings.from_dict(d["actuators"])
         return cls(**d)
 
     def to_dict(self) -> dict[str, Any]:
@@ -375,6 +392,27 @@ class StepInfo:
     plan_u: np.ndarray
 
 
+@dataclass(frozen=True)
+class Belief:
+    """What a controller is told beside the state at a step.
+
+    Attributes
+    ----------
+    mu : float
+        The road adhesion its model uses [-] (an estimate).
+    mu_band : (float, float)
+        The roads [-] it must stay safe on (the estimate's two-sigma band): the region's
+        bound is the smallest over them, the brake cap the lowest's.
+    actuators : ndarray (2,) or None
+        The actual steering [rad] and brake torque [N m] now (measured); None: what it
+        commanded last (ideal actuators).
+    """
+
+    mu: float
+    mu_band: tuple[float, float]
+    actuators: np.ndarray | None = None
+
+
 def understeer_gradient(vehicle: Vehicle) -> float:
     """Deprecated: :attr:`vehstab.models.Vehicle.understeer_gradient` (the one formula)."""
     import warnings
@@ -389,13 +427,15 @@ def max_lateral_acceleration(vehicle: Vehicle) -> float:
     return vehicle.mu * (vehicle.front.Dy + vehicle.rear.Dy) / vehicle.m
 
 
-def yaw_rate_reference(delta: Any, vx: Any, vehicle: Vehicle, share: float = 0.85
-                       ) -> np.ndarray:
+def yaw_rate_reference(delta: Any, vx: Any, vehicle: Vehicle, share: float = 0.85,
+                       mu: float | None = None) -> np.ndarray:
     """Steady-state yaw rate [rad/s] for steering ``delta`` [rad] at ``vx`` [m/s], limited to
-    ``share * a_max / vx``."""
+    ``share * a_max / vx``; on the road ``mu`` (default the vehicle's own: the cornering
+    stiffnesses and the grip scale with it)."""
     delta, vx = np.broadcast_arrays(np.asarray(delta, float), np.asarray(vx, float))
     v = np.maximum(vx, 0.5)
     L = vehicle.lf + vehicle.lr
-    r = v * delta / (L * (1.0 + vehicle.understeer_gradient * v**2))
-    lim = share * max_lateral_acceleration(vehicle) / v
+    s = 1.0 if mu is None else float(mu) / vehicle.mu
+    r = v * delta / (L * (1.0 + vehicle.understeer_gradient / s * v**2))
+    lim = share * max_lateral_acceleration(vehicle) * s / v
     return np.clip(r, -lim, lim)

@@ -16,6 +16,7 @@ _WHERE: dict[str, str] = {
     "RegionBound": "bound",
     "clip_to_bound": "bound",
     "half_planes": "bound",
+    "held_bound": "bound",
     "region_bound": "bound",
     "BifurcationDiagram": "bifurcation",
     "bifurcation_diagram": "bifurcation",

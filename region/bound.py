@@ -57,13 +57,22 @@ from vehstab.core.settings import check_keys, typed
 from vehstab.models import Vehicle, paper_vehicle
 
 __all__ = ["BoundSettings", "RegionBound", "region_bound", "half_planes", "clip_to_bound",
-           "spot_check", "DEFAULT_SPEEDS", "REGION_TOL", "SPOT_CHECKS", "SPOT_TOL", "MODEL"]
+           "held_bound",
+           "spot_check", "DEFAULT_SPEEDS", "DEFAULT_ROADS", "REGION_TOL", "SPOT_CHECKS",
+           "SPOT_TOL", "MODEL"]
 
 #: Speeds [m/s] of the default grid: dense where the region changes fastest (low speed),
 #: from below the slowest a closed loop runs (it stops at a total speed of 1 m/s with
 #: a sideslip of at most 0.5 rad, so vx >= 0.88 m/s) to the top speed the command line accepts.
 DEFAULT_SPEEDS = (0.5, 1.0, 2.0, 3.0, 4.0, 5.0, 6.5, 8.0, 10.0, 12.5, 15.0, 17.5, 20.0, 23.0,
                   26.0, 30.0, 35.0, 40.0, 45.0, 50.0, 55.0, 60.0)
+
+#: Roads [-] of the bound a controller that estimates the road uses (one layer each). On a
+#: dry road the estimate's band is about (0.95, 1.0): the layer at 0.95 spares that band the
+#: interpolation over 0.9-1.0, whose validated margin lowered the bound by about 1.5 % at
+#: low torque (the yaw-rate error of the LTV-MPC against perfect information at 50 m/s
+#: step-steer-brake: +4.6 % without it, +0.9 % with it).
+DEFAULT_ROADS = (0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 1.0)
 
 #: Tolerance [rad] by which a controller keeps its steering inside the bound (constraints
 #: are tightened by it, so applied inputs lie inside the region, not on it within the
@@ -208,6 +217,15 @@ def _bilinear(E: np.ndarray, speeds: np.ndarray, tb: np.ndarray, vx: np.ndarray,
             + wv * ((1 - wt) * E[i + 1, j] + wt * E[i + 1, j + 1]))
 
 
+def _between(Ea: np.ndarray, Eb: np.ndarray, w: float, cap: float) -> np.ndarray:
+    """Grid values a share ``w`` of the way from road a's ``Ea`` to road b's ``Eb``: linear
+    where both roads have a boundary there (above 0 and below the cap ``cap`` [rad]), the
+    smaller of the two elsewhere (past a road's wheel-lock drop, or where a road's region
+    is unbounded to the scan: the cap is no boundary to interpolate)."""
+    both = (Ea > 0) & (Eb > 0) & (Ea < cap - 1e-12) & (Eb < cap - 1e-12)
+    return np.where(both, (1 - w) * Ea + w * Eb, np.minimum(Ea, Eb))
+
+
 def _smooth_floor(s: Any, xp: Any) -> Any:
     """``max(s, 0)`` smoothed below ``s+`` (0 at ``s <= 0``): with ``xp`` numpy or casadi."""
     val = 0.5 * (s + xp.sqrt(s * s + _EPS * _EPS)) - 0.5 * _EPS
@@ -280,6 +298,13 @@ def _content_hash(d: dict[str, Any]) -> str:
     file's metadata)."""
     blob = json.dumps({k: d.get(k) for k in _HASHED}, sort_keys=True, allow_nan=False,
                       separators=(",", ":"))
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def _stack_hash(layers: list[dict[str, Any]], mu_margin: Any) -> str:
+    blob = json.dumps({"layers": [x.get("content_sha256") for x in layers],
+                       "mu_margin": [] if mu_margin is None else list(mu_margin)},
+                      sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()
 
 
@@ -375,6 +400,24 @@ class RegionBound:
         The cache key of each layer.
     model : str
         The vehicle model family.
+    mu_margin : ndarray (n_mu - 1, nv, nt)
+        Between two neighbouring roads, per grid point [rad]: how far the values between
+        them (linear in mu where both roads have a boundary, the smaller elsewhere) lie
+        above exact first-loss scans at the road halfway between them (held-out points:
+        every grid speed, every fifth torque; spread to the nodes around each). A share
+        ``w`` of the way between the roads the values are lowered by ``4 w (1 - w)`` of it
+        (the larger margin of the two layers, ``margin_pad`` included, applies as well).
+
+    Notes
+    -----
+    The region is **not monotone in mu**: at 40 m/s and 300 N m its exact ``delta_max`` is
+    0.0137 rad on mu 1 and 0.0222 rad on mu 0.6 (a slippery road holds a saturated front
+    axle at larger steering). So a bound for an uncertain road is the smallest bound over
+    the roads the uncertainty covers, ``delta_max(vx, Tb, mu=(lo, hi))``, never the bound
+    of its lowest road alone. Between two layers the exact bound is close to linear in mu
+    (40 m/s, 300 N m: 0.0146, 0.0141 and 0.0137 rad at mu 0.9, 0.95 and 1), so a band is
+    not widened to the layers around it: the values are interpolated in mu and validated
+    halfway between the layers (``mu_margin``).
     """
 
     mu: np.ndarray
@@ -388,6 +431,7 @@ class RegionBound:
     vehicle: dict[str, Any]
     keys: tuple[str, ...]
     model: str = MODEL
+    mu_margin: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 0, 0)))
 
     # ----------------------------------------------------------------- construction
     @classmethod
@@ -400,17 +444,26 @@ class RegionBound:
         st = typed(settings, BoundSettings, "settings")
         layers = [_compute_layer(v, st, model, executor, progress)
                   for v in _layer_vehicles(vehicle, mus)]
-        return cls._from_layers(layers, st, model)
+        bound = cls._from_layers(layers, st, model)
+        if len(layers) > 1:
+            bound = dataclasses.replace(bound, mu_margin=_mu_margins(
+                bound, vehicle, None, executor, progress))
+        return bound
 
     @classmethod
-    def _from_layers(cls, layers: Sequence[_Layer], st: BoundSettings, model: str
-                     ) -> RegionBound:
+    def _from_layers(cls, layers: Sequence[_Layer], st: BoundSettings, model: str,
+                     mu_margin: Any = None) -> RegionBound:
+        shape = (max(len(layers) - 1, 0), len(st.speeds), st.tb_grid.size)
+        mm = np.zeros(shape) if mu_margin is None else np.asarray(mu_margin, float)
+        if mm.shape != shape or not np.all(np.isfinite(mm)) or np.any(mm < 0):
+            raise ValueError(f"region bound: mu_margin must be {shape} finite values >= 0, "
+                             f"got shape {mm.shape}")
         return cls(np.array([ly.mu for ly in layers]), np.asarray(st.speeds, float),
                    st.tb_grid, np.stack([ly.exact for ly in layers]),
                    np.stack([ly.check_exact for ly in layers]),
                    np.array([ly.margin for ly in layers]),
                    np.array([ly.max_violation for ly in layers]), st, layers[0].vehicle,
-                   tuple(ly.key for ly in layers), model)
+                   tuple(ly.key for ly in layers), model, mm)
 
     # ----------------------------------------------------------------- pickling
     def __getstate__(self) -> dict[str, Any]:
@@ -427,22 +480,74 @@ class RegionBound:
         """Speeds [m/s] the bound covers."""
         return float(self.speeds[0]), float(self.speeds[-1])
 
-    def _layer(self, mu: float | None) -> int:
-        """The layer used at road ``mu``: the highest grid mu not above it (a lower mu is
-        a smaller region: the layer below is the conservative one)."""
+    @property
+    def mu_range(self) -> tuple[float, float]:
+        """Roads [-] the bound covers."""
+        return float(self.mu[0]), float(self.mu[-1])
+
+    def _band(self, mu: Any) -> tuple[float, float]:
+        """``(lo, hi)`` of the road(s) ``mu``: None (the only layer), a number, or a range
+        ``(lo, hi)``, checked against the roads the bound holds."""
         if mu is None:
             if self.mu.size != 1:
                 raise ValueError(f"mu: this bound holds {self.mu.size} roads "
                                  f"({', '.join(f'{m:g}' for m in self.mu)}); say which")
-            return 0
-        m = float(mu)
-        if not (np.isfinite(m) and m >= self.mu[0] - 1e-12):
-            raise ValueError(f"mu = {mu!r} is outside the roads of this bound "
-                             f"[{self.mu[0]:g}, {self.mu[-1]:g}]")
-        if self.mu.size == 1 and abs(m - self.mu[0]) > 1e-12:
-            raise ValueError(f"mu = {mu!r}: this bound was computed for mu = {self.mu[0]:g} "
-                             "only")
-        return int(np.searchsorted(self.mu, m + 1e-12, side="right") - 1)
+            return float(self.mu[0]), float(self.mu[0])
+        lo, hi = (mu, mu) if np.ndim(mu) == 0 else tuple(mu)
+        lo, hi = float(lo), float(hi)
+        a, b = self.mu_range
+        if not (np.isfinite(lo) and np.isfinite(hi) and lo <= hi):
+            raise ValueError(f"mu = {mu!r} must be a road adhesion or a range (lo <= hi)")
+        if lo < a - 1e-12 or hi > b + 1e-12:
+            raise ValueError(f"mu = {mu!r} is outside the roads of this bound [{a:g}, {b:g}]")
+        return min(max(lo, a), b), min(max(hi, a), b)
+
+    def _layers(self, mu: Any) -> tuple[int, ...]:
+        """The layers whose values make up the bound on the road(s) ``mu``: those the band
+        reaches into (the layers inside it and the two around each of its ends)."""
+        lo, hi = self._band(mu)
+        i = int(np.searchsorted(self.mu, lo + 1e-12, side="right") - 1)
+        j = int(np.searchsorted(self.mu, hi - 1e-12, side="left"))
+        return tuple(range(max(i, 0), min(j, self.mu.size - 1) + 1))
+
+    def _at(self, m: float) -> tuple[np.ndarray, float]:
+        """Grid values and margin on the road ``m`` (inside the bound's roads): a layer's
+        own on its road; between the roads ``mu_k < m < mu_k+1``, the values linear in mu
+        where both layers have a boundary and the smaller of the two elsewhere
+        (:func:`_between`) less ``4 w (1 - w)`` of the between-road margin field
+        ``mu_margin[k]`` (validated halfway between them, ``w = 1/2``), with the larger
+        margin of the two (each with its ``margin_pad``)."""
+        k = int(np.clip(np.searchsorted(self.mu, m, side="right") - 1, 0, self.mu.size - 1))
+        if abs(m - float(self.mu[k])) <= 1e-12 or k == self.mu.size - 1:
+            return self.eroded_layer(k), float(self.margin[k])
+        w = (m - float(self.mu[k])) / float(self.mu[k + 1] - self.mu[k])
+        E = _between(self.eroded_layer(k), self.eroded_layer(k + 1), w,
+                     self.settings.delta_cap)
+        E = np.maximum(E - 4 * w * (1 - w) * self.mu_margin[k], 0.0)
+        return E, float(max(self.margin[k], self.margin[k + 1]))
+
+    def values(self, mu: Any = None) -> tuple[np.ndarray, float]:
+        """``(E, margin)``: the grid values (nv, nt) [rad] and the margin [rad] of the bound
+        on the road(s) ``mu`` (see :meth:`delta_max`). On one road, :meth:`_at`. On a range
+        ``(lo, hi)``: the elementwise smallest of the values at ``lo``, at ``hi`` and at
+        every layer between them (between two layers the values are linear in mu, so these
+        are their smallest over the whole range), with the largest of their margins.
+        ``delta_max = min(max(bilinear(E) - margin, 0), delta_cap)``, smoothed at 0: the
+        numbers a parametric CasADi interpolant takes (:meth:`parametric_function`)."""
+        lo, hi = self._band(mu)
+        key = (round(lo, 9), round(hi, 9))
+        cache = self.__dict__.setdefault("_values", {})
+        if key not in cache:
+            pts = [lo, *(float(m) for m in self.mu if lo + 1e-12 < m < hi - 1e-12)]
+            if hi > lo + 1e-12:
+                pts.append(hi)
+            parts = [self._at(m) for m in pts]
+            E = parts[0][0] if len(parts) == 1 else np.min(np.stack([e for e, _ in parts]),
+                                                             axis=0)
+            if len(cache) > 512:  # bands change at every step of an estimating controller
+                cache.clear()
+            cache[key] = (E, max(m for _, m in parts))
+        return cache[key]
 
     def _check_vx(self, vx: np.ndarray) -> None:
         lo, hi = self.vx_range
@@ -453,68 +558,108 @@ class RegionBound:
                              f"[{lo:g}, {hi:g}] m/s")
 
     # ----------------------------------------------------------------- values
-    def eroded(self, mu: float | None = None) -> np.ndarray:
-        """The grid values of the layer at ``mu`` after erosion [rad] (nv, nt)."""
-        k = self._layer(mu)
+    def eroded_layer(self, k: int) -> np.ndarray:
+        """Layer ``k``'s grid values after erosion [rad] (nv, nt)."""
         cache = self.__dict__.setdefault("_eroded", {})
         if k not in cache:
             cache[k] = _erode(self.exact[k], self.check_exact[k], self.settings.delta_cap)
         return cache[k]
 
-    def delta_max(self, vx: Any, Tb: Any, mu: float | None = None) -> np.ndarray:
+    def eroded(self, mu: Any = None) -> np.ndarray:
+        """The grid values of the road(s) ``mu`` after erosion [rad] (nv, nt)."""
+        return self.values(mu)[0]
+
+    def delta_max(self, vx: Any, Tb: Any, mu: Any = None) -> np.ndarray:
         """The inner bound ``delta_max`` [rad] at speed ``vx`` [m/s] and braking torque
-        ``Tb`` [N m] (broadcast) on the road ``mu`` (default: the bound's only road): the
-        same formula as :meth:`function`, in numpy. Tb beyond the grid holds the grid's end
-        (the last torque's bound); a speed outside the grid is a ``ValueError`` naming the
-        range, never clamped."""
+        ``Tb`` [N m] (broadcast) on the road ``mu``: None (the bound's only road), a road
+        adhesion, or a range ``(lo, hi)`` of roads (then the smallest bound over every road
+        it covers: the region is not monotone in mu). The same formula as
+        :meth:`function`, in numpy. Tb beyond the grid holds the grid's end (the last
+        torque's bound); a speed outside the grid is a ``ValueError`` naming the range,
+        never clamped."""
         vx, Tb = np.broadcast_arrays(np.asarray(vx, float), np.asarray(Tb, float))
         self._check_vx(vx)
-        k = self._layer(mu)
-        s = _bilinear(self.eroded(mu), self.speeds, self.tb, vx, Tb) - self.margin[k]
+        E, margin = self.values(mu)
+        s = _bilinear(E, self.speeds, self.tb, vx, Tb) - margin
         return np.minimum(_smooth_floor(s, np), self.settings.delta_cap)
 
-    def __call__(self, vx: Any, Tb: Any, mu: float | None = None) -> np.ndarray:
+    def __call__(self, vx: Any, Tb: Any, mu: Any = None) -> np.ndarray:
         """:meth:`delta_max`."""
         return self.delta_max(vx, Tb, mu)
 
-    def function(self, mu: float | None = None) -> Any:
-        """``(vx [m/s], Tb [N m]) -> delta_max [rad]`` of the layer at ``mu`` as a CasADi
-        Function (MX): the bilinear interpolant of the eroded values less the margin,
-        floored smoothly at 0 and capped at ``delta_cap``, with Tb clipped to the grid and
-        vx to the grid's speeds (a controller's prediction may pass below the lowest grid
-        speed at the end of a stop; a query outside is refused by :meth:`delta_max`)."""
+    def parametric_function(self) -> Any:
+        """``(vx [m/s], Tb [N m], E, margin) -> delta_max [rad]`` as a CasADi Function (MX)
+        whose grid values ``E`` (the flattened ``values(mu)[0]``, Tb fastest) and margin
+        are inputs: one Function serves every road, a controller hands it the numbers of
+        the roads it believes in at each step. Tb is clipped to the grid and vx to the
+        grid's speeds (a prediction may run below the lowest speed at the end of a stop)."""
         import casadi as ca
 
-        k = self._layer(mu)
+        fn = self.__dict__.get("_pfun")
+        if fn is not None:
+            return fn
+        nv, nt = self.speeds.size, self.tb.size
+        interp = ca.interpolant("delta_max_grid", "linear",
+                                [self.tb.tolist(), self.speeds.tolist()], 1)
+        vx, tb = ca.MX.sym("vx"), ca.MX.sym("Tb")
+        E, m = ca.MX.sym("E", nv * nt), ca.MX.sym("margin")
+        tbc = ca.fmin(ca.fmax(tb, float(self.tb[0])), float(self.tb[-1]))
+        vxc = ca.fmin(ca.fmax(vx, float(self.speeds[0])), float(self.speeds[-1]))
+        s = interp(ca.vertcat(tbc, vxc), E) - m
+        fn = ca.Function("delta_max_parametric", [vx, tb, E, m],
+                         [ca.fmin(_smooth_floor(s, ca), self.settings.delta_cap)],
+                         ["vx", "Tb", "E", "margin"], ["delta_max"])
+        object.__setattr__(self, "_pfun", fn)
+        return fn
+
+    def flat_values(self, mu: Any = None) -> tuple[np.ndarray, float]:
+        """:meth:`values` flattened for :meth:`parametric_function` (Tb fastest)."""
+        E, m = self.values(mu)
+        return E.T.ravel(order="F"), m
+
+    def function(self, mu: Any = None) -> Any:
+        """``(vx [m/s], Tb [N m]) -> delta_max [rad]`` on the road(s) ``mu`` as a CasADi
+        Function (MX): the bilinear interpolant of the grid values less the margin, floored
+        smoothly at 0 and capped at ``delta_cap``, with Tb clipped to the grid and vx to
+        the grid's speeds (a controller's prediction may pass below the lowest grid speed
+        at the end of a stop; a query outside is refused by :meth:`delta_max`)."""
+        import casadi as ca
+
+        key = self._band(mu)
         cache = self.__dict__.setdefault("_fun", {})
-        if k in cache:
-            return cache[k]
-        vals = self.eroded(mu).T.ravel(order="F")  # first grid dimension (Tb) fastest
-        interp = ca.interpolant(f"delta_max_grid_{k}", "linear",
+        if key in cache:
+            return cache[key]
+        E, margin = self.values(mu)
+        vals = E.T.ravel(order="F")  # first grid dimension (Tb) fastest
+        interp = ca.interpolant("delta_max_grid", "linear",
                                 [self.tb.tolist(), self.speeds.tolist()], vals.tolist())
         vx, tb = ca.MX.sym("vx"), ca.MX.sym("Tb")
         tbc = ca.fmin(ca.fmax(tb, float(self.tb[0])), float(self.tb[-1]))
         vxc = ca.fmin(ca.fmax(vx, float(self.speeds[0])), float(self.speeds[-1]))
-        s = interp(ca.vertcat(tbc, vxc)) - float(self.margin[k])
+        s = interp(ca.vertcat(tbc, vxc)) - float(margin)
         fn = ca.Function("delta_max", [vx, tb],
                          [ca.fmin(_smooth_floor(s, ca), self.settings.delta_cap)],
                          ["vx", "Tb"], ["delta_max"])
-        cache[k] = fn
+        if len(cache) > 64:
+            cache.clear()
+        cache[key] = fn
         return fn
 
-    def slope(self, vx: Any, Tb: Any, mu: float | None = None) -> np.ndarray:
+    def slope(self, vx: Any, Tb: Any, mu: Any = None) -> np.ndarray:
         """``d delta_max / d Tb`` [rad/(N m)] of the inner bound (broadcast)."""
         import casadi as ca
 
         vx, Tb = np.broadcast_arrays(np.asarray(vx, float), np.asarray(Tb, float))
-        k = self._layer(mu)
+        key = self._band(mu)
         cache = self.__dict__.setdefault("_dfun", {})
-        d = cache.get(k)
+        d = cache.get(key)
         if d is None:
             f = self.function(mu)
             v, t = ca.MX.sym("vx"), ca.MX.sym("Tb")
             d = ca.Function("ddelta_max_dTb", [v, t], [ca.jacobian(f(v, t), t)])
-            cache[k] = d
+            if len(cache) > 64:
+                cache.clear()
+            cache[key] = d
         return np.array([float(d(a, b)) for a, b in zip(vx.ravel(), Tb.ravel(), strict=True)]
                         ).reshape(vx.shape)
 
@@ -535,14 +680,23 @@ class RegionBound:
         return Vehicle.from_dict(self.vehicle).with_values({"mu": float(self.mu[k])})
 
     def to_dict(self) -> dict[str, Any]:
-        return {"schema": _SCHEMA, "layers": self.layer_dicts()}
+        layers = self.layer_dicts()
+        mm = self.mu_margin.tolist()
+        return {"schema": _SCHEMA, "layers": layers, "mu_margin": mm,
+                "content_sha256": _stack_hash(layers, mm)}
 
     @classmethod
     def from_dict(cls, d: Any) -> RegionBound:
         """Inverse of :meth:`to_dict` (or of one layer's dict); every layer is checked
         (content hash, shapes, margin)."""
+        mm = None
         if isinstance(d, dict) and "layers" in d:
             parts = [_layer_from_dict(x) for x in d["layers"]]
+            mm = d.get("mu_margin")
+            if d.get("content_sha256") != _stack_hash(d["layers"], mm):
+                raise ValueError("region bound: its content does not match its content hash")
+            if len(parts) == 1 and mm in (None, []):
+                mm = None
         else:
             parts = [_layer_from_dict(d)]
         if not parts:
@@ -551,7 +705,7 @@ class RegionBound:
         if any(p[1] != st or p[2] != model for p in parts):
             raise ValueError("region bound: its layers differ in settings or model")
         layers = sorted((p[0] for p in parts), key=lambda ly: ly.mu)
-        return cls._from_layers(layers, st, model)
+        return cls._from_layers(layers, st, model, mm)
 
     def save(self, path: str | Path) -> Path:
         from vehstab.core.io import result_metadata, write_json
@@ -626,6 +780,98 @@ def _load_layer(path: Path, vehicle: Vehicle, st: BoundSettings, model: str) -> 
         return None
 
 
+#: Stride in Tb of the held-out points between two roads (every grid speed, every fifth
+#: torque node, halfway between the two roads).
+PAIR_STRIDE = 5
+
+
+def _pair_points(st: BoundSettings) -> list[tuple[float, float]]:
+    tb = st.tb_grid[::PAIR_STRIDE]
+    return [(float(v), float(t)) for v in st.speeds for t in tb]
+
+
+def _pair_scan(job: tuple[dict[str, Any], list[tuple[float, float]], float]) -> list[float]:
+    from .stability import RegionSettings, first_loss
+
+    vdict, pts, dscan = job
+    v = Vehicle.from_dict(vdict)
+    top = max(max(t for _, t in pts), 1.0)
+    st = RegionSettings(tb_range=(0.0, top), delta_limit=dscan)
+    return [float(first_loss(vx, tb, v, st)[0].delta) for vx, tb in pts]
+
+
+def _pair_margin(bound: RegionBound, k: int, exact_mid: np.ndarray) -> np.ndarray:
+    """The between-road margin field of roads ``k`` and ``k + 1`` (nv, nt) [rad]: at each
+    held-out point halfway between the roads (a grid node: every grid speed, every
+    :data:`PAIR_STRIDE`-th torque) the amount by which the interpolated values, less the
+    two layers' margin, lie above the exact value there (0 if below); spread to the grid
+    nodes between them as the largest over the held-out points of the neighbouring speeds
+    and the neighbouring torque intervals (so an excess is never interpolated away)."""
+    st = bound.settings
+    nv = bound.speeds.size
+    jt = np.arange(0, bound.tb.size, PAIR_STRIDE)
+    E = _between(bound.eroded_layer(k), bound.eroded_layer(k + 1), 0.5, st.delta_cap)
+    m = float(max(bound.margin[k], bound.margin[k + 1]))
+    vals = np.minimum(_smooth_floor(E[:, jt] - m, np), st.delta_cap)
+    ex = _capped(np.asarray(exact_mid, float).reshape(nv, jt.size), st.delta_cap)
+    over = np.maximum(vals - ex, 0.0)  # (nv, n_pair)
+    # dilate over the neighbouring speeds and pair torques
+    pad = np.pad(over, 1, mode="edge")
+    dil = np.max(np.stack([pad[a:a + nv, b:b + jt.size] for a in range(3) for b in range(3)]),
+                 axis=0)
+    # each grid torque takes the larger of the two held-out torques around it
+    j = np.clip(np.searchsorted(jt, np.arange(bound.tb.size), side="right") - 1, 0,
+                jt.size - 1)
+    j2 = np.minimum(j + 1, jt.size - 1)
+    return np.maximum(dil[:, j], dil[:, j2])
+
+
+def _mu_margins(bound: RegionBound, vehicle: Vehicle, folder: Path | None, executor: Any,
+                progress: bool) -> np.ndarray:
+    """The between-road margins of a bound of several roads: exact scans halfway between
+    each two neighbouring roads at the held-out points (cached like the layers)."""
+    st = bound.settings
+    pts = _pair_points(st)
+    out = np.zeros((bound.mu.size - 1, bound.speeds.size, bound.tb.size))
+    jobs, where = [], []
+    for k in range(bound.mu.size - 1):
+        mid = 0.5 * (float(bound.mu[k]) + float(bound.mu[k + 1]))
+        key = hashlib.sha256(json.dumps({"pair": bound.keys[k:k + 2], "stride": PAIR_STRIDE,
+                                         "mid": mid}).encode()).hexdigest()[:24]
+        path = folder / f"region_bound_pair_{key}.json" if folder is not None else None
+        cached = None
+        if path is not None and path.exists():
+            try:
+                d = json.loads(path.read_text(encoding="utf-8"))
+                if d.get("content_sha256") == hashlib.sha256(json.dumps(
+                        d["exact_mid"]).encode()).hexdigest() and len(d["exact_mid"]) == len(pts):
+                    cached = np.array([np.nan if x is None else x for x in d["exact_mid"]])
+            except (ValueError, KeyError, TypeError, OSError):
+                cached = None
+        if cached is not None:
+            out[k] = _pair_margin(bound, k, cached)
+            continue
+        jobs.append((vehicle.with_values({"mu": mid}).to_dict(), pts, st.delta_scan))
+        where.append((k, path))
+    if jobs:
+        from vehstab.core.executor import parallel_map
+
+        res = parallel_map(_pair_scan, jobs, executor, progress, desc="region bound (roads)")
+        for (k, path), vals in zip(where, res, strict=True):
+            exact_mid = np.array(vals, float)
+            out[k] = _pair_margin(bound, k, exact_mid)
+            if path is not None:
+                from vehstab.core.io import write_json
+
+                enc = [None if np.isnan(x) else float(x) for x in exact_mid]
+                try:
+                    write_json(path, {"exact_mid": enc, "content_sha256": hashlib.sha256(
+                        json.dumps(enc).encode()).hexdigest()})
+                except OSError:
+                    pass
+    return out
+
+
 def region_bound(vehicle: Vehicle | None = None, settings: BoundSettings | None = None, *,
                  mus: Sequence[float] | None = None, cache: bool | str | Path = True,
                  executor: Any = None, progress: bool = False,
@@ -674,18 +920,30 @@ def region_bound(vehicle: Vehicle | None = None, settings: BoundSettings | None 
                     warnings.warn(f"could not write the region bound cache {path} ({e})",
                                   RuntimeWarning, stacklevel=2)
         layers.append(layer)
-    return RegionBound._from_layers(layers, st, model)
+    bound = RegionBound._from_layers(layers, st, model)
+    if len(layers) > 1:
+        bound = dataclasses.replace(bound, mu_margin=_mu_margins(
+            bound, vehicle, folder, executor, progress))
+    return bound
 
 
 # --------------------------------------------------------------------------- consumers
+def held_bound(bound: RegionBound, vx: Any, Tb: Any, mu: Any = None) -> np.ndarray:
+    """``bound.delta_max`` [rad] with the speed held to the bound's grid, as
+    :meth:`RegionBound.function` does: what a controller asks at its estimated speed (an
+    estimate may stray a little past the grid's end; the run refuses a start outside it).
+    """
+    return bound.delta_max(np.clip(np.asarray(vx, float), *bound.vx_range), Tb, mu)
+
+
 def clip_to_bound(bound: RegionBound, delta: Any, vx: Any, Tb: Any, share: float = 1.0,
                   mu: float | None = None) -> np.ndarray:
     """The steering angle ``delta`` [rad] clipped to ``share`` of the bound at speed ``vx``
-    [m/s] and the torque ``Tb`` [N m] that goes with it (broadcast): the one helper every
-    fallback and safe input uses."""
+    [m/s] (held to the grid, :func:`held_bound`) and the torque ``Tb`` [N m] that goes with
+    it (broadcast): the one helper every fallback and safe input uses."""
     if not 0 < share <= 1:
         raise ValueError(f"share = {share!r} is outside the allowed range (0, 1]")
-    b = share * bound.delta_max(vx, Tb, mu)
+    b = share * held_bound(bound, vx, Tb, mu)
     return np.clip(np.asarray(delta, float), -b, b)
 
 
@@ -742,9 +1000,10 @@ def half_planes(bound: RegionBound, vx_bar: np.ndarray, Tb_bar: np.ndarray, wind
     with np.errstate(invalid="ignore", divide="ignore"):
         sl_left = np.where(left, (c[:, None] - D) / (t0 - T), -np.inf).max(axis=1)
         sl_right = np.where(right, (D - c[:, None]) / (T - t0), np.inf).min(axis=1)
-    a = np.where(np.isfinite(sl_left) & np.isfinite(sl_right), 0.5 * (sl_left + sl_right),
-                 np.where(np.isfinite(sl_left), sl_left,
-                          np.where(np.isfinite(sl_right), sl_right, 0.0)))
+    with np.errstate(invalid="ignore"):  # -inf + inf in the branch np.where drops
+        a = np.where(np.isfinite(sl_left) & np.isfinite(sl_right), 0.5 * (sl_left + sl_right),
+                     np.where(np.isfinite(sl_left), sl_left,
+                              np.where(np.isfinite(sl_right), sl_right, 0.0)))
     line = c[:, None] + a[:, None] * (T - t0)
     c = c - np.maximum(np.max(line - D, axis=1), 0.0)  # round-off: below every point
     c = c + a * (Tb_bar - tbar)  # written about the (unclipped) planned Tb_bar

@@ -62,3 +62,13 @@ def augmented_fold():
     prob = vehicle_problem(theta_vector(30.0, 0.015, 280.0, car), "Tb")
     z, lam, _ = solve_fold(prob, start.z, 280.0)
     return float(lam), np.asarray(z)
+
+
+def ideal(**settings):
+    """``(MPCSettings, RunSettings)`` of an ideal run: perfect information, commands that act
+    at once (the controller told so too), for tests of a controller's own logic."""
+    from vehstab.models.actuators import ActuatorSettings
+    from vehstab.ocp import MPCSettings
+    from vehstab.ocp.closed_loop import RunSettings
+
+    return MPCSettings(actuators=ActuatorSettings.none(), **settings), RunSettings.ideal()

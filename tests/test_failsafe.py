@@ -5,7 +5,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from conftest import TEST_BOUND
+from conftest import TEST_BOUND, ideal
 
 from vehstab.models import paper_vehicle
 from vehstab.ocp import (
@@ -16,6 +16,7 @@ from vehstab.ocp import (
     run_closed_loop,
     scenario,
 )
+from vehstab.ocp.closed_loop import RunSettings
 from vehstab.region import BoundSettings, RegionSettings, first_loss, region_bound
 
 CAR = paper_vehicle()
@@ -50,8 +51,8 @@ def test_a_solver_that_fails_every_step_hands_over_to_the_driver(bound, how):
     m = r.metrics
     assert m["failed_steps"] == len(r.t) - 1  # every step on the fallback
     late = r.t[:-1] >= 0.5 + 300.0 / st.limits.tb_rate + 2 * st.horizon * st.dt
-    assert np.allclose(r.u[:-1][late, 1], r.driver[:-1][late, 1], atol=1e-9)
-    assert _rate_ok(r.u, st)
+    assert np.allclose(r.u_cmd[:-1][late, 1], r.driver[:-1][late, 1], atol=1e-9)
+    assert _rate_ok(r.u_cmd, st)
     # what the fault lost is the ramp of the step, nothing more: at most the rate limit's
     # triangle (300 N m over 0.06 s) plus one step of the request
     assert m["brake_shortfall_fault_Nms"] <= 0.5 * 300 * 300 / st.limits.tb_rate + 300 * 0.02
@@ -128,7 +129,8 @@ def test_time_outside_is_measured_against_the_plants_exact_region(bound, bound_c
 
     road = CAR.with_values({"mu": 0.5})
     sc = scenario("brake-in-turn", 40.0, t_final=3.0, road=road)
-    r = run_closed_loop(sc, LTVMPC(CAR, bound, MPCSettings(horizon=15)), road, bound=bound)
+    st, run = ideal(horizon=15)  # told mu 1 and not estimating it
+    r = run_closed_loop(sc, LTVMPC(CAR, bound, st), road, bound=bound, run=run)
     m = r.metrics
     assert m["time_outside_controller_bound_s"] == 0 < m["time_outside_plant_region_s"]
     # against full first-loss scans of the road at every step (no prefilter, no shortcut)
@@ -220,7 +222,8 @@ def test_low_mu_floors_with_the_true_mu(bound_cache):
         for mu, scn in runs:
             road = CAR.with_values({"mu": mu})
             for r in run_suite([scn], ["ltv", "nmpc"], [40.0], road, road, MPCSettings(),
-                               bs, cache=bound_cache, executor=ex, t_final=4.0):
+                               bs, cache=bound_cache, executor=ex, t_final=4.0,
+                               run=RunSettings(estimator="none")):
                 m = r.metrics
                 tag = (mu, scn, r.controller)
                 assert m["stable"], tag

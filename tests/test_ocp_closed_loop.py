@@ -5,7 +5,7 @@ import json
 
 import numpy as np
 import pytest
-from conftest import TEST_BOUND
+from conftest import TEST_BOUND, ideal
 
 from vehstab.cli import main
 from vehstab.models import HybridPlant, SimulationSettings, paper_vehicle
@@ -75,15 +75,23 @@ def test_driver_spins_in_brake_in_turn(vx, bound):
 
 
 def test_constrained_ltv_stays_inside_the_region(bound):
+    """Ideal run: the applied input lies inside the bound at the true state at every step.
+    Realistic run (EKF, actuators): the command lies inside the bound at the estimated
+    state (what the controller can know), and the car stays inside its true region."""
     sc = scenario("brake-in-turn", 40.0)
-    mpc = LTVMPC(bound=bound, settings=MPCSettings(horizon=20))
-    r = run_closed_loop(sc, mpc, bound=bound)
+    st, run = ideal(horizon=20)
+    r = run_closed_loop(sc, LTVMPC(bound=bound, settings=st), bound=bound, run=run)
     b = bound(r.x[:-1, 0], r.u[:-1, 1])
     assert np.all(np.abs(r.u[:-1, 0]) <= b)  # every step, no tolerance
     m = r.metrics
     assert m["stable"] and m["time_outside_controller_bound_s"] == 0 and \
         m["time_outside_plant_region_s"] == 0 and m["failed_steps"] == 0
     assert m["min_controller_bound_margin_rad"] >= 0
+    real = run_closed_loop(sc, LTVMPC(bound=bound, settings=MPCSettings(horizon=20)),
+                           bound=bound)
+    b = bound(np.clip(real.estimate[:-1, 0], *bound.vx_range), real.u_cmd[:-1, 1])
+    assert np.all(np.abs(real.u_cmd[:-1, 0]) <= b)
+    assert real.metrics["stable"] and real.metrics["time_outside_plant_region_s"] == 0
     # the same controller without the region leaves it
     free = run_closed_loop(sc, LTVMPC(bound=bound, settings=MPCSettings(horizon=20,
                                                                         region=False)),
@@ -105,11 +113,17 @@ def test_mismatch_uses_plant_and_controller_parameters(bound, bound_cache):
     assert mpc.vehicle.mu == 1.0
 
     def replay(vehicle):
+        """The commands through a fresh set of the default actuators into the plant."""
+        from vehstab.models.actuators import Actuators, ActuatorSettings
+
         p = HybridPlant(vehicle, settings=SimulationSettings(pose=True, max_sideslip=0.5))
         s = p.initial_state(sc.x0)
+        act = Actuators(ActuatorSettings(), r.u[0])
         xs = [s.xa[:5]]
         for k in range(len(r.t) - 1):
-            s = p.advance(s, r.u[k], r.t[k + 1]).state
+            act.command(r.t[k], r.u_cmd[k])
+            s = p.advance(s, act.input_function(r.t[k], r.t[k + 1]), r.t[k + 1]).state
+            act.advance(s.t)
             xs.append(s.xa[:5])
         return np.array(xs)
 

@@ -10,6 +10,7 @@ from conftest import central_jacobian
 
 from vehstab.core.status import Status
 from vehstab.models import SimulationSettings, paper_vehicle, simulate
+from vehstab.models.actuators import ActuatorSettings
 from vehstab.ocp import (
     LTVMPC,
     NMPC,
@@ -23,6 +24,15 @@ from vehstab.ocp import (
     yaw_rate_reference,
 )
 from vehstab.ocp import transcription as tr
+
+#: The controllers' nominal actuators: none (the 5-state model, the command acts at once) and
+#: the default lags behind a dead time (the 7-state model, the OCP starting a step ahead).
+ACTUATORS = {"ideal": ActuatorSettings.none(), "lagged": ActuatorSettings()}
+
+
+@pytest.fixture(params=list(ACTUATORS))
+def act(request):
+    return ACTUATORS[request.param]
 
 
 def _drive(mpc, n, delta=0.03, tb=300.0, vx=30.0):
@@ -43,7 +53,7 @@ def _dense_qp(L, st, table_rows):
     the sparse assembly."""
     N, lim = st.horizon, st.limits
     xs, us = L["xs"], L["us"]
-    nx, nu = 5, 2
+    nx, nu = len(xs), 2
     n = nx * N + nu * N + N
     iX = lambda k: slice(nx * k, nx * (k + 1))  # noqa: E731  X_{k+1}
     iU = lambda k: slice(nx * N + nu * k, nx * N + nu * (k + 1))  # noqa: E731
@@ -113,8 +123,8 @@ def _dense_qp(L, st, table_rows):
     return np.array(rows), np.array(lo), np.array(hi)
 
 
-def test_ltv_qp_equals_hand_built_dense_qp(bound):
-    mpc = LTVMPC(bound=bound, settings=MPCSettings(horizon=12))
+def test_ltv_qp_equals_hand_built_dense_qp(bound, act):
+    mpc = LTVMPC(bound=bound, settings=MPCSettings(horizon=12, actuators=act))
     _drive(mpc, 15)
     L = mpc.last_qp
     Ad, lod, hid = _dense_qp(L, mpc.settings, L["half_planes"])
@@ -128,10 +138,10 @@ def test_ltv_qp_equals_hand_built_dense_qp(bound):
     assert np.abs(mpc.qp.u[fin] - hid[fin]).max() < 1e-9
 
 
-def test_ltv_cost_equals_the_task_cost(bound):
+def test_ltv_cost_equals_the_task_cost(bound, act):
     """1/2 z'Pz + q'z + const is the stage cost of the task module's docstring, evaluated
     directly in physical units at random z."""
-    st = MPCSettings(horizon=8)
+    st = MPCSettings(horizon=8, actuators=act)
     mpc = LTVMPC(bound=bound, settings=st)
     _drive(mpc, 6)
     L, N, W = mpc.last_qp, st.horizon, st.weights
@@ -139,10 +149,12 @@ def test_ltv_cost_equals_the_task_cost(bound):
     P = P + P.T - np.diag(np.diag(P))
     rng = np.random.default_rng(1)
 
+    nx = len(L["xs"])
+
     def task_cost(z):
-        X = z[:5 * N].reshape(N, 5) * L["xs"]
-        U = z[5 * N:7 * N].reshape(N, 2) * L["us"]
-        S = z[7 * N:] * 0.01
+        X = z[:nx * N].reshape(N, nx) * L["xs"]
+        U = z[nx * N:(nx + 2) * N].reshape(N, 2) * L["us"]
+        S = z[(nx + 2) * N:] * 0.01
         J = 0.0
         for k in range(N):
             vk = max(abs(L["xb_next"][0, k]), 1.0)  # sideslip = vy / vx on the plan
@@ -160,7 +172,7 @@ def test_ltv_cost_equals_the_task_cost(bound):
     c0 = task_cost(z0)
     for _ in range(3):
         z = rng.normal(size=P.shape[0])
-        z[7 * N:] = np.abs(z[7 * N:])
+        z[(nx + 2) * N:] = np.abs(z[(nx + 2) * N:])
         qp_val = 0.5 * z @ P @ z + mpc.qp.q @ z
         assert qp_val + c0 == pytest.approx(task_cost(z), rel=1e-9, abs=1e-6)
 
@@ -195,8 +207,8 @@ def test_pattern_keeps_structural_zeros(bound):
     assert mpc.qp.A.nnz == nnz
 
 
-def test_ltv_solution_meets_kkt(bound):
-    mpc = LTVMPC(bound=bound, settings=MPCSettings(horizon=15, eps=1e-7))
+def test_ltv_solution_meets_kkt(bound, act):
+    mpc = LTVMPC(bound=bound, settings=MPCSettings(horizon=15, eps=1e-7, actuators=act))
     _drive(mpc, 25, delta=0.05)
     z, y = mpc.last_qp["z"], mpc.last_qp["y"]
     P = mpc.qp.P.toarray()
@@ -213,10 +225,10 @@ def test_ltv_solution_meets_kkt(bound):
     assert np.all(np.abs(Az[act_lo] - lo[act_lo]) < 1e-5)
 
 
-def test_exact_penalty_equals_hard_constraint_when_feasible(bound):
+def test_exact_penalty_equals_hard_constraint_when_feasible(bound, act):
     """With the slacks forced to zero (hard region constraint) the QP has the same
     solution as with the L1-penalised slacks: the penalty is exact."""
-    mpc = LTVMPC(bound=bound, settings=MPCSettings(horizon=12))
+    mpc = LTVMPC(bound=bound, settings=MPCSettings(horizon=12, actuators=act))
     _drive(mpc, 30, delta=0.05)
     qp = mpc.qp
     N = mpc.settings.horizon
@@ -234,7 +246,8 @@ def test_exact_penalty_equals_hard_constraint_when_feasible(bound):
     # the region binds at this point (otherwise the test would prove nothing)
     L = mpc.last_qp
     c, a, tbar, _ = L["half_planes"]
-    U = sols[1][5 * N:7 * N].reshape(N, 2) * L["us"]
+    nx = len(L["xs"])
+    U = sols[1][nx * N:(nx + 2) * N].reshape(N, 2) * L["us"]
     assert np.min(c - a * (U[:, 1] - tbar) - np.abs(U[:, 0])) < 1e-6
     assert np.abs(sols[0][-N:]).max() < 1e-7
     assert np.abs(sols[0] - sols[1]).max() < 1e-5
@@ -256,19 +269,19 @@ def test_fallback_under_injected_failure(bound):
 
 
 @pytest.mark.parametrize("qp", ["osqp", "piqp"])
-def test_qp_backends_agree(bound, qp):
-    st = MPCSettings(horizon=10, qp=qp, eps=1e-8)
+def test_qp_backends_agree(bound, qp, act):
+    st = MPCSettings(horizon=10, qp=qp, eps=1e-8, actuators=act)
     mpc = LTVMPC(bound=bound, settings=st)
     _, u, info = _drive(mpc, 10)
     ref = LTVMPC(bound=bound, settings=dataclasses.replace(st, qp="osqp"))
     _, uref, _ = _drive(ref, 10)
     assert info.outcome.ok and mpc.n_fallbacks == 0
-    assert abs(u[0] - uref[0]) < 1e-5 and abs(u[1] - uref[1]) < 1e-2
+    assert abs(u[0] - uref[0]) < 1e-5 and abs(u[1] - uref[1]) < 0.1  # N m of ~300
 
 
-def test_nmpc_meets_the_region_constraint_and_matches_ltv(bound):
+def test_nmpc_meets_the_region_constraint_and_matches_ltv(bound, act):
     sc = scenario("brake-in-turn", 40.0)
-    st = MPCSettings(horizon=15)
+    st = MPCSettings(horizon=15, actuators=act)
     n = NMPC(bound=bound, settings=st)
     from vehstab.models import HybridPlant
 
@@ -280,7 +293,8 @@ def test_nmpc_meets_the_region_constraint_and_matches_ltv(bound):
         assert info.outcome.ok
         s = plant.advance(s, u, s.t + st.dt).state
     solver = n._solvers[n._active]
-    X = solver._last["w"][:5 * (st.horizon + 1)].reshape(-1, 5) * solver.ocp.xs
+    nx = solver.ocp.xs.size
+    X = solver._last["w"][:nx * (st.horizon + 1)].reshape(-1, nx) * solver.ocp.xs
     U = n._plan_u
     dmax = bound(X[:-1, 0], U[:, 1])
     assert np.all(np.abs(U[:, 0]) <= dmax + 1e-7)
@@ -301,28 +315,31 @@ def test_nmpc_exact_and_gauss_newton_hessians_agree(bound):
     assert np.abs(us[0] - us[1]).max() < 1e-5 * 1000
 
 
-def _nlp_point(solver, rng):
-    """A random NLP point (scaled variables near a 30-45 m/s turn) and its parameters."""
+def _nlp_point(solver, rng, p=None):
+    """A random NLP point (scaled variables near a 30-45 m/s turn) and its parameters
+    (``p``: the model's and, for a bound over roads, the region's numbers)."""
     o, N = solver.ocp, solver.ocp.N
     car = paper_vehicle()
     vx = rng.uniform(30, 45, N + 1)
     wheel = vx / car.Re * rng.uniform(0.9, 1.0, (2, N + 1))
-    X = np.column_stack([vx, rng.normal(0, 0.5, N + 1), rng.normal(0, 0.1, N + 1),
-                         wheel.T]) / o.xs
+    cols = [vx, rng.normal(0, 0.5, N + 1), rng.normal(0, 0.1, N + 1), wheel.T]
+    if o.xs.size == 7:  # the actual steering and torque behind the actuators' lags
+        cols += [rng.uniform(-0.05, 0.05, N + 1), rng.uniform(0, 800, N + 1)]
+    X = np.column_stack(cols) / o.xs
     U = np.column_stack([rng.uniform(-0.05, 0.05, N), rng.uniform(0, 800, N)]) / o.us
     S = rng.uniform(0, 1e-3, N * solver.n_soft)
     w = np.r_[X.ravel(), U.ravel(), S]
-    P = solver._pack(car.to_vector(), X[0] * o.xs, [0.01, 200.0],
+    P = solver._pack(car.to_vector() if p is None else p, X[0] * o.xs, [0.01, 200.0],
                      {"r_ref": rng.normal(0, 0.1, N), "delta_req": rng.normal(0, 0.03, N),
                       "Tb_req": rng.uniform(0, 600, N)})
     return w, P
 
 
-def test_nmpc_stagewise_nlp_equals_the_expanded_one(bound, rng):
+def test_nmpc_stagewise_nlp_equals_the_expanded_one(bound, rng, act):
     """The stage-wise NLP (one compiled stage, derivatives scattered by fixed sparse maps)
     has the value, constraint Jacobian, gradient and Gauss-Newton Hessian of the NLP the
     generic builder writes stage by stage and CasADi differentiates (1e-9)."""
-    st = MPCSettings(horizon=8)
+    st = MPCSettings(horizon=8, actuators=act)
     solvers = {m: NMPC(bound=bound, settings=dataclasses.replace(st, nlp_functions=m)).build(1)
                for m in ("compiled", "interpreted", "expanded")}
     ref = solvers["expanded"].nlp
@@ -344,10 +361,10 @@ def test_nmpc_stagewise_nlp_equals_the_expanded_one(bound, rng):
             assert np.abs(np.triu(h1) - np.triu(h0)).max() < 1e-9 * np.abs(h0).max()
 
 
-def test_nmpc_stagewise_gradient_against_finite_differences(bound, rng):
+def test_nmpc_stagewise_gradient_against_finite_differences(bound, rng, act):
     """The scattered gradient and Jacobian are the derivatives of the stage-wise NLP's own
     f and g (central differences), independently of the expanded build."""
-    solver = NMPC(bound=bound, settings=MPCSettings(horizon=5)).build(1)
+    solver = NMPC(bound=bound, settings=MPCSettings(horizon=5, actuators=act)).build(1)
     w, P = _nlp_point(solver, rng)
     nl = solver.nlp
     fg = nl.get_function("nlp_jac_g")

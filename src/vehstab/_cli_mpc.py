@@ -69,6 +69,7 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
     from vehstab.core.io import result_metadata, write_json
     from vehstab.ocp import MPCSettings, scenario
     from vehstab.ocp.suite import (
+        controller_bound,
         mismatch_study,
         run_suite,
         summary_csv,
@@ -111,12 +112,41 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
         raise UserError(f"--t-final {args.t_final:g} s with --dt {args.dt:g} s gives "
                         f"{round(args.t_final / args.dt)} control steps; the allowed range is "
                         f"[1, {MAX_STEPS}]")
+    import math
+
+    from vehstab.models.actuators import ActuatorSettings
+    from vehstab.models.sensors import SensorSettings
+    from vehstab.ocp.closed_loop import RunSettings
+
+    if args.seed < 0 or args.seed > 2**32 - 1:
+        raise UserError(f"--seed {args.seed} is outside the allowed range [0, 4294967295]")
+    for flag, val, hi in (("--dead-time", args.dead_time, 0.5),
+                          ("--tau-steer", args.tau_steer, 1.0),
+                          ("--tau-brake", args.tau_brake, 1.0)):
+        if val is not None and not (math.isfinite(val) and 0.0 <= val <= hi):
+            raise UserError(f"{flag} {val:g} s is outside the allowed range [0, {hi:g}] s")
+    nominal = ActuatorSettings() if args.actuators == "default" else ActuatorSettings.none()
+    plant_act = nominal
+    if args.actuators == "default" and any(v is not None for v in (
+            args.dead_time, args.tau_steer, args.tau_brake)):
+        plant_act = ActuatorSettings(
+            nominal.dead_time if args.dead_time is None else args.dead_time,
+            nominal.tau_steer if args.tau_steer is None else args.tau_steer,
+            nominal.tau_brake if args.tau_brake is None else args.tau_brake)
+    elif args.actuators == "none" and any(v is not None for v in (
+            args.dead_time, args.tau_steer, args.tau_brake)):
+        raise UserError("--dead-time, --tau-steer and --tau-brake set the default "
+                        "actuators: they do not go with --actuators none")
+    sensors = SensorSettings(seed=args.seed) if args.sensor_noise == "default" else \
+        SensorSettings.none(seed=args.seed)
+    run = RunSettings(args.estimator, sensors, plant_act)
     st = MPCSettings(horizon=args.horizon, dt=args.dt, qp=args.qp, nlp=args.nlp,
-                     faults=tuple(args.fault or ()))
+                     faults=tuple(args.fault or ()), actuators=nominal)
     ts = BoundSettings(**({"speeds": tuple(args.table_speeds)} if args.table_speeds else {}),
                        tb_step=args.table_tb_step)
     cache: Any = args.cache if args.cache else True
-    settings_meta = {"mpc": st.to_dict(), "bound": ts.to_dict(), "scenarios": scen,
+    settings_meta = {"mpc": st.to_dict(), "bound": ts.to_dict(), "run": run.to_dict(),
+                     "scenarios": scen,
                      "controllers": ctrls, "speeds": speeds, "t_final": args.t_final}
     meta = result_metadata(vehicle, command="mpc", **settings_meta)
     meta["plant_vehicle"] = plant.to_dict()
@@ -126,16 +156,16 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
         if args.mismatch:
             rows = mismatch_study(scen[0], speeds[0], [c for c in ctrls if c != "driver"]
                                   or ["ltv"], args.plant_mu, vehicle, st, ts, cache=cache,
-                                  executor=executor, progress=not args.json)
+                                  executor=executor, progress=not args.json, run=run)
         else:
             # the bounds built or loaded once, here, and handed to every run and figure
-            bound = region_bound(vehicle, ts, cache=cache, executor=executor,
-                                 progress=not args.json)
-            plant_bound = bound if plant == vehicle else region_bound(
-                plant, ts, cache=cache, executor=executor, progress=not args.json)
+            bound = controller_bound(vehicle, ts, run, cache=cache, executor=executor,
+                                     progress=not args.json)
+            plant_bound = region_bound(plant, ts, cache=cache, executor=executor,
+                                       progress=not args.json)
             results = run_suite(scen, ctrls, speeds, vehicle, plant, st, ts, bound=bound,
                                 plant_bound=plant_bound, executor=executor,
-                                progress=not args.json, t_final=args.t_final)
+                                progress=not args.json, t_final=args.t_final, run=run)
     if args.mismatch:
         with out as tmp:
             write_json(tmp / "mismatch.json", {"metadata": meta, "runs": rows})
@@ -166,7 +196,8 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
         for r in results:
             sc = scenario(r.scenario, r.vx0, vehicle, args.t_final, road=plant)
             folder = tmp if single else tmp / r.scenario / f"{r.controller}_vx{r.vx0:g}"
-            _write_run(folder, r, bound, sc, meta, args.plot)
+            # the figures draw the plant's true region (the road the run starts on)
+            _write_run(folder, r, plant_bound, sc, meta, args.plot)
             if r.stopped_by == "failed":
                 failed.append(f"{r.scenario} {r.controller} {r.vx0:g} m/s: {r.message}")
         write_json(tmp / "summary.json", {"metadata": meta, "runs": rows})
@@ -218,6 +249,28 @@ def _register(sub: Any) -> None:
                         "e.g. --plant-set mu=0.8")
     p.add_argument("--plant-params", metavar="FILE",
                    help="plant parameters file (default: the controller's --params)")
+    p.add_argument("--estimator", default="ekf", choices=("ekf", "none"),
+                   help="what the controller knows: ekf (default: an EKF on the sensors "
+                        "estimates the state, the gyro bias and the road's mu) or none "
+                        "(perfect information, the road its own model's)")
+    p.add_argument("--sensor-noise", default="default", choices=("default", "none"),
+                   help="sensor noise: default (gyro 0.005 rad/s and a bias up to 0.01, "
+                        "accelerometers 0.1 m/s^2, wheel speeds 0.3 rad/s, steering 1e-3 rad, "
+                        "brake torque 5 N m) or none")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of the sensor noise (the same seed gives the same run; "
+                        "default 0)")
+    p.add_argument("--actuators", default="default", choices=("default", "none"),
+                   help="steering and brake actuators: default (a 20 ms dead time, 50 ms "
+                        "and 80 ms first-order lags; the controllers predict through them) "
+                        "or none (commands act at once)")
+    p.add_argument("--dead-time", type=float, metavar="S",
+                   help="the plant's actuator dead time [s], 0 to 0.5 (the controllers keep "
+                        "their nominal 0.02)")
+    p.add_argument("--tau-steer", type=float, metavar="S",
+                   help="the plant's steering lag [s], 0 to 1 (nominal 0.05)")
+    p.add_argument("--tau-brake", type=float, metavar="S",
+                   help="the plant's brake lag [s], 0 to 1 (nominal 0.08)")
     p.add_argument("--fault", metavar="KIND@T0-T1", action="append",
                    help="inject a fault into every solve that starts in [T0, T1] s: "
                         "solver (it reports failure) or stall (it exceeds its budget); "
@@ -232,8 +285,8 @@ def _register(sub: Any) -> None:
                    help="worker processes for several runs (default 2)")
     p.add_argument("--serial", action="store_true", help="run here, one after another")
     p.add_argument("--table-speeds", type=positive("--table-speeds"), nargs="+",
-                   help="speeds [m/s] of the region bound's grid (default 3 ... 50 m/s, 17 "
-                        "speeds)")
+                   help="speeds [m/s] of the region bound's grid (default 0.5 ... 60 m/s, "
+                        "22 speeds)")
     p.add_argument("--table-tb-step", type=positive_of(torque, "--table-tb-step"), default=10.0,
                    help="Tb step [N m] of the region bound's grid (default 10)")
     p.add_argument("--cache", metavar="DIR",
