@@ -11,7 +11,13 @@ Both MPCs predict through the same model (:class:`Prediction`):
   predicted through the ``d`` commands already issued (the controller's own), and its first
   input is the command issued now.
 
-The region, the limits, the rates and the brake cap apply to the commands.
+The region, the limits, the rates and the brake cap apply to the commands. The applied
+pair can pass the inner bound for a moment while the brake lags the steering (the torque
+that widens the region arrives 30 ms after the steering that uses it): up to 1.03 of the
+inner bound in brake-in-turn at 40 m/s, never outside the exact region in the suite.
+Constraining the predicted actual steering and torque as well was tried: the NMPC took
+twice the time with 12-16 % more yaw-rate error, and OSQP ten times the iterations (13
+solves of a run at its cap).
 """
 
 from __future__ import annotations

@@ -200,6 +200,8 @@ def summary_markdown(rows: Sequence[dict[str, Any]],
                                             "time_outside_plant_region_s",
                                             "longest_wheel_lock_s", "brake_shortfall_Nms",
                                             "path_deviation_m", "failed_steps",
+                                            "sideslip_estimate_error_max_rad",
+                                            "mu_found_after_s",
                                             "solve_time_ms_median", "solve_time_ms_p99")
                      ) -> str:
     """A Markdown table of the chosen columns (units in the header)."""
@@ -212,7 +214,9 @@ def summary_markdown(rows: Sequence[dict[str, Any]],
              "path_deviation_m": "path deviation [m]", "max_slack": "max slack [rad]",
              "solve_time_ms_median": "step time median [ms]",
              "solve_time_ms_p99": "step time p99 [ms]", "failed_steps": "fallback steps",
-             "plant_mu": "road mu", "belief_mu": "controller mu"}
+             "plant_mu": "road mu", "belief_mu": "controller mu",
+             "sideslip_estimate_error_max_rad": "sideslip estimate max error [rad]",
+             "mu_found_after_s": "mu found after [s]"}
     head = "| " + " | ".join(units.get(k, k) for k in keys) + " |"
     sep = "|" + "|".join("---" for _ in keys) + "|"
     lines = [head, sep]

@@ -177,8 +177,8 @@ def test_ltv_cost_equals_the_task_cost(bound, act):
         assert qp_val + c0 == pytest.approx(task_cost(z), rel=1e-9, abs=1e-6)
 
 
-def test_updated_problem_equals_a_fresh_one(bound):
-    st = MPCSettings(horizon=10)
+def test_updated_problem_equals_a_fresh_one(bound, act):
+    st = MPCSettings(horizon=10, actuators=act)
     a = LTVMPC(bound=bound, settings=st)
     s, u, _ = _drive(a, 20)
     plan, uprev = a._plan_u.copy(), a._u_prev.copy()

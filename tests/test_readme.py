@@ -49,7 +49,12 @@ def expand(cmd: str) -> list[str]:
     for m in re.finditer(r"\[([^\[\]]+)\]", cmd):
         parts.append([cmd[pos:m.start()]])
         inner = m.group(1)
-        alts = _alternatives(inner) if "\\|" in inner else (
+        flag = re.match(r"(--[\w-]+ )(.*)$", inner)  # `[--qp osqp\|piqp]`: one flag, values
+        if flag and "\\|" in flag.group(2) and "--" not in flag.group(2):
+            alts = [flag.group(1) + a for a in _alternatives(flag.group(2))]
+        else:
+            alts = None
+        alts = alts if alts is not None else _alternatives(inner) if "\\|" in inner else (
             [] if any(k in inner for k in NEEDS_CLUSTER) else [inner])
         parts.append(alts or [""])
         pos = m.end()
