@@ -42,6 +42,7 @@ from .metrics import (
     longest_stretch,
     min_margin,
     rms,
+    swd_metrics,
     time_outside,
     time_where,
 )
@@ -82,7 +83,7 @@ MAX_LOCK_S = 0.5
 RUN_COLUMNS = ("t", "vx", "vy", "r", "wf", "wr", "delta", "Tb", "X", "Y", "psi",
                "delta_driver", "Tb_driver", "r_ref", "sideslip", "region_bound", "slack",
                "solve_time_ms", "delta_cmd", "Tb_cmd", "vx_est", "vy_est", "r_est",
-               "mu_est", "road_mu", "status", "fallback")
+               "mu_est", "road_mu", "deadline_missed", "status", "fallback")
 
 
 class Controller(Protocol):
@@ -177,6 +178,9 @@ class ClosedLoopResult:
         information).
     road_mu : ndarray (K,) or None
         The road's true adhesion at each step (None: the plant's own throughout).
+    deadline_missed : ndarray (K,) of bool or None
+        Did the step miss its deadline (:attr:`StepInfo.deadline_missed`; None: all
+        in time)?
     """
 
     scenario: str
@@ -200,6 +204,13 @@ class ClosedLoopResult:
     u_cmd: np.ndarray | None = None
     estimate: np.ndarray | None = None
     road_mu: np.ndarray | None = None
+    deadline_missed: np.ndarray | None = None
+
+    @property
+    def missed(self) -> np.ndarray:
+        """Per step, did it miss its deadline (all False when none did)?"""
+        return (np.zeros(self.t.size, bool) if self.deadline_missed is None
+                else np.asarray(self.deadline_missed, bool))
 
     @property
     def sideslip(self) -> np.ndarray:
@@ -217,7 +228,8 @@ class ClosedLoopResult:
                 "vx_est": self._est[:, 0], "vy_est": self._est[:, 1], "r_est": self._est[:, 2],
                 "mu_est": self._est[:, 6],
                 "road_mu": (self.road_mu if self.road_mu is not None
-                            else np.full(self.t.size, np.nan))}
+                            else np.full(self.t.size, np.nan)),
+                "deadline_missed": self.missed.astype(float)}
 
     @property
     def _cmd(self) -> np.ndarray:
@@ -252,7 +264,9 @@ class ClosedLoopResult:
                 "events": list(self.events), "metrics": self.metrics,
                 "u_cmd": None if self.u_cmd is None else self.u_cmd.tolist(),
                 "estimate": None if self.estimate is None else self.estimate.tolist(),
-                "road_mu": None if self.road_mu is None else self.road_mu.tolist()}
+                "road_mu": None if self.road_mu is None else self.road_mu.tolist(),
+                "deadline_missed": (None if self.deadline_missed is None
+                                    else [bool(v) for v in self.deadline_missed])}
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> ClosedLoopResult:
@@ -268,7 +282,9 @@ class ClosedLoopResult:
                    d["message"], tuple(d["events"]),
                    dict(d["metrics"]),
                    *(None if d.get(k) is None else np.asarray(d[k], float)
-                     for k in ("u_cmd", "estimate", "road_mu")))
+                     for k in ("u_cmd", "estimate", "road_mu")),
+                   None if d.get("deadline_missed") is None
+                   else np.asarray(d["deadline_missed"], bool))
 
 
 @dataclass(frozen=True)
@@ -412,6 +428,7 @@ def run_closed_loop(sc: Scenario, controller: Controller, plant_vehicle: Vehicle
     ekf = EKF(cvehicle, dt, run.ekf_settings(cvehicle.mu)) if sensors is not None else None
     rows_t, rows_x, rows_u, rows_c, rows_d, rows_e, rows_m = [], [], [], [], [], [], []
     r_ref, dmax, slack, times, sstat, fb, est_ms = [], [], [], [], [], [], []
+    missed: list[bool] = []
     events: list[dict[str, Any]] = []
     message = f"reached t = {sc.t_final:g} s"
     for k in range(K):
@@ -448,6 +465,7 @@ def run_closed_loop(sc: Scenario, controller: Controller, plant_vehicle: Vehicle
         times.append(info.step_time_s)
         sstat.append(info.outcome.status.value if info.outcome is not None else "")
         fb.append(info.fallback)
+        missed.append(bool(getattr(info, "deadline_missed", False)))
         act.command(t, u)
         if ideal_act:
             applied = u
@@ -476,6 +494,7 @@ def run_closed_loop(sc: Scenario, controller: Controller, plant_vehicle: Vehicle
     times.append(float("nan"))
     sstat.append("")
     fb.append(Fallback.NONE)
+    missed.append(False)
     X = np.array(rows_x)
     res_obj = ClosedLoopResult(
         sc.name, getattr(controller, "name", type(controller).__name__), sc.vx0,
@@ -485,7 +504,8 @@ def run_closed_loop(sc: Scenario, controller: Controller, plant_vehicle: Vehicle
         StoppedBy.of_plant(s.stopped), message, tuple(events), {},
         None if ideal_act else np.array(rows_c),
         np.array(rows_e) if rows_e else None,
-        np.array(rows_m, float) if len(sc.roads) else None)
+        np.array(rows_m, float) if len(sc.roads) else None,
+        np.array(missed, bool) if any(missed) else None)
     m = metrics(res_obj, controller, sc, bound, plant_bound, plant_vehicle)
     if est_ms:
         m["estimator_step_ms"] = {"median": float(np.median(est_ms[1:] or est_ms)),
@@ -668,6 +688,10 @@ def metrics(res: ClosedLoopResult, controller: Any, sc: Scenario,
         "solve_time_ms": {"median": q(st, 50), "p90": q(st, 90), "p99": q(st, 99),
                           "max": float(np.max(st)) if st.size else None},
         "failed_steps": int(np.sum(fb)),
+        "control_steps": int(res.t.size - 1),
+        "deadline_misses": int(np.sum(res.missed[:-1])),
+        "deadline_miss_share": (float(np.mean(res.missed[:-1])) if res.t.size > 1 else 0.0),
+        "iterate_steps": int(sum(f is Fallback.ITERATE for f in res.fallback[:-1])),
         "nonconverged_solves": int(getattr(controller, "n_nonconverged", 0)),
         "path_deviation_m": path_dev,
         "saturation_time_s": sat,
@@ -685,7 +709,24 @@ def metrics(res: ClosedLoopResult, controller: Any, sc: Scenario,
         "stage_cost": stage_cost(res, controller),
     }
     m.update(estimation_metrics(res, plant_vehicle))
+    m.update(manoeuvre_metrics(res, sc))
     return m
+
+
+def manoeuvre_metrics(res: ClosedLoopResult, sc: Scenario) -> dict[str, Any]:
+    """The standard's metrics of the scenario's manoeuvre: for the sine with dwell, FMVSS
+    126's yaw-rate ratios and lateral displacement (:func:`~vehstab.ocp.metrics.swd_metrics`,
+    on the plant's yaw rate and ground path); empty for the other scenarios."""
+    if not sc.name.startswith("sine-with-dwell"):
+        return {}
+    from .scenarios import SWD_FREQUENCY
+
+    P = sc.params
+    out = swd_metrics(res.t, res.x[:, 2], res.pose[:, 1], P["bos"],
+                      P["bos"] + 0.5 / SWD_FREQUENCY, P["cos"], -np.sign(P["amplitude"]))
+    out["swd_amplitude_A"] = P["amplitude_A"]
+    out["swd_amplitude_rad"] = P["amplitude"]
+    return out
 
 
 #: A mu estimate counts as found once within this of the road's [-] ...

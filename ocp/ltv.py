@@ -19,6 +19,12 @@ Each step:
    the shifted previous plan, or, without one, to a safe input inside the region, and
    counts it.
 
+The step's deadline (:attr:`MPCSettings.deadline_ms`) is OSQP's ``time_limit``, set at each
+step to the time the step has left less :data:`DEADLINE_RESERVE_S`; stopped there, the
+controller applies the iterate's first input when it meets the limits, the rates and the
+region (:func:`~vehstab.ocp.safety.usable_iterate`), else its fallback. piqp has only an
+iteration cap: a step that overran is counted as a miss and its answer applied.
+
 QP variables ``z = (X_1..X_N, U_0..U_{N-1}, S_0..S_{N-1})`` (scaled states, inputs, slacks).
 """
 
@@ -32,6 +38,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from vehstab.core.outcome import SolveOutcome, casadi_outcome, osqp_outcome
+from vehstab.core.status import Status
 from vehstab.models import Vehicle
 from vehstab.region.bound import REGION_TOL, RegionBound, half_planes, held_bound
 
@@ -47,10 +54,15 @@ from .safety import (
     fallback_input,
     injected_outcome,
     step_inputs,
+    usable_iterate,
 )
 from .task import Belief, DriverRequest, Fallback, MPCSettings, StepInfo, yaw_rate_reference
 
-__all__ = ["LTVMPC", "QPData"]
+__all__ = ["LTVMPC", "QPData", "DEADLINE_RESERVE_S"]
+
+#: Time [s] of the step's deadline kept from OSQP's time limit for the work after the solve
+#: (unscaling, the fallback's checks: 0.1-0.3 ms measured) and one ADMM check interval.
+DEADLINE_RESERVE_S = 0.0008
 
 _NU = 2
 _SLACK_SCALE = 0.01  # rad per unit of scaled slack
@@ -263,7 +275,11 @@ class LTVMPC:
             ub = np.vstack([self._plan_u[1:], self._plan_u[-1:]])
         ub[:, 1] = np.minimum(ub[:, 1], cap)
         ub[0, 1] = min(ub[0, 1], cap_now)
+        tb0 = time.perf_counter()
+        new_fn = n_sub not in self._funcs
+        fresh = new_fn or getattr(self, "_backend", None) is None
         roll, lin = self._functions(n_sub)
+        built = time.perf_counter() - tb0 if new_fn else 0.0  # a one-off build is not timed
         xb_next = np.asarray(roll(x, ub.T, self.p))          # (5, N): xb_1..xb_N
         xb = np.column_stack([x, xb_next[:, :-1]])             # xb_0..xb_{N-1}
         Fv, Av, Bv = (np.asarray(m) for m in lin(xb, ub.T, self.p))
@@ -271,11 +287,19 @@ class LTVMPC:
         outcome = injected_outcome(st, t)
         z = None
         if outcome is None:
-            outcome, z = self._solve()
+            # the first solve sets the back-end up: no time limit, not timed
+            outcome, z = self._solve(np.inf if fresh else
+                                     st.deadline_s - (time.perf_counter() - t0 - built))
         info_area = self.last_qp.get("area", np.zeros(N))
         fallback = Fallback.NONE
-        if outcome.ok and z is not None:
+        late = outcome.status is Status.DEADLINE
+        U = None
+        if z is not None and (outcome.ok or late):
             U = z[self._idx()[1]:self._idx()[2]].reshape(N, _NU) * self._us
+            if late and not usable_iterate(U[0], u_prev, x, st, self.bound, cap_now,
+                                           self._band):
+                U = None
+        if U is not None and z is not None:
             S = z[self._idx()[2]:] * _SLACK_SCALE
             U[:, 0] = np.clip(U[:, 0], -lim.delta, lim.delta)
             U[:, 1] = np.clip(U[:, 1], 0.0, np.minimum(lim.tb_max, cap))
@@ -283,6 +307,10 @@ class LTVMPC:
             self._plan_u = U
             self._plan_age = 0
             u = U[0].copy()
+            if late:
+                fallback = Fallback.ITERATE
+                self.n_nonconverged += 1
+                self.n_fallbacks += 1
         else:
             self.n_nonconverged += 1
             self.n_fallbacks += 1
@@ -296,8 +324,10 @@ class LTVMPC:
         delta_max = float(held_bound(self.bound, x[0], u[1], self._band)) \
             if (st.region and self.bound is not None) else float("nan")
         r_ref = float(yaw_rate_reference(request.delta, x[0], self.vehicle, mu=mu))
+        elapsed = time.perf_counter() - t0 - built
         info = StepInfo(outcome, fallback, delta_max, np.maximum(S, 0.0), r_ref, info_area,
-                        time.perf_counter() - t0, self._plan_u.copy())
+                        elapsed, self._plan_u.copy(),
+                        late or (not fresh and elapsed > st.deadline_s))
         return u, info
 
     # ----------------------------------------------------------------- QP values
@@ -365,7 +395,7 @@ class LTVMPC:
             c, a, area = half_planes(self.bound, xb[0, :], ub[:, 1], st.tb_window,
                                      mu=self._band, tb_max=tb_hi)
         else:
-            c, a, area = np.full(N, 1e3), np.zeros(N), np.zeros(N)
+            c, a, area = np.full(N, np.inf), np.zeros(N), np.zeros(N)
         self.last_qp["area"] = area
         self.last_qp["half_planes"] = (c, a, ub[:, 1].copy(), xb[0, :].copy())
         for k in range(N):
@@ -410,23 +440,36 @@ class LTVMPC:
                             r_ref=r_ref, u_prev=u_prev, d_req=d_req, t_req=t_req)
 
     # ----------------------------------------------------------------- back-ends
-    def _solve(self) -> tuple[SolveOutcome, np.ndarray | None]:
+    def _solve(self, time_left: float = np.inf) -> tuple[SolveOutcome, np.ndarray | None]:
+        """Solve the QP with ``time_left`` [s] of the step's deadline. Returns the outcome
+        and the solution, or, stopped by the deadline, the iterate (None otherwise)."""
         if self.settings.qp == "osqp":
-            return self._solve_osqp()
+            return self._solve_osqp(time_left)
         return self._solve_conic()
 
-    def _solve_osqp(self) -> tuple[SolveOutcome, np.ndarray | None]:
+    def _solve_osqp(self, time_left: float = np.inf) -> tuple[SolveOutcome, np.ndarray | None]:
         import osqp
 
         st, qp = self.settings, self.qp
+        # OSQP's time limit [s] (positive; its default 1e10 s is none), at least 1 us
+        limit = 1e10 if not np.isfinite(time_left) else max(time_left - DEADLINE_RESERVE_S,
+                                                             1e-6)
+        if "time_limit" in st.solver_options:
+            limit = float(st.solver_options["time_limit"])
         if self._backend is None:
+            # Ruiz scaling helps the region's QP (brake-in-turn at 40 m/s: 110 OSQP
+            # iterations at most against 460 without) and hurts the QP without it (the
+            # sine with dwell at 30 m/s: 950 against 70; its variables are scaled to order
+            # one already)
             opts = dict(verbose=False, eps_abs=st.eps, eps_rel=st.eps, max_iter=st.max_iter,
-                        polishing=True, warm_starting=True, scaling=10, adaptive_rho=True,
-                        check_termination=10)
+                        polishing=True, warm_starting=True, scaling=10 if st.region else 0,
+                        adaptive_rho=True, check_termination=10)
             opts.update(st.solver_options)
             self._backend = osqp.OSQP()
             self._backend.setup(qp.P, qp.q, qp.A, qp.l, qp.u, **opts)
+            self._backend.update_settings(time_limit=limit)
         else:
+            self._backend.update_settings(time_limit=limit)
             self._backend.update(q=qp.q, l=qp.l, u=qp.u, Px=qp.P.data, Ax=qp.A.data)
             zprev, yprev = self.last_qp.get("z"), self.last_qp.get("y")
             if zprev is not None:
@@ -436,7 +479,9 @@ class LTVMPC:
                 self._backend.warm_start(x=self._shift(zprev), y=yprev)
         res = self._backend.solve(raise_error=False)
         out = osqp_outcome(res.info)
-        z = np.asarray(res.x, float) if out.ok else None
+        z = np.asarray(res.x, float) if out.ok or out.status is Status.DEADLINE else None
+        if z is not None and not np.all(np.isfinite(z)):
+            z = None
         if z is not None:
             self.last_qp["z"], self.last_qp["y"] = z, np.asarray(res.y, float)
         return out, z

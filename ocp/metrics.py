@@ -16,7 +16,8 @@ from typing import Any
 import numpy as np
 
 __all__ = ["time_outside", "min_margin", "rms", "integral_of_shortfall", "lock_intervals",
-           "lock_times", "path_length", "time_where", "longest_stretch"]
+           "lock_times", "path_length", "time_where", "longest_stretch", "swd_metrics",
+           "percentiles", "SWD_RATIO_TIMES", "SWD_DISPLACEMENT_AFTER"]
 
 #: Tolerance [rad] of "outside": a steering angle more than this above the bound.
 OUTSIDE_TOL = 1e-9
@@ -125,3 +126,72 @@ def longest_stretch(t: Any, mask: Any) -> float:
         cur = cur + d if on else 0.0
         best = max(best, cur)
     return float(best)
+
+
+#: FMVSS 126 S5.2: the yaw-rate ratios are read this long [s] after the end of steer.
+SWD_RATIO_TIMES = (1.0, 1.75)
+#: FMVSS 126 S5.3: the lateral displacement is read this long [s] after the beginning of
+#: steer.
+SWD_DISPLACEMENT_AFTER = 1.07
+
+
+def swd_metrics(t: Any, r: Any, Y: Any, bos: float, t_sign: float, cos: float,
+                second_lobe_sign: float) -> dict[str, float | None]:
+    """The sine with dwell's metrics as FMVSS 126 defines them.
+
+    ``t`` [s] the sample times, ``r`` [rad/s] the yaw rate and ``Y`` [m] the lateral
+    position (ground frame, the car heading along X before the steer) at them; ``bos``,
+    ``t_sign`` and ``cos`` [s] the beginning of steer, the time the steering changes sign
+    and the end of steer; ``second_lobe_sign`` the sign of the steering's second lobe.
+
+    * ``yaw_rate_peak_radps``: the first peak of the yaw rate after the steering changes
+      sign (the first local maximum of ``second_lobe_sign * r`` after ``t_sign``; the
+      largest, if it never turns), signed;
+    * ``yaw_rate_ratio_1s`` and ``yaw_rate_ratio_175s``: the yaw rate 1.0 s and 1.75 s
+      after the end of steer over that peak (the standard's limits: 0.35 and 0.20; None
+      when the run ended earlier);
+    * ``lateral_displacement_m``: ``|Y(bos + 1.07) - Y(bos)|`` (the standard's floor is
+      1.83 m for a car of 3500 kg or less at 5 A and more, on a car with three times this
+      one's grip; None when the run ended earlier).
+
+    Values between samples are linear interpolations.
+    """
+    t, r, Y = (np.asarray(a, float).ravel() for a in (t, r, Y))
+    if not (t.size == r.size == Y.size) or t.size < 2 or np.any(np.diff(t) <= 0):
+        raise ValueError("t, r and Y must be equal-length samples at increasing times")
+    s = 1.0 if second_lobe_sign >= 0 else -1.0
+    after = np.flatnonzero(t >= t_sign)
+    peak = None
+    if after.size:
+        sr = s * r[after]
+        idx = None
+        for j in range(1, sr.size - 1):
+            if sr[j] > 0 and sr[j] >= sr[j - 1] and sr[j] > sr[j + 1]:
+                idx = j
+                break
+        if idx is None:
+            idx = int(np.argmax(sr))
+        peak = float(r[after[idx]])
+
+    def at(tq: float) -> float | None:
+        return float(np.interp(tq, t, r)) if tq <= t[-1] + 1e-12 else None
+
+    ratios = []
+    for dt in SWD_RATIO_TIMES:
+        v = at(cos + dt)
+        ratios.append(None if v is None or not peak else v / peak)
+    tq = bos + SWD_DISPLACEMENT_AFTER
+    disp = (float(abs(np.interp(tq, t, Y) - np.interp(bos, t, Y))) if tq <= t[-1] + 1e-12
+            else None)
+    return {"yaw_rate_peak_radps": peak, "yaw_rate_ratio_1s": ratios[0],
+            "yaw_rate_ratio_175s": ratios[1], "lateral_displacement_m": disp}
+
+
+def percentiles(values: Any) -> dict[str, float | None]:
+    """``{"median", "p90", "p99", "max"}`` of the finite ``values`` (None when empty)."""
+    v = np.asarray(values, float).ravel()
+    v = v[np.isfinite(v)]
+    if not v.size:
+        return {"median": None, "p90": None, "p99": None, "max": None}
+    return {"median": float(np.percentile(v, 50)), "p90": float(np.percentile(v, 90)),
+            "p99": float(np.percentile(v, 99)), "max": float(np.max(v))}

@@ -2,25 +2,44 @@
 
 Multiple shooting (:class:`~vehstab.ocp.transcription.MultipleShootingOCP`) over the 5-state
 model discretised by RK4 with sub-steps for the lowest speed of the horizon (one NLP per
-sub-step count, built on first use), the smooth region constraint
+sub-step count, built on first use), the region constraint
 ``|delta_k| <= delta_max(vx_k, Tb_k)`` as a CasADi expression of the region's bound with an
-exact L1 slack, Ipopt warm-started from the shifted previous solution (or CasADi's SQP
-method with a QP back-end). By default the NLP is built from one compiled stage Function
-mapped over the horizon (:meth:`MultipleShootingOCP.build_stagewise`, Gauss-Newton
+exact L1 slack (the bound is bilinear on its grid: piecewise linear with kinks at the grid's
+nodes, smooth only in its floor at 0), Ipopt warm-started from the shifted previous solution
+(or CasADi's SQP method with a QP back-end). By default the NLP is built from one compiled
+stage Function mapped over the horizon (:meth:`MultipleShootingOCP.build_stagewise`, Gauss-Newton
 Hessian; 1.9x faster than the expanded SX graph at the same solution); the exact Hessian
 and collocation use the expanded graph (:attr:`MPCSettings.nlp_functions`).
 If the solver does not converge within its iteration cap the
 controller falls back to the shifted previous plan, then to a safe input, and counts it.
+
+The step's deadline (:attr:`MPCSettings.deadline_ms`) is Ipopt's ``max_wall_time``, less
+:data:`DEADLINE_RESERVE_S` for the work around the solve and the iteration in flight when
+the time runs out; stopped there, the controller applies the current iterate's first input
+when it meets the limits, the rates and the region (:func:`~vehstab.ocp.safety.usable_iterate`),
+else its fallback. sqpmethod has no time limit: a step that overran is counted, its answer
+applied. A run's first solve is its initialisation: continued from its iterate until it
+converges (:data:`WARMUP_ROUNDS`), neither timed nor counted.
+
+Where the NLP is hard the deadline is what bounds the step: on the sine with dwell at 30 m/s
+(6.5 A), from 0.14 s before the steer begins, when the horizon first sees a request four
+times the region's bound, Ipopt takes full steps that cycle (``inf_du`` stays near 1e-2,
+the same with the exact Hessian) and hits its 200-iteration cap without a deadline (266 ms
+a solve); the kinks of the bilinear bound along Tb are the likely cause (a Newton step
+crosses them and the active region row's gradient jumps). With the deadline the iterate
+is applied there (it meets the limits and the region).
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from typing import Any
 
 import casadi as ca
 import numpy as np
 
+from vehstab.core.status import Status
 from vehstab.models import ModelForm, Vehicle
 from vehstab.region.bound import REGION_TOL, RegionBound, clip_to_bound, held_bound
 
@@ -37,12 +56,27 @@ from .safety import (
     fallback_input,
     injected_outcome,
     step_inputs,
+    usable_iterate,
 )
 from .task import Belief, DriverRequest, Fallback, MPCSettings, StepInfo, yaw_rate_reference
-from .transcription import MultipleShootingOCP, OCPSolver
+from .transcription import (
+    MultipleShootingOCP,
+    OCPSolver,
+    StateConstraint,
+    state_constraint_rows,
+    terminal_flags,
+)
 
-__all__ = ["NMPC"]
+__all__ = ["NMPC", "DEADLINE_RESERVE_S"]
 
+#: Time [s] of the deadline kept from Ipopt's ``max_wall_time``: the step's work before and
+#: after the solve (1.3 ms median, 2.6 ms max measured with the EKF and actuators) and the
+#: iteration under way when the time is up (an Ipopt iteration takes about 2 ms here); at
+#: most half the deadline.
+DEADLINE_RESERVE_S = 0.003
+
+#: Continuations of a run's first solve that its deadline stopped (the initialisation).
+WARMUP_ROUNDS = 10
 
 
 class NMPC:
@@ -55,6 +89,11 @@ class NMPC:
     bound : RegionBound, optional
         The region's bound; required when ``settings.region`` is true.
     settings : MPCSettings, optional
+    state_constraints : sequence of StateConstraint, optional
+        Rows ``h(x, u, p) <= 0`` on the predicted states (path or terminal,
+        :class:`~vehstab.ocp.transcription.StateConstraint`), relaxed by one slack per
+        stage at the region's exact-penalty weight ``weights.slack`` (the envelope MPC's
+        sideslip and yaw-rate bounds, :mod:`vehstab.ocp.envelope`).
     table : RegionBound, optional
         Deprecated name of ``bound``.
     """
@@ -62,9 +101,15 @@ class NMPC:
     name = "nmpc"
 
     def __init__(self, vehicle: Vehicle | None = None, bound: RegionBound | None = None,
-                 settings: MPCSettings | None = None, *, table: Any = None) -> None:
+                 settings: MPCSettings | None = None, *,
+                 state_constraints: Sequence[StateConstraint] = (), table: Any = None) -> None:
         self.vehicle, self.bound, self.settings = controller_arguments(vehicle, bound, settings,
                                                                        "NMPC", table)
+        self.state_constraints = tuple(state_constraints)
+        for c in self.state_constraints:
+            if not isinstance(c, StateConstraint):
+                raise TypeError("state_constraints must hold StateConstraint objects, got "
+                                f"{type(c).__name__}")
         self.p = self.vehicle.to_vector()
         self.pred = Prediction(self.settings)  # the car behind its actuators, dead time
         self._np = self.p.size
@@ -76,8 +121,10 @@ class NMPC:
         self._plan_age = 0  # steps since the plan was solved (the fallback's reach)
         self._plan_x: np.ndarray | None = None
         self._u_prev: np.ndarray | None = None
+        self._first = True  # the run's first solve: its initialisation
 
     def reset(self) -> None:
+        self._first = True
         self._plan_u = self._plan_x = self._u_prev = None
         self._plan_age = 0
         self.pred.reset()
@@ -108,6 +155,9 @@ class NMPC:
         r_ref = ocp.parameter("r_ref", N)
         d_req = ocp.parameter("delta_req", N)
         t_req = ocp.parameter("Tb_req", N)
+        cons = self.state_constraints
+        if self._terminal:
+            ocp.parameter("terminal", N)
 
         def residuals(x: Any, u: Any, k: int) -> Any:
             xn = ocp.x(k + 1)  # cost on the state at the end of the stage
@@ -121,17 +171,21 @@ class NMPC:
         ocp.bounds(u_lb=[-lim.delta, 0.0], u_ub=[lim.delta, lim.tb_max],
                    x_lb=[0.5, -np.inf, -np.inf, 0.0, 0.0] + ([-np.inf, 0.0] if nx == 7 else []))
         kind = "ipopt" if st.nlp == "ipopt" else "sqp"
+        options = self._solver_options(kind)
         if self.stagewise:
             stage = self._stage_function(F, ocp.xs, ocp.us, region)
+            n_rows = stage.size1_out(0) - nx - 2  # region and state-constraint rows
             solver = ocp.build_stagewise(
-                stage, ("r_ref", "delta_req", "Tb_req"),
+                stage, ("r_ref", "delta_req", "Tb_req") + (("terminal",) if self._terminal
+                                                           else ()),
                 np.r_[np.zeros(nx), -np.r_[lim.delta_rate, lim.tb_rate] * st.dt / ocp.us,
-                      np.full(2 if region else 0, -np.inf)],
+                      np.full(n_rows, -np.inf)],
                 np.r_[np.zeros(nx), np.r_[lim.delta_rate, lim.tb_rate] * st.dt / ocp.us,
-                      np.zeros(2 if region else 0)],
-                kind, dict(st.solver_options), max_iter=st.nlp_max_iter,
+                      np.zeros(n_rows)],
+                kind, options, max_iter=st.nlp_max_iter,
                 tol=max(st.nlp_tol, 1e-10), qp="piqp", slack_weight=W.slack,
-                n_soft=1 if region else 0, compiled=st.nlp_functions != "interpreted")
+                n_soft=int(region) + int(bool(cons)),
+                compiled=st.nlp_functions != "interpreted")
             self._solvers[n_sub] = solver
             return solver
         ocp.least_squares(residuals)
@@ -142,13 +196,36 @@ class NMPC:
             ocp.path_constraint(lambda x, u, k: ca.vertcat(
                 u[0] - fn(x[0], u[1]) + REGION_TOL, -u[0] - fn(x[0], u[1]) + REGION_TOL),
                 -np.inf, 0.0, soft=W.slack)
+        if cons:
+            ocp.state_constraints(cons, soft=W.slack)
         opts: dict[str, Any] = {"expand": True}  # SX graph: 2-3x faster than MX here
-        opts.update(st.solver_options)
+        opts.update(options)
         solver = ocp.build(kind, opts, max_iter=st.nlp_max_iter,
                            tol=max(st.nlp_tol, 1e-10), qp="piqp",
                            hessian=st.hessian)
         self._solvers[n_sub] = solver
         return solver
+
+    def _solver_options(self, kind: str) -> dict[str, Any]:
+        """The back-end's options: Ipopt's time limit from the deadline, then the user's
+        ``solver_options`` (which win)."""
+        opts: dict[str, Any] = {}
+        st = self.settings
+        T = st.deadline_s
+        if kind == "ipopt":
+            ip: dict[str, Any] = {}
+            if np.isfinite(T):
+                ip["max_wall_time"] = max(T - DEADLINE_RESERVE_S, 0.5 * T)
+            if st.nlp_acceptable_tol is not None:
+                ip.update(acceptable_iter=1, acceptable_tol=st.nlp_acceptable_tol,
+                          acceptable_constr_viol_tol=1e-5)
+            opts["ipopt"] = ip
+        for k, v in self.settings.solver_options.items():
+            if isinstance(v, dict) and isinstance(opts.get(k), dict):
+                opts[k] = {**opts[k], **v}
+            else:
+                opts[k] = v
+        return opts
 
     def _stage_function(self, F: ca.Function, xs: np.ndarray, us: np.ndarray,
                         region: bool) -> ca.Function:
@@ -159,13 +236,18 @@ class NMPC:
         nx = F.size1_in(0)
         x, xn = ca.SX.sym("x", nx), ca.SX.sym("x_next", nx)
         u, up = ca.SX.sym("u", 2), ca.SX.sym("u_prev", 2)
-        p, q = ca.SX.sym("p", F.size1_in(2)), ca.SX.sym("q", 3)
-        s = ca.SX.sym("s", 1 if region else 0)
+        p, q = ca.SX.sym("p", F.size1_in(2)), ca.SX.sym("q", 4 if self._terminal else 3)
+        cons = self.state_constraints
+        s = ca.SX.sym("s", int(region) + int(bool(cons)))
         X, Uu, Xn, Up = x * xs, u * us, xn * xs, up * us
         g = [xn - F(X, Uu, p) / xs, u - up]
         if region:
             dmax = self._region_function(p)(X[0], Uu[1])
-            g.append(ca.vertcat(Uu[0] - dmax + REGION_TOL - s, -Uu[0] - dmax + REGION_TOL - s))
+            g.append(ca.vertcat(Uu[0] - dmax + REGION_TOL - s[0],
+                                -Uu[0] - dmax + REGION_TOL - s[0]))
+        if cons:  # the builder's formula (state_constraint_rows), the last slack
+            g.append(state_constraint_rows(cons, Xn, Uu, p[:self._np],
+                                           q[3] if self._terminal else 0.0) - s[-1])
         beta = Xn[1] / ca.fmax(Xn[0], 1.0)
         du = Uu - Up
         r = ca.vertcat((Xn[2] - q[0]) / W.yaw_rate, beta / W.sideslip,
@@ -207,6 +289,11 @@ class NMPC:
         return np.r_[self.p, E, m]
 
     @property
+    def _terminal(self) -> bool:
+        """Has it terminal state constraints (a stage parameter flags the last stage)?"""
+        return any(c.where == "terminal" for c in self.state_constraints)
+
+    @property
     def _parametric(self) -> bool:
         """Are the region's numbers NLP parameters (a bound over several roads)?"""
         return self.bound is not None and self.bound.mu.size > 1
@@ -237,7 +324,10 @@ class NMPC:
                                  cap_road(self.bound, band_[0]))
         n_sub = substeps(st.dt, vx_low)
         x = self.pred.ahead(self.pred.state(x, actual), self.p, n_sub, u_prev)
+        tb0 = time.perf_counter()
+        fresh = n_sub not in self._solvers
         solver = self.build(n_sub)
+        built = time.perf_counter() - tb0 if fresh else 0.0  # a one-off build is not timed
         if self._active is not None and self._active != n_sub:
             solver.reset()
         self._active = n_sub
@@ -245,6 +335,8 @@ class NMPC:
                    else np.full(N, x[0]))
         r_ref = yaw_rate_reference(d_req, vx_plan, self.vehicle, mu=mu)
         params = {"r_ref": r_ref, "delta_req": d_req, "Tb_req": t_req}
+        if self._terminal:
+            params["terminal"] = terminal_flags(N)
         guess = None
         if not solver.warm:
             ug = np.column_stack([np.clip(d_req, -lim.delta, lim.delta),
@@ -257,19 +349,41 @@ class NMPC:
         u_ub = np.tile([lim.delta, min(lim.tb_max, cap)], (N, 1))
         u_ub[0, 1] = min(u_ub[0, 1], cap_now)
         injected = injected_outcome(st, t)
+        warmup = 0.0
         if injected is None:
-            sol = solver.solve(x, self._parameters(band), u_prev, params, guess, u_ub=u_ub)
+            pars = self._parameters(band)
+            sol = solver.solve(x, pars, u_prev, params, guess, u_ub=u_ub)
+            # the first solve of a run is its initialisation: cold, it may need more than
+            # the deadline; it is continued from its iterate (up to WARMUP_ROUNDS times)
+            # and neither timed nor counted, as a controller that runs from the car's start
+            # has converged long before the manoeuvre
+            rounds = 0
+            tw = time.perf_counter()
+            while (self._first and sol.outcome.status is Status.DEADLINE
+                   and rounds < WARMUP_ROUNDS):
+                sol = solver.solve(x, pars, u_prev, params, None, u_ub=u_ub)
+                rounds += 1
+            if rounds:
+                warmup = time.perf_counter() - tw
             outcome = sol.outcome
         else:
             sol, outcome = None, injected
+        first, self._first = self._first, False
         fallback = Fallback.NONE
         slack = np.zeros(N)
-        if sol is not None and outcome.ok:
+        late = outcome.status is Status.DEADLINE
+        iterate = (late and sol is not None and
+                   usable_iterate(sol.u[0], u_prev, x, st, self.bound, cap_now, band))
+        if sol is not None and (outcome.ok or iterate):
             self._plan_u, self._plan_x = sol.u.copy(), sol.x.copy()
             self._plan_age = 0
             u = sol.u[0].copy()
             if sol.slack.size:
                 slack = np.max(sol.slack, axis=1)
+            if iterate:
+                fallback = Fallback.ITERATE
+                self.n_nonconverged += 1
+                self.n_fallbacks += 1
         else:
             self.n_nonconverged += 1
             self.n_fallbacks += 1
@@ -284,8 +398,10 @@ class NMPC:
         self.pred.issued(u)
         delta_max = float(held_bound(self.bound, x[0], u[1], band)) \
             if (st.region and self.bound is not None) else float("nan")
+        elapsed = time.perf_counter() - t0 - built - warmup
+        late = late or (not first and elapsed > st.deadline_s)
         info = StepInfo(outcome, fallback, delta_max, np.maximum(slack, 0.0),
                         float(yaw_rate_reference(request.delta, x[0], self.vehicle,
                                                  mu=mu)),
-                        np.zeros(N), time.perf_counter() - t0, self._plan_u.copy())
+                        np.zeros(N), elapsed, self._plan_u.copy(), late)
         return u, info

@@ -16,7 +16,8 @@ from .task import DriverRequest, Fallback, Limits, MPCSettings
 
 __all__ = ["controller_arguments", "rate_limit", "safe_input", "fallback_input", "as_state",
            "step_inputs", "SAFE_SHARE", "brake_cap", "wheel_slips", "KAPPA_LOCK",
-           "injected_outcome", "belief_of", "band_for", "cap_road"]
+           "injected_outcome", "belief_of", "band_for", "cap_road", "usable_iterate",
+           "ITERATE_TOL"]
 
 #: Share of the region's bound a safe input's steering may use (a margin for the speed and
 #: torque changing within the step).
@@ -64,6 +65,32 @@ def rate_limit(u: np.ndarray, u_prev: np.ndarray, limits: Limits, dt: float) -> 
     out[0] = np.clip(out[0], -limits.delta, limits.delta)
     out[1] = np.clip(out[1], 0.0, limits.tb_max)
     return out
+
+
+#: Tolerance of :func:`usable_iterate`'s checks: [rad] on the steering, and the same
+#: relative share of the torque limits [N m].
+ITERATE_TOL = 1e-6
+
+
+def usable_iterate(u: Any, u_prev: np.ndarray, x: np.ndarray, settings: MPCSettings,
+                   bound: RegionBound | None, tb_cap: float, mu: Any = None) -> bool:
+    """May the first input ``u = (delta [rad], Tb [N m])`` of an iterate the deadline
+    stopped be applied? Yes when it is finite and meets the actuator limits, the lock cap
+    ``tb_cap`` [N m], one control step's rates from ``u_prev`` and, with the region, the
+    region's bound at its torque and the speed ``x[0]`` on the roads ``mu`` (each within
+    :data:`ITERATE_TOL`); otherwise the controller applies its fallback."""
+    u = np.asarray(u, float).ravel()
+    if u.size != 2 or not np.all(np.isfinite(u)):
+        return False
+    lim, dt = settings.limits, settings.dt
+    tol_d, tol_t = ITERATE_TOL, ITERATE_TOL * lim.tb_max
+    ok = (abs(u[0]) <= lim.delta + tol_d and -tol_t <= u[1] <= min(lim.tb_max, tb_cap) + tol_t
+          and abs(u[0] - u_prev[0]) <= lim.delta_rate * dt + tol_d
+          and abs(u[1] - u_prev[1]) <= lim.tb_rate * dt + tol_t)
+    if ok and settings.region and bound is not None:
+        d = float(clip_to_bound(bound, u[0], x[0], max(u[1], 0.0), 1.0, mu))
+        ok = abs(d - u[0]) <= tol_d
+    return bool(ok)
 
 
 def safe_input(x: np.ndarray, request: DriverRequest, u_prev: np.ndarray,

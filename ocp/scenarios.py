@@ -19,6 +19,20 @@ manoeuvres are scaled to it:
     ``pi vx0 sqrt(h / (2 a))``, offset h = 3.5 m), braking at 200 N m from the start; the
     driver is a preview (pure-pursuit) path follower on the pose.
 
+``sine-with-dwell``
+    The FMVSS 126 / UN R140 steering shape from straight running: a 0.7 Hz sine of
+    amplitude ``A`` starting at t = 1 s (the beginning of steer, BOS), held for 0.5 s at its
+    second peak, then back to zero (end of steer, COS, 1.93 s after BOS). The standard
+    scales ``A`` from the steering that gives 0.3 g in a slowly increasing steer, on cars
+    with 0.8-0.9 g of grip; this car tops out at 0.294 g, so ``A`` is scaled from a third
+    of its own grip, ``a_max / 3`` (0.098 g, the same share of the grip as 0.3 g of a
+    0.9 g car), as the steady-state steering for that lateral acceleration at ``vx0``
+    (:func:`swd_reference_steer`). The suite runs the standard's last step, ``6.5 A``
+    (:data:`SWD_AMPLITUDE`); :data:`SWD_STEPS` lists the standard's series 1.5 A, 2 A ...
+    6.5 A (``scenario(..., amplitude=k)``).
+``sine-with-dwell-brake``
+    The same steering with the driver braking 300 N m from 0.5 s (a step).
+
 Every scenario runs until the car stops or 8 s. ``delta_max`` here is the exact first loss
 of stability (:func:`vehstab.region.first_loss`) of the nominal car: the scenario's
 vehicle on the dry road ``mu = 1``. The driver does not know the road, so a scenario is the
@@ -40,7 +54,8 @@ from vehstab.models import Vehicle, paper_vehicle
 from .task import DriverRequest
 
 __all__ = ["Scenario", "scenario", "SCENARIOS", "LaneChangeCourse", "exact_delta_max",
-           "PathFollower", "nominal_car", "NOMINAL_MU"]
+           "PathFollower", "nominal_car", "NOMINAL_MU", "swd_steer", "swd_reference_steer",
+           "SWD_STEPS", "SWD_AMPLITUDE"]
 
 SCENARIOS: dict[str, str] = {
     "brake-in-turn": "steady turn at 0.7 delta_max(vx0, 0), brake ramp to 300 N m from 1 s, "
@@ -50,7 +65,20 @@ SCENARIOS: dict[str, str] = {
     "lane-change-brake": "ISO 3888-1-shaped double lane change stretched to 0.2 g, 200 N m "
                          "braking from the start, preview path-following driver",
     "mu-step": "brake-in-turn with the road going from mu 1.0 to 0.4 at t = 2 s",
+    "sine-with-dwell": "FMVSS 126 steering: 0.7 Hz sine with a 0.5 s dwell at its second "
+                       "peak, amplitude 6.5 A (A: steady steer for a_max / 3), no braking",
+    "sine-with-dwell-brake": "sine with dwell as above, the driver braking 300 N m from "
+                             "0.5 s",
 }
+
+#: The sine with dwell (FMVSS 126 S7.9): frequency [Hz], dwell [s], beginning of steer [s].
+SWD_FREQUENCY, SWD_DWELL, SWD_BOS = 0.7, 0.5, 1.0
+#: Amplitude of the suite's runs, in multiples of the reference steer ``A``.
+SWD_AMPLITUDE = 6.5
+#: The standard's series of amplitudes [A]: 1.5 A, then steps of 0.5 A up to 6.5 A.
+SWD_STEPS = tuple(1.5 + 0.5 * i for i in range(11))
+#: Share of the car's grip ``a_max`` the reference steer ``A`` gives in steady state.
+SWD_REFERENCE_SHARE = 1.0 / 3.0
 
 #: Road changes of the scenarios that have them: ``(time [s], mu [-])``.
 ROAD_CHANGES: dict[str, tuple[tuple[float, float], ...]] = {"mu-step": ((2.0, 0.4),)}
@@ -89,6 +117,68 @@ def exact_delta_max(vehicle: Vehicle, vx: float, Tb: float) -> float:
 def _ramp(t: Any, t0: float, t1: float, a: float, b: float) -> np.ndarray:
     s = np.clip((np.asarray(t, float) - t0) / max(t1 - t0, 1e-12), 0.0, 1.0)
     return a + (b - a) * s
+
+
+def swd_steer(t: Any, amplitude: float, bos: float = SWD_BOS,
+              frequency: float = SWD_FREQUENCY, dwell: float = SWD_DWELL) -> np.ndarray:
+    """The sine-with-dwell steering [rad] at times ``t`` [s]: ``amplitude sin(2 pi f
+    (t - bos))`` up to its second peak (``-amplitude`` at ``bos + 0.75 / f``), held for
+    ``dwell`` s, then the last quarter of the sine back to zero at the end of steer
+    ``bos + 1 / f + dwell``; zero before ``bos`` and after the end."""
+    tau = np.asarray(t, float) - bos
+    t_peak = 0.75 / frequency
+    t_end = 1.0 / frequency + dwell
+    w = 2.0 * np.pi * frequency
+    out = np.where(tau < t_peak, amplitude * np.sin(w * tau), -amplitude)
+    out = np.where(tau >= t_peak + dwell, amplitude * np.sin(w * (tau - dwell)), out)
+    return np.where((tau < 0) | (tau >= t_end), 0.0, out)
+
+
+def swd_end_of_steer(bos: float = SWD_BOS, frequency: float = SWD_FREQUENCY,
+                     dwell: float = SWD_DWELL) -> float:
+    """The end of steer (COS) [s] of :func:`swd_steer`."""
+    return bos + 1.0 / frequency + dwell
+
+
+@lru_cache(maxsize=64)
+def _swd_reference(vdict_key: str, vx: float, share: float) -> float:
+    import json
+
+    from vehstab.region import solve_equilibrium
+
+    from .task import max_lateral_acceleration
+
+    v = Vehicle.from_dict(json.loads(vdict_key))
+    a_ref = share * max_lateral_acceleration(v)
+    L = v.lf + v.lr
+
+    def lateral(delta: float) -> float:
+        e = solve_equilibrium(vx, delta, 0.0, v)  # from the linear single-track state
+        return float(vx * e.x[2]) - a_ref  # steady state: a_y = vx r
+
+    d0 = a_ref / vx**2 * L * (1.0 + v.understeer_gradient * vx**2)  # linear single track
+    d1 = 1.05 * d0
+    f0, f1 = lateral(d0), lateral(d1)
+    for _ in range(30):  # secant on the steady lateral acceleration
+        if abs(f1) < 1e-9 * a_ref:
+            break
+        d0, d1, f0 = d1, d1 - f1 * (d1 - d0) / (f1 - f0), f1
+        f1 = lateral(d1)
+    else:
+        raise RuntimeError(f"sine with dwell: no steady turn gives {a_ref:.4g} m/s^2 at "
+                           f"{vx:g} m/s (residual {f1:.2g} m/s^2)")
+    return float(d1)
+
+
+def swd_reference_steer(vehicle: Vehicle, vx: float,
+                        share: float = SWD_REFERENCE_SHARE) -> float:
+    """The sine with dwell's reference steer ``A`` [rad]: the steady-state steering that
+    gives ``share * a_max`` of lateral acceleration at ``vx`` [m/s] without braking (exact
+    equilibria of the model, a secant on ``vx r``; cached)."""
+    import json
+
+    return _swd_reference(json.dumps(vehicle.to_dict(), sort_keys=True), float(vx),
+                          float(share))
 
 
 @dataclass(frozen=True)
@@ -220,6 +310,10 @@ class Scenario:
             return d, tb
         if self.name == "lane-change-brake":
             return np.zeros_like(t), np.full_like(t, P["tb"])
+        if self.name in ("sine-with-dwell", "sine-with-dwell-brake"):
+            d = swd_steer(t, P["amplitude"], P["bos"])
+            tb = np.where(t >= 0.5, P["tb"], 0.0)
+            return d, tb
         raise ValueError(f"unknown scenario {self.name!r}")
 
     def request(self, t: float, xa: np.ndarray, dt: float, n: int,
@@ -242,7 +336,7 @@ def nominal_car(vehicle: Vehicle | None = None) -> Vehicle:
 
 
 def scenario(name: str, vx0: float, vehicle: Vehicle | None = None, t_final: float = 8.0,
-             road: Vehicle | None = None) -> Scenario:
+             road: Vehicle | None = None, *, amplitude: float | None = None) -> Scenario:
     """Build scenario ``name`` at initial speed ``vx0`` [m/s] for ``vehicle``.
 
     The driver's requests are scaled on the nominal car (``vehicle`` on the dry road
@@ -250,7 +344,9 @@ def scenario(name: str, vx0: float, vehicle: Vehicle | None = None, t_final: flo
     driver does not know the road, so the same scenario runs on any road. ``road`` is the
     car the run starts on (default the nominal car): brake-in-turn starts from that car's
     steady turn, at the nominal turn's steering or, on a road too slippery to hold it, at
-    ``0.7 delta_max`` of the road's own region (``params["delta0"]``)."""
+    ``0.7 delta_max`` of the road's own region (``params["delta0"]``). ``amplitude``: the
+    sine with dwell's amplitude in multiples of its reference steer ``A`` (default
+    :data:`SWD_AMPLITUDE`; the standard's series is :data:`SWD_STEPS`)."""
     vehicle = nominal_car(vehicle)
     road = typed(road, Vehicle, "road", lambda: vehicle)
     if name not in SCENARIOS:
@@ -265,6 +361,8 @@ def scenario(name: str, vx0: float, vehicle: Vehicle | None = None, t_final: flo
     if not (np.isfinite(t_final) and T_FINAL_RANGE[0] <= t_final <= T_FINAL_RANGE[1]):
         raise ValueError(f"t_final = {t_final!r} s is outside the allowed range "
                          f"[{T_FINAL_RANGE[0]:g}, {T_FINAL_RANGE[1]:g}] s")
+    if amplitude is not None and not name.startswith("sine-with-dwell"):
+        raise ValueError(f"amplitude is a parameter of the sine with dwell, not of {name!r}")
     w = vx0 / vehicle.Re
     L = vehicle.lf + vehicle.lr
     if name in ("brake-in-turn", "mu-step"):
@@ -281,6 +379,18 @@ def scenario(name: str, vx0: float, vehicle: Vehicle | None = None, t_final: flo
                         {"delta0": d0, "delta1": d1, "tb": 300.0}, None, L,
                         ROAD_CHANGES.get(name, ()))
     x0 = np.array([vx0, 0.0, 0.0, w, w])
+    if name in ("sine-with-dwell", "sine-with-dwell-brake"):
+        k = SWD_AMPLITUDE if amplitude is None else amplitude
+        if isinstance(k, bool) or not isinstance(k, (int, float, np.integer, np.floating)) \
+                or not (np.isfinite(k) and 0.0 < k <= 20.0):
+            raise ValueError(f"amplitude = {k!r} is outside the allowed range (0, 20] "
+                             "(multiples of the reference steer A)")
+        a_ref = swd_reference_steer(vehicle, vx0)
+        return Scenario(name, float(vx0), x0, t_final,
+                        {"amplitude": float(k) * a_ref, "amplitude_A": float(k),
+                         "reference_steer": a_ref, "bos": SWD_BOS,
+                         "cos": swd_end_of_steer(),
+                         "tb": 300.0 if name == "sine-with-dwell-brake" else 0.0}, None, L)
     if name == "step-steer-brake":
         d1 = 1.5 * exact_delta_max(vehicle, vx0, 300.0)
         return Scenario(name, float(vx0), x0, t_final, {"delta1": d1, "tb": 300.0}, None, L)

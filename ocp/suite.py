@@ -26,7 +26,7 @@ from .task import CONTROLLERS, MPCSettings
 
 __all__ = ["CONTROLLERS", "make_controller", "run_one", "run_suite", "summary_rows",
            "summary_csv", "summary_markdown", "SUMMARY_KEYS", "mismatch_study",
-           "controller_bound"]
+           "controller_bound", "controller_table", "controller_markdown"]
 
 #: Columns of the summary (after scenario, controller, vx).
 SUMMARY_KEYS = ("stable", "stopped_by", "max_sideslip_rad", "yaw_rate_rms_error",
@@ -36,7 +36,11 @@ SUMMARY_KEYS = ("stable", "stopped_by", "max_sideslip_rad", "yaw_rate_rms_error"
                 "brake_shortfall_Nms", "brake_shortfall_protection_Nms",
                 "brake_shortfall_fault_Nms", "path_deviation_m", "saturation_time_s",
                 "min_controller_bound_margin_rad", "max_slack", "failed_steps",
-                "nonconverged_solves", "stage_cost", "sideslip_estimate_error_rms_rad",
+                "nonconverged_solves", "control_steps", "deadline_misses",
+                "deadline_miss_share",
+                "iterate_steps", "stage_cost",
+                "yaw_rate_ratio_1s", "yaw_rate_ratio_175s", "lateral_displacement_m",
+                "sideslip_estimate_error_rms_rad",
                 "sideslip_estimate_error_max_rad", "mu_estimate_error_end", "mu_found_after_s",
                 "solve_time_ms_median", "solve_time_ms_p99", "solve_time_ms_max")
 
@@ -55,6 +59,17 @@ def make_controller(name: str, vehicle: Vehicle, bound: RegionBound | None,
         return c
     if name == "nmpc":
         return NMPC(vehicle, bound, _replace(st, region=True))
+    if name == "envelope":
+        from .envelope import envelope_constraints
+
+        c = NMPC(vehicle, None, _replace(st, region=False),
+                 state_constraints=envelope_constraints(vehicle))
+        c.name = "envelope"
+        return c
+    if name == "esc":
+        from .esc import ESC
+
+        return ESC(vehicle, None, st)
     raise ValueError(f"controller = {name!r} is not one of {', '.join(CONTROLLERS)}")
 
 
@@ -202,7 +217,9 @@ def summary_markdown(rows: Sequence[dict[str, Any]],
                                             "path_deviation_m", "failed_steps",
                                             "sideslip_estimate_error_max_rad",
                                             "mu_found_after_s",
-                                            "solve_time_ms_median", "solve_time_ms_p99")
+                                            "deadline_misses",
+                                            "solve_time_ms_median", "solve_time_ms_p99",
+                                            "solve_time_ms_max")
                      ) -> str:
     """A Markdown table of the chosen columns (units in the header)."""
     units = {"vx": "vx [m/s]", "max_sideslip_rad": "max abs sideslip [rad]",
@@ -213,7 +230,13 @@ def summary_markdown(rows: Sequence[dict[str, Any]],
              "brake_shortfall_Nms": "brake shortfall [N m s]",
              "path_deviation_m": "path deviation [m]", "max_slack": "max slack [rad]",
              "solve_time_ms_median": "step time median [ms]",
-             "solve_time_ms_p99": "step time p99 [ms]", "failed_steps": "fallback steps",
+             "solve_time_ms_p99": "step time p99 [ms]", "solve_time_ms_max": "step time max [ms]",
+             "failed_steps": "fallback steps", "deadline_misses": "deadline misses",
+             "iterate_steps": "iterate steps",
+             "yaw_rate_ratio_1s": "yaw-rate ratio 1.0 s", "yaw_rate_ratio_175s":
+             "yaw-rate ratio 1.75 s", "lateral_displacement_m": "lateral displacement [m]",
+             "stopping_distance_m": "stopping distance [m]",
+             "braking_distance_m": "braking distance [m]",
              "plant_mu": "road mu", "belief_mu": "controller mu",
              "sideslip_estimate_error_max_rad": "sideslip estimate max error [rad]",
              "mu_found_after_s": "mu found after [s]"}
@@ -222,6 +245,86 @@ def summary_markdown(rows: Sequence[dict[str, Any]],
     lines = [head, sep]
     for r in rows:
         lines.append("| " + " | ".join(_fmt(r.get(k)) for k in keys) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def controller_table(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One row per controller over its runs (summary rows, :func:`summary_rows`), in the
+    order they first appear: ``runs``, ``stable`` (how many), the largest
+    ``max_sideslip_rad``, the mean ``stopping_distance_m`` over the runs that stopped (and
+    how many did: ``stopped``), the mean ``braking_distance_m``, the mean
+    ``yaw_rate_rms_error``, the total ``time_outside_plant_region_s`` and
+    ``brake_shortfall_Nms``, the total ``deadline_misses`` and their share of all the
+    runs' ``control_steps`` (``deadline_miss_share``), and the step time's median of the
+    runs' medians, the largest p99 and the largest max [ms]."""
+    order: list[str] = []
+    by: dict[str, list[dict[str, Any]]] = {}
+    for r in rows:
+        if r["controller"] not in by:
+            order.append(r["controller"])
+            by[r["controller"]] = []
+        by[r["controller"]].append(r)
+    out = []
+    for c in order:
+        rs = by[c]
+
+        def vals(k: str, rs: list[dict[str, Any]] = rs) -> list[float]:
+            return [float(r[k]) for r in rs if r.get(k) is not None]
+
+        def mean(k: str) -> float | None:
+            v = vals(k)
+            return sum(v) / len(v) if v else None
+
+        def top(k: str) -> float | None:
+            v = vals(k)
+            return max(v) if v else None
+
+        steps = sum(int(r.get("control_steps") or 0) for r in rs)
+        misses = sum(int(r.get("deadline_misses") or 0) for r in rs)
+        med = sorted(vals("solve_time_ms_median"))
+        out.append({"controller": c, "runs": len(rs),
+                    "stable": sum(bool(r["stable"]) for r in rs),
+                    "max_sideslip_rad": top("max_sideslip_rad"),
+                    "stopping_distance_m": mean("stopping_distance_m"),
+                    "stopped": len(vals("stopping_distance_m")),
+                    "braking_distance_m": mean("braking_distance_m"),
+                    "yaw_rate_rms_error": mean("yaw_rate_rms_error"),
+                    "time_outside_plant_region_s": sum(vals("time_outside_plant_region_s")),
+                    "brake_shortfall_Nms": sum(vals("brake_shortfall_Nms")),
+                    "deadline_misses": misses,
+                    "deadline_miss_share": (misses / steps if steps else 0.0),
+                    "solve_time_ms_median": med[len(med) // 2] if med else None,
+                    "solve_time_ms_p99": top("solve_time_ms_p99"),
+                    "solve_time_ms_max": top("solve_time_ms_max")})
+    return out
+
+
+def controller_markdown(rows: Sequence[dict[str, Any]]) -> str:
+    """:func:`controller_table` as Markdown (units in the header; the braking distance, from
+    the driver's first braking to the end of the run: the scenarios' 200-300 N m stop no car
+    within their 8 s, so the stopping distance is in the table's data only)."""
+    tab = controller_table(rows)
+    keys = ["controller", "stable", "max_sideslip_rad", "braking_distance_m",
+            "yaw_rate_rms_error", "time_outside_plant_region_s",
+            "brake_shortfall_Nms", "deadline_misses", "solve_time_ms_median",
+            "solve_time_ms_p99", "solve_time_ms_max"]
+    head = ["controller", "stable runs", "max abs sideslip [rad]",
+            "mean braking distance [m]",
+            "mean yaw-rate rms error [rad/s]", "time outside the plant's region [s]",
+            "brake shortfall [N m s]", "deadline misses", "step time median [ms]",
+            "step time p99 [ms]", "step time max [ms]"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
+    for r in tab:
+        cells = []
+        for k in keys:
+            v = r[k]
+            if k == "stable":
+                cells.append(f"{v}/{r['runs']}")
+            elif k == "deadline_misses":
+                cells.append(f"{v} ({100 * r['deadline_miss_share']:.2g} %)")
+            else:
+                cells.append(_fmt(v))
+        lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 

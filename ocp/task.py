@@ -47,6 +47,10 @@ CONTROLLERS: dict[str, str] = {
     "ltv-noregion": "LTV-MPC without the region constraint",
     "ltv": "region-constrained LTV-MPC (OSQP by default)",
     "nmpc": "region-constrained NMPC (Ipopt, Gauss-Newton Hessian, compiled stages)",
+    "envelope": "baseline: envelope NMPC after Beal & Gerdes (yaw-rate and rear slip-angle "
+                "bounds, no region; the same solver)",
+    "esc": "baseline: ESC-like yaw-rate PI law on steering and brake release, ABS-like "
+           "lock limit (no model, no region)",
 }
 
 
@@ -164,6 +168,15 @@ class MPCSettings:
     nlp_tol : float
         NMPC tolerance (Ipopt ``tol``, sqpmethod's), default 1e-4: the closed-loop cost is
         the same to 5 digits as at 1e-5 on the scenarios, at 20 % less time.
+    nlp_acceptable_tol : float or None
+        Ipopt stops at the first iterate whose scaled optimality error is within this
+        (default 1e-2) and whose scaled constraint violation is within 1e-5
+        (``acceptable_iter = 1``): warm-started from the shifted plan, the NMPC's iterates
+        get there in 1-3 iterations. Measured on the sine with dwell at 35 m/s: the step's
+        p99 12 ms against 16 ms converging to ``nlp_tol``, 1 deadline miss against 104,
+        the yaw-rate error 0.0122 against 0.0128 rad/s; on brake-in-turn and the lane change
+        the closed-loop cost within 0.35 %. None: Ipopt's own acceptable test (15
+        iterations in a row), i.e. converge to ``nlp_tol``.
     nlp : {"ipopt", "sqp"}
         NMPC solver: Ipopt (warm-started) or CasADi's ``sqpmethod`` with piqp as its QP
         back-end (OSQP inside ``sqpmethod`` does not converge on these QPs, measured at 20
@@ -202,6 +215,15 @@ class MPCSettings:
         is released as an ABS would (:func:`vehstab.ocp.safety.brake_cap`).
     faults : tuple of str
         Injected faults, ``KIND@T0-T1`` (:mod:`vehstab.ocp.faults`; default none).
+    deadline_ms : float or None
+        The step's deadline [ms] (default None: 0.75 of the control period, 15 ms at
+        50 Hz; ``inf``: none, iteration caps only). Enforced by the solver's own time limit
+        where it has one (Ipopt ``max_wall_time``, OSQP ``time_limit``, set from the time
+        the step has left), and checked around the whole step where it has not
+        (sqpmethod, piqp: a late answer is counted as a miss and still applied). At the
+        deadline the controller applies the solver's current iterate where its first input
+        meets the limits, the rates and the region (:attr:`Fallback.ITERATE`), else its
+        fallback (:mod:`vehstab.ocp.safety`).
     solver_options : dict
         Passed unchanged to the back-end (OSQP settings, CasADi conic / nlpsol options).
     """
@@ -217,6 +239,7 @@ class MPCSettings:
     nlp_max_iter: int = 200
     eps: float = 1e-5
     nlp_tol: float = 1e-4
+    nlp_acceptable_tol: float | None = 1e-2
     nlp: str = "ipopt"
     discretization: str = "rk4"
     hessian: str = "gauss-newton"
@@ -224,6 +247,7 @@ class MPCSettings:
     actuators: ActuatorSettings = field(default_factory=ActuatorSettings)
     lock_margin: float = 0.1
     faults: tuple[str, ...] = ()
+    deadline_ms: float | None = None
     solver_options: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -268,6 +292,8 @@ class MPCSettings:
                              "integer >= 1")
         _positive("MPCSettings", "eps", self.eps)
         _positive("MPCSettings", "nlp_tol", self.nlp_tol)
+        if self.nlp_acceptable_tol is not None:
+            _positive("MPCSettings", "nlp_acceptable_tol", self.nlp_acceptable_tol)
         if not isinstance(self.limits, Limits):
             raise ValueError("MPCSettings.limits must be a Limits")
         if not isinstance(self.weights, Weights):
@@ -284,6 +310,13 @@ class MPCSettings:
         if not (taus == (0.0, 0.0) or min(taus) >= 0.01):
             raise ValueError(f"MPCSettings.actuators: the lags {taus} s must both be 0 (no "
                              "lag) or both at least 0.01 s (the prediction's RK4 resolves them)")
+        if self.deadline_ms is not None:
+            v = self.deadline_ms
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) \
+                    or not (v > 0 and not np.isnan(v)):
+                raise ValueError(f"MPCSettings.deadline_ms = {v!r} is outside the allowed "
+                                 "range (0, inf] ms (None: 0.75 of the control period)")
+            object.__setattr__(self, "deadline_ms", float(v))
         if isinstance(self.faults, str):
             raise ValueError("MPCSettings.faults must be a tuple of KIND@T0-T1 strings")
         from .faults import parse_faults
@@ -307,6 +340,11 @@ class MPCSettings:
         d = dataclasses.asdict(self)
         d["faults"] = list(self.faults)
         return d
+
+    @property
+    def deadline_s(self) -> float:
+        """The step's deadline [s] (``inf``: none)."""
+        return 0.75 * self.dt if self.deadline_ms is None else self.deadline_ms / 1e3
 
     @property
     def fault_list(self) -> tuple[Any, ...]:
@@ -347,11 +385,13 @@ class Fallback(str, enum.Enum):
     """Which input a controller applied when it did not use its solution: ``NONE`` (the
     solution was used), ``SHIFTED_PLAN`` (the previous plan, shifted by one step) or
     ``SAFE_INPUT`` (the driver's request, the steering clipped to the region's bound, both
-    rate-limited)."""
+    rate-limited) or ``ITERATE`` (the solver's current iterate when the deadline stopped
+    it, its first input checked against the limits, the rates and the region)."""
 
     NONE = ""
     SHIFTED_PLAN = "shifted_plan"
     SAFE_INPUT = "safe_input"
+    ITERATE = "iterate"
 
     def __bool__(self) -> bool:  # "was a fallback used?"
         return self is not Fallback.NONE
@@ -380,6 +420,9 @@ class StepInfo:
     step_time_s : float
         Wall time of the whole ``step`` [s] (linearisation included).
     plan_u : ndarray (N, 2)
+    deadline_missed : bool
+        The step missed its deadline: the solver was stopped by it, or the whole step took
+        longer (:attr:`MPCSettings.deadline_ms`).
     """
 
     outcome: SolveOutcome | None
@@ -390,6 +433,7 @@ class StepInfo:
     area_given_up: np.ndarray
     step_time_s: float
     plan_u: np.ndarray
+    deadline_missed: bool = False
 
 
 @dataclass(frozen=True)

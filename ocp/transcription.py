@@ -7,6 +7,13 @@ state, the previous input, references, speeds) are OCP *parameters*, so the NLP 
 once and each solve only passes numbers; solves are warm-started from the previous solution
 shifted by one stage.
 
+State constraints (:class:`StateConstraint`, :meth:`MultipleShootingOCP.state_constraints`)
+are rows ``h(x, u, p) <= 0`` on the state at the end of each stage (``"path"``: ``x_1 ..
+x_N``) or on the last state only (``"terminal"``), relaxed by one shared slack per stage;
+:func:`state_constraint_rows` writes them, so a stage Function of
+:meth:`MultipleShootingOCP.build_stagewise` uses the same formula (the terminal rows there
+are weighted by a stage parameter that is 1 at the last stage, 0 elsewhere).
+
 A user's own OCP on the vehicle in ten lines (run as a test)::
 
     from vehstab.ocp import MultipleShootingOCP, rk4_step
@@ -35,7 +42,57 @@ import numpy as np
 from vehstab.core.outcome import SolveOutcome, casadi_outcome, ipopt_outcome
 from vehstab.core.status import Status
 
-__all__ = ["MultipleShootingOCP", "OCPSolver", "OCPSolution"]
+__all__ = ["MultipleShootingOCP", "OCPSolver", "OCPSolution", "StateConstraint",
+           "state_constraint_rows", "terminal_flags"]
+
+#: Where a state constraint acts.
+STATE_CONSTRAINT_WHERE = ("path", "terminal")
+
+
+@dataclass(frozen=True)
+class StateConstraint:
+    """Rows ``fn(x, u, p) <= 0`` on the predicted state.
+
+    Attributes
+    ----------
+    fn : callable
+        ``(x, u, p) -> rows``: ``x`` the state at the end of the stage, ``u`` the stage's
+        input (physical units, CasADi symbols), ``p`` the model's parameters; the rows are
+        in the constraint's own units (a slack of ``s`` relaxes every row by ``s``).
+    where : {"path", "terminal"}
+        ``path``: at every stage's end state ``x_1 .. x_N``; ``terminal``: at ``x_N`` only.
+    name : str
+    """
+
+    fn: Callable[[Any, Any, Any], Any]
+    where: str = "path"
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        if not callable(self.fn):
+            raise TypeError(f"StateConstraint.fn must be callable, got {type(self.fn).__name__}")
+        if self.where not in STATE_CONSTRAINT_WHERE:
+            raise ValueError(f"StateConstraint.where = {self.where!r} must be 'path' or "
+                             "'terminal'")
+
+
+def state_constraint_rows(constraints: Sequence[StateConstraint], x_next: Any, u: Any,
+                          p: Any, terminal: Any) -> Any:
+    """The rows ``<= 0`` of ``constraints`` at one stage: each constraint's ``fn(x_next,
+    u, p)``, a terminal one's multiplied by ``terminal`` (1 at the last stage, 0 before:
+    its rows are then 0, met). One formula for the expanded and the stagewise builds."""
+    rows = []
+    for c in constraints:
+        e = ca.vertcat(c.fn(x_next, u, p))
+        rows.append(e * terminal if c.where == "terminal" else e)
+    return ca.vertcat(*rows) if rows else ca.DM(0, 1)
+
+
+def terminal_flags(N: int) -> np.ndarray:
+    """The stage parameter of the terminal rows: 0 at stages 0..N-2, 1 at N-1."""
+    out = np.zeros(N)
+    out[-1] = 1.0
+    return out
 
 @dataclass(frozen=True)
 class OCPSolution:
@@ -175,6 +232,23 @@ class MultipleShootingOCP:
             raise ValueError(f"soft = {soft!r} must be a positive weight or None")
         self._paths.append((fn, lb, ub, soft))
         return self
+
+    def state_constraints(self, constraints: Sequence[StateConstraint], soft: float
+                          ) -> MultipleShootingOCP:
+        """``h(x, u, p) <= 0`` for each :class:`StateConstraint`, on ``x_1 .. x_N``
+        (``path``) or ``x_N`` (``terminal``), relaxed by one slack per stage costing
+        ``soft`` per unit (exact L1 penalty)."""
+        cons = tuple(constraints)
+        for c in cons:
+            if not isinstance(c, StateConstraint):
+                raise TypeError(f"constraints must be StateConstraint, got {type(c).__name__}")
+        if not cons:
+            return self
+        N = self.N
+        return self.path_constraint(
+            lambda x, u, k: state_constraint_rows(cons, self.x(k + 1), u, self._p,
+                                                  1.0 if k == N - 1 else 0.0),
+            -np.inf, 0.0, soft=soft)
 
     # ----------------------------------------------------------------- build
     def build(self, solver: str = "ipopt", options: dict[str, Any] | None = None, *,

@@ -144,7 +144,9 @@ def test_stability_criterion():
 def test_suite_is_deterministic(bound_cache):
     from vehstab.region import BoundSettings
 
-    kw = dict(bound_settings=BoundSettings(**TEST_BOUND), cache=bound_cache, t_final=2.5)
+    # no deadline: a run where one fires depends on the machine's timing
+    kw = dict(bound_settings=BoundSettings(**TEST_BOUND), cache=bound_cache, t_final=2.5,
+              settings=MPCSettings(deadline_ms=float("inf")))
     a = summary_rows(run_suite(["step-steer-brake"], ["ltv", "driver"], [40.0], **kw))
     b = summary_rows(run_suite(["step-steer-brake"], ["ltv", "driver"], [40.0], **kw))
     strip = [{k: v for k, v in r.items() if not k.startswith("solve_time")} for r in a]

@@ -270,7 +270,7 @@ def test_fallback_under_injected_failure(bound):
 
 @pytest.mark.parametrize("qp", ["osqp", "piqp"])
 def test_qp_backends_agree(bound, qp, act):
-    st = MPCSettings(horizon=10, qp=qp, eps=1e-8, actuators=act)
+    st = MPCSettings(horizon=10, qp=qp, eps=1e-8, actuators=act, deadline_ms=np.inf)
     mpc = LTVMPC(bound=bound, settings=st)
     _, u, info = _drive(mpc, 10)
     ref = LTVMPC(bound=bound, settings=dataclasses.replace(st, qp="osqp"))
@@ -281,7 +281,7 @@ def test_qp_backends_agree(bound, qp, act):
 
 def test_nmpc_meets_the_region_constraint_and_matches_ltv(bound, act):
     sc = scenario("brake-in-turn", 40.0)
-    st = MPCSettings(horizon=15, actuators=act)
+    st = MPCSettings(horizon=15, actuators=act, deadline_ms=np.inf)  # convergence, not time
     n = NMPC(bound=bound, settings=st)
     from vehstab.models import HybridPlant
 
@@ -308,7 +308,8 @@ def test_nmpc_exact_and_gauss_newton_hessians_agree(bound):
     x = [40.0, -0.3, 0.04, w, w]
     us = []
     for h in ("gauss-newton", "exact"):
-        n = NMPC(bound=bound, settings=MPCSettings(horizon=10, hessian=h, nlp_tol=1e-9))
+        n = NMPC(bound=bound, settings=MPCSettings(horizon=10, hessian=h, nlp_tol=1e-9,
+                                                   nlp_acceptable_tol=None, deadline_ms=np.inf))
         u, info = n.step(0.0, x, DriverRequest(0.03, 300.0))
         assert info.outcome.ok
         us.append(u)
@@ -386,7 +387,8 @@ def test_nmpc_modes_give_the_same_input(bound):
     x = [40.0, -0.3, 0.04, w, w]
     us = {}
     for m in ("compiled", "interpreted", "expanded"):
-        n = NMPC(bound=bound, settings=MPCSettings(horizon=10, nlp_functions=m, nlp_tol=1e-9))
+        n = NMPC(bound=bound, settings=MPCSettings(horizon=10, nlp_functions=m, nlp_tol=1e-9,
+                                                   nlp_acceptable_tol=None, deadline_ms=np.inf))
         u, info = n.step(0.0, x, DriverRequest(0.03, 300.0))
         assert info.outcome.ok, m
         us[m] = u

@@ -70,6 +70,7 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
     from vehstab.ocp import MPCSettings, scenario
     from vehstab.ocp.suite import (
         controller_bound,
+        controller_markdown,
         mismatch_study,
         run_suite,
         summary_csv,
@@ -202,12 +203,17 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
                 failed.append(f"{r.scenario} {r.controller} {r.vx0:g} m/s: {r.message}")
         write_json(tmp / "summary.json", {"metadata": meta, "runs": rows})
         (tmp / "summary.csv").write_text(summary_csv(rows))
-        (tmp / "summary.md").write_text(summary_markdown(rows))
+        md = summary_markdown(rows)
+        if not single:  # one table, controller by controller, over the runs
+            md += "\n" + controller_markdown(rows)
+        (tmp / "summary.md").write_text(md)
     if args.json:
         print(_dumps({"runs": rows} if not single else
                          {"runs": rows, "metrics": results[0].metrics}))
     else:
         sys.stdout.write(summary_markdown(rows))
+        if not single:
+            sys.stdout.write("\n" + controller_markdown(rows))
         print(f"wrote {args.out}/summary.csv, summary.md, summary.json and "
               f"{'run.csv, metrics.json' if single else 'one folder per run'}"
               + (" with figures" if args.plot else ""))
