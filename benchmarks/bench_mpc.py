@@ -79,12 +79,17 @@ class DoMPCController:
             opts.update({"ipopt.warm_start_init_point": "yes",
                          "ipopt.warm_start_bound_push": 1e-8,
                          "ipopt.warm_start_mult_bound_push": 1e-8})
-        if equal_options:  # vehstab's NMPC's own Ipopt options (ocp/transcription.py)
+        if equal_options:  # vehstab's NMPC's own Ipopt options (ocp/transcription.py,
+            # ocp/nmpc.py: the acceptable stop), without a deadline on either side
             opts.update({"ipopt.tol": settings.nlp_tol, "ipopt.acceptable_tol":
                          10 * settings.nlp_tol, "ipopt.mu_init": 1e-3,
                          "ipopt.mu_strategy": "adaptive",
                          "ipopt.max_iter": settings.nlp_max_iter,
                          "ipopt.linear_solver": "mumps"})
+            if settings.nlp_acceptable_tol is not None:
+                opts.update({"ipopt.acceptable_iter": 1,
+                             "ipopt.acceptable_tol": settings.nlp_acceptable_tol,
+                             "ipopt.acceptable_constr_viol_tol": 1e-5})
         mpc.set_param(n_horizon=st.horizon, t_step=st.dt, store_full_solution=False,
                       nlpsol_opts=opts)
         vx, vy, r = xs[0], xs[1], xs[2]
@@ -166,8 +171,15 @@ def main() -> None:
     sc = scenario("brake-in-turn", args.vx, car, args.t_final)
     # ideal runs (perfect information, commands that act at once): what do-mpc's NMPC is
     # given too; the realistic run's cost against this one is in bench_realcar.py
-    st = MPCSettings(actuators=ActuatorSettings.none())
+    # no deadline here: do-mpc has none, the comparison is of speed and cost at equal
+    # options (bench_realtime.py measures the deadlines)
+    st = MPCSettings(actuators=ActuatorSettings.none(), deadline_ms=float("inf"))
     rep = dataclasses.replace
+    # the converse: vehstab's NMPC given Ipopt's defaults, as do-mpc runs them (tol 1e-8,
+    # monotone barrier from mu 0.1, no warm start of the point, 15 acceptable iterations)
+    dompc_opts = rep(st, nlp_tol=1e-8, nlp_acceptable_tol=None, solver_options={"ipopt": {
+        "mu_strategy": "monotone", "mu_init": 0.1, "warm_start_init_point": "no",
+        "acceptable_tol": 1e-6}})
     runs = [("LTV-MPC, OSQP", lambda: LTVMPC(car, table, st)),
             ("LTV-MPC, piqp", lambda: LTVMPC(car, table, rep(st, qp="piqp"))),
             ("NMPC, Ipopt (Gauss-Newton)", lambda: NMPC(car, table, st)),
@@ -177,7 +189,8 @@ def main() -> None:
                 st, nlp_functions="interpreted"))),
             ("NMPC, Ipopt (exact Hessian)", lambda: NMPC(car, table,
                                                            rep(st, hessian="exact"))),
-            ("NMPC, SQP + piqp", lambda: NMPC(car, table, rep(st, nlp="sqp")))]
+            ("NMPC, SQP + piqp", lambda: NMPC(car, table, rep(st, nlp="sqp"))),
+            ("NMPC, do-mpc's Ipopt options", lambda: NMPC(car, table, dompc_opts))]
     if not args.skip_dompc:
         try:
             import do_mpc  # noqa: F401
@@ -237,6 +250,10 @@ def main() -> None:
         if de is not None:
             print(f"do-mpc with vehstab's Ipopt options median / NMPC median: "
                   f"{de[0] / nm[0]:.1f}x, cost ratio NMPC / do-mpc {nm[2] / de[2]:.4f}")
+        nd = res.get("NMPC, do-mpc's Ipopt options")
+        if nd is not None:
+            print(f"do-mpc defaults median / NMPC with do-mpc's Ipopt options median: "
+                  f"{d0[0] / nd[0]:.1f}x, cost ratio NMPC / do-mpc {nd[2] / d0[2]:.4f}")
         ex = res.get("NMPC, Ipopt (GN, expanded SX)")
         if ex is not None:
             print(f"NMPC expanded SX median / compiled stages median: {ex[0] / nm[0]:.2f}x, "
