@@ -59,12 +59,13 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
     from vehstab.ocp.task import CONTROLLERS
 
     if args.list:
+        width = max(map(len, [*SCENARIOS, *CONTROLLERS]))
         print("scenarios:")
         for k, v in SCENARIOS.items():
-            print(f"  {k:18s} {v}")
+            print(f"  {k:{width}s} {v}")
         print("controllers:")
         for k, v in CONTROLLERS.items():
-            print(f"  {k:18s} {v}")
+            print(f"  {k:{width}s} {v}")
         return 0
     from vehstab.core.io import result_metadata, write_json
     from vehstab.ocp import MPCSettings, scenario
