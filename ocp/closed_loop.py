@@ -41,6 +41,7 @@ from .metrics import (
     lock_times,
     longest_stretch,
     min_margin,
+    percentiles,
     rms,
     swd_metrics,
     time_outside,
@@ -610,14 +611,10 @@ def metrics(res: ClosedLoopResult, controller: Any, sc: Scenario,
                                                                      None)
     if truth is not None:
         mus = None if res.road_mu is None else res.road_mu[:-1]
-        ref = yaw_rate_reference(res.driver[:-1, 0], res.x[:-1, 0], truth, mu=None) \
-            if mus is None else np.array([float(yaw_rate_reference(dd, vv, truth, mu=mm))
-                                          for dd, vv, mm in zip(res.driver[:-1, 0],
-                                                                res.x[:-1, 0], mus,
-                                                                strict=True)])
-        err = res.x[:-1, 2] - ref
+        ref = yaw_rate_reference(res.driver[:-1, 0], res.x[:-1, 0], truth, mu=mus)
     else:
-        err = res.x[:-1, 2] - res.r_ref[:-1]
+        ref = res.r_ref[:-1]
+    err = res.x[:-1, 2] - ref
     st = res.solve_time_s[1:-1] * 1e3  # first call excluded
     st = st[np.isfinite(st)]
     speed = np.hypot(res.x[:, 0], res.x[:, 1])
@@ -670,9 +667,6 @@ def metrics(res: ClosedLoopResult, controller: Any, sc: Scenario,
              "no_long_wheel_lock": bool(max(locks["longest"], longest_slide) <= MAX_LOCK_S),
              "ended_normally": res.stopped_by in (StoppedBy.END_TIME, StoppedBy.LOW_SPEED)}
 
-    def q(a: np.ndarray, p: float) -> float | None:
-        return float(np.percentile(a, p)) if a.size else None
-
     m: dict[str, Any] = {
         "stable": all(parts.values()),
         "stable_parts": parts,
@@ -685,8 +679,7 @@ def metrics(res: ClosedLoopResult, controller: Any, sc: Scenario,
         "stopping_distance_m": stop_dist if res.stopped_by is StoppedBy.LOW_SPEED else None,
         "final_speed_mps": float(speed[-1]),
         "duration_s": float(res.t[-1]),
-        "solve_time_ms": {"median": q(st, 50), "p90": q(st, 90), "p99": q(st, 99),
-                          "max": float(np.max(st)) if st.size else None},
+        "solve_time_ms": percentiles(st),
         "failed_steps": int(np.sum(fb)),
         "control_steps": int(res.t.size - 1),
         "deadline_misses": int(np.sum(res.missed[:-1])),
@@ -706,7 +699,7 @@ def metrics(res: ClosedLoopResult, controller: Any, sc: Scenario,
         "brake_shortfall_fault_Nms": short_fault,
         "brake_shortfall_actuators_Nms": short_act,
         "max_slack": float(np.nanmax(res.slack)) if res.slack.size else 0.0,
-        "stage_cost": stage_cost(res, controller),
+        "stage_cost": stage_cost(res, _weights(controller), ref),
     }
     m.update(estimation_metrics(res, plant_vehicle))
     m.update(manoeuvre_metrics(res, sc))
@@ -771,20 +764,28 @@ def estimation_metrics(res: ClosedLoopResult, plant_vehicle: Vehicle | None
             "mu_found_after_s": found}
 
 
-def stage_cost(res: ClosedLoopResult, controller: Any) -> float | None:
-    """The task's stage cost summed over the plant's trajectory (per control step)."""
+def _weights(controller: Any) -> Any:
+    """The task's weights: the controller's settings', else the default ones."""
     cs = getattr(controller, "settings", None)
     if cs is None:
         from .task import MPCSettings
 
         cs = MPCSettings()
-    W = cs.weights
+    return cs.weights
+
+
+def stage_cost(res: ClosedLoopResult, weights: Any, r_ref: Any) -> float | None:
+    """The task's stage cost with ``weights`` (:class:`~vehstab.ocp.task.Weights`) summed
+    over the plant's trajectory (per control step), the yaw-rate term against ``r_ref``
+    [rad/s] per step: the driver's intent on the true road (:func:`metrics`), not the
+    reference the controller computed for itself."""
+    W = weights
     x, u, d = res.x[:-1], res.u[:-1], res.driver[:-1]
     if x.shape[0] < 2:
         return None
     beta = x[:, 1] / np.maximum(np.abs(x[:, 0]), 1.0)
     du = np.diff(np.vstack([u[:1], u]), axis=0)
-    c = (((x[:, 2] - res.r_ref[:-1]) / W.yaw_rate) ** 2 + (beta / W.sideslip) ** 2
+    c = (((x[:, 2] - np.asarray(r_ref, float)) / W.yaw_rate) ** 2 + (beta / W.sideslip) ** 2
          + ((u[:, 0] - d[:, 0]) / W.delta) ** 2 + ((u[:, 1] - d[:, 1]) / W.tb) ** 2
          + (du[:, 0] / W.delta_rate) ** 2 + (du[:, 1] / W.tb_rate) ** 2)
     return float(np.sum(c))

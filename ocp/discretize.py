@@ -17,12 +17,14 @@ from __future__ import annotations
 
 import math
 from functools import cache
+from typing import Any
 
 import casadi as ca
 
 from vehstab.models import ModelForm, build_model
 
-__all__ = ["substeps", "rk4_step", "actuated_rk4_step", "collocation_step", "discrete_step",
+__all__ = ["substeps", "rk4_step", "rk4_substeps", "actuated_rk4_step", "collocation_step",
+           "discrete_step",
            "WHEEL_RATE"]
 
 #: Magnitude of the stiff wheel eigenvalue times speed, ``|lambda| vx`` [m/s^2], with a
@@ -52,16 +54,23 @@ def rk4_step(form: ModelForm | str, h: float, n_sub: int) -> ca.Function:
     x = ca.SX.sym("x", model.n_x)
     u = ca.SX.sym("u", 2)
     p = ca.SX.sym("p", model.n_p)
+    xk = rk4_substeps(lambda xx: model.f(xx, u, p), x, h, n_sub)
+    return ca.Function(f"rk4_{model.form.value}_{n_sub}", [x, u, p], [xk], ["x", "u", "p"],
+                       ["x_next"])
+
+
+def rk4_substeps(f: Any, x: Any, h: float, n_sub: int) -> Any:
+    """``n_sub`` classic RK4 steps of ``h / n_sub`` [s] of ``dx/dt = f(x)`` from ``x`` (CasADi
+    expressions): the one RK4 formula of the controllers' and the estimator's models."""
     hs = h / n_sub
     xk = x
     for _ in range(n_sub):
-        k1 = model.f(xk, u, p)
-        k2 = model.f(xk + 0.5 * hs * k1, u, p)
-        k3 = model.f(xk + 0.5 * hs * k2, u, p)
-        k4 = model.f(xk + hs * k3, u, p)
+        k1 = f(xk)
+        k2 = f(xk + 0.5 * hs * k1)
+        k3 = f(xk + 0.5 * hs * k2)
+        k4 = f(xk + hs * k3)
         xk = xk + hs / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return ca.Function(f"rk4_{model.form.value}_{n_sub}", [x, u, p], [xk], ["x", "u", "p"],
-                       ["x_next"])
+    return xk
 
 
 @cache
@@ -87,14 +96,7 @@ def actuated_rk4_step(h: float, n_sub: int, tau_steer: float, tau_brake: float
         a = xx[model.n_x:]
         return ca.vertcat(model.f(xx[:model.n_x], a, p), lag_rates(a, c, act))
 
-    hs = h / n_sub
-    xk = x
-    for _ in range(n_sub):
-        k1 = f(xk)
-        k2 = f(xk + 0.5 * hs * k1)
-        k3 = f(xk + 0.5 * hs * k2)
-        k4 = f(xk + hs * k3)
-        xk = xk + hs / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    xk = rk4_substeps(f, x, h, n_sub)
     return ca.Function(f"rk4_actuated_{n_sub}", [x, c, p], [xk], ["x", "u", "p"], ["x_next"])
 
 

@@ -44,10 +44,10 @@ def _peak_angle(By: float, Cy: float, Ey: float) -> float:
         bs = By * a
         return -float(np.sin(Cy * np.arctan(bs - Ey * (bs - np.arctan(bs)))))
 
-    # the first maximum lies where C atan(.) = pi/2: below it the curve rises
-    hi = 1.5
-    res = minimize_scalar(neg, bounds=(1e-6, hi), method="bounded",
-                          options={"xatol": 1e-10})
+    res = minimize_scalar(neg, bounds=(1e-6, 1.5), method="bounded", options={"xatol": 1e-10})
+    if not res.success or -res.fun < 0.999:  # the peak of sin(.) is 1
+        raise RuntimeError(f"the rear tyre's peak slip angle was not found (B = {By:g}, "
+                           f"C = {Cy:g}, E = {Ey:g}: {res.message})")
     return float(res.x)
 
 

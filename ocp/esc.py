@@ -174,7 +174,10 @@ class ESC:
         _, cap_now = brake_cap(x, np.r_[actual[0], u_prev[1]], self.vehicle, st, band[0])
         u = rate_limit(u, u_prev, st.limits, st.dt)
         u[1] = min(u[1], cap_now)
+        first = self._u_prev is None
         self._u_prev = u.copy()
+        elapsed = time.perf_counter() - t0
+        # the deadline holds for it too (a check around the step: it has no solver)
         info = StepInfo(None, Fallback.NONE, float("nan"), np.zeros(1), r_ref, np.zeros(1),
-                        time.perf_counter() - t0, u[None, :].copy())
+                        elapsed, u[None, :].copy(), not first and elapsed > st.deadline_s)
         return u, info

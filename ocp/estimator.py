@@ -51,7 +51,7 @@ from vehstab.core.settings import check_keys, typed
 from vehstab.models import Vehicle, build_model, paper_vehicle, param_names
 from vehstab.models.sensors import SensorSettings, specific_forces
 
-from .discretize import substeps
+from .discretize import rk4_substeps, substeps
 
 __all__ = ["EKFSettings", "EKF", "Estimate", "STATE_NAMES"]
 
@@ -170,14 +170,7 @@ def _step_function(dt: float, n_sub: int, sensors: tuple[float, ...], q: tuple[f
     p = ca.SX.sym("p", model.n_p)
     x, b, mu = z[:5], z[5], z[6]
     pm = ca.vertcat(p[:_MU], mu, p[_MU + 1:])
-    h = dt / n_sub
-    xk = x
-    for _ in range(n_sub):
-        k1 = model.f(xk, u, pm)
-        k2 = model.f(xk + 0.5 * h * k1, u, pm)
-        k3 = model.f(xk + 0.5 * h * k2, u, pm)
-        k4 = model.f(xk + h * k3, u, pm)
-        xk = xk + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    xk = rk4_substeps(lambda xx: model.f(xx, u, pm), x, dt, n_sub)
     zp = ca.vertcat(xk, b, mu)
     A = ca.jacobian(zp, z)
     Bu = ca.jacobian(zp, u)

@@ -277,7 +277,7 @@ class LTVMPC:
         ub[0, 1] = min(ub[0, 1], cap_now)
         tb0 = time.perf_counter()
         new_fn = n_sub not in self._funcs
-        fresh = new_fn or getattr(self, "_backend", None) is None
+        fresh = self._backend is None  # the run's first solve sets the back-end up
         roll, lin = self._functions(n_sub)
         built = time.perf_counter() - tb0 if new_fn else 0.0  # a one-off build is not timed
         xb_next = np.asarray(roll(x, ub.T, self.p))          # (5, N): xb_1..xb_N
@@ -309,16 +309,15 @@ class LTVMPC:
             u = U[0].copy()
             if late:
                 fallback = Fallback.ITERATE
-                self.n_nonconverged += 1
-                self.n_fallbacks += 1
         else:
-            self.n_nonconverged += 1
-            self.n_fallbacks += 1
             S = np.zeros(N)
             u, self._plan_u, fallback = fallback_input(self._plan_u, x, request, u_prev, st,
                                                        self.bound, self._plan_age, cap_now,
                                                        self._band)
             self._plan_age += 1
+        if fallback:  # an iterate or a fallback: the solve did not converge
+            self.n_nonconverged += 1
+            self.n_fallbacks += 1
         self._u_prev = u.copy()
         self.pred.issued(u)
         delta_max = float(held_bound(self.bound, x[0], u[1], self._band)) \

@@ -382,16 +382,15 @@ class NMPC:
                 slack = np.max(sol.slack, axis=1)
             if iterate:
                 fallback = Fallback.ITERATE
-                self.n_nonconverged += 1
-                self.n_fallbacks += 1
         else:
-            self.n_nonconverged += 1
-            self.n_fallbacks += 1
             u, self._plan_u, fallback = fallback_input(self._plan_u, x, request, u_prev, st,
                                                        self.bound, self._plan_age, cap_now,
                                                        band)
             self._plan_age += 1
             solver.reset()
+        if fallback:  # an iterate or a fallback: the solve did not converge
+            self.n_nonconverged += 1
+            self.n_fallbacks += 1
         u[0] = float(np.clip(u[0], -lim.delta, lim.delta))
         u[1] = float(np.clip(u[1], 0.0, min(lim.tb_max, cap_now)))
         self._u_prev = u.copy()

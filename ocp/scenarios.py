@@ -154,6 +154,9 @@ def _swd_reference(vdict_key: str, vx: float, share: float) -> float:
 
     def lateral(delta: float) -> float:
         e = solve_equilibrium(vx, delta, 0.0, v)  # from the linear single-track state
+        if not e.stable:
+            raise RuntimeError(f"sine with dwell: the steady turn at {delta:.5g} rad and "
+                               f"{vx:g} m/s is not stable: no reference steer there")
         return float(vx * e.x[2]) - a_ref  # steady state: a_y = vx r
 
     d0 = a_ref / vx**2 * L * (1.0 + v.understeer_gradient * vx**2)  # linear single track

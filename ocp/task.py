@@ -472,14 +472,14 @@ def max_lateral_acceleration(vehicle: Vehicle) -> float:
 
 
 def yaw_rate_reference(delta: Any, vx: Any, vehicle: Vehicle, share: float = 0.85,
-                       mu: float | None = None) -> np.ndarray:
+                       mu: Any = None) -> np.ndarray:
     """Steady-state yaw rate [rad/s] for steering ``delta`` [rad] at ``vx`` [m/s], limited to
     ``share * a_max / vx``; on the road ``mu`` (default the vehicle's own: the cornering
-    stiffnesses and the grip scale with it)."""
+    stiffnesses and the grip scale with it; broadcast with ``delta`` and ``vx``)."""
     delta, vx = np.broadcast_arrays(np.asarray(delta, float), np.asarray(vx, float))
     v = np.maximum(vx, 0.5)
     L = vehicle.lf + vehicle.lr
-    s = 1.0 if mu is None else float(mu) / vehicle.mu
+    s = 1.0 if mu is None else np.asarray(mu, float) / vehicle.mu
     r = v * delta / (L * (1.0 + vehicle.understeer_gradient / s * v**2))
     lim = share * max_lateral_acceleration(vehicle) * s / v
     return np.clip(r, -lim, lim)

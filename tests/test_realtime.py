@@ -96,6 +96,12 @@ def test_swd_metrics_by_hand():
     assert m["yaw_rate_ratio_175s"] == pytest.approx(1 - (cos + 1.75 - 2.2) /
                                                      (cos + 2 - 2.2), abs=1e-9)
     assert m["lateral_displacement_m"] == pytest.approx(0.5 * 1.07**2, rel=1e-3)
+    # the mirror manoeuvre (steering to the other side first): the same ratios, the peak
+    # and the displacement mirrored
+    mir = swd_metrics(t, -r, -Y, bos, t_sign, cos, 1.0)
+    assert mir["yaw_rate_peak_radps"] == pytest.approx(0.2)
+    assert mir["yaw_rate_ratio_1s"] == pytest.approx(m["yaw_rate_ratio_1s"], abs=1e-12)
+    assert mir["lateral_displacement_m"] == pytest.approx(m["lateral_displacement_m"])
     short = swd_metrics(t[t <= 3.5], r[t <= 3.5], Y[t <= 3.5], bos, t_sign, cos, -1.0)
     assert short["yaw_rate_ratio_1s"] is None and short["lateral_displacement_m"] is not None
 
@@ -118,6 +124,11 @@ def test_usable_iterate_by_hand(bound):
     near = np.array([dmax - 0.002, 300.0])
     assert usable_iterate(near + [0.001, 0], near, x, st, bound, 900.0)
     assert not usable_iterate(near + [0.003, 0], near, x, st, bound, 900.0)
+    # a negative steer: the same bound on the other side, the same rate
+    neg = near * [-1, 1]
+    assert usable_iterate(neg - [0.001, 0], neg, x, st, bound, 900.0)
+    assert not usable_iterate(neg - [0.003, 0], neg, x, st, bound, 900.0)
+    assert not usable_iterate([-0.0151, 300.0], [-0.005, 300.0], x, st, None, 900.0)
 
 
 def test_deadline_setting_is_checked():
@@ -302,6 +313,13 @@ def test_esc_holds_the_car_the_driver_spins(bound):
     du = np.abs(np.diff(esc.u[:, 0])) / st.dt
     assert np.all(du <= st.limits.delta_rate + 1e-9)
     assert esc.metrics["time_outside_controller_bound_s"] is None  # it knows no region
+    # its deadline is checked around the step: a deadline below any step's time is missed
+    # at every step but the first
+    late = ESC(CAR, None, dataclasses.replace(st, deadline_ms=1e-6))
+    req = DriverRequest(0.01, 100.0)
+    x = np.array([30.0, 0.0, 0.0, 100.0, 100.0])
+    assert [late.step(0.02 * k, x, req)[1].deadline_missed for k in range(3)] == \
+        [False, True, True]
 
 
 def test_controller_table_by_hand():
@@ -332,3 +350,42 @@ def test_controller_table_by_hand():
     assert (b["stable"], b["stopped"], b["stopping_distance_m"]) == (0, 1, 70.0)
     md = controller_markdown(rows)
     assert "| a | 3/3 |" in md and "| b | 0/1 |" in md
+
+
+def test_stage_cost_by_hand():
+    """Three steps (four samples), weights of 1 except where named: the yaw-rate term is
+    taken against the reference handed in (the driver's intent on the true road), not the
+    one the controller recorded."""
+    from vehstab.ocp.closed_loop import ClosedLoopResult, StoppedBy, stage_cost
+    from vehstab.ocp.task import Weights
+
+    t = np.array([0.0, 0.02, 0.04, 0.06])
+    x = np.array([[10.0, 0.1, 0.2, 30.0, 30.0], [10.0, 0.0, 0.1, 30.0, 30.0],
+                  [0.5, 0.2, 0.0, 30.0, 30.0], [0.5, 0.2, 0.0, 30.0, 30.0]])
+    u = np.array([[0.01, 100.0], [0.03, 100.0], [0.03, 300.0], [0.03, 300.0]])
+    drv = np.array([[0.0, 100.0], [0.0, 200.0], [0.0, 200.0], [0.0, 200.0]])
+    own = np.full(4, 99.0)  # the controller's own reference: must not enter
+    z = np.zeros(4)
+    res = ClosedLoopResult("hand", "none", 10.0, t, x, np.zeros((4, 3)), u, drv, own, z, z,
+                           z, ("",) * 4, (Fallback.NONE,) * 4, StoppedBy.END_TIME, "", (), {})
+    W = Weights(yaw_rate=0.1, sideslip=1.0, delta=1.0, tb=100.0, delta_rate=0.01,
+                tb_rate=100.0)
+    ref = np.array([0.1, 0.1, 0.0])
+    # step 0: yaw (0.2-0.1)/0.1 = 1 -> 1; sideslip 0.1/10 = 0.01 -> 1e-4; delta 0.01 -> 1e-4;
+    #         Tb 0; rates 0 (the first step's change is from itself)
+    # step 1: yaw 0; sideslip 0; delta 0.03 -> 9e-4; Tb (100-200)/100 -> 1;
+    #         d delta 0.02/0.01 = 2 -> 4; d Tb 0
+    # step 2: yaw 0; sideslip 0.2 / max(0.5, 1) = 0.2 -> 0.04; delta 9e-4;
+    #         Tb (300-200)/100 -> 1; d delta 0; d Tb 200/100 = 2 -> 4
+    want = (1 + 1e-4 + 1e-4) + (9e-4 + 1 + 4) + (0.04 + 9e-4 + 1 + 4)
+    assert stage_cost(res, W, ref) == pytest.approx(want, rel=1e-12)
+
+
+def test_percentiles_by_hand():
+    """1..101 with a NaN: the median 51, p90 91, p99 100, max 101 (linear percentiles);
+    nothing finite: None everywhere."""
+    from vehstab.ocp.metrics import percentiles
+
+    p = percentiles(np.r_[np.arange(1.0, 102.0), np.nan])
+    assert p == {"median": 51.0, "p90": 91.0, "p99": 100.0, "max": 101.0}
+    assert percentiles([np.nan]) == {"median": None, "p90": None, "p99": None, "max": None}
