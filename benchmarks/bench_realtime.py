@@ -12,6 +12,10 @@ Run by hand: ``python benchmarks/bench_realtime.py [--part all] [--workers 2]``.
     The LTV-MPC and the deadline-bound NMPC against the converged NMPC (no deadline, Ipopt to
     ``nlp_tol = 1e-6``, 500 iterations) on every suite run: the stage cost's and the
     yaw-rate error's relative gap, and the largest sideslip's difference.
+``rounding``
+    The NMPC alone on the 18 suite runs (run serially: ``--workers 1``), the region's bound
+    bilinear (``region_rounding = 0``, the default) and rounded (1): deadline misses, the
+    whole step's p50/p99/max per run and overall.
 ``swd``
     The sine with dwell at 35 m/s, the standard's amplitude series 1.5 A .. 6.5 A, with and
     without braking, every controller: stable, the yaw-rate ratios at 1.0 s and 1.75 s after
@@ -106,6 +110,29 @@ def part_gap(executor: Any, rows: list[dict[str, Any]] | None = None) -> None:
         print(f"  {k}: |cost gap| median {np.median(v):.2f} %, max {np.max(v):.2f} %")
 
 
+def part_rounding(executor: Any) -> None:
+    dl = 1e3 * MPCSettings().deadline_s
+    for r in (0.0, 1.0):
+        t0 = time.perf_counter()
+        res = run_suite(list(SCENARIOS), ("nmpc",), SPEEDS, executor=executor,
+                        settings=MPCSettings(region_rounding=r))
+        rows = summary_rows(res)
+        print(f"\nNMPC, region_rounding = {r:g}, deadline {dl:g} ms ({len(rows)} runs in "
+              f"{time.perf_counter() - t0:.0f} s)")
+        print(f"{'scenario':24s} {'vx':>4s} {'misses':>7s} {'p50':>6s} {'p99':>6s} {'max':>6s}")
+        miss = steps = 0
+        for x in rows:
+            miss += x["deadline_misses"]
+            steps += x["control_steps"]
+            print(f"{x['scenario']:24s} {x['vx']:4.0f} {x['deadline_misses']:7d} "
+                  f"{x['solve_time_ms_median']:6.2f} {x['solve_time_ms_p99']:6.2f} "
+                  f"{x['solve_time_ms_max']:6.2f}")
+        print(f"  overall: {miss}/{steps} misses ({100 * miss / steps:.2f} %), max step "
+              f"{max(x['solve_time_ms_max'] for x in rows):.2f} ms, runs meeting 0.5 %: "
+              f"{sum(x['deadline_misses'] <= 0.005 * x['control_steps'] for x in rows)}/"
+              f"{len(rows)}")
+
+
 def _swd_one(job: dict[str, Any]) -> dict[str, Any]:
     car = paper_vehicle()
     b, pb = job["bound"], job["plant_bound"]
@@ -155,7 +182,8 @@ def part_swd(executor: Any) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--part", default="all", choices=["all", "suite", "gap", "swd"])
+    ap.add_argument("--part", default="all", choices=["all", "suite", "gap", "swd",
+                                                           "rounding"])
     ap.add_argument("--workers", type=int, default=2)
     args = ap.parse_args()
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
@@ -169,6 +197,8 @@ def main() -> None:
             part_gap(ex, rows)
         if args.part in ("all", "swd"):
             part_swd(ex)
+        if args.part in ("all", "rounding"):
+            part_rounding(ex)
 
 
 if __name__ == "__main__":

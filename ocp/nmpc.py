@@ -75,6 +75,10 @@ __all__ = ["NMPC", "DEADLINE_RESERVE_S"]
 #: most half the deadline.
 DEADLINE_RESERVE_S = 0.003
 
+#: Rise of the speed [m/s] a horizon allows for in the region's rows (vx grows only by the
+#: yaw rate times the lateral speed, under 0.1 m/s over a horizon in the suite).
+SPEED_RISE = 2.0
+
 #: Continuations of a run's first solve that its deadline stopped (the initialisation).
 WARMUP_ROUNDS = 10
 
@@ -185,7 +189,10 @@ class NMPC:
                 kind, options, max_iter=st.nlp_max_iter,
                 tol=max(st.nlp_tol, 1e-10), qp="piqp", slack_weight=W.slack,
                 n_soft=int(region) + int(bool(cons)),
-                compiled=st.nlp_functions != "interpreted")
+                compiled=st.nlp_functions != "interpreted",
+                # the rounded region's curvature: the two region rows after the defect and
+                # the rate rows (Gauss-Newton alone cycles round it)
+                curved_rows=(nx + 2, nx + 3) if region and st.region_rounding > 0 else ())
             self._solvers[n_sub] = solver
             return solver
         ocp.least_squares(residuals)
@@ -263,7 +270,7 @@ class NMPC:
         controller may come to believe in."""
         if not (region and self._parametric):
             return F
-        nE = self.bound.speeds.size * self.bound.tb.size
+        nE = self._n_region
         x = ca.MX.sym("x", F.size1_in(0))
         u = ca.MX.sym("u", F.size1_in(1))
         pe = ca.MX.sym("p", self._np + nE + 1)
@@ -273,20 +280,55 @@ class NMPC:
     def _region_function(self, p: Any) -> Any:
         """``(vx, Tb) -> delta_max`` with the region's numbers taken from the extended
         parameters ``p`` (symbolic); a bound of one road is a constant Function."""
+        r = float(self.settings.region_rounding)
         if not self._parametric:
-            return self.bound.function()
-        f = self.bound.parametric_function()
-        nE = self.bound.speeds.size * self.bound.tb.size
+            return self.bound.function(None, r)
+        f = self.bound.parametric_function(r, self._rows)
+        nE = self._n_region
         E, m = p[self._np:self._np + nE], p[self._np + nE]
         return lambda vx, tb: f(vx, tb, E, m)
 
-    def _parameters(self, band: Any) -> np.ndarray:
+    def _parameters(self, band: Any, vx: float) -> np.ndarray:
         """The NLP's parameters now: the model's (mu as believed) and, with the region,
         the grid values and margin of the bound over the believed roads."""
         if not (self.settings.region and self._parametric):
             return self.p
-        E, m = self.bound.flat_values(band)
+        lo, hi = self._speed_span(vx)
+        E, m = self.bound.flat_values(band, self._window(lo, hi),
+                                      float(self.settings.region_rounding))
         return np.r_[self.p, E, m]
+
+    def _speed_span(self, vx: float) -> tuple[float, float]:
+        """The speeds [m/s] a horizon from ``vx`` can reach: down by the hardest braking
+        any road of the bound allows (1.2 g its highest mu: above the tyres' peak) over the
+        horizon and the actuators' delay, up by :data:`SPEED_RISE`."""
+        st = self.settings
+        T = st.horizon * st.dt + self.pred.delay * st.dt + st.dt
+        a = 1.2 * 9.81 * float(np.max(self.bound.mu))
+        return vx - a * T, vx + SPEED_RISE
+
+    def _window(self, lo: float, hi: float) -> tuple[int, int]:
+        """``rows`` of the bound the NLP takes: :attr:`_rows` consecutive grid speeds
+        covering ``[lo, hi]``."""
+        i0, _ = self.bound.window(lo, hi)
+        return min(i0, self.bound.speeds.size - self._rows), self._rows
+
+    @property
+    def _rows(self) -> int:
+        """How many grid speeds the NLP's region numbers cover: the most any speed's
+        horizon needs (:meth:`_speed_span`, :meth:`RegionBound.window`)."""
+        n = self.__dict__.get("_rows_n")
+        if n is None:
+            sp = self.bound.speeds
+            probe = np.unique(np.r_[sp, 0.5 * (sp[:-1] + sp[1:]), sp + 1e-6, sp - 1e-6])
+            n = max(self.bound.window(*self._speed_span(float(v)))[1] for v in probe)
+            self.__dict__["_rows_n"] = n
+        return n
+
+    @property
+    def _n_region(self) -> int:
+        """How many of the NLP's parameters are the region's grid numbers."""
+        return self.bound._n_numbers(self._rows, float(self.settings.region_rounding))
 
     @property
     def _terminal(self) -> bool:
@@ -351,7 +393,7 @@ class NMPC:
         injected = injected_outcome(st, t)
         warmup = 0.0
         if injected is None:
-            pars = self._parameters(band)
+            pars = self._parameters(band, float(x[0]))
             sol = solver.solve(x, pars, u_prev, params, guess, u_ub=u_ub)
             # the first solve of a run is its initialisation: cold, it may need more than
             # the deadline; it is continued from its iterate (up to WARMUP_ROUNDS times)

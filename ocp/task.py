@@ -224,6 +224,17 @@ class MPCSettings:
         deadline the controller applies the solver's current iterate where its first input
         meets the limits, the rates and the region (:attr:`Fallback.ITERATE`), else its
         fallback (:mod:`vehstab.ocp.safety`).
+    region_rounding : float
+        NMPC: the share in [0, 1] of half a grid cell of the region's bound over which
+        each of its kinks (along Tb and along vx) is rounded below it, C1
+        (:meth:`~vehstab.region.RegionBound.function`), with the rounded rows' curvature in
+        the Gauss-Newton Hessian (its positive part); default 0, the bilinear bound itself.
+        The rounded bound is never above the validated one, and the NLP no longer cycles
+        over its kinks (the sine with dwell at 30 m/s without a deadline: at most 6
+        iterations a solve instead of 200, the closed-loop cost 8.6 % lower), but each
+        iteration costs more (two more interpolant lookups and the curvature's pass): with
+        the default deadline the suite's misses rise from 0.4-0.5 % to 0.8 % (docs/MPC.md).
+        The LTV-MPC's half-planes are built on the bilinear bound either way.
     solver_options : dict
         Passed unchanged to the back-end (OSQP settings, CasADi conic / nlpsol options).
     """
@@ -248,6 +259,7 @@ class MPCSettings:
     lock_margin: float = 0.1
     faults: tuple[str, ...] = ()
     deadline_ms: float | None = None
+    region_rounding: float = 0.0
     solver_options: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -291,6 +303,11 @@ class MPCSettings:
             raise ValueError(f"MPCSettings.nlp_max_iter = {self.nlp_max_iter!r} must be an "
                              "integer >= 1")
         _positive("MPCSettings", "eps", self.eps)
+        if isinstance(self.region_rounding, bool) or not isinstance(
+                self.region_rounding, (int, float, np.floating, np.integer)) or \
+                not 0.0 <= float(self.region_rounding) <= 1.0:
+            raise ValueError(f"MPCSettings.region_rounding = {self.region_rounding!r} is "
+                             "outside the allowed range [0, 1]")
         _positive("MPCSettings", "nlp_tol", self.nlp_tol)
         if self.nlp_acceptable_tol is not None:
             _positive("MPCSettings", "nlp_acceptable_tol", self.nlp_acceptable_tol)

@@ -405,7 +405,8 @@ class MultipleShootingOCP:
                         lbg: Any, ubg: Any, solver: str = "ipopt",
                         options: dict[str, Any] | None = None, *, max_iter: int = 100,
                         tol: float = 1e-6, qp: str = "osqp", slack_weight: float = 0.0,
-                        n_soft: int = 0, compiled: bool = True) -> OCPSolver:
+                        n_soft: int = 0, compiled: bool = True,
+                        curved_rows: Sequence[int] = ()) -> OCPSolver:
         """The same NLP layout as :meth:`build`, its stages all given by one Function,
         with every derivative formed per stage and assembled by fixed sparse maps.
 
@@ -417,8 +418,14 @@ class MultipleShootingOCP:
         ubg``, the same at every stage) and least-squares residuals ``r``. The cost is
         ``sum |r|^2 + slack_weight * sum s``; the Hessian is Gauss-Newton, ``2 J'J`` of the
         residuals (the curvature of the constraints is left out: first derivatives only,
-        the same KKT points). The bounds and scales set on this builder bound the
-        variables; the stage Function encodes rate rows and path constraints itself.
+        the same KKT points), except for the stage rows ``curved_rows``, whose exact
+        curvature (their multipliers times their Hessians) is added, its positive
+        semi-definite part (:func:`_psd_curvature`): a constraint whose curvature decides
+        where the solution lies (the rounded region bound) would otherwise leave the
+        iterates cycling round it, and the indefinite rest (the bilinear twist) would have
+        Ipopt regularise every iteration. The bounds and scales set on this
+        builder bound the variables; the stage Function encodes rate rows and path
+        constraints itself.
 
         One stage's value, constraint Jacobian, cost gradient and Gauss-Newton block are
         generated from the stage's SX graph as C and compiled once (``compiled=True``;
@@ -445,18 +452,32 @@ class MultipleShootingOCP:
         Jr = ca.jacobian(rs, z)
         grad = ca.gradient(cost, z)
         Hz = ca.triu(2 * ca.mtimes(Jr.T, Jr))
-        sp_J, sp_H = Jg.sparsity(), Hz.sparsity()
+        curved = [int(i) for i in curved_rows]
+        if any(not 0 <= i < gs.numel() for i in curved):
+            raise ValueError(f"curved_rows = {list(curved_rows)!r}: the stage has "
+                             f"{gs.numel()} constraint rows")
+        lam_c = ca.SX.sym("lam_c", len(curved))
+        Hc = _psd_curvature(ca.hessian(ca.dot(lam_c, gs[curved]), z)[0]) if curved \
+            else ca.SX(nz, nz)
+        sp_H = Hz.sparsity() + Hc.sparsity()
+        Hz, Hc = ca.project(Hz, sp_H), ca.project(Hc, sp_H)
+        sp_J = Jg.sparsity()
         names = ["x", "u", "x_next", "u_prev", "p", "q", "s"]
         f_val = ca.Function(f"{stage.name()}_fg", ins, [gs, cost], names, ["g", "c"])
         f_der = ca.Function(f"{stage.name()}_der", ins,
                             [gs, cost, grad, ca.vertcat(*Jg.nonzeros()),
                              ca.vertcat(*Hz.nonzeros())], names, ["g", "c", "grad", "jac", "hess"])
+        f_curv = ca.Function(f"{stage.name()}_curv", [*ins, lam_c],
+                             [ca.vertcat(*Hc.nonzeros())], [*names, "lam"], ["hess"]) \
+            if curved else None
         if compiled:
             from vehstab.models.codegen import compile_function
 
             # with its Jacobian: CasADi builds the NLP's Lagrangian gradient from it at set-up
             f_val = compile_function(f_val, "-O1", with_jacobian=True)
             f_der = compile_function(f_der, "-O1")
+            if f_curv is not None:
+                f_curv = compile_function(f_curv, "-O1")
         # ---- where each stage entry goes in the NLP's vectors and matrices
         nX, nU = nx * (N + 1), nu * N
         nw = nX + nU + ns * N
@@ -519,16 +540,19 @@ class MultipleShootingOCP:
         q = [self._params[nm] for nm in stage_params]
         Q = ca.horzcat(*q).T if q else ca.MX(0, N)
         Up = ca.horzcat(self.u_prev / self.us, U[:, :N - 1])
-        args = (X[:, :N], U, X[:, 1:], Up, ca.repmat(self._p, 1, N), Q, S)
+        args = (X[:, :N], U, X[:, 1:], Up, self._p, Q, S)  # p: the same at every stage
         w = ca.vertcat(ca.vec(X), ca.vec(U), ca.vec(S))
         pars = [self._p, self._x0, self.u_prev, *self._params.values()]
         P = ca.vertcat(*[ca.vec(v) for v in pars])
-        Gm, Cm = f_val.map(N)(*args)
+        Gm, Cm = _stage_map(f_val, N)(*args)
         nlp = {"x": w, "f": ca.sum2(Cm), "g": ca.vec(Gm), "p": P}
-        Gd, Cd, Dg, Dj, Dh = f_der.map(N)(*args)
+        Gd, Cd, Dg, Dj, Dh = _stage_map(f_der, N)(*args)
         lam_f = ca.MX.sym("lam_f")
         lam_g = ca.MX.sym("lam_g", Gm.numel())
         hess = lam_f * ca.MX(spH, ca.mtimes(MH, ca.vec(Dh)))
+        if f_curv is not None:
+            Lc = ca.reshape(lam_g, ng, N)[curved, :]
+            hess = hess + ca.MX(spH, ca.mtimes(MH, ca.vec(_stage_map(f_curv, N)(*args, Lc))))
         if solver != "ipopt":  # sqpmethod takes the full symmetric matrix
             hess = hess + hess.T - ca.diag(ca.diag(hess))
         fopts = {"error_on_fail": False}
@@ -550,6 +574,45 @@ class MultipleShootingOCP:
         ubs = np.broadcast_to(np.asarray(ubg, float), (ng,))
         return self._finish(nlp, opts, solver, options, max_iter, tol, qp, np.tile(lbs, N),
                             np.tile(ubs, N), ns, pars, ng)
+
+
+def _psd_curvature(H: ca.SX) -> ca.SX:
+    """The upper triangle of the positive semi-definite part of a symmetric SX matrix whose
+    structural nonzeros lie in at most two rows and columns (one constraint row curved in
+    two variables), in closed form: with the eigenvalues ``l1 >= l2`` of the 2x2 block
+    ``B``, ``P = (l1+ (B - l2 I) - l2+ (B - l1 I)) / (l1 - l2)`` (``l+ = max(l, 0)``),
+    ``l+ I`` where they coincide."""
+    idx = sorted(set(H.sparsity().row()) | set(H.sparsity().get_col()))
+    n = H.size1()
+    if len(idx) > 2:
+        raise ValueError(f"curved_rows: their curvature involves {len(idx)} variables; the "
+                         "closed-form positive part takes at most 2")
+    out = ca.SX(n, n)
+    if not idx:
+        return out
+    if len(idx) == 1:
+        i = idx[0]
+        out[i, i] = ca.fmax(H[i, i], 0)
+        return out
+    i, j = idx
+    a, b, c = H[i, i], H[i, j], H[j, j]
+    r = ca.sqrt(0.25 * (a - c) ** 2 + b * b)
+    l1, l2 = 0.5 * (a + c) + r, 0.5 * (a + c) - r
+    p1, p2 = ca.fmax(l1, 0), ca.fmax(l2, 0)
+    d = ca.fmax(l1 - l2, 1e-300)
+    sep = l1 - l2 > 1e-12 * (ca.fabs(l1) + ca.fabs(l2) + 1e-300)
+    pa = ca.if_else(sep, (p1 * (a - l2) - p2 * (a - l1)) / d, 0.5 * (p1 + p2))
+    pc = ca.if_else(sep, (p1 * (c - l2) - p2 * (c - l1)) / d, 0.5 * (p1 + p2))
+    pb = ca.if_else(sep, (p1 - p2) * b / d, 0)
+    out[i, i], out[i, j], out[j, j] = pa, pb, pc
+    return out
+
+
+def _stage_map(f: ca.Function, N: int) -> ca.Function:
+    """``f`` over ``N`` stages with its parameter input (``p``, input 4) given once, not
+    repeated: the region's grid numbers are thousands of parameters, and repeating them per
+    stage copied them N times at every evaluation."""
+    return f.map(f"{f.name()}_map", "serial", N, [4], [])
 
 
 def _merge(a: dict[str, Any], b: dict[str, Any]) -> None:

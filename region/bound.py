@@ -232,6 +232,53 @@ def _smooth_floor(s: Any, xp: Any) -> Any:
     return xp.fmax(val, 0.0) if xp is not np else np.maximum(val, 0.0)
 
 
+def _check_rounding(rounding: Any) -> float:
+    r = float(rounding)
+    if not 0.0 <= r <= 1.0:
+        raise ValueError(f"rounding = {rounding!r} is outside the allowed range [0, 1] (the "
+                         "share of half a grid cell over which a kink is rounded)")
+    return r
+
+
+def _half_cells(x: np.ndarray) -> np.ndarray:
+    """Half the smaller neighbouring spacing of each grid point (the ends: their one
+    spacing): the widest a kink's rounding may reach without meeting the next one's."""
+    d = np.diff(x)
+    return 0.5 * np.minimum(np.r_[d[0], d], np.r_[d, d[-1]])
+
+
+def _kinks(E: np.ndarray, speeds: np.ndarray, tb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The bilinear interpolant's slope changes [rad/(N m)] along Tb and [rad/(m/s)] along
+    vx at each grid point (nv, nt each; 0 on the grid's edges, where it has no kink): the
+    interpolant along a Tb line at a grid speed, or along a vx line at a grid torque, is
+    piecewise linear with these slope jumps at the grid points, and between grid lines
+    the jumps interpolate linearly (the interpolant is bilinear)."""
+    Dt = np.zeros_like(E)
+    st = np.diff(E, axis=1) / np.diff(tb)[None, :]
+    Dt[:, 1:-1] = st[:, 1:] - st[:, :-1]
+    Dv = np.zeros_like(E)
+    sv = np.diff(E, axis=0) / np.diff(speeds)[:, None]
+    Dv[1:-1, :] = sv[1:] - sv[:-1]
+    return Dt, Dv
+
+
+def _rounded_kink(x: Any, w: Any, D: Any, xp: Any) -> Any:
+    """What to add to a piecewise-linear function with a slope change ``D`` at ``x = 0``
+    to round that kink below it within ``|x| <= w``, continuously differentiable.
+
+    ``D relu(x)`` is replaced by ``D g(x)`` with ``g <= relu`` for a convex kink (D > 0):
+    ``g = x (x + w)^2 / w^2`` on ``[-w, 0]`` (the lowering is at most ``4 w / 27``, at
+    ``x = -w/3``), and ``g >= relu`` for a concave one (D < 0): ``g = (x + w)^2 / (4 w)``
+    on ``[-w, w]`` (at most ``w / 4``, at 0). Both join ``relu`` with its slope at the
+    ends of their interval, so the sum is C1 and equals the function outside it."""
+    fmin, fmax = (np.minimum, np.maximum) if xp is np else (xp.fmin, xp.fmax)
+    xl = fmin(fmax(x, -w), 0.0)
+    lo = xl * (xl + w) ** 2 / (w * w)
+    xh = fmin(fmax(x, -w), w)
+    hi = (xh + w) ** 2 / (4 * w) - fmax(xh, 0.0)
+    return fmax(D, 0.0) * lo + fmin(D, 0.0) * hi
+
+
 def _overshoot(f: Any, exact: np.ndarray, check: np.ndarray, speeds: np.ndarray,
                tb: np.ndarray, cap: float) -> float:
     """Largest ``f(vx, Tb) - exact`` over the grid and the held-out points [rad]."""
@@ -587,63 +634,166 @@ class RegionBound:
         """:meth:`delta_max`."""
         return self.delta_max(vx, Tb, mu)
 
-    def parametric_function(self) -> Any:
+    def parametric_function(self, rounding: float = 0.0, rows: int | None = None) -> Any:
         """``(vx [m/s], Tb [N m], E, margin) -> delta_max [rad]`` as a CasADi Function (MX)
-        whose grid values ``E`` (the flattened ``values(mu)[0]``, Tb fastest) and margin
-        are inputs: one Function serves every road, a controller hands it the numbers of
-        the roads it believes in at each step. Tb is clipped to the grid and vx to the
-        grid's speeds (a prediction may run below the lowest speed at the end of a stop)."""
+        whose grid numbers ``E`` (:meth:`flat_values` with the same ``rows``) and margin
+        are inputs: one Function serves every road, a controller hands
+        it the numbers of the roads it believes in at each step.
+
+        ``rows``: how many consecutive grid speeds the numbers cover (default all); a
+        controller whose horizon spans a few metres per second hands it the rows around its
+        speed (:meth:`window`), thousands of parameters fewer at every stage. Tb is clipped
+        to the grid and vx to the rows' speeds (a prediction may run below the lowest speed
+        at the end of a stop). ``rounding`` > 0: the bound with its kinks rounded below it
+        (:meth:`function`)."""
         import casadi as ca
 
-        fn = self.__dict__.get("_pfun")
+        rounding = _check_rounding(rounding)
+        K = self._rows(rows)
+        cache = self.__dict__.setdefault("_pfun", {})
+        fn = cache.get((rounding, K))
         if fn is not None:
             return fn
-        nv, nt = self.speeds.size, self.tb.size
-        interp = ca.interpolant("delta_max_grid", "linear",
-                                [self.tb.tolist(), self.speeds.tolist()], 1)
         vx, tb = ca.MX.sym("vx"), ca.MX.sym("Tb")
-        E, m = ca.MX.sym("E", nv * nt), ca.MX.sym("margin")
-        tbc = ca.fmin(ca.fmax(tb, float(self.tb[0])), float(self.tb[-1]))
-        vxc = ca.fmin(ca.fmax(vx, float(self.speeds[0])), float(self.speeds[-1]))
-        s = interp(ca.vertcat(tbc, vxc), E) - m
+        E = ca.MX.sym("E", self._n_numbers(K, rounding))
+        m = ca.MX.sym("margin")
         fn = ca.Function("delta_max_parametric", [vx, tb, E, m],
-                         [ca.fmin(_smooth_floor(s, ca), self.settings.delta_cap)],
+                         [self._expression(vx, tb, E, m, rounding, K)],
                          ["vx", "Tb", "E", "margin"], ["delta_max"])
-        object.__setattr__(self, "_pfun", fn)
+        cache[(rounding, K)] = fn
         return fn
 
-    def flat_values(self, mu: Any = None) -> tuple[np.ndarray, float]:
-        """:meth:`values` flattened for :meth:`parametric_function` (Tb fastest)."""
-        E, m = self.values(mu)
-        return E.T.ravel(order="F"), m
+    def _rows(self, rows: int | None) -> int:
+        nv = self.speeds.size
+        if rows is None:
+            return nv
+        if isinstance(rows, bool) or not isinstance(rows, (int, np.integer)) or \
+                not 2 <= rows <= nv:
+            raise ValueError(f"rows = {rows!r} is outside the allowed range [2, {nv}] (the "
+                             "bound's grid speeds)")
+        return int(rows)
 
-    def function(self, mu: Any = None) -> Any:
+    def _n_numbers(self, rows: int, rounding: float = 0.0) -> int:
+        """How many numbers :meth:`flat_values` gives for ``rows`` speeds."""
+        return rows * (2 + self.tb.size * (3 if rounding > 0 else 1))
+
+    def window(self, vx_lo: float, vx_hi: float) -> tuple[int, int]:
+        """``(first, count)``: the fewest consecutive grid speeds whose span covers
+        ``[vx_lo, vx_hi]`` [m/s] (clipped to the grid): the rows a horizon over those
+        speeds needs."""
+        sp = self.speeds
+        lo, hi = np.clip([vx_lo, vx_hi], sp[0], sp[-1])
+        i = int(np.clip(np.searchsorted(sp, lo, side="right") - 1, 0, sp.size - 2))
+        j = int(np.clip(np.searchsorted(sp, hi, side="left"), i + 1, sp.size - 1))
+        return i, j - i + 1
+
+    def flat_values(self, mu: Any = None, rows: tuple[int, int] | None = None,
+                    rounding: float = 0.0) -> tuple[np.ndarray, float]:
+        """The numbers :meth:`parametric_function` takes for the road(s) ``mu``, and the
+        margin [rad]: over the grid speeds ``rows = (first, count)`` (default all), the
+        speeds [m/s], their rounding half-widths [m/s] (half the smaller neighbouring
+        spacing), the grid values (:meth:`values`, Tb fastest) [rad] and, with
+        ``rounding`` > 0, the kinks' slope changes along Tb and along vx
+        (:func:`_kinks`: the grid's, so a window equals the whole grid over its speeds).
+        Precomputed here, not in the stage: each further interpolant lookup costs more
+        than the numbers it would save."""
+        rounding = _check_rounding(rounding)
+        nv = self.speeds.size
+        i0, K = (0, nv) if rows is None else (int(rows[0]), self._rows(int(rows[1])))
+        if not 0 <= i0 <= nv - K:
+            raise ValueError(f"rows = {rows!r}: the bound has {nv} grid speeds")
+        key = (*self._band(mu), i0, K, rounding > 0)
+        cache = self.__dict__.setdefault("_flat", {})
+        if key not in cache:
+            E, m = self.values(mu)
+            sl = slice(i0, i0 + K)
+            parts = [E[sl]]
+            if rounding > 0:
+                Dt, Dv = _kinks(E, self.speeds, self.tb)
+                parts += [Dt[sl], Dv[sl]]
+            if len(cache) > 512:
+                cache.clear()
+            cache[key] = (np.concatenate([self.speeds[sl], _half_cells(self.speeds)[sl]]
+                                         + [a.T.ravel(order="F") for a in parts]), m)
+        return cache[key]
+
+    def function(self, mu: Any = None, rounding: float = 0.0) -> Any:
         """``(vx [m/s], Tb [N m]) -> delta_max [rad]`` on the road(s) ``mu`` as a CasADi
         Function (MX): the bilinear interpolant of the grid values less the margin, floored
         smoothly at 0 and capped at ``delta_cap``, with Tb clipped to the grid and vx to
         the grid's speeds (a controller's prediction may pass below the lowest grid speed
-        at the end of a stop; a query outside is refused by :meth:`delta_max`)."""
+        at the end of a stop; a query outside is refused by :meth:`delta_max`).
+
+        ``rounding`` in [0, 1]: 0 is the bilinear bound itself (piecewise linear, kinks at
+        the grid lines); above 0, each kink along Tb and along vx is rounded **below** the
+        bound by a C1 cubic within ``rounding`` of half the grid step around its grid line
+        (:func:`_rounded_kink`), so the function is continuously differentiable along
+        each axis, never above :meth:`delta_max` and equal to it away from the grid lines:
+        what a Newton-type solver needs, at no cost to the region's guarantee (an NLP's
+        iterates otherwise cycle over the kinks). The largest lowering is ``4 w / 27`` of
+        a convex kink's slope change and ``w / 4`` of a concave one's, ``w`` the half
+        width."""
         import casadi as ca
 
-        key = self._band(mu)
+        rounding = _check_rounding(rounding)
+        key = (*self._band(mu), rounding)
         cache = self.__dict__.setdefault("_fun", {})
         if key in cache:
             return cache[key]
-        E, margin = self.values(mu)
-        vals = E.T.ravel(order="F")  # first grid dimension (Tb) fastest
-        interp = ca.interpolant("delta_max_grid", "linear",
-                                [self.tb.tolist(), self.speeds.tolist()], vals.tolist())
+        vals, margin = self.flat_values(mu, None, rounding)
         vx, tb = ca.MX.sym("vx"), ca.MX.sym("Tb")
-        tbc = ca.fmin(ca.fmax(tb, float(self.tb[0])), float(self.tb[-1]))
-        vxc = ca.fmin(ca.fmax(vx, float(self.speeds[0])), float(self.speeds[-1]))
-        s = interp(ca.vertcat(tbc, vxc)) - float(margin)
         fn = ca.Function("delta_max", [vx, tb],
-                         [ca.fmin(_smooth_floor(s, ca), self.settings.delta_cap)],
+                         [self._expression(vx, tb, ca.DM(vals), float(margin), rounding,
+                                           self.speeds.size)],
                          ["vx", "Tb"], ["delta_max"])
         if len(cache) > 64:
             cache.clear()
         cache[key] = fn
         return fn
+
+    def _expression(self, vx: Any, tb: Any, nums: Any, m: Any, rounding: float,
+                    K: int) -> Any:
+        """The CasADi expression of the bound at ``(vx, Tb)`` from the numbers of ``K``
+        grid speeds (symbols or constants, :meth:`flat_values`' layout) and the margin: the
+        one formula of :meth:`function` and :meth:`parametric_function`."""
+        import casadi as ca
+
+        tg = self.tb
+        nt = tg.size
+        sw, hw = nums[:K], nums[K:2 * K]
+        E = [nums[2 * K + a * K * nt: 2 * K + (a + 1) * K * nt]
+             for a in range(3 if rounding > 0 else 1)]
+        grid = ca.vertcat(ca.DM(tg), sw)
+        lookup = ca.interpolant("delta_max_grid", "linear", [nt, K], 1)
+        tbc = ca.fmin(ca.fmax(tb, float(tg[0])), float(tg[-1]))
+        vxc = ca.fmin(ca.fmax(vx, sw[0]), sw[K - 1])
+        s = lookup(ca.vertcat(tbc, vxc), grid, E[0])
+        if rounding > 0:
+            h = float(tg[1] - tg[0])  # the Tb grid is uniform
+            k = ca.floor((tbc - float(tg[0])) / h + 0.5)  # the nearest Tb grid line
+            tk = float(tg[0]) + k * h
+            # along Tb at a grid line the interpolant is linear in vx: so is its kink
+            s += _rounded_kink(tbc - tk, 0.5 * rounding * h,
+                               lookup(ca.vertcat(tk, vxc), grid, E[1]), ca)
+            # the nearest of the rows' speeds (they are not uniform), one-hot
+            up = [1] + [vxc >= 0.5 * (sw[j] + sw[j + 1]) for j in range(K - 1)] + [0]
+            hot = [up[j] - up[j + 1] for j in range(K)]
+            vi = sum(hot[j] * sw[j] for j in range(K))
+            wi = sum(hot[j] * hw[j] for j in range(K))
+            s += _rounded_kink(vxc - vi, rounding * wi,
+                               lookup(ca.vertcat(tbc, vi), grid, E[2]), ca)
+        return ca.fmin(_smooth_floor(s - m, ca), self.settings.delta_cap)
+
+    def rounded(self, vx: Any, Tb: Any, mu: Any = None, rounding: float = 1.0) -> np.ndarray:
+        """The rounded bound [rad] (:meth:`function` with ``rounding``) at ``(vx [m/s],
+        Tb [N m])`` (broadcast; a speed outside the grid is refused as by
+        :meth:`delta_max`): what the NMPC constrains its steering to."""
+        vx, Tb = np.broadcast_arrays(np.asarray(vx, float), np.asarray(Tb, float))
+        self._check_vx(vx)
+        if vx.size == 0:
+            return np.zeros(vx.shape)
+        f = self.function(mu, rounding).map(vx.size)
+        return np.asarray(f(vx.ravel()[None, :], Tb.ravel()[None, :])).reshape(vx.shape)
 
     def slope(self, vx: Any, Tb: Any, mu: Any = None) -> np.ndarray:
         """``d delta_max / d Tb`` [rad/(N m)] of the inner bound (broadcast)."""

@@ -181,3 +181,87 @@ def test_the_deprecated_names_still_work_in_their_old_argument_order(bound, boun
         ocp.TableSettings(speeds=(10.0, 20.0))
     with pytest.warns(DeprecationWarning, match="bound="):
         ocp.LTVMPC(table=bound)
+
+
+# ----------------------------------------------------------------------------- rounding
+def test_a_rounded_kink_by_hand():
+    """D relu(x) + _rounded_kink(x, w, D): a convex kink (D = 2, w = 3) is lowered by
+    4 w / 27 D = 8/9 at x = -w/3 and not at all outside [-w, 0]; a concave one (D = -2) by
+    w / 4 |D| = 1.5 at 0, not outside [-w, w]; both continuously differentiable."""
+    from vehstab.region.bound import _rounded_kink
+
+    w = 3.0
+    k = lambda x, D: float(_rounded_kink(np.float64(x), w, D, np))  # noqa: E731
+    assert k(-1.0, 2.0) == pytest.approx(-8 / 9, abs=1e-15)
+    assert k(0.0, -2.0) == pytest.approx(-1.5, abs=1e-15)
+    for x in (-4.0, -3.0, 0.0, 0.5, 3.0, 7.0):
+        assert k(x, 2.0) == 0.0
+    for x in (-4.0, -3.0, 3.0, 7.0):
+        assert k(x, -2.0) == 0.0
+    xs = np.linspace(-5, 5, 2001)
+    for D in (2.0, -2.0):
+        f = D * np.maximum(xs, 0) + _rounded_kink(xs, w, D, np)
+        assert np.all(f <= D * np.maximum(xs, 0) + 1e-15)  # below the kinked function
+        slope = np.diff(f) / np.diff(xs)
+        assert np.abs(np.diff(slope)).max() < 0.02  # no jump in slope (C1), 2 |D| before
+
+
+def test_the_rounded_bound_is_below_the_bound_and_equal_away_from_the_grid_lines(bound, rng):
+    """Random (vx, Tb): never above delta_max; equal to it farther than the rounding's
+    half-width from every grid line (Tb and vx); lowered by at most 4 w/27 or w/4 of the
+    kinks' slope changes (bounded here by the grid's largest)."""
+    from vehstab.region.bound import _half_cells
+
+    V = rng.uniform(10.0, 50.0, 3000)
+    T = rng.uniform(0.0, 1000.0, 3000)
+    for r in (1.0, 0.4):
+        d = bound.rounded(V, T, rounding=r) - bound.delta_max(V, T)
+        assert d.max() <= 1e-15
+        h = bound.tb[1] - bound.tb[0]
+        far_t = np.abs(T - h * np.round(T / h)) > 0.5 * r * h
+        i = np.abs(V[:, None] - bound.speeds[None, :]).argmin(axis=1)
+        far_v = np.abs(V - bound.speeds[i]) > r * _half_cells(bound.speeds)[i]
+        far = far_t & far_v
+        assert far.sum() > (100 if r < 1 else -1)  # at r = 1 every vx is near a grid speed
+        assert np.all(np.abs(d[far]) < 1e-14)
+        assert np.any(d[~far] < -1e-6)  # and it does round somewhere
+
+
+def test_the_rounded_bound_is_c1_across_a_grid_line(bound):
+    """d/dTb on either side of a Tb grid line (and d/dvx of a grid speed) agree to the
+    rounding's own curvature; the bilinear bound's slope jumps there."""
+    import casadi as ca
+
+    f1, f0 = bound.function(None, 1.0), bound.function(None, 0.0)
+    v, t = ca.MX.sym("v"), ca.MX.sym("t")
+    jumps = {}
+    for name, f in (("rounded", f1), ("bilinear", f0)):
+        J = ca.Function("J", [v, t], [ca.jacobian(f(v, t), ca.vertcat(v, t))])
+        tk = 300.0  # a grid line of the test grid (25 N m steps)
+        a = np.array(J(35.0, tk - 1e-7)).ravel()
+        b = np.array(J(35.0, tk + 1e-7)).ravel()
+        c = np.array(J(30.0 - 1e-7, 410.0)).ravel()
+        d = np.array(J(30.0 + 1e-7, 410.0)).ravel()
+        jumps[name] = (abs(a[1] - b[1]), abs(c[0] - d[0]))
+    big_t, big_v = jumps["bilinear"]
+    assert big_t > 1e-6 and big_v > 1e-6  # the grid has kinks there
+    assert jumps["rounded"][0] < 1e-4 * big_t and jumps["rounded"][1] < 1e-4 * big_v
+
+
+def test_a_window_of_rows_is_the_whole_grid_there(bound, rng):
+    """The parametric form over 3 of the grid's speeds equals the full grid's between
+    them (rounded and not), and window() picks the fewest rows covering a span."""
+    assert bound.window(21.0, 29.0) == (1, 2)
+    assert bound.window(19.0, 31.0) == (0, 4)
+    assert bound.window(5.0, 80.0) == (0, 5)
+    for r in (0.0, 1.0):
+        full = bound.function(None, r)
+        f = bound.parametric_function(r, 3)
+        E, m = bound.flat_values(None, (1, 3), r)
+        for _ in range(20):
+            vx, tb = rng.uniform(21.0, 39.0), rng.uniform(0.0, 1000.0)
+            assert float(f(vx, tb, E, m)) == pytest.approx(float(full(vx, tb)), abs=1e-14)
+    with pytest.raises(ValueError, match=r"rows = 1 is outside the allowed range \[2, 5\]"):
+        bound.parametric_function(0.0, 1)
+    with pytest.raises(ValueError, match=r"rounding = 2 is outside the allowed range"):
+        bound.function(None, 2)

@@ -505,3 +505,59 @@ def test_bad_weights_limits_and_keys():
         LTVMPC(settings=MPCSettings(region=True))
     with pytest.raises(TypeError, match="vehicle"):
         NMPC("car")
+
+
+def test_the_positive_part_of_a_2x2_curvature_by_hand():
+    """[[1, 2], [2, 1]] has eigenvalues 3 and -1 along (1, 1) and (1, -1): its positive
+    part is 3/2 [[1, 1], [1, 1]]; a definite block is kept, a negative one dropped."""
+    import casadi as ca
+
+    from vehstab.ocp.transcription import _psd_curvature
+
+    a, b, c = ca.SX.sym("a"), ca.SX.sym("b"), ca.SX.sym("c")
+    H = ca.SX(3, 3)
+    H[0, 0], H[0, 2], H[2, 0], H[2, 2] = a, b, b, c
+    f = ca.Function("P", [a, b, c], [ca.densify(_psd_curvature(H))])
+    P = np.array(f(1.0, 2.0, 1.0))
+    assert np.allclose(P, [[1.5, 0, 1.5], [0, 0, 0], [0, 0, 1.5]], atol=1e-14)
+    assert np.allclose(np.array(f(2.0, 0.5, 1.0)), [[2, 0, 0.5], [0, 0, 0], [0, 0, 1]])
+    assert np.allclose(np.array(f(-2.0, 0.5, -1.0)), 0.0)
+    assert np.allclose(np.array(f(1.0, 0.0, 1.0)), np.diag([1.0, 0.0, 1.0]))
+
+
+def test_the_rounded_regions_curvature_in_the_stagewise_hessian(bound, rng):
+    """With region_rounding, the stage-wise Hessian carries the positive part of the
+    region rows' curvature: for lam_f = 0 and multipliers on those rows only, per stage
+    the positive part (numpy eigh) of the exact Hessian CasADi forms in the expanded
+    build (1e-9), and nothing from the other rows."""
+    st = MPCSettings(horizon=5, region_rounding=1.0)
+    s_c = NMPC(bound=bound, settings=st).build(1)
+    s_e = NMPC(bound=bound, settings=dataclasses.replace(
+        st, hessian="exact", nlp_functions="expanded")).build(1)
+    o, N = s_c.ocp, s_c.ocp.N
+    ng = s_c.block
+    assert ng is not None
+    nx, nX = o.nx, o.nx * (N + 1)
+    checked = 0
+    for _ in range(3):
+        w, P = _nlp_point(s_e, rng)
+        lam = np.zeros(N * ng)
+        for k in range(N):
+            lam[k * ng + nx + 2: k * ng + nx + 4] = rng.uniform(0.5, 2.0, 2)
+        He = np.array(s_e.nlp.get_function("nlp_hess_l")(w, P, 0.0, lam), float)
+        Hc = np.array(s_c.nlp.get_function("nlp_hess_l")(w, P, 0.0, lam), float)
+        He = np.triu(He) + np.triu(He, 1).T
+        want = np.zeros_like(He)
+        for k in range(N):
+            idx = [nx * k, nX + o.nu * k + 1]  # vx of stage k, its Tb
+            B = He[np.ix_(idx, idx)]
+            ev, V = np.linalg.eigh(B)
+            want[np.ix_(idx, idx)] = (V * np.maximum(ev, 0)) @ V.T
+            checked += bool(np.abs(B).max() > 1e-9)
+        mask = np.zeros(He.shape, bool)
+        for k in range(N):
+            idx = [nx * k, nX + o.nu * k + 1]
+            mask[np.ix_(idx, idx)] = True
+        assert np.abs(He[~mask]).max() < 1e-12  # the region rows curve in (vx, Tb) alone
+        assert np.abs(np.triu(Hc) - np.triu(want)).max() < 1e-9 * max(1.0, np.abs(want).max())
+    assert checked > 0  # the rounding is curved at some of these points

@@ -287,10 +287,12 @@ def test_the_nmpcs_parametric_region_is_the_bound_of_the_roads_believed(roads_bo
     st = MPCSettings(horizon=6)
     n = NMPC(CAR, roads_bound, st)
     band = (0.45, 0.8)
-    P = n._parameters(band)
-    g = n._region_function(P)
     for vx, tb in ((25.0, 100.0), (41.0, 420.0)):
+        # the numbers of the grid speeds a horizon from vx + 0.5 m/s reaches
+        P = n._parameters(band, vx + 0.5)
+        g = n._region_function(P)
         assert float(g(vx, tb)) == pytest.approx(float(roads_bound(vx, tb, band)), abs=1e-12)
+        assert n._rows < roads_bound.speeds.size  # a window, not the whole grid
     import dataclasses
 
     solvers = {m: NMPC(CAR, roads_bound, dataclasses.replace(st, nlp_functions=m)).build(1)
