@@ -15,7 +15,9 @@ Run by hand: ``python benchmarks/bench_realtime.py [--part all] [--workers 2]``.
 ``rounding``
     The NMPC alone on the 18 suite runs (run serially: ``--workers 1``), the region's bound
     bilinear (``region_rounding = 0``, the default) and rounded (1): deadline misses, the
-    whole step's p50/p99/max per run and overall.
+    whole step's p50/p99/max per run and overall, and the steps that took the fallback (a
+    solve not converged whose iterate failed its check, or a plan below the region rows it
+    was given).
 ``swd``
     The sine with dwell at 35 m/s, the standard's amplitude series 1.5 A .. 6.5 A, with and
     without braking, every controller: stable, the yaw-rate ratios at 1.0 s and 1.75 s after
@@ -119,14 +121,16 @@ def part_rounding(executor: Any) -> None:
         rows = summary_rows(res)
         print(f"\nNMPC, region_rounding = {r:g}, deadline {dl:g} ms ({len(rows)} runs in "
               f"{time.perf_counter() - t0:.0f} s)")
-        print(f"{'scenario':24s} {'vx':>4s} {'misses':>7s} {'p50':>6s} {'p99':>6s} {'max':>6s}")
+        print(f"{'scenario':24s} {'vx':>4s} {'misses':>7s} {'p50':>6s} {'p99':>6s} {'max':>6s} "
+              f"{'fallback':>8s}")
         miss = steps = 0
         for x in rows:
             miss += x["deadline_misses"]
             steps += x["control_steps"]
             print(f"{x['scenario']:24s} {x['vx']:4.0f} {x['deadline_misses']:7d} "
                   f"{x['solve_time_ms_median']:6.2f} {x['solve_time_ms_p99']:6.2f} "
-                  f"{x['solve_time_ms_max']:6.2f}")
+                  f"{x['solve_time_ms_max']:6.2f} "
+                  f"{x['nonconverged_solves'] - x['iterate_steps']:8d}")
         print(f"  overall: {miss}/{steps} misses ({100 * miss / steps:.2f} %), max step "
               f"{max(x['solve_time_ms_max'] for x in rows):.2f} ms, runs meeting 0.5 %: "
               f"{sum(x['deadline_misses'] <= 0.005 * x['control_steps'] for x in rows)}/"

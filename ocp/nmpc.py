@@ -40,7 +40,7 @@ import casadi as ca
 import numpy as np
 
 from vehstab.core.status import Status
-from vehstab.models import ModelForm, Vehicle
+from vehstab.models import ModelForm, Vehicle, vehicle_equations
 from vehstab.region.bound import REGION_TOL, RegionBound, clip_to_bound, held_bound
 
 from .discretize import collocation_step, substeps
@@ -79,8 +79,25 @@ DEADLINE_RESERVE_S = 0.003
 #: yaw rate times the lateral speed, under 0.1 m/s over a horizon in the suite).
 SPEED_RISE = 2.0
 
+#: Share above the tyres' and the drag's deceleration (:func:`max_deceleration`) that the
+#: region's rows allow for (the lateral speed times the yaw rate, ``vy r``, adds to
+#: ``dvx/dt`` and is not bounded by the tyres; a plan that leaves the rows is refused).
+DECEL_MARGIN = 2.0
+
 #: Continuations of a run's first solve that its deadline stopped (the initialisation).
 WARMUP_ROUNDS = 10
+
+
+def max_deceleration(vehicle: Vehicle, mu: float, vx: float, delta: float) -> float:
+    """The largest ``-dvx/dt`` [m/s^2] the tyres and the drag give at speed ``vx`` [m/s] on
+    the road ``mu`` with the steering within ``delta`` [rad], leaving out ``vy r``: both
+    axles' longitudinal peaks and the front's lateral peak turned by the steering, ``mu (Dx_f
+    + Dx_r + Dy_f sin delta)``, plus the model's drag ``Fwx(vx)``, over the mass (the Magic
+    Formula never exceeds its peak ``mu D``, combined slip only lowers it)."""
+    e = vehicle_equations(vx, 0.0, 0.0, vx / vehicle.Re, vx / vehicle.Re, 0.0, 0.0,
+                          vehicle.to_vector())
+    tyres = mu * (vehicle.front.Dx + vehicle.rear.Dx + vehicle.front.Dy * np.sin(abs(delta)))
+    return float((tyres + float(e["Fwx"])) / vehicle.m)
 
 
 class NMPC:
@@ -299,13 +316,28 @@ class NMPC:
         return np.r_[self.p, E, m]
 
     def _speed_span(self, vx: float) -> tuple[float, float]:
-        """The speeds [m/s] a horizon from ``vx`` can reach: down by the hardest braking
-        any road of the bound allows (1.2 g its highest mu: above the tyres' peak) over the
-        horizon and the actuators' delay, up by :data:`SPEED_RISE`."""
-        st = self.settings
-        T = st.horizon * st.dt + self.pred.delay * st.dt + st.dt
-        a = 1.2 * 9.81 * float(np.max(self.bound.mu))
-        return vx - a * T, vx + SPEED_RISE
+        """The speeds [m/s] a horizon from ``vx`` can reach: down by
+        :data:`DECEL_MARGIN` times the hardest braking the tyres and the drag allow on the
+        bound's highest road (:func:`max_deceleration`) over the horizon and the actuators'
+        delay, up by :data:`SPEED_RISE`."""
+        drop = self.__dict__.get("_speed_drop")
+        if drop is None:  # the drag at the grid's top speed: the largest it gets
+            st = self.settings
+            a = max_deceleration(self.vehicle, float(np.max(self.bound.mu)),
+                                 self.bound.vx_range[1], st.limits.delta)
+            drop = DECEL_MARGIN * a * (st.horizon + self.pred.delay + 1) * st.dt
+            self.__dict__["_speed_drop"] = drop
+        return vx - drop, vx + SPEED_RISE
+
+    def _left_rows(self, sol: Any, vx: float) -> float | None:
+        """The speed [m/s] by which a solution's plan runs below the region rows it was
+        given (the region past there was the lowest row's: not the bound), or None."""
+        if not (self.settings.region and self._parametric) or sol is None:
+            return None
+        i0, _ = self._window(*self._speed_span(vx))
+        lo = float(self.bound.speeds[i0])
+        below = lo - float(np.min(sol.x[:, 0]))
+        return below if i0 > 0 and below > 1e-6 else None
 
     def _window(self, lo: float, hi: float) -> tuple[int, int]:
         """``rows`` of the bound the NLP takes: :attr:`_rows` consecutive grid speeds
@@ -408,6 +440,12 @@ class NMPC:
             if rounds:
                 warmup = time.perf_counter() - tw
             outcome = sol.outcome
+            short = self._left_rows(sol, float(x[0]))
+            if short is not None:  # its region rows were wrong past there: no answer
+                outcome = outcome.replace(
+                    status=Status.NOT_CONVERGED,
+                    message=f"{outcome.message}; the plan ran {short:.3g} m/s below the "
+                            "region rows it was given")
         else:
             sol, outcome = None, injected
         first, self._first = self._first, False

@@ -233,7 +233,8 @@ class MPCSettings:
         over its kinks (the sine with dwell at 30 m/s without a deadline: at most 6
         iterations a solve instead of 200, the closed-loop cost 8.6 % lower), but each
         iteration costs more (two more interpolant lookups and the curvature's pass): with
-        the default deadline the suite's misses rise from 0.4-0.5 % to 0.8 % (docs/MPC.md).
+        the default deadline the suite's misses rise from 0.4-0.5 % to 0.8-8.6 %
+        (docs/MPC.md).
         The LTV-MPC's half-planes are built on the bilinear bound either way.
     solver_options : dict
         Passed unchanged to the back-end (OSQP settings, CasADi conic / nlpsol options).

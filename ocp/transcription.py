@@ -610,8 +610,8 @@ def _psd_curvature(H: ca.SX) -> ca.SX:
 
 def _stage_map(f: ca.Function, N: int) -> ca.Function:
     """``f`` over ``N`` stages with its parameter input (``p``, input 4) given once, not
-    repeated: the region's grid numbers are thousands of parameters, and repeating them per
-    stage copied them N times at every evaluation."""
+    repeated into an N-column matrix in the graph (``reduce_in``; no faster measurably
+    here: a compiled SX stage still reads each parameter it is given at every stage)."""
     return f.map(f"{f.name()}_map", "serial", N, [4], [])
 
 

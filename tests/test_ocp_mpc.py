@@ -523,6 +523,12 @@ def test_the_positive_part_of_a_2x2_curvature_by_hand():
     assert np.allclose(np.array(f(2.0, 0.5, 1.0)), [[2, 0, 0.5], [0, 0, 0], [0, 0, 1]])
     assert np.allclose(np.array(f(-2.0, 0.5, -1.0)), 0.0)
     assert np.allclose(np.array(f(1.0, 0.0, 1.0)), np.diag([1.0, 0.0, 1.0]))
+    # curved in one variable: its curvature where positive, else none
+    H1 = ca.SX(3, 3)
+    H1[1, 1] = a
+    f1 = ca.Function("P1", [a], [ca.densify(_psd_curvature(H1))])
+    assert np.allclose(np.array(f1(2.5)), np.diag([0.0, 2.5, 0.0]))
+    assert np.allclose(np.array(f1(-2.5)), 0.0)
 
 
 def test_the_rounded_regions_curvature_in_the_stagewise_hessian(bound, rng):

@@ -14,7 +14,7 @@ from vehstab.models.sensors import SENSOR_NAMES, Sensors, SensorSettings, specif
 from vehstab.ocp import LTVMPC, NMPC, DriverController, MPCSettings, run_closed_loop, scenario
 from vehstab.ocp.closed_loop import ClosedLoopResult, RunSettings, StoppedBy, estimation_metrics
 from vehstab.ocp.estimator import EKF, EKFSettings
-from vehstab.ocp.task import Fallback
+from vehstab.ocp.task import Belief, DriverRequest, Fallback
 from vehstab.region import BoundSettings, RegionSettings, first_loss, region_bound
 
 CAR = paper_vehicle()
@@ -304,6 +304,39 @@ def test_the_nmpcs_parametric_region_is_the_bound_of_the_roads_believed(roads_bo
     assert np.abs(out[0][1] - out[1][1]).max() < 1e-9 * max(1.0, np.abs(out[1][1]).max())
     # and the region rows bind somewhere near this point's plan, else the test is empty
     assert solvers["compiled"].n_soft > 0
+
+
+def test_the_hardest_braking_by_hand_and_against_the_model(rng):
+    """max_deceleration = (mu (Dx_f + Dx_r + Dy_f sin delta) + Fwx) / m: 3.8045 m/s^2 for
+    the paper's car at 60 m/s, mu 1, 0.1 rad (by hand: (2574.8 + 1749.6 + 2574.7 sin 0.1 +
+    0.5 1.2258 0.3 1.7 60^2) / 1500); and the model's own dvx/dt (vy = r = 0) never
+    passes it at random wheel speeds and steering."""
+    from vehstab.ocp.nmpc import max_deceleration
+
+    a = max_deceleration(CAR, 1.0, 60.0, 0.1)
+    hand = (2574.8 + 1749.6 + 2574.7 * np.sin(0.1) + 0.5 * 1.2258 * 0.3 * 1.7 * 3600) / 1500
+    assert a == pytest.approx(hand, rel=1e-12)
+    p = CAR.to_vector()
+    worst = 0.0
+    for _ in range(300):
+        vx = rng.uniform(5.0, 60.0)
+        w = vx / CAR.Re * rng.uniform(0.0, 1.2, 2)
+        e = vehicle_equations(vx, 0.0, 0.0, w[0], w[1], rng.uniform(-0.1, 0.1), 0.0, p)
+        worst = max(worst, -float(e["dvx_noFI"]) / max_deceleration(CAR, 1.0, vx, 0.1))
+    assert 0.5 < worst <= 1.0  # close to the peak somewhere, never past it
+
+
+def test_a_plan_below_the_region_rows_it_was_given_is_refused(roads_bound, monkeypatch):
+    """Rows chosen for a horizon that cannot slow down (a span of +-0.01 m/s) while the
+    plan brakes from 30.5 m/s below 30 m/s: the solve is refused (its region past there was
+    the 30 m/s row's) and the fallback applied, never the plan as an answer."""
+    n = NMPC(CAR, roads_bound, MPCSettings(horizon=30, deadline_ms=np.inf))
+    monkeypatch.setattr(NMPC, "_speed_span", lambda self, vx: (vx - 0.01, vx + 0.01))
+    w = 30.5 / CAR.Re
+    u, info = n.step(0.0, [30.5, 0.0, 0.0, w, w], DriverRequest(0.0, 1000.0),
+                     Belief(mu=0.8, mu_band=(0.8, 0.8)))
+    assert not info.outcome.ok and "below the region rows" in info.outcome.message
+    assert info.fallback not in (Fallback.NONE, Fallback.ITERATE)
 
 
 # ----------------------------------------------------------------------------- closed loop
