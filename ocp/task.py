@@ -225,17 +225,16 @@ class MPCSettings:
         meets the limits, the rates and the region (:attr:`Fallback.ITERATE`), else its
         fallback (:mod:`vehstab.ocp.safety`).
     region_rounding : float
-        NMPC: the share in [0, 1] of half a grid cell of the region's bound over which
-        each of its kinks (along Tb and along vx) is rounded below it, C1
+        NMPC: the share in [0, 1] of half a Tb step of the region's bound over which each
+        of its kinks along Tb is rounded below it, C1
         (:meth:`~vehstab.region.RegionBound.function`), with the rounded rows' curvature in
         the Gauss-Newton Hessian (its positive part); default 0, the bilinear bound itself.
         The rounded bound is never above the validated one, and the NLP no longer cycles
-        over its kinks (the sine with dwell at 30 m/s without a deadline: at most 6
-        iterations a solve instead of 200, the closed-loop cost 8.6 % lower), but each
-        iteration costs more (two more interpolant lookups and the curvature's pass): with
-        the default deadline the suite's misses rise from 0.4-0.5 % to 0.8-8.6 %
-        (docs/MPC.md).
-        The LTV-MPC's half-planes are built on the bilinear bound either way.
+        over its kinks (the sine with dwell at 30 m/s without a deadline: at most 7
+        iterations a solve instead of 200, the closed-loop cost 8.6 % lower), but with the
+        default deadline it is not reliably better (serially 0.39-9.2 % misses against the
+        bilinear bound's 0.35-1.12 %; docs/MPC.md). The LTV-MPC's half-planes are built on
+        the bilinear bound either way.
     solver_options : dict
         Passed unchanged to the back-end (OSQP settings, CasADi conic / nlpsol options).
     """

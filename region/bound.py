@@ -240,26 +240,15 @@ def _check_rounding(rounding: Any) -> float:
     return r
 
 
-def _half_cells(x: np.ndarray) -> np.ndarray:
-    """Half the smaller neighbouring spacing of each grid point (the ends: their one
-    spacing): the widest a kink's rounding may reach without meeting the next one's."""
-    d = np.diff(x)
-    return 0.5 * np.minimum(np.r_[d[0], d], np.r_[d, d[-1]])
-
-
-def _kinks(E: np.ndarray, speeds: np.ndarray, tb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The bilinear interpolant's slope changes [rad/(N m)] along Tb and [rad/(m/s)] along
-    vx at each grid point (nv, nt each; 0 on the grid's edges, where it has no kink): the
-    interpolant along a Tb line at a grid speed, or along a vx line at a grid torque, is
-    piecewise linear with these slope jumps at the grid points, and between grid lines
-    the jumps interpolate linearly (the interpolant is bilinear)."""
+def _kinks(E: np.ndarray, tb: np.ndarray) -> np.ndarray:
+    """The bilinear interpolant's slope changes along Tb [rad/(N m)] at each grid point
+    (nv, nt; 0 at the first and last torque, where it has no kink): along a Tb line at a
+    grid speed the interpolant is piecewise linear with these jumps at the grid torques,
+    and between grid speeds they interpolate linearly (the interpolant is bilinear)."""
     Dt = np.zeros_like(E)
     st = np.diff(E, axis=1) / np.diff(tb)[None, :]
     Dt[:, 1:-1] = st[:, 1:] - st[:, :-1]
-    Dv = np.zeros_like(E)
-    sv = np.diff(E, axis=0) / np.diff(speeds)[:, None]
-    Dv[1:-1, :] = sv[1:] - sv[:-1]
-    return Dt, Dv
+    return Dt
 
 
 def _rounded_kink(x: Any, w: Any, D: Any, xp: Any) -> Any:
@@ -675,7 +664,7 @@ class RegionBound:
 
     def _n_numbers(self, rows: int, rounding: float = 0.0) -> int:
         """How many numbers :meth:`flat_values` gives for ``rows`` speeds."""
-        return rows * (2 + self.tb.size * (3 if rounding > 0 else 1))
+        return rows * (1 + self.tb.size * (2 if rounding > 0 else 1))
 
     def window(self, vx_lo: float, vx_hi: float) -> tuple[int, int]:
         """``(first, count)``: the fewest consecutive grid speeds whose span covers
@@ -691,12 +680,10 @@ class RegionBound:
                     rounding: float = 0.0) -> tuple[np.ndarray, float]:
         """The numbers :meth:`parametric_function` takes for the road(s) ``mu``, and the
         margin [rad]: over the grid speeds ``rows = (first, count)`` (default all), the
-        speeds [m/s], their rounding half-widths [m/s] (half the smaller neighbouring
-        spacing), the grid values (:meth:`values`, Tb fastest) [rad] and, with
-        ``rounding`` > 0, the kinks' slope changes along Tb and along vx
-        (:func:`_kinks`: the grid's, so a window equals the whole grid over its speeds).
-        Precomputed here, not in the stage: each further interpolant lookup costs more
-        than the numbers it would save."""
+        speeds [m/s], the grid values (:meth:`values`, Tb fastest) [rad] and, with
+        ``rounding`` > 0, the kinks' slope changes along Tb (:func:`_kinks`). Precomputed
+        here, not in the stage: each further interpolant lookup costs more than the
+        numbers it would save."""
         rounding = _check_rounding(rounding)
         nv = self.speeds.size
         i0, K = (0, nv) if rows is None else (int(rows[0]), self._rows(int(rows[1])))
@@ -709,11 +696,10 @@ class RegionBound:
             sl = slice(i0, i0 + K)
             parts = [E[sl]]
             if rounding > 0:
-                Dt, Dv = _kinks(E, self.speeds, self.tb)
-                parts += [Dt[sl], Dv[sl]]
+                parts.append(_kinks(E, self.tb)[sl])
             if len(cache) > 512:
                 cache.clear()
-            cache[key] = (np.concatenate([self.speeds[sl], _half_cells(self.speeds)[sl]]
+            cache[key] = (np.concatenate([self.speeds[sl]]
                                          + [a.T.ravel(order="F") for a in parts]), m)
         return cache[key]
 
@@ -725,13 +711,15 @@ class RegionBound:
         at the end of a stop; a query outside is refused by :meth:`delta_max`).
 
         ``rounding`` in [0, 1]: 0 is the bilinear bound itself (piecewise linear, kinks at
-        the grid lines); above 0, each kink along Tb and along vx is rounded **below** the
-        bound by a C1 cubic within ``rounding`` of half the grid step around its grid line
-        (:func:`_rounded_kink`), so the function is continuously differentiable along
-        each axis, never above :meth:`delta_max` and equal to it away from the grid lines:
-        what a Newton-type solver needs, at no cost to the region's guarantee (an NLP's
-        iterates otherwise cycle over the kinks). The largest lowering is ``4 w / 27`` of
-        a convex kink's slope change and ``w / 4`` of a concave one's, ``w`` the half
+        the grid lines); above 0, each kink along Tb is rounded **below** the bound by a C1
+        cubic within ``rounding`` of half the Tb step around its grid line
+        (:func:`_rounded_kink`), so the function is continuously differentiable in Tb,
+        never above :meth:`delta_max` and equal to it away from the Tb grid lines: what a
+        Newton-type solver needs, at no cost to the region's guarantee (an NLP's iterates
+        otherwise cycle over the kinks the solution sits on; with the rounding's curvature
+        in the Hessian, rounding along Tb ends the cycling, along vx alone it does not, so
+        the kinks at the grid speeds are kept). The largest lowering is ``4 w / 27`` of a
+        convex kink's slope change and ``w / 4`` of a concave one's, ``w`` the half
         width."""
         import casadi as ca
 
@@ -760,9 +748,8 @@ class RegionBound:
 
         tg = self.tb
         nt = tg.size
-        sw, hw = nums[:K], nums[K:2 * K]
-        E = [nums[2 * K + a * K * nt: 2 * K + (a + 1) * K * nt]
-             for a in range(3 if rounding > 0 else 1)]
+        sw = nums[:K]
+        E = [nums[K + a * K * nt: K + (a + 1) * K * nt] for a in range(2 if rounding > 0 else 1)]
         grid = ca.vertcat(ca.DM(tg), sw)
         lookup = ca.interpolant("delta_max_grid", "linear", [nt, K], 1)
         tbc = ca.fmin(ca.fmax(tb, float(tg[0])), float(tg[-1]))
@@ -775,13 +762,6 @@ class RegionBound:
             # along Tb at a grid line the interpolant is linear in vx: so is its kink
             s += _rounded_kink(tbc - tk, 0.5 * rounding * h,
                                lookup(ca.vertcat(tk, vxc), grid, E[1]), ca)
-            # the nearest of the rows' speeds (they are not uniform), one-hot
-            up = [1] + [vxc >= 0.5 * (sw[j] + sw[j + 1]) for j in range(K - 1)] + [0]
-            hot = [up[j] - up[j + 1] for j in range(K)]
-            vi = sum(hot[j] * sw[j] for j in range(K))
-            wi = sum(hot[j] * hw[j] for j in range(K))
-            s += _rounded_kink(vxc - vi, rounding * wi,
-                               lookup(ca.vertcat(tbc, vi), grid, E[2]), ca)
         return ca.fmin(_smooth_floor(s - m, ca), self.settings.delta_cap)
 
     def rounded(self, vx: Any, Tb: Any, mu: Any = None, rounding: float = 1.0) -> np.ndarray:

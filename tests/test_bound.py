@@ -208,28 +208,27 @@ def test_a_rounded_kink_by_hand():
 
 def test_the_rounded_bound_is_below_the_bound_and_equal_away_from_the_grid_lines(bound, rng):
     """Random (vx, Tb): never above delta_max; equal to it farther than the rounding's
-    half-width from every grid line (Tb and vx); lowered by at most 4 w/27 or w/4 of the
-    kinks' slope changes (bounded here by the grid's largest)."""
-    from vehstab.region.bound import _half_cells
-
+    half-width from every Tb grid line; lowered by at most w/4 of the largest slope change
+    along Tb (the concave kink's bound, above the convex one's 4w/27)."""
     V = rng.uniform(10.0, 50.0, 3000)
     T = rng.uniform(0.0, 1000.0, 3000)
+    h = bound.tb[1] - bound.tb[0]
+    E, _ = bound.values()
+    slope = np.diff(E, axis=1) / h
+    worst_kink = np.abs(np.diff(slope, axis=1)).max()
     for r in (1.0, 0.4):
         d = bound.rounded(V, T, rounding=r) - bound.delta_max(V, T)
         assert d.max() <= 1e-15
-        h = bound.tb[1] - bound.tb[0]
-        far_t = np.abs(T - h * np.round(T / h)) > 0.5 * r * h
-        i = np.abs(V[:, None] - bound.speeds[None, :]).argmin(axis=1)
-        far_v = np.abs(V - bound.speeds[i]) > r * _half_cells(bound.speeds)[i]
-        far = far_t & far_v
-        assert far.sum() > (100 if r < 1 else -1)  # at r = 1 every vx is near a grid speed
+        far = np.abs(T - h * np.round(T / h)) > 0.5 * r * h
+        assert far.sum() > (100 if r < 1 else -1)  # at r = 1 no Tb is far from a line
         assert np.all(np.abs(d[far]) < 1e-14)
         assert np.any(d[~far] < -1e-6)  # and it does round somewhere
+        assert d.min() >= -(0.5 * r * h) / 4 * worst_kink - 1e-12
 
 
-def test_the_rounded_bound_is_c1_across_a_grid_line(bound):
-    """d/dTb on either side of a Tb grid line (and d/dvx of a grid speed) agree to the
-    rounding's own curvature; the bilinear bound's slope jumps there."""
+def test_the_rounded_bound_is_c1_across_a_tb_grid_line(bound):
+    """d/dTb on either side of a Tb grid line agree to the rounding's own curvature; the
+    bilinear bound's slope jumps there. Along vx both keep the grid speeds' kinks."""
     import casadi as ca
 
     f1, f0 = bound.function(None, 1.0), bound.function(None, 0.0)
@@ -245,7 +244,8 @@ def test_the_rounded_bound_is_c1_across_a_grid_line(bound):
         jumps[name] = (abs(a[1] - b[1]), abs(c[0] - d[0]))
     big_t, big_v = jumps["bilinear"]
     assert big_t > 1e-6 and big_v > 1e-6  # the grid has kinks there
-    assert jumps["rounded"][0] < 1e-4 * big_t and jumps["rounded"][1] < 1e-4 * big_v
+    assert jumps["rounded"][0] < 1e-4 * big_t
+    assert jumps["rounded"][1] > 0.5 * big_v
 
 
 def test_a_window_of_rows_is_the_whole_grid_there(bound, rng):
