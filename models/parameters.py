@@ -261,6 +261,13 @@ class Vehicle:
         return min(self.lock_torques)
 
     @property
+    def max_lateral_acceleration(self) -> float:
+        """``a_max = mu (Dy_front + Dy_rear) / m`` [m/s^2]: the lateral acceleration at both
+        tyres' peak forces (about 0.29 g for the paper car), the one formula of the
+        envelope's yaw-rate bound, the sine with dwell's scale and the basin's yaw scale."""
+        return self.mu * (self.front.Dy + self.rear.Dy) / self.m
+
+    @property
     def understeer_gradient(self) -> float:
         """Linear stability factor ``K = m (lr/Cf - lf/Cr) / L^2`` [s^2/m^2], ``C = B C D mu``."""
         cf = self.front.cornering_stiffness * self.mu

@@ -66,8 +66,9 @@ class SimulationSettings:
         Hysteresis band [N m]: a locked wheel rolls again only once its lock margin
         exceeds this.
     max_sideslip : float or None
-        Body sideslip ``|atan2(vy, vx)|`` [rad] at which a 5-state run stops as a spin
-        (``None``: no spin stop; the closed loop uses 0.5 rad).
+        Body sideslip ``|atan2(vy, vx)|`` [rad] at which a run stops as a spin (``None``:
+        no spin stop; the closed loop uses 0.5 rad); in the frozen-speed form ``vx`` is its
+        parameter (before, that form ignored the setting).
     pose : bool
         Also integrate the ground pose X, Y [m] and heading psi [rad].
     energy : bool
@@ -482,13 +483,19 @@ class HybridPlant:
             ev_stop.terminal, ev_stop.direction = True, -1.0  # type: ignore[attr-defined]
             evs.append(ev_stop)
             kinds.append(("low_speed", None))
-            if st.max_sideslip is not None:
+        if st.max_sideslip is not None:
+            if self.has_vx:
                 def ev_spin(tt: float, xx: np.ndarray) -> float:
                     return float(st.max_sideslip - abs(np.arctan2(xx[1], xx[0])))
+            else:  # the frozen-speed form: vx is the last parameter
+                vx_frozen = float(p[-1])
 
-                ev_spin.terminal, ev_spin.direction = True, -1.0  # type: ignore[attr-defined]
-                evs.append(ev_spin)
-                kinds.append(("spin", None))
+                def ev_spin(tt: float, xx: np.ndarray) -> float:
+                    return float(st.max_sideslip - abs(np.arctan2(xx[0], vx_frozen)))
+
+            ev_spin.terminal, ev_spin.direction = True, -1.0  # type: ignore[attr-defined]
+            evs.append(ev_spin)
+            kinds.append(("spin", None))
         return evs, kinds
 
 

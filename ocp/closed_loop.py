@@ -37,6 +37,7 @@ from vehstab.region.bound import RegionBound, held_bound
 
 from .estimator import EKF, EKFSettings
 from .metrics import (
+    basin_metrics,
     integral_of_shortfall,
     lock_times,
     longest_stretch,
@@ -660,8 +661,11 @@ def metrics(res: ClosedLoopResult, controller: Any, sc: Scenario,
                                        np.where(fb, 0.0, cmd_tb))
     short_act = integral_of_shortfall(res.t, cmd_tb, app)
     outside_plant = None
+    basin_m: dict[str, Any] = {"time_outside_basin_s": None,
+                               "time_outside_basin_estimate_s": None, "min_basin_margin": None}
     if plant_vehicle is not None:
         outside_plant = time_where(res.t, ~plant_inside(res, plant_vehicle, plant_bound))
+        basin_m = basin_metrics(res.t, res.x, res.u, plant_vehicle)
     parts = {"not_spun": bool(max_beta <= STABLE_SIDESLIP and
                               res.stopped_by is not StoppedBy.SPIN),
              "no_long_wheel_lock": bool(max(locks["longest"], longest_slide) <= MAX_LOCK_S),
@@ -675,6 +679,7 @@ def metrics(res: ClosedLoopResult, controller: Any, sc: Scenario,
         "yaw_rate_rms_error": rms(err),
         "time_outside_plant_region_s": outside_plant,
         "time_outside_controller_bound_s": _controller_excess(res, bound),
+        **basin_m,
         "braking_distance_m": stop_dist,
         "stopping_distance_m": stop_dist if res.stopped_by is StoppedBy.LOW_SPEED else None,
         "final_speed_mps": float(speed[-1]),

@@ -67,7 +67,7 @@ def envelope_constraints(vehicle: Vehicle, alpha_peak: float | None = None
     a_peak = rear_peak_slip_angle(vehicle) if alpha_peak is None else float(alpha_peak)
     if not 0 < a_peak < np.pi / 2:
         raise ValueError(f"alpha_peak = {a_peak!r} rad is outside the allowed range (0, pi/2)")
-    grip = (vehicle.front.Dy + vehicle.rear.Dy) / vehicle.m  # a_max / mu [m/s^2]
+    grip = vehicle.max_lateral_acceleration / vehicle.mu  # a_max / mu [m/s^2]
     lr = vehicle.lr
     tan_peak = float(np.tan(a_peak))
 

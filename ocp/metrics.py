@@ -17,7 +17,8 @@ import numpy as np
 
 __all__ = ["time_outside", "min_margin", "rms", "integral_of_shortfall", "lock_intervals",
            "lock_times", "path_length", "time_where", "longest_stretch", "swd_metrics",
-           "percentiles", "SWD_RATIO_TIMES", "SWD_DISPLACEMENT_AFTER"]
+           "percentiles", "SWD_RATIO_TIMES", "SWD_DISPLACEMENT_AFTER", "basin_metrics",
+           "BASIN_EVERY"]
 
 #: Tolerance [rad] of "outside": a steering angle more than this above the bound.
 OUTSIDE_TOL = 1e-9
@@ -195,3 +196,52 @@ def percentiles(values: Any) -> dict[str, float | None]:
         return {"median": None, "p90": None, "p99": None, "max": None}
     return {"median": float(np.percentile(v, 50)), "p90": float(np.percentile(v, 90)),
             "p99": float(np.percentile(v, 99)), "max": float(np.max(v))}
+
+
+#: Control steps between two basin checks of a run (0.1 s at 50 Hz).
+BASIN_EVERY = 5
+
+
+def held_durations(t_check: Any, t_end: float) -> np.ndarray:
+    """How long each check stands [s]: until the next one, the last until ``t_end``."""
+    tc = np.asarray(t_check, float).ravel()
+    return np.diff(np.r_[tc, max(float(t_end), float(tc[-1]) if tc.size else 0.0)])
+
+
+def basin_metrics(t: Any, x: Any, u: Any, vehicle: Any, every: int = BASIN_EVERY
+                  ) -> dict[str, float | None]:
+    """The basin metrics of a run, judged on the plant's vehicle.
+
+    Every ``every`` steps (0.1 s at 50 Hz) the state is tested against the basin of the
+    stable equilibrium of the input applied then, at the speed then, of the frozen-speed
+    system (:func:`vehstab.region.basin.basin_margins`): first against that equilibrium's
+    sampled Lyapunov estimate, which lies inside the basin (a few ms), and where it is
+    beyond it by integrating it with the input held (the basin's own test). A check counts
+    as outside when the state does not return or no stable equilibrium exists, and stands
+    until the next check; checks below 5 m/s are not judged.
+
+    Returns
+    -------
+    dict
+        ``time_outside_basin_s`` [s]; ``time_outside_basin_estimate_s`` [s] (outside the
+        Lyapunov estimate: the cheap, conservative reading); ``min_basin_margin``: the
+        smallest Lyapunov margin ``1 - sqrt(V / level)`` (1 at the equilibrium, 0 on the
+        estimate's edge, negative beyond it, which is not necessarily outside the basin;
+        None when no check had a stable equilibrium).
+    """
+    from vehstab.region.basin import basin_margins
+
+    t = np.asarray(t, float).ravel()
+    if t.size < 2:
+        return {"time_outside_basin_s": 0.0, "time_outside_basin_estimate_s": 0.0,
+                "min_basin_margin": None}
+    tc, m, has, inside = basin_margins(t, x, u, vehicle, every=every)
+    x0 = np.asarray(x, float)
+    judged = x0[np.searchsorted(t, tc), 0] >= 5.0
+    dur = held_durations(tc, float(t[-1]))
+    out = judged & ~(has & inside)
+    out_est = judged & ~(has & (np.nan_to_num(m, nan=-1.0) >= 0))
+    finite = m[np.isfinite(m)]
+    return {"time_outside_basin_s": float(np.sum(dur[out])),
+            "time_outside_basin_estimate_s": float(np.sum(dur[out_est])),
+            "min_basin_margin": float(np.min(finite)) if finite.size else None}

@@ -31,6 +31,7 @@ __all__ = ["CONTROLLERS", "make_controller", "run_one", "run_suite", "summary_ro
 #: Columns of the summary (after scenario, controller, vx).
 SUMMARY_KEYS = ("stable", "stopped_by", "max_sideslip_rad", "yaw_rate_rms_error",
                 "time_outside_plant_region_s", "time_outside_controller_bound_s",
+                "time_outside_basin_s", "time_outside_basin_estimate_s", "min_basin_margin",
                 "braking_distance_m", "stopping_distance_m", "final_speed_mps",
                 "wheel_lock_time_front_s", "wheel_lock_time_rear_s", "longest_wheel_lock_s",
                 "brake_shortfall_Nms", "brake_shortfall_protection_Nms",
@@ -213,6 +214,7 @@ def summary_markdown(rows: Sequence[dict[str, Any]],
                      keys: Sequence[str] = ("scenario", "vx", "controller", "stable",
                                             "max_sideslip_rad", "yaw_rate_rms_error",
                                             "time_outside_plant_region_s",
+                                            "time_outside_basin_s", "min_basin_margin",
                                             "longest_wheel_lock_s", "brake_shortfall_Nms",
                                             "path_deviation_m", "failed_steps",
                                             "sideslip_estimate_error_max_rad",
@@ -226,6 +228,8 @@ def summary_markdown(rows: Sequence[dict[str, Any]],
              "yaw_rate_rms_error": "yaw-rate rms error [rad/s]",
              "time_outside_controller_bound_s": "time beyond the controller's bound [s]",
              "time_outside_plant_region_s": "time outside the plant's region [s]",
+             "time_outside_basin_s": "time outside the basin [s]",
+             "min_basin_margin": "min Lyapunov margin [-]",
              "longest_wheel_lock_s": "longest wheel lock [s]",
              "brake_shortfall_Nms": "brake shortfall [N m s]",
              "path_deviation_m": "path deviation [m]", "max_slack": "max slack [rad]",
@@ -253,8 +257,9 @@ def controller_table(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     order they first appear: ``runs``, ``stable`` (how many), the largest
     ``max_sideslip_rad``, the mean ``stopping_distance_m`` over the runs that stopped (and
     how many did: ``stopped``), the mean ``braking_distance_m``, the mean
-    ``yaw_rate_rms_error``, the total ``time_outside_plant_region_s`` and
-    ``brake_shortfall_Nms``, the total ``deadline_misses`` and their share of all the
+    ``yaw_rate_rms_error``, the total ``time_outside_plant_region_s``,
+    ``time_outside_basin_s`` and ``brake_shortfall_Nms``, the smallest
+    ``min_basin_margin``, the total ``deadline_misses`` and their share of all the
     runs' ``control_steps`` (``deadline_miss_share``), and the step time's median of the
     runs' medians, the largest p99 and the largest max [ms]."""
     order: list[str] = []
@@ -290,6 +295,9 @@ def controller_table(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
                     "braking_distance_m": mean("braking_distance_m"),
                     "yaw_rate_rms_error": mean("yaw_rate_rms_error"),
                     "time_outside_plant_region_s": sum(vals("time_outside_plant_region_s")),
+                    "time_outside_basin_s": sum(vals("time_outside_basin_s")),
+                    "min_basin_margin": (min(vals("min_basin_margin"))
+                                         if vals("min_basin_margin") else None),
                     "brake_shortfall_Nms": sum(vals("brake_shortfall_Nms")),
                     "deadline_misses": misses,
                     "deadline_miss_share": (misses / steps if steps else 0.0),
@@ -305,13 +313,14 @@ def controller_markdown(rows: Sequence[dict[str, Any]]) -> str:
     within their 8 s, so the stopping distance is in the table's data only)."""
     tab = controller_table(rows)
     keys = ["controller", "stable", "max_sideslip_rad", "braking_distance_m",
-            "yaw_rate_rms_error", "time_outside_plant_region_s",
+            "yaw_rate_rms_error", "time_outside_plant_region_s", "time_outside_basin_s",
             "brake_shortfall_Nms", "deadline_misses", "solve_time_ms_median",
             "solve_time_ms_p99", "solve_time_ms_max"]
     head = ["controller", "stable runs", "max abs sideslip [rad]",
             "mean braking distance [m]",
             "mean yaw-rate rms error [rad/s]", "time outside the plant's region [s]",
-            "brake shortfall [N m s]", "deadline misses", "step time median [ms]",
+            "time outside the basin [s]", "brake shortfall [N m s]", "deadline misses",
+            "step time median [ms]",
             "step time p99 [ms]", "step time max [ms]"]
     lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
     for r in tab:

@@ -484,8 +484,9 @@ def understeer_gradient(vehicle: Vehicle) -> float:
 
 
 def max_lateral_acceleration(vehicle: Vehicle) -> float:
-    """``a_max = mu (Dy_front + Dy_rear) / m`` [m/s^2] (about 0.29 g for the paper car)."""
-    return vehicle.mu * (vehicle.front.Dy + vehicle.rear.Dy) / vehicle.m
+    """``a_max = mu (Dy_front + Dy_rear) / m`` [m/s^2] (about 0.29 g for the paper car):
+    :attr:`vehstab.models.Vehicle.max_lateral_acceleration`, the one formula."""
+    return vehicle.max_lateral_acceleration
 
 
 def yaw_rate_reference(delta: Any, vx: Any, vehicle: Vehicle, share: float = 0.85,

@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 
 __all__ = ["plot_bifurcation", "plot_phase_portrait", "plot_region", "plot_region_3d", "MARKERS",
-           "TYPE_COLORS"]
+           "TYPE_COLORS", "plot_basin", "plot_margin_map"]
 
 MARKERS = {"fold": ("o", "C3"), "hopf": ("s", "C1"), "branch_point": ("^", "C4"),
            "wheel_lock": ("X", "k"), "left_box": ("|", "0.5"), "neutral_saddle": ("d", "0.6")}
@@ -282,4 +282,99 @@ def plot_region_3d(region3d: Any) -> Any:
     ax.set_title(f"Stability region over speed ({sp[0]:g}-{sp[-1]:g} m/s): largest steering "
                  "angle\n(open where the boundary switches kind: no walls across switches)")
     ax.view_init(elev=25, azim=-130)
+    return fig
+
+
+def plot_basin(basin: Any, ax: Any = None, trajectories: Any = None, grid: Any = None) -> Any:
+    """A :class:`~vehstab.region.basin.Basin` in the (sideslip [rad], r [rad/s]) plane: the
+    rays' boundary (open rays marked), the equilibrium and the other equilibria by type,
+    the Lyapunov estimate's slice, ``trajectories`` (``[(x (N, 4), inside), ...]`` from
+    :func:`~vehstab.region.basin.sample_trajectories`) and a classified ``grid``
+    (:class:`~vehstab.region.basin.BasinGrid`). Returns the figure."""
+    import matplotlib.pyplot as plt
+
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(7, 6), layout="constrained")
+    else:
+        fig = ax.figure
+    b = basin
+    vx = b.vx
+    if grid is not None:
+        beta = np.arctan2(grid.vy, vx)
+        ok = grid.returned
+        ax.scatter(beta[ok], grid.r[ok], s=7, c="C2", alpha=0.5, lw=0,
+                   label="grid starts that return")
+        ax.scatter(beta[~ok], grid.r[~ok], s=7, c="C3", alpha=0.35, lw=0,
+                   label="grid starts that do not")
+    if trajectories:
+        seen = set()
+        for x, inside in trajectories:
+            c = "C0" if inside else "C1"
+            lab = ("from inside" if inside else "from outside") if inside not in seen else None
+            seen.add(inside)
+            ax.plot(np.arctan2(x[:, 0], vx), x[:, 1], color=c, lw=0.9, alpha=0.8, label=lab)
+            ax.plot(np.arctan2(x[0, 0], vx), x[0, 1], ".", color=c, ms=5)
+    bb = b.boundary_beta_r()
+    ax.fill(bb[:, 0], bb[:, 1], color="C2", alpha=0.12, lw=0)
+    closed = np.r_[bb, bb[:1]]
+    ax.plot(closed[:, 0], closed[:, 1], "C2-", lw=1.8, label="basin boundary (rays)")
+    if np.any(b.open):
+        ax.plot(bb[b.open, 0], bb[b.open, 1], "k^", ms=5, label="open rays (box edge)")
+    el = b.lyapunov.slice_ellipse()
+    ax.plot(np.arctan2(el[:, 0], vx), el[:, 1], "C4--", lw=1.2, label="Lyapunov estimate")
+    seen = set()
+    for e in b.others:
+        c = TYPE_COLORS[e.type.value]
+        if np.allclose(e.z, b.equilibrium.z, rtol=1e-8, atol=1e-10):
+            continue
+        ax.plot(np.arctan2(e.vy, vx), e.r, "o", color=c, ms=8, mec="k",
+                label=e.type.value if e.type.value not in seen else None)
+        seen.add(e.type.value)
+    ax.plot(np.arctan2(b.equilibrium.vy, vx), b.equilibrium.r, "*", color="C2", ms=14, mec="k",
+            label=f"the turn ({b.equilibrium.type.value})")
+    m = b.margin * b.margin_direction * np.array(b.scale)
+    b0 = np.arctan2(b.equilibrium.vy, vx)
+    ax.annotate("", xy=(b0 + m[0], b.equilibrium.r + m[1]), xytext=(b0, b.equilibrium.r),
+                arrowprops={"arrowstyle": "->", "color": "k"})
+    pad = 0.15
+    lo, hi = bb.min(axis=0), bb.max(axis=0)
+    span = np.maximum(hi - lo, 1e-6)
+    ax.set_xlim(lo[0] - pad * span[0], hi[0] + pad * span[0])
+    ax.set_ylim(lo[1] - pad * span[1], hi[1] + pad * span[1])
+    ax.set_xlabel("sideslip atan(vy / vx) [rad]")
+    ax.set_ylabel("yaw rate r [rad/s]")
+    ax.set_title(f"Basin: vx = {vx:g} m/s, delta = {b.delta:g} rad, Tb = {b.Tb:g} N m; "
+                 f"margin {b.margin:.3g}", fontsize="medium")
+    ax.legend(loc="best", fontsize="x-small")
+    return fig
+
+
+def plot_margin_map(mm: Any, ax: Any = None, region: Any = None) -> Any:
+    """A :class:`~vehstab.region.basin.MarginMap`: the basin margin over (Tb, delta),
+    0 (grey) outside the region, with the traced region's boundary when ``region`` (a
+    :class:`~vehstab.region.StabilityRegion`) is given. Returns the figure."""
+    import matplotlib.pyplot as plt
+
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(7, 5), layout="constrained")
+    else:
+        fig = ax.figure
+    M = np.where(mm.margin > 0, mm.margin, np.nan)
+    pc = ax.pcolormesh(mm.Tb, mm.delta, M, shading="nearest", cmap="viridis")
+    from matplotlib.colors import ListedColormap
+
+    ax.pcolormesh(mm.Tb, mm.delta, np.where(mm.margin > 0, np.nan, 0.0), shading="nearest",
+                  cmap=ListedColormap(["0.82"]), vmin=0, vmax=1)
+    fig.colorbar(pc, ax=ax, label="basin margin [scaled units] (grey: no stable turn)")
+    if region is not None:
+        rows = region.boundary_rows()
+        tb = np.array([t for t, _, _ in rows])
+        dm = np.array([d for _, d, _ in rows])
+        ax.plot(tb, dm, "w-", lw=1.5, label="region boundary")
+        ax.legend(loc="upper right", fontsize="small")
+    ax.set_xlabel("Tb [N m]")
+    ax.set_ylabel("delta [rad]")
+    ax.set_ylim(mm.delta.min(), mm.delta.max())
+    ax.set_title(f"Basin margin at {mm.vx:g} m/s: where a turn is robust and where fragile",
+                 fontsize="medium")
     return fig

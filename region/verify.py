@@ -53,6 +53,11 @@ __all__ = ["energy_share_stable", "paper_stable", "EnergyMap", "energy_map",
            "Verification", "verify_region", "SHARE_LIMIT", "DELTA_VALID", "plot_verification",
            "agreement_and_iou"]
 
+#: The systems an energy map simulates: the original one (speed falling), the paper's
+#: inertia-force one (speed nearly held) and the frozen-speed one (speed held: the system the
+#: region and the basin are defined on).
+FORMS = ("original", "paper", "frozen")
+
 #: Largest lateral share of translational kinetic energy of a stable run: sin^2(0.15 rad).
 SHARE_LIMIT = float(np.sin(0.15) ** 2)
 
@@ -103,8 +108,10 @@ def _row(job: tuple[dict[str, Any], float, float, tuple[float, ...], str, float,
     end, budget closure error, failed)."""
     vdict, vx, delta, tbs, form, t_final, rtol = job
     v = Vehicle.from_dict(vdict)
-    st = SimulationSettings(energy=True, rtol=rtol, atol=rtol * 1e-1, max_sideslip=0.5)
     w = vx / v.Re
+    if form == "frozen":
+        return [_frozen_cell(v, vx, delta, tb, t_final, rtol) for tb in tbs]
+    st = SimulationSettings(energy=True, rtol=rtol, atol=rtol * 1e-1, max_sideslip=0.5)
     out = []
     for tb in tbs:
         kw: dict[str, Any] = {"form": "paper", "vx0": vx} if form == "paper" else {}
@@ -121,6 +128,26 @@ def _row(job: tuple[dict[str, Any], float, float, tuple[float, ...], str, float,
     return out
 
 
+def _frozen_cell(v: Vehicle, vx: float, delta: float, tb: float, t_final: float,
+                 rtol: float) -> tuple[bool, bool, bool, float, float, bool]:
+    """One cell of the frozen-speed system (speed held at ``vx``): its kinetic energies
+    from the states (``E_long = m vx^2 / 2`` is constant, ``E_lat = m vy^2 / 2``, yaw
+    ``Iz r^2 / 2``), the same two criteria; no work terms to close (budget error 0)."""
+    st = SimulationSettings(rtol=rtol, atol=rtol * 1e-1, max_sideslip=0.5)
+    w = vx / v.Re
+    tr = simulate([0.1, 0.1, w, w], [delta, tb], t_final, v, form="equivalent", vx=vx,
+                  dt=0.05, settings=st)
+    spun = bool(tr.events) and tr.events[-1].kind == "spin"
+    failed = not tr.status.ok
+    vy, r = tr.x[:, 0], tr.x[:, 1]
+    xi = vy ** 2 / (vx ** 2 + vy ** 2)
+    tail = tr.t >= tr.t[0] + 0.8 * (tr.t[-1] - tr.t[0])
+    share_ok = not spun and bool(np.max(xi[tail]) < SHARE_LIMIT)
+    lat_yaw = 0.5 * v.m * vy ** 2 + 0.5 * v.Iz * r ** 2
+    return (share_ok and not failed, bool(lat_yaw[-1] <= lat_yaw[0]) and not failed, spun,
+            float(xi[-1]), 0.0, failed)
+
+
 @dataclass(frozen=True)
 class EnergyMap:
     """Energy-method classification over a (delta, Tb) grid at one initial speed.
@@ -128,7 +155,7 @@ class EnergyMap:
     Attributes
     ----------
     vx : float [m/s]
-    form : {"original", "paper"}
+    form : {"original", "paper", "frozen"}
     delta : ndarray (nd,) [rad]
     Tb : ndarray (nt,) [N m]
     stable : ndarray (nd, nt) bool
@@ -186,8 +213,9 @@ def energy_map(vx: float, delta: Sequence[float], Tb: Sequence[float],
     (one job per delta row)."""
     from vehstab.core.executor import parallel_map
 
-    if form not in ("original", "paper"):
-        raise ValueError(f"form = {form!r} must be 'original' or 'paper' (inertia force)")
+    if form not in FORMS:
+        raise ValueError(f"form = {form!r} must be 'original', 'paper' (inertia force) or "
+                         "'frozen' (the frozen-speed system)")
     if not (np.isfinite(vx) and vx > 1.0):
         raise ValueError(f"vx = {vx!r} m/s is outside the allowed range (1, inf)")
     vehicle = _check_vehicle(vehicle)
@@ -301,12 +329,12 @@ def verify_region(vx: float, delta: Sequence[float] | None = None,
     conn = np.array([[bool(region.contains(di, ti)) for ti in t] for di in d])
     allc = conn | np.array([[_components_contain(region, di, ti) for ti in t] for di in d])
     maps = {f: energy_map(vx, d, t, vehicle, form=f, t_final=t_final, executor=executor,
-                          progress=progress) for f in ("original", "paper")}
+                          progress=progress) for f in FORMS}
     summary: dict[str, Any] = {"vx": float(vx), "grid": [int(d.size), int(t.size)],
                                "t_final": t_final, "criterion": "energy_share",
                                "share_limit": SHARE_LIMIT}
     reasons = {}
-    for f, tag in (("original", ""), ("paper", "_equivalent")):
+    for f, tag in (("original", ""), ("paper", "_equivalent"), ("frozen", "_frozen")):
         m = maps[f]
         summary["agreement" + tag], summary["iou" + tag] = agreement_and_iou(m.stable, conn)
         summary["agreement_all" + tag], summary["iou_all" + tag] = agreement_and_iou(m.stable,
@@ -321,44 +349,89 @@ def verify_region(vx: float, delta: Sequence[float] | None = None,
         summary["disagreement" + tag] = {k: int(np.sum(r == k)) for k in
                                          ("outside_basin", "transient", "slow_divergence",
                                           "failed_run")}
-    summary["budget_max_rel_error"] = float(max(np.max(m.budget_error)
-                                                for m in maps.values()))
-    summary["n_runs"] = int(2 * d.size * t.size)
+    summary["budget_max_rel_error"] = float(max(np.max(maps[f].budget_error)
+                                                for f in ("original", "paper")))
+    summary["n_runs"] = int(len(FORMS) * d.size * t.size)
     summary["failed_runs"] = int(sum(int(np.sum(m.failed)) for m in maps.values()))
+    # the frozen-speed map against "a stable equilibrium exists and the start lies in its
+    # basin", the start classified by the basin's own integrator (region/basin.py)
+    from .basin import BasinSettings, Outcome, start_outcomes
+
+    bst = BasinSettings()  # its horizon follows the slowest mode (8 time constants)
+    so = start_outcomes([0.1, 0.1, vx / vehicle.Re, vx / vehicle.Re], vx, d, t, vehicle, bst,
+                        executor=executor, progress=progress)
+    fz = maps["frozen"]
+    summary["agreement_basin"], summary["iou_basin"] = agreement_and_iou(fz.stable,
+                                                                         so.in_basin)
+    r = np.full(fz.stable.shape, "", dtype=object)
+    ins = so.in_basin
+    # the energy criterion says stable, the basin says the start does not return
+    r[fz.stable & ~ins & so.other] = "other_attractor"
+    r[fz.stable & ~ins & ~so.other & (so.outcome == Outcome.UNDECIDED)] = "still_moving"
+    r[fz.stable & ~ins & ~so.other & (so.outcome == Outcome.OTHER)] = "other_attractor"
+    r[fz.stable & ~ins & ~so.other & (so.outcome == -1)] = "slow_divergence"
+    r[fz.stable & ~ins & ~so.other & (so.outcome == Outcome.SPUN)] = "integrators_disagree"
+    # the basin says it returns, the energy criterion says unstable
+    big_slip = np.sin(np.nan_to_num(so.sideslip)) ** 2 >= SHARE_LIMIT
+    late = so.time > 0.8 * float(t_final)
+    r[~fz.stable & ins & big_slip] = "steady_sideslip_above_limit"
+    r[~fz.stable & ins & ~big_slip & late] = "still_moving"
+    r[~fz.stable & ins & ~big_slip & ~late] = "integrators_disagree"
+    r[fz.failed] = "failed_run"
+    reasons["basin"] = r
+    summary["disagreement_basin"] = {k: int(np.sum(r == k)) for k in (
+        "other_attractor", "still_moving", "slow_divergence", "steady_sideslip_above_limit",
+        "integrators_disagree", "failed_run")}
+    summary["basin_cells"] = int(ins.sum())
+    summary["basin_map"] = ins.tolist()
+    summary["region_cells_start_outside_basin"] = int(np.sum(conn & ~ins))
     return Verification(maps, conn, allc, summary, reasons)
 
 
 def plot_verification(v: Verification, fig: Any = None) -> Any:
-    """The energy maps of both systems with the region's boundary drawn over them; cells
-    coloured by the criterion, disagreements marked by reason."""
+    """The energy maps of the three systems with the region's boundary drawn over them;
+    cells coloured by the criterion, disagreements marked by reason. The frozen-speed
+    panel is compared with "a stable equilibrium exists and the start is in its basin"
+    (dashed) as well as with the region."""
     import matplotlib.pyplot as plt
     from matplotlib.colors import ListedColormap
 
-    fig = fig or plt.figure(figsize=(12, 5))
-    axes = fig.subplots(1, 2, sharey=True)
+    panels = [("original", "original system (speed falling)", "", "original"),
+              ("paper", "with the inertia force (paper form)", "_equivalent", "paper")]
+    if "frozen" in v.maps and "basin" in v.reasons:
+        panels.append(("frozen", "frozen speed, against the basin", "_basin", "basin"))
+    fig = fig or plt.figure(figsize=(6 * len(panels), 5))
+    axes = np.atleast_1d(fig.subplots(1, len(panels), sharey=True))
     cmap = ListedColormap(["#e9a3a3", "#a3d9a5"])
     marks = {"outside_basin": ("x", "k"), "transient": ("+", "tab:blue"),
-             "slow_divergence": ("o", "tab:purple")}
-    for ax, (f, title) in zip(axes, (("original", "original system (speed falling)"),
-                                     ("paper", "with the inertia force (paper form)")),
-                              strict=True):
+             "slow_divergence": ("o", "tab:purple"), "still_moving": ("+", "tab:blue"),
+             "other_attractor": ("s", "tab:orange"),
+             "steady_sideslip_above_limit": ("D", "tab:brown"),
+             "integrators_disagree": ("*", "r"), "failed_run": ("v", "r")}
+    for ax, (f, title, tag, rkey) in zip(axes, panels, strict=True):
         m = v.maps[f]
         im = ax.pcolormesh(m.delta, m.Tb, m.stable.T.astype(float), cmap=cmap, vmin=0, vmax=1,
                            shading="nearest")
         ax.contour(m.delta, m.Tb, v.region_connected.T.astype(float), levels=[0.5],
                    colors="k", linewidths=1.5)
         ax.plot([], [], "k-", label="bifurcation region boundary (connected)")
+        if rkey == "basin" and "basin_map" in v.summary:
+            bm = np.asarray(v.summary["basin_map"], float)
+            if 0 < bm.sum() < bm.size:
+                ax.contour(m.delta, m.Tb, bm.T, levels=[0.5], colors="k", linewidths=1.2,
+                           linestyles="--")
+            ax.plot([], [], "k--", label="start inside the basin")
         for reason, (mk, col) in marks.items():
-            ij = np.argwhere(v.reasons[f] == reason)
-            ax.plot(m.delta[ij[:, 0]], m.Tb[ij[:, 1]], mk, color=col, ms=4, ls="",
-                    label=f"disagrees: {reason.replace('_', ' ')} ({len(ij)})")
-        tag = "" if f == "original" else "_equivalent"
+            ij = np.argwhere(v.reasons[rkey] == reason)
+            if len(ij):
+                ax.plot(m.delta[ij[:, 0]], m.Tb[ij[:, 1]], mk, color=col, ms=4, ls="",
+                        label=f"disagrees: {reason.replace('_', ' ')} ({len(ij)})")
         ax.set_title(f"{title}: agreement {v.summary['agreement' + tag]:.3f}, "
                      f"IoU {v.summary['iou' + tag]:.3f}", fontsize=9)
         ax.set_xlabel("steering angle delta [rad]")
         ax.legend(fontsize=7, loc="upper left")
     axes[0].set_ylabel("braking torque Tb [N m]")
-    cb = fig.colorbar(im, ax=axes, ticks=[0.25, 0.75])
+    cb = fig.colorbar(im, ax=list(axes), ticks=[0.25, 0.75])
     cb.ax.set_yticklabels(["unstable (energy share)", "stable (energy share)"])
     fig.suptitle(f"Energy-method verification at vx = {v.summary['vx']:g} m/s, start "
                  f"(vx, 0.1 m/s, 0.1 rad/s, vx/Re, vx/Re), {v.summary['t_final']:g} s",

@@ -77,7 +77,7 @@ def test_the_table_is_read():
     """The parser sees the table: every subcommand of the command line appears."""
     seen = {line.split()[1] for line, _ in CASES}
     assert seen >= {"simulate", "params", "equilibria", "bifurcation", "phase", "sweep",
-                    "region", "verify", "mpc"}, seen
+                    "region", "verify", "mpc", "basin"}, seen
     assert not any("[" in line or "\\|" in line for line, _ in CASES)
 
 

@@ -338,7 +338,12 @@ def test_controller_table_by_hand():
             row("b", False, 0.5, 80.0, 0.2, 1.5, 0.0, 0, 100, 0.1, 0.2, 0.3, stop=70.0),
             row("a", True, 0.04, 120.0, 0.03, 0.5, 30.0, 3, 400, 7.0, 12.0, 16.0),
             row("a", True, 0.03, 110.0, 0.02, 0.0, 0.0, 0, 400, 6.0, 9.0, 10.0)]
+    for r, (tb, mb) in zip(rows, ((0.2, 0.5), (None, None), (0.3, -0.25), (0.0, 0.9)),
+                           strict=True):
+        r["time_outside_basin_s"], r["min_basin_margin"] = tb, mb
     a, b = controller_table(rows)
+    assert a["time_outside_basin_s"] == pytest.approx(0.5) and a["min_basin_margin"] == -0.25
+    assert b["time_outside_basin_s"] == 0 and b["min_basin_margin"] is None
     assert (a["controller"], a["runs"], a["stable"]) == ("a", 3, 3)
     assert a["max_sideslip_rad"] == 0.04 and a["braking_distance_m"] == pytest.approx(110.0)
     assert a["yaw_rate_rms_error"] == pytest.approx(0.02)

@@ -56,7 +56,7 @@ def test_verify_small_grid_is_consistent():
     t = np.linspace(0.0, 700.0, 6)
     v = verify_region(30.0, d, t, t_final=4.0)
     s = v.summary
-    for f, tag in (("original", ""), ("paper", "_equivalent")):
+    for f, tag in (("original", ""), ("paper", "_equivalent"), ("frozen", "_frozen")):
         m = v.maps[f]
         a, b = m.stable, v.region_connected
         assert s["agreement" + tag] == pytest.approx(np.mean(a == b))
@@ -65,6 +65,14 @@ def test_verify_small_grid_is_consistent():
         assert np.array_equal(v.reasons[f] != "", a != b)
         # a spin is never called stable
         assert not np.any(m.stable & m.spun)
+    # the frozen-speed map against "a stable equilibrium exists and the start is in its
+    # basin": its runs (LSODA) and the basin's integrator agree; each disagreement explained
+    fz, ins = v.maps["frozen"], np.asarray(s["basin_map"], bool)
+    assert s["agreement_basin"] == pytest.approx(np.mean(fz.stable == ins))
+    assert np.array_equal(v.reasons["basin"] != "", fz.stable != ins)
+    assert s["agreement_basin"] >= 0.9 and s["disagreement_basin"]["integrators_disagree"] == 0
+    assert not np.any(ins & ~v.region_connected)  # in a basin only where the region is
+    assert s["agreement_basin"] >= s["agreement_frozen"]
     assert s["budget_max_rel_error"] < 1e-6
     assert s["failed_runs"] == 0 and not any(m.failed.any() for m in v.maps.values())
     assert s["agreement"] > 0.8 and s["paper_criterion_agreement"] < s["agreement"]
@@ -95,6 +103,7 @@ def test_cli_verify(tmp_path, capsys):
     assert rc == 0
     s = json.loads(capsys.readouterr().out)
     for k in ("agreement", "iou", "agreement_equivalent", "iou_equivalent",
+              "agreement_frozen", "iou_frozen", "agreement_basin", "iou_basin",
               "budget_max_rel_error"):
         assert k in s
     summ = json.loads((out / "summary.json").read_text())

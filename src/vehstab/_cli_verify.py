@@ -68,27 +68,33 @@ def _cmd_verify(args: argparse.Namespace) -> int:
         meta = result_metadata(vehicle, command="verify", vx=args.vx, grid=[nd, nt],
                                delta_max=args.delta_max, tb_max=args.tb_max,
                                t_final=args.t_final)
-        write_json(tmp / "summary.json", {"metadata": meta, **v.summary})
+        summary = {k: val for k, val in v.summary.items() if k != "basin_map"}
+        basin_map = np.asarray(v.summary["basin_map"], bool)
+        write_json(tmp / "summary.json", {"metadata": meta, **summary})
         write_json(tmp / "maps.json", {"metadata": meta,
                                        "maps": {k: m.to_dict() for k, m in v.maps.items()},
                                        "region_connected": v.region_connected.tolist(),
-                                       "region_all": v.region_all.tolist()})
+                                       "region_all": v.region_all.tolist(),
+                                       "basin_map": basin_map.tolist()})
         lines = ["delta_rad,Tb_Nm,region,stable_original,stable_inertia,paper_original,"
-                 "paper_inertia,spun_original,reason_original,reason_inertia"]
-        mo, mp_ = v.maps["original"], v.maps["paper"]
+                 "paper_inertia,spun_original,reason_original,reason_inertia,stable_frozen,"
+                 "in_basin,reason_frozen,reason_basin"]
+        mo, mp_, mf = v.maps["original"], v.maps["paper"], v.maps["frozen"]
         for i, d in enumerate(delta):
             for j, t in enumerate(tb):
                 lines.append(f"{d:.6g},{t:.6g},{int(v.region_connected[i, j])},"
                              f"{int(mo.stable[i, j])},{int(mp_.stable[i, j])},"
                              f"{int(mo.paper[i, j])},{int(mp_.paper[i, j])},"
                              f"{int(mo.spun[i, j])},{v.reasons['original'][i, j]},"
-                             f"{v.reasons['paper'][i, j]}")
+                             f"{v.reasons['paper'][i, j]},{int(mf.stable[i, j])},"
+                             f"{int(basin_map[i, j])},{v.reasons['frozen'][i, j]},"
+                             f"{v.reasons['basin'][i, j]}")
         atomic_write_text(tmp / "maps.csv", "\n".join(lines) + "\n")
         if args.plot:
             from vehstab.core.io import save_figure
 
             save_figure(plot_verification(v), tmp / f"verify_vx{args.vx:g}.png")
-    s = v.summary
+    s = {k: val for k, val in v.summary.items() if k != "basin_map"}
     if args.json:
         print(_dumps(s))
     else:
@@ -99,6 +105,10 @@ def _cmd_verify(args: argparse.Namespace) -> int:
               f"{s['budget_max_rel_error']:.1e}")
         print(f"disagreements (original): {s['disagreement']}")
         print(f"disagreements (inertia force): {s['disagreement_equivalent']}")
+        print(f"frozen speed: agreement with the region {s['agreement_frozen']:.3f} (IoU "
+              f"{s['iou_frozen']:.3f}); with 'a stable turn exists and the start is in its "
+              f"basin' {s['agreement_basin']:.3f} (IoU {s['iou_basin']:.3f}); disagreements "
+              f"{s['disagreement_basin']}")
         print(f"wrote {args.out}/summary.json, maps.json, maps.csv"
               + (f", verify_vx{args.vx:g}.png" if args.plot else ""))
     if s["failed_runs"]:
@@ -113,10 +123,13 @@ def _register(sub: Any) -> None:
     p = sub.add_parser(
         "verify", help="check the stability region by the energy method",
         description="Simulate every (delta, Tb) cell from (vx, 0.1, 0.1, vx/Re, vx/Re) in the "
-                    "original and the inertia-force system with the energy budget, classify "
-                    "each run by its energies, and compare with the bifurcation region: "
-                    "summary.json (agreement, iou, agreement_equivalent, iou_equivalent, "
-                    "budget_max_rel_error), maps.csv/.json and a figure.",
+                    "original and the inertia-force system with the energy budget and in the "
+                    "frozen-speed system, classify each run by its energies, and compare with "
+                    "the bifurcation region and (frozen speed) with 'a stable equilibrium "
+                    "exists and the start lies in its basin': summary.json (agreement, iou, "
+                    "agreement_equivalent, iou_equivalent, agreement_frozen, iou_frozen, "
+                    "agreement_basin, iou_basin, budget_max_rel_error), maps.csv/.json and a "
+                    "figure.",
         epilog="example:\n  vehstab verify --vx 30 --grid 50x50 --out out/verify",
         formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--vx", type=positive("--vx"), default=30.0,

@@ -52,10 +52,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _commands() -> list[Callable[[Any], None]]:
     """Every subcommand, each defined in its own module."""
-    from vehstab import _cli_model, _cli_mpc, _cli_paper, _cli_region, _cli_verify
+    from vehstab import (
+        _cli_basin,
+        _cli_model,
+        _cli_mpc,
+        _cli_paper,
+        _cli_region,
+        _cli_verify,
+    )
 
-    return [*_cli_model.COMMANDS, *_cli_region.COMMANDS, *_cli_verify.COMMANDS,
-            *_cli_mpc.COMMANDS, *_cli_paper.COMMANDS]
+    return [*_cli_model.COMMANDS, *_cli_region.COMMANDS, *_cli_basin.COMMANDS,
+            *_cli_verify.COMMANDS, *_cli_mpc.COMMANDS, *_cli_paper.COMMANDS]
 
 
 def main(argv: Sequence[str] | None = None) -> int:
