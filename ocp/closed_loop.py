@@ -665,7 +665,7 @@ def metrics(res: ClosedLoopResult, controller: Any, sc: Scenario,
                                "time_outside_basin_estimate_s": None, "min_basin_margin": None}
     if plant_vehicle is not None:
         outside_plant = time_where(res.t, ~plant_inside(res, plant_vehicle, plant_bound))
-        basin_m = basin_metrics(res.t, res.x, res.u, plant_vehicle)
+        basin_m = basin_metrics(res.t, res.x, res.u, plant_vehicle, road_mu=res.road_mu)
     parts = {"not_spun": bool(max_beta <= STABLE_SIDESLIP and
                               res.stopped_by is not StoppedBy.SPIN),
              "no_long_wheel_lock": bool(max(locks["longest"], longest_slide) <= MAX_LOCK_S),

@@ -208,8 +208,8 @@ def held_durations(t_check: Any, t_end: float) -> np.ndarray:
     return np.diff(np.r_[tc, max(float(t_end), float(tc[-1]) if tc.size else 0.0)])
 
 
-def basin_metrics(t: Any, x: Any, u: Any, vehicle: Any, every: int = BASIN_EVERY
-                  ) -> dict[str, float | None]:
+def basin_metrics(t: Any, x: Any, u: Any, vehicle: Any, every: int = BASIN_EVERY,
+                  road_mu: Any = None) -> dict[str, float | None]:
     """The basin metrics of a run, judged on the plant's vehicle.
 
     Every ``every`` steps (0.1 s at 50 Hz) the state is tested against the basin of the
@@ -218,7 +218,8 @@ def basin_metrics(t: Any, x: Any, u: Any, vehicle: Any, every: int = BASIN_EVERY
     sampled Lyapunov estimate, which lies inside the basin (a few ms), and where it is
     beyond it by integrating it with the input held (the basin's own test). A check counts
     as outside when the state does not return or no stable equilibrium exists, and stands
-    until the next check; checks below 5 m/s are not judged.
+    until the next check; checks below 5 m/s are not judged. ``road_mu``: the road's
+    friction at each sample where it changes during the run (the plant's road).
 
     Returns
     -------
@@ -235,7 +236,7 @@ def basin_metrics(t: Any, x: Any, u: Any, vehicle: Any, every: int = BASIN_EVERY
     if t.size < 2:
         return {"time_outside_basin_s": 0.0, "time_outside_basin_estimate_s": 0.0,
                 "min_basin_margin": None}
-    tc, m, has, inside = basin_margins(t, x, u, vehicle, every=every)
+    tc, m, has, inside = basin_margins(t, x, u, vehicle, every=every, road_mu=road_mu)
     x0 = np.asarray(x, float)
     judged = x0[np.searchsorted(t, tc), 0] >= 5.0
     dur = held_durations(tc, float(t[-1]))

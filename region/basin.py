@@ -129,8 +129,9 @@ class BasinSettings:
     spin_sideslip : float
         Sideslip [rad] past which a start has spun (must exceed ``sideslip_box``).
     t_final : float or None
-        Longest integration of a start [s]; None (default): 8 time constants of the
-        equilibrium's slowest mode, within [8, 60] s.
+        Longest integration of a start [s]; None (default): :func:`horizon`, 8 time
+        constants of the slowest of the turn's decay and the saddles' growth, within
+        [8, 60] s.
     dt : float
         Integration step [s] (sub-stepped so that ``|lambda| h <= 2/3`` for the Jacobian's
         fastest eigenvalue at the equilibrium, with a 1.5 margin).
@@ -234,14 +235,21 @@ def _chunk_function(n_sub: int, batch: int = 64) -> Any:
     return compile_function(fn) if have_compiler() else fn
 
 
-def horizon(eq: Equilibrium, st: BasinSettings) -> float:
+def horizon(eq: Equilibrium, st: BasinSettings, others: Any = ()) -> float:
     """Longest integration of a start [s]: ``st.t_final``, or (when None) 8 time constants
-    of the equilibrium's slowest mode, within [8, 60] s (near a fold that mode slows down
-    and a start that returns takes long to do so)."""
+    of the slowest of the equilibrium's decay and the other equilibria's (saddles')
+    slowest growth, within [8, 60] s: near a fold the turn's slowest mode slows down, and a
+    start near a saddle's stable manifold lingers there for a time set by the saddle's
+    unstable eigenvalue."""
     if st.t_final is not None:
         return float(st.t_final)
-    sigma = float(-np.max(np.real(eq.eigenvalues)))
-    return float(min(max(8.0 / max(sigma, 1e-9), 8.0), 60.0))
+    rates = [float(-np.max(np.real(eq.eigenvalues)))]
+    for e in others:
+        re_ = np.real(np.asarray(e.eigenvalues))
+        if np.any(re_ > 0):
+            rates.append(float(np.min(re_[re_ > 0])))
+    slow = max(min(rates), 1e-9)
+    return float(min(max(8.0 / slow, 8.0), 60.0))
 
 
 def _n_sub(eq: Equilibrium, dt: float) -> int:
@@ -706,12 +714,14 @@ class Basin:
                    BasinSettings.from_dict(d["settings"]))
 
 
-def _frame_for(eq: Equilibrium, theta: np.ndarray, st: BasinSettings) -> tuple[_Frame, Lyapunov]:
+def _frame_for(eq: Equilibrium, theta: np.ndarray, st: BasinSettings, others: Any = ()
+               ) -> tuple[_Frame, Lyapunov]:
     r_scale = _theta_yaw_scale(theta)
     ly = lyapunov_estimate(eq, theta, beta_scale=st.sideslip_scale, r_scale=r_scale,
                            n_samples=st.lyapunov_samples, seed=st.seed)
     frame = _Frame(theta, np.asarray(eq.z, float), ly.scale, ly.P, 0.25 * ly.level,
-                   st.sideslip_scale, float(r_scale), _n_sub(eq, st.dt), horizon(eq, st))
+                   st.sideslip_scale, float(r_scale), _n_sub(eq, st.dt),
+                   horizon(eq, st, others))
     return frame, ly
 
 
@@ -736,9 +746,11 @@ def classify_starts(z0: Any, vx: float, delta: float, Tb: float,
     vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
     st = typed(settings, BasinSettings, "settings")
     theta = theta_vector(vx, delta, Tb, vehicle)
-    eq = equilibrium if equilibrium is not None else _stable_connected(vx, delta, Tb, vehicle,
-                                                                       st)[0]
-    frame, _ = _frame_for(eq, theta, st)
+    if equilibrium is not None:
+        eq, others = equilibrium, tuple(find_equilibria_at(theta, st.equilibrium))
+    else:
+        eq, others = _stable_connected(vx, delta, Tb, vehicle, st)
+    frame, _ = _frame_for(eq, theta, st, others)
     Z0 = np.atleast_2d(np.asarray(z0, float))
     if Z0.shape[1] != 4:
         raise ValueError(f"z0 must have 4 columns (vy, r, wf, wr), got shape {Z0.shape}")
@@ -804,7 +816,7 @@ def basin(vx: float, delta: float, Tb: float, vehicle: Vehicle | None = None,
         others = tuple(find_equilibria_at(theta, st.equilibrium))
     else:
         eq, others = _stable_connected(vx, delta, Tb, vehicle, st, branch)
-    frame, ly = _frame_for(eq, theta, st)
+    frame, ly = _frame_for(eq, theta, st, others)
     n = st.n_rays
     angles = 2 * np.pi * np.arange(n) / n
     u = np.column_stack([np.cos(angles), np.sin(angles)])
@@ -917,7 +929,7 @@ def basin_grid(b: Basin, n: int = 41, vehicle: Vehicle | None = None) -> BasinGr
     vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
     st = b.settings
     theta = theta_vector(b.vx, b.delta, b.Tb, vehicle)
-    frame, _ = _frame_for(b.equilibrium, theta, st)
+    frame, _ = _frame_for(b.equilibrium, theta, st, b.others)
     b0 = frame.beta_eq
     s1 = np.linspace(-st.sideslip_box - b0, st.sideslip_box - b0, n) / frame.beta_scale
     s2 = np.linspace(-st.yaw_box, st.yaw_box, n)
@@ -971,6 +983,18 @@ class MarginMap:
                 "margin": np.where(np.isnan(self.margin), None, self.margin).tolist(),
                 "area": self.area.tolist(), "open_rays": self.open_rays.tolist(),
                 "status": self.status.value, "settings": self.settings.to_dict()}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> MarginMap:
+        d = check_fields(cls, {k: v for k, v in d.items() if k != "metadata"}, "margin map")
+        delta, tb = np.asarray(d["delta"], float), np.asarray(d["Tb"], float)
+        M = np.array([[np.nan if v is None else v for v in row] for row in d["margin"]], float)
+        if M.shape != (delta.size, tb.size):
+            raise ValueError(f"margin map: margin has shape {M.shape}, the grid is "
+                             f"({delta.size}, {tb.size})")
+        return cls(float(d["vx"]), delta, tb, M, np.asarray(d["area"], float),
+                   np.asarray(d["open_rays"], int), Status(d["status"]),
+                   BasinSettings.from_dict(d["settings"]))
 
     def plot(self, ax: Any = None, region: Any = None) -> Any:
         from .plots import plot_margin_map
@@ -1098,7 +1122,7 @@ def _start_column(job: tuple[Any, ...]) -> list[tuple[bool, int, bool, float, fl
         cands += [e for e in others if e.stable and not (
             conn and np.allclose(e.z, eq.z, rtol=1e-6, atol=1e-9))]
         for k, e in enumerate(cands):
-            frames.append(_frame_for(e, theta, st)[0])
+            frames.append(_frame_for(e, theta, st, others)[0])
             rows.append((i, conn and k == 0))
     out = [[info[i][0], -1, False, float("nan"), info[i][1]] for i in range(len(deltas))]
     if frames:
@@ -1144,7 +1168,7 @@ RUN_SAMPLES = 4800
 
 
 def basin_margins(t: Any, x: Any, u: Any, vehicle: Vehicle | None = None, *, every: int = 5,
-                  v_min: float = 5.0, n_samples: int = RUN_SAMPLES
+                  v_min: float = 5.0, n_samples: int = RUN_SAMPLES, road_mu: Any = None
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Along a run of the original system: at every ``every``-th step, whether the state
     lies in the basin of the equilibrium of the input being applied, and its Lyapunov
@@ -1156,7 +1180,8 @@ def basin_margins(t: Any, x: Any, u: Any, vehicle: Vehicle | None = None, *, eve
     by that equilibrium's sampled Lyapunov estimate: margin ``1 - sqrt(V / level)``
     (:meth:`Lyapunov.margin`; >= 0 inside the estimate, which lies inside the basin). A
     state beyond the estimate is integrated (the basin's own test, the input held at the
-    frozen speed): in the basin when it returns.
+    frozen speed): in the basin when it returns. ``road_mu`` (N,): the road's friction at
+    each step where it changes during the run (default the vehicle's ``mu``).
 
     Returns
     -------
@@ -1184,13 +1209,23 @@ def basin_margins(t: Any, x: Any, u: Any, vehicle: Vehicle | None = None, *, eve
     margin = np.full(idx.size, np.nan)
     has = np.zeros(idx.size, bool)
     inside = np.zeros(idx.size, bool)
+    mus = None if road_mu is None else np.asarray(road_mu, float).ravel()
+    if mus is not None and mus.size != t.size:
+        raise ValueError(f"basin_margins: road_mu must hold len(t) = {t.size} values")
+    cars: dict[float, Vehicle] = {}
     prev: Equilibrium | None = None
+    prev_mu = None
     for n, k in enumerate(idx):
         vx, d, tb = float(X[k, 0]), float(U[k, 0]), float(max(U[k, 1], 0.0))
+        mu = vehicle.mu if mus is None else float(mus[k])
+        car = cars.setdefault(mu, vehicle if mu == vehicle.mu else
+                              vehicle.with_values({"mu": mu}))
+        if vx < v_min or mu != prev_mu:
+            prev = None  # a new road: start from the connected branch again
+        prev_mu = mu
         if vx < v_min:
-            prev = None
             continue
-        theta = theta_vector(vx, d, tb, vehicle)
+        theta = theta_vector(vx, d, tb, car)
         eq = None
         if prev is not None:
             try:
@@ -1199,7 +1234,7 @@ def basin_margins(t: Any, x: Any, u: Any, vehicle: Vehicle | None = None, *, eve
             except NotConvergedError:
                 eq = None
         if eq is None:
-            e, _ = connected_equilibrium(vx, d, tb, vehicle, es)
+            e, _ = connected_equilibrium(vx, d, tb, car, es)
             eq = e if e is not None and e.stable else None
         prev = eq
         if eq is None:

@@ -32,6 +32,23 @@ method cannot tell components apart). Every disagreeing cell gets a reason:
   its end (a weakly unstable equilibrium, or the speed falling during the run);
 * ``transient``: the region says stable, the run does not spin, but its energy share is
   still above the threshold at the end.
+
+The **frozen-speed** map (speed held: the system of the region and the basin) is also
+compared with "a stable equilibrium exists and the start lies in its basin", the start
+classified by :mod:`vehstab.region.basin` (``agreement_basin``, ``iou_basin``); its
+disagreements are re-classified (``reasons["basin"]``):
+
+* ``still_moving``: the energy run ends (``t_final``) before the start's fate shows: it
+  spins later, lingers near a saddle past the basin's horizon, or returns later than the
+  last fifth of the energy run;
+* ``other_attractor``: the start ends at another attractor (another stable equilibrium, a
+  locked-wheel slide) that the energy criterion also calls stable;
+* ``slow_divergence``: no stable connected equilibrium exists and the run has not left the
+  threshold by its end;
+* ``steady_sideslip_above_limit``: the start returns to a turn whose own sideslip exceeds
+  the criterion's 0.15 rad;
+* ``integrators_disagree``: neither of these (the two integrators differ): none is
+  expected.
 """
 
 from __future__ import annotations
@@ -370,7 +387,10 @@ def verify_region(vx: float, delta: Sequence[float] | None = None,
     r[fz.stable & ~ins & ~so.other & (so.outcome == Outcome.UNDECIDED)] = "still_moving"
     r[fz.stable & ~ins & ~so.other & (so.outcome == Outcome.OTHER)] = "other_attractor"
     r[fz.stable & ~ins & ~so.other & (so.outcome == -1)] = "slow_divergence"
-    r[fz.stable & ~ins & ~so.other & (so.outcome == Outcome.SPUN)] = "integrators_disagree"
+    # a spin after the energy run's end: that run was still on its way out
+    spun = fz.stable & ~ins & ~so.other & (so.outcome == Outcome.SPUN)
+    r[spun & (so.time > float(t_final))] = "still_moving"
+    r[spun & ~(so.time > float(t_final))] = "integrators_disagree"
     # the basin says it returns, the energy criterion says unstable
     big_slip = np.sin(np.nan_to_num(so.sideslip)) ** 2 >= SHARE_LIMIT
     late = so.time > 0.8 * float(t_final)
@@ -400,7 +420,7 @@ def plot_verification(v: Verification, fig: Any = None) -> Any:
               ("paper", "with the inertia force (paper form)", "_equivalent", "paper")]
     if "frozen" in v.maps and "basin" in v.reasons:
         panels.append(("frozen", "frozen speed, against the basin", "_basin", "basin"))
-    fig = fig or plt.figure(figsize=(6 * len(panels), 5))
+    fig = fig or plt.figure(figsize=(5.2 * len(panels) + 1.5, 5.4), layout="constrained")
     axes = np.atleast_1d(fig.subplots(1, len(panels), sharey=True))
     cmap = ListedColormap(["#e9a3a3", "#a3d9a5"])
     marks = {"outside_basin": ("x", "k"), "transient": ("+", "tab:blue"),
@@ -426,7 +446,7 @@ def plot_verification(v: Verification, fig: Any = None) -> Any:
             if len(ij):
                 ax.plot(m.delta[ij[:, 0]], m.Tb[ij[:, 1]], mk, color=col, ms=4, ls="",
                         label=f"disagrees: {reason.replace('_', ' ')} ({len(ij)})")
-        ax.set_title(f"{title}: agreement {v.summary['agreement' + tag]:.3f}, "
+        ax.set_title(f"{title}\nagreement {v.summary['agreement' + tag]:.3f}, "
                      f"IoU {v.summary['iou' + tag]:.3f}", fontsize=9)
         ax.set_xlabel("steering angle delta [rad]")
         ax.legend(fontsize=7, loc="upper left")

@@ -139,6 +139,32 @@ def test_sampling_settings_resolve(b30: Basin) -> None:
     assert fine.margin == pytest.approx(b30.margin, rel=0.05)
 
 
+def test_return_set_does_not_move_the_boundary() -> None:
+    # the Lyapunov samples and their seed set the return test's level, not where the
+    # boundary is; nor does a return test at a sixteenth of the level instead of a quarter
+    import dataclasses
+
+    import vehstab.region.basin as B
+
+    a = basin(*POINT, settings=BasinSettings(n_rays=16, lyapunov_samples=2400, seed=5))
+    b = basin(*POINT, settings=BasinSettings(n_rays=16))
+    tol = 2 * (a.settings.rtol * b.radius + a.settings.atol)
+    assert np.all(np.abs(a.radius - b.radius) <= tol)
+    orig = B._frame_for
+
+    def smaller(eq, theta, st):
+        fr, ly = orig(eq, theta, st)
+        return dataclasses.replace(fr, c_return=fr.c_return / 4), ly
+
+    B._frame_for = smaller
+    try:
+        a = basin(*POINT, settings=BasinSettings(n_rays=16))
+    finally:
+        B._frame_for = orig
+    tol = 2 * (a.settings.rtol * b.radius + a.settings.atol)
+    assert np.all(np.abs(a.radius - b.radius) <= tol)
+
+
 def test_geometry_by_hand() -> None:
     # a square of side 2 around the origin: margin 1 towards an edge's middle, area 4
     sq = np.array([[1.0, 0.0], [1.0, 1.0], [0.0, 1.0], [-1.0, 1.0], [-1.0, 0.0], [-1.0, -1.0],
@@ -232,3 +258,46 @@ def test_basin_metrics_by_hand(b30: Basin) -> None:
     m = basin_metrics(t, x2, np.tile([0.012, 250.0], (t.size, 1)), paper_vehicle())
     assert m["time_outside_basin_s"] == 0.0
     assert m["time_outside_basin_estimate_s"] == pytest.approx(0.5)
+
+
+def test_cli_basin(tmp_path, capsys) -> None:
+    import json
+
+    from vehstab.cli import main
+
+    out = tmp_path / "b"
+    rc = main(["basin", "--vx", "30", "--delta", "0.012", "--tb", "250", "--rays", "16",
+               "--no-plot", "--out", str(out), "--json"])
+    assert rc == 0
+    s = json.loads(capsys.readouterr().out)
+    d = json.loads((out / "basin.json").read_text())
+    assert d["metadata"]["vehstab_version"] and len(d["equilibrium"]) == 4
+    assert len(d["boundary"]) == 16 and all(len(p) == 4 for p in d["boundary"])
+    assert s["margin"] == pytest.approx(d["margin"]) and d["settings"]["n_rays"] == 16
+    assert Basin.from_dict(d["basin"]).margin == d["margin"]
+    # outside the region: one line, exit 1; no point given: a user error, exit 2
+    assert main(["basin", "--vx", "30", "--delta", "0.03", "--tb", "250", "--out",
+                 str(tmp_path / "c")]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no stable equilibrium" in err[0]
+    assert main(["basin", "--vx", "30", "--out", str(tmp_path / "d")]) == 2
+    assert "--delta and --tb" in capsys.readouterr().err
+    assert main(["basin", "--vx", "30", "--grid", "3x3", "--rays", "4", "--out",
+                 str(tmp_path / "e")]) == 2
+    err = capsys.readouterr().err
+    assert "--rays" in err and "[8, 4096]" in err and len(err.strip().splitlines()) == 1
+
+
+def test_basin_metrics_follow_the_road(b30: Basin) -> None:
+    from vehstab.ocp.metrics import basin_metrics
+
+    # held at the dry road's turn while the road turns to snow (mu 0.3) at 1.0 s: the snow
+    # has no stable turn at 0.012 rad and 250 N m (its region is far smaller), so the
+    # second second counts as outside; judged on the dry road throughout, it would not
+    t = np.round(np.arange(0, 101) * 0.02, 10)
+    x = np.tile(np.r_[30.0, b30.equilibrium.z], (t.size, 1))
+    u = np.tile([0.012, 250.0], (t.size, 1))
+    mu = np.where(t < 1.0 - 1e-9, 1.0, 0.3)
+    car = paper_vehicle()
+    assert basin_metrics(t, x, u, car)["time_outside_basin_s"] == 0.0
+    assert basin_metrics(t, x, u, car, road_mu=mu)["time_outside_basin_s"] == pytest.approx(1.0)

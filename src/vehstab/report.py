@@ -372,17 +372,24 @@ def _part_energy(w: _Writer, car: Any, st: PaperSettings, executor: Any) -> str:
     nd, nt = st.verify_grid
     delta = np.linspace(0.0, 0.05, nd)
     tb = np.linspace(0.0, 800.0, nt)
-    v = _cached("energy", {"vx": 30.0, "grid": [nd, nt], "t_final": 5.0}, car,
+    v = _cached("energy", {"vx": 30.0, "grid": [nd, nt], "t_final": 5.0,
+                           "systems": ["original", "paper", "frozen"], "basin": 1}, car,
                 lambda: verify_region(30.0, delta, tb, car, t_final=5.0,
                                       executor=executor).to_dict(), Verification.from_dict)
     s = v.summary
     w.numbers["energy"] = {k: s[k] for k in ("agreement", "iou",
                                                     "agreement_equivalent", "iou_equivalent",
+                                                    "agreement_frozen", "iou_frozen",
+                                                    "agreement_basin", "iou_basin",
                                                     "budget_max_rel_error")}
     rows = [["original (no inertia force)", s["agreement"], s["iou"],
              s["paper_criterion_agreement"]],
             ["with the inertia force", s["agreement_equivalent"], s["iou_equivalent"],
-             s["paper_criterion_agreement_equivalent"]]]
+             s["paper_criterion_agreement_equivalent"]],
+            ["frozen speed", s["agreement_frozen"], s["iou_frozen"],
+             s["paper_criterion_agreement_frozen"]],
+            ["frozen speed against 'the start lies in the basin'", s["agreement_basin"],
+             s["iou_basin"], "n/a"]]
     tab = w.table("energy", ["system", "agreement", "IoU", "paper_criterion_agreement"], rows,
                   fmt="{:.3f}")
     figmd = w.figure(plot_verification(v), "energy", f"Energy maps at 30 m/s ({nd} x {nt} "
@@ -390,7 +397,9 @@ def _part_energy(w: _Writer, car: Any, st: PaperSettings, executor: Any) -> str:
     return (f"Every cell of a {nd} x {nt} grid in (delta, Tb) at 30 m/s is simulated from "
             "(vx, 0.1, 0.1, vx/Re, vx/Re) with its energy budget (closed to "
             f"{s['budget_max_rel_error']:.1e}), classified by where the energy goes, and "
-            "compared with the region (see docs/VERIFY.md):\n\n" + tab + "\n" + figmd)
+            "compared with the region; at frozen speed also with 'a stable equilibrium "
+            "exists and the start lies in its basin' (see docs/VERIFY.md, docs/BASIN.md):"
+            "\n\n" + tab + "\n" + figmd)
 
 
 def _part_mpc(w: _Writer, car: Any, st: PaperSettings, executor: Any) -> str:
