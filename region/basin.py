@@ -451,11 +451,13 @@ def _mapped_F() -> Any:
 
 def _rhs(Z: np.ndarray, theta: np.ndarray) -> np.ndarray:
     """``f`` at the columns of ``Z`` (4, N)."""
+    from vehstab.models.fastcall import shared_fast_function
+
     n = Z.shape[1]
     pad = (-n) % 1024
     Zp = np.hstack([Z, np.repeat(Z[:, -1:], pad, axis=1)]) if pad else Z
-    F = _mapped_F()
-    out = np.hstack([np.asarray(F(Zp[:, j:j + 1024], theta))
+    F = shared_fast_function(_mapped_F())  # buffers, no DM conversions
+    out = np.hstack([F(Zp[:, j:j + 1024], theta)[0].reshape(4, 1024, order="F")
                      for j in range(0, Zp.shape[1], 1024)])
     return out[:, :n]
 
@@ -530,7 +532,8 @@ def connected_equilibrium(vx: float, delta: float, Tb: float, vehicle: Vehicle |
     """The equilibrium at ``(vx [m/s], delta [rad], Tb [N m])`` on the branch connected to
     straight running (continued in ``delta`` from 0 up to its first fold, as the region
     does), or None where that branch does not reach ``delta``; and every equilibrium in
-    the search box. ``branch``: the continued branch of :func:`~vehstab.region.first_loss`
+    the search box. A solve that fails raises :class:`~vehstab.region.NotConvergedError`
+    (never a silent None). ``branch``: the continued branch of :func:`~vehstab.region.first_loss`
     at this ``(vx, Tb)`` when the caller has it (a margin map reuses one per column)."""
     from .stability import first_loss
 
@@ -557,12 +560,12 @@ def connected_equilibrium(vx: float, delta: float, Tb: float, vehicle: Vehicle |
     z = np.asarray(z, float).copy()
     if delta < 0:  # the model is symmetric: (vy, r) change sign with delta
         z[:2] = -z[:2]
-    try:
-        e = solve_equilibrium_at(theta, z, es)
-    except NotConvergedError:
-        return None, others
-    if np.max(np.abs(e.z - z) / (1 + np.abs(z))) > 0.05:  # Newton jumped to another branch
-        return None, others
+    e = solve_equilibrium_at(theta, z, es)  # NotConvergedError says so, with its residual
+    if np.max(np.abs(e.z - z) / (1 + np.abs(z))) > 0.05:
+        raise NotConvergedError(
+            f"connected_equilibrium: Newton from the branch's point at delta = {delta:g} rad "
+            f"went to another equilibrium (vy {z[0]:.4g} -> {e.vy:.4g} m/s)", Status.FAILED,
+            e.residual, e.z)
     return e, others
 
 
@@ -958,6 +961,7 @@ class MarginMap:
         Basin area [rad^2/s] (0 outside the region).
     open_rays : ndarray (len(delta), len(Tb)) int
     status : Status
+        SUCCESS; PARTIAL when some cell's equilibrium solve failed (its margin NaN).
     settings : BasinSettings
     """
 
@@ -1014,6 +1018,8 @@ def _margin_column(job: tuple[Any, ...]) -> list[tuple[float, float, int]]:
             out.append((b.margin, b.area, len(b.open_rays)))
         except NoStableEquilibrium:
             out.append((0.0, 0.0, 0))
+        except NotConvergedError:
+            out.append((float("nan"), float("nan"), 0))
     return out
 
 
@@ -1038,7 +1044,8 @@ def margin_map(vx: float, delta: Any, Tb: Any, vehicle: Vehicle | None = None,
     M = np.array([[c[i][0] for c in cols] for i in range(d.size)])
     A = np.array([[c[i][1] for c in cols] for i in range(d.size)])
     O = np.array([[c[i][2] for c in cols] for i in range(d.size)], int)
-    return MarginMap(float(vx), d, t, M, A, O, Status.SUCCESS, st)
+    return MarginMap(float(vx), d, t, M, A, O,
+                     Status.PARTIAL if np.isnan(M).any() else Status.SUCCESS, st)
 
 
 def sample_trajectories(b: Basin, vehicle: Vehicle | None = None, n: int = 4,
@@ -1114,8 +1121,11 @@ def _start_column(job: tuple[Any, ...]) -> list[tuple[bool, int, bool, float, fl
     info = []
     for i, d in enumerate(deltas):
         theta = theta_vector(vx, float(d), tb, vehicle)
-        eq, others = connected_equilibrium(vx, float(d), tb, vehicle, st.equilibrium,
-                                           branch=branch)
+        try:
+            eq, others = connected_equilibrium(vx, float(d), tb, vehicle, st.equilibrium,
+                                               branch=branch)
+        except NotConvergedError:  # counted as no connected turn (a verification cell)
+            eq, others = None, tuple(find_equilibria_at(theta, st.equilibrium))
         conn = eq is not None and eq.stable
         info.append((conn, math.atan2(eq.vy, vx) if conn else float("nan")))
         cands = [eq] if conn else []
@@ -1164,7 +1174,7 @@ def start_outcomes(z0: Any, vx: float, delta: Any, Tb: Any, vehicle: Vehicle | N
 # ----------------------------------------------------------------------------- along a run
 #: Samples of the Lyapunov estimate per closed-loop check (fewer than a basin's own: the
 #: check runs every few control steps).
-RUN_SAMPLES = 4800
+RUN_SAMPLES = 2400
 
 
 def basin_margins(t: Any, x: Any, u: Any, vehicle: Vehicle | None = None, *, every: int = 5,
@@ -1234,7 +1244,10 @@ def basin_margins(t: Any, x: Any, u: Any, vehicle: Vehicle | None = None, *, eve
             except NotConvergedError:
                 eq = None
         if eq is None:
-            e, _ = connected_equilibrium(vx, d, tb, car, es)
+            try:
+                e, _ = connected_equilibrium(vx, d, tb, car, es)
+            except NotConvergedError:
+                e = None  # judged as no stable turn: outside
             eq = e if e is not None and e.stable else None
         prev = eq
         if eq is None:

@@ -152,8 +152,8 @@ def test_return_set_does_not_move_the_boundary() -> None:
     assert np.all(np.abs(a.radius - b.radius) <= tol)
     orig = B._frame_for
 
-    def smaller(eq, theta, st):
-        fr, ly = orig(eq, theta, st)
+    def smaller(eq, theta, st, others=()):
+        fr, ly = orig(eq, theta, st, others)
         return dataclasses.replace(fr, c_return=fr.c_return / 4), ly
 
     B._frame_for = smaller

@@ -55,7 +55,8 @@ def test_verify_refuses_steering_beyond_the_model_and_counts_failed_runs(tmp_pat
     v = V.verify_region(30.0, [0.0, 0.05], [0.0, 850.0], t_final=0.5)
     for tag in ("", "_equivalent"):
         assert v.summary["disagreement" + tag]["failed_run"] == 2
-    assert v.summary["failed_runs"] == 4 and v.status.value == "partial"
+    # two failed cells in each of the three systems' maps
+    assert v.summary["failed_runs"] == 6 and v.status.value == "partial"
     assert not v.maps["original"].stable[-1, -1] and not v.maps["original"].stable[0, -1]
 
 

@@ -145,6 +145,11 @@ def _cmd_basin(args: argparse.Namespace) -> int:
               f"{float(mm.margin.max()):.3g}")
         print(f"wrote {args.out}/margin_map.csv, margin_map.json"
               + (f", margin_vx{args.vx:g}.png" if args.plot else ""))
+    failed = int(np.isnan(mm.margin).sum())
+    if failed:
+        print(f"vehstab basin: the equilibrium solve failed in {failed} of {mm.margin.size} "
+              "cells (margin empty in margin_map.csv); the map is partial", file=sys.stderr)
+        return 1
     return 0
 
 
