@@ -374,7 +374,8 @@ def verify_region(vx: float, delta: Sequence[float] | None = None,
     # basin", the start classified by the basin's own integrator (region/basin.py)
     from .basin import BasinSettings, Outcome, start_outcomes
 
-    bst = BasinSettings()  # its horizon follows the slowest mode (8 time constants)
+    # its horizon follows the slowest modes; the Lyapunov samples set only its return test
+    bst = BasinSettings(lyapunov_samples=4800)
     so = start_outcomes([0.1, 0.1, vx / vehicle.Re, vx / vehicle.Re], vx, d, t, vehicle, bst,
                         executor=executor, progress=progress)
     fz = maps["frozen"]

@@ -60,6 +60,13 @@ def test_dask_sweep_equals_serial(vehicle):
                       dashboard_address=None) as cluster, Client(cluster) as client:
         assert len(client.scheduler_info()["workers"]) == 2
         par = sweep(grid, [30.0, 40.0], vehicle, _ST, client=client, progress=False)
+        # the basin's margin map takes the same executor (issue 24): equal to the serial one
+        from vehstab.region.basin import BasinSettings, margin_map
+
+        bst = BasinSettings(n_rays=8)
+        mm_d = margin_map(30.0, [0.0, 0.01], [0.0, 300.0], settings=bst, executor=client)
+    mm_s = margin_map(30.0, [0.0, 0.01], [0.0, 300.0], settings=bst)
+    assert np.array_equal(mm_d.margin, mm_s.margin) and mm_d.status.value == "success"
     assert np.array_equal(par.speeds, serial.speeds)
     assert np.allclose(par.delta_max, serial.delta_max, equal_nan=True, rtol=0, atol=0)
     assert np.allclose(par.area, serial.area, rtol=0, atol=0)

@@ -12,6 +12,7 @@ from vehstab._cli_common import (
     add_vehicle_args,
     agg,
     angle,
+    dask_client,
     output_dir,
     positive,
     positive_of,
@@ -115,8 +116,8 @@ def _cmd_basin(args: argparse.Namespace) -> int:
     nd, nt = args.grid
     delta = np.linspace(0.0, args.delta_max, nd)
     tb = np.linspace(0.0, args.tb_max, nt)
-    pool = process_pool(args.workers)
-    with shut_down_after(pool) as ex:
+    pool = dask_client(args.scheduler) if args.scheduler else process_pool(args.workers)
+    with shut_down_after(pool) as ex:  # a Dask client is closed, our work cancelled
         mm = margin_map(args.vx, delta, tb, vehicle, st, executor=ex, progress=not args.json)
     region = None
     if args.plot:
@@ -179,6 +180,8 @@ def _register(sub: Any) -> None:
                    help="longest integration of a start [s], at most 600 (default: 8 time "
                         "constants of the turn's slowest mode, within 8..60 s)")
     p.add_argument("--workers", type=int, default=2, help="worker processes, 1..64 (default 2)")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="an existing Dask scheduler for the margin map (instead of --workers)")
     p.add_argument("--no-plot", dest="plot", action="store_false", help="write no figure")
     p.add_argument("--out", default="out", metavar="DIR",
                    help="output folder, replaced whole by this run's files (default out)")

@@ -10,9 +10,10 @@ from typing import Any
 
 from vehstab.core.executor import process_pool, shut_down_after, stop_executor
 
-__all__ = ["UserError", "vehicle_from_args", "output_dir", "add_vehicle_args", "agg", "positive",
-           "process_pool", "stop_executor", "shut_down_after", "validity_warnings", "angle",
-           "torque", "add_steering_ratio", "resolve_units", "Quantity"]
+__all__ = ["UserError", "dask_client", "vehicle_from_args", "output_dir", "add_vehicle_args",
+           "agg", "positive", "process_pool", "stop_executor", "shut_down_after",
+           "validity_warnings", "angle", "torque", "add_steering_ratio", "resolve_units",
+           "Quantity"]
 
 
 class UserError(Exception):
@@ -208,3 +209,17 @@ def positive_of(conv: Callable[[str], float], name: str) -> Callable[[str], floa
         return v
 
     return f
+
+
+def dask_client(address: str) -> Any:
+    """A Dask ``Client`` of the scheduler at ``address`` (``--scheduler``), or a
+    :class:`UserError` that says why not (no dask extra, no connection)."""
+    try:
+        from dask.distributed import Client
+    except ImportError:
+        raise UserError("--scheduler needs the dask extra: pip install 'vehstab[dask]'") \
+            from None
+    try:
+        return Client(address, timeout=10)
+    except OSError as exc:
+        raise UserError(f"--scheduler {address}: cannot connect ({exc})") from None

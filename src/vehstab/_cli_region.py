@@ -16,6 +16,7 @@ from vehstab._cli_common import (
     add_vehicle_args,
     agg,
     angle,
+    dask_client,
     output_dir,
     positive,
     positive_of,
@@ -193,15 +194,7 @@ def _cmd_region(args: argparse.Namespace) -> int:
     fit = not args.no_fit and len(speeds) >= 2
     n_jobs = len(speeds) + (3 if fit else 0)
     if args.scheduler:
-        try:
-            from dask.distributed import Client
-        except ImportError:
-            raise UserError("--scheduler needs the dask extra: pip install 'vehstab[dask]'") \
-                from None
-        try:
-            ex = Client(args.scheduler, timeout=10)
-        except OSError as exc:
-            raise UserError(f"--scheduler {args.scheduler}: cannot connect ({exc})") from None
+        ex = dask_client(args.scheduler)
     else:
         # spawned workers, like every other command's pool (fork cost 0.5 s less on the
         # quickstart, and inherits threads' locks)
