@@ -10,9 +10,8 @@ import numpy as np
 if TYPE_CHECKING:
     import control
 
-from vehstab.core.settings import typed
 
-from .dynamics import ModelForm, build_model
+from .dynamics import ModelForm
 from .parameters import Vehicle, paper_vehicle
 
 __all__ = ["linearize", "Modes", "modes"]
@@ -42,12 +41,16 @@ def linearize(
         Operating state in the form's order (units m/s, rad/s).
     u : array_like
         Operating input ``(delta [rad], Tb [N m])``.
-    vehicle : Vehicle, optional
+    vehicle : Vehicle or CommonRoadVehicle, optional
+        Default the paper's car.
     form : ModelForm
-        ``"original"``, ``"equivalent"`` (needs ``vx`` [m/s]) or ``"paper"`` (needs ``vx0``).
+        ``"original"``, ``"equivalent"`` (needs ``vx`` [m/s]) or ``"paper"`` (needs ``vx0``;
+        the paper's car only).
     """
-    model = build_model(form)
-    vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
+    from .family import vehicle_model
+
+    vehicle = paper_vehicle() if vehicle is None else vehicle
+    model = vehicle_model(vehicle, form)  # TypeError for anything but a vehicle
     p = model.p(vehicle, vx=vx, vx0=vx0)
     x = np.asarray(x, float).ravel()
     u = np.asarray(u, float).ravel()

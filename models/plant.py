@@ -204,13 +204,19 @@ def pose_rates(x: Any, psi: Any, vx: Any = None) -> Any:
 
 
 @cache
-def _augmented(form: ModelForm, pose: bool, energy: bool) -> tuple[ca.Function, ca.Function]:
+def _augmented(form: ModelForm, pose: bool, energy: bool, family: str = "paper"
+               ) -> tuple[ca.Function, ca.Function]:
     """``(xa, u, p) -> xa_dot`` and its Jacobian, ``xa = (x, [X, Y, psi], [work])``: the
-    model, the ground pose and the accumulated work of each power of
-    :data:`~vehstab.models.energy.POWER_NAMES`."""
+    model of ``family``, the ground pose and the accumulated work of each power of
+    :data:`~vehstab.models.energy.POWER_NAMES` (the paper's car only)."""
     from .energy import POWER_NAMES, power_function
 
-    model = build_model(form)
+    if family == "paper":
+        model = build_model(form)
+    else:
+        from .commonroad import build_commonroad_model
+
+        model = build_commonroad_model(form)
     n = model.n_x
     na = n + (3 if pose else 0) + (len(POWER_NAMES) if energy else 0)
     xa = ca.SX.sym("xa", na)
@@ -224,7 +230,7 @@ def _augmented(form: ModelForm, pose: bool, energy: bool) -> tuple[ca.Function, 
     if energy:
         parts.append(power_function(form)(x, u, p))
     rhs = ca.vertcat(*parts)
-    tag = f"{form.value}_{int(pose)}{int(energy)}"
+    tag = f"{form.value}_{int(pose)}{int(energy)}" + ("" if family == "paper" else "_cr")
     f = ca.Function(f"fa_{tag}", [xa, u, p], [ca.densify(rhs)], ["xa", "u", "p"], ["xadot"])
     jac = ca.Function(f"ja_{tag}", [xa, u, p], [ca.densify(ca.jacobian(rhs, xa))],
                       ["xa", "u", "p"], ["A"])
@@ -236,8 +242,9 @@ class HybridPlant:
 
     Parameters
     ----------
-    vehicle : Vehicle, optional
-        Default :func:`paper_vehicle`.
+    vehicle : Vehicle or CommonRoadVehicle, optional
+        Default :func:`paper_vehicle`; a :class:`~vehstab.models.commonroad.CommonRoadVehicle`
+        runs CommonRoad's single-track drift model with load transfer.
     form : ModelForm
         ``"original"`` (default), ``"paper"`` (needs ``vx0``) or ``"equivalent"`` (needs
         ``vx``).
@@ -259,13 +266,14 @@ class HybridPlant:
     def __init__(self, vehicle: Vehicle | None = None, *, form: ModelForm | str =
                  ModelForm.ORIGINAL, vx: float | None = None, vx0: float | None = None,
                  settings: SimulationSettings | None = None) -> None:
-        if vehicle is not None and not isinstance(vehicle, Vehicle):
-            raise TypeError(f"vehicle must be a Vehicle, got {type(vehicle).__name__}")
+        from .family import family_of, vehicle_model
+
         if settings is not None and not isinstance(settings, SimulationSettings):
             raise TypeError(f"settings must be SimulationSettings, got {type(settings).__name__}")
-        self.vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
+        self.vehicle = paper_vehicle() if vehicle is None else vehicle
+        self.family = family_of(self.vehicle)  # TypeError for anything but a vehicle
         self.settings = typed(settings, SimulationSettings, "settings")
-        self.model: VehicleModel = build_model(form)
+        self.model: VehicleModel = vehicle_model(self.vehicle, form)
         self.p = self.model.p(self.vehicle, vx=vx, vx0=vx0)
         self.has_vx = self.model.form is not ModelForm.EQUIVALENT
         self._lock = FastFunction(self.model.lock)
@@ -273,8 +281,11 @@ class HybridPlant:
         if st.energy and not self.has_vx:
             raise ValueError("settings.energy: the energy budget needs a 5-state form "
                              "(original or paper)")
+        if st.energy and self.family != "paper":
+            raise ValueError("settings.energy: the energy budget is written for the paper's "
+                             f"car; the {self.family} family has none yet")
         if st.pose or st.energy:
-            fa, ja = _augmented(self.model.form, st.pose, st.energy)
+            fa, ja = _augmented(self.model.form, st.pose, st.energy, self.family)
             self._f, self._jac = FastFunction(fa), FastFunction(ja)
         else:
             self._f, self._jac = FastFunction(self.model.f), FastFunction(self.model.jac)
