@@ -180,6 +180,40 @@ class CommonRoadVehicle:
         return self.a + self.b
 
     @property
+    def Re(self) -> float:
+        """The wheel radius [m] under the toolkit's common name (``R_w``)."""
+        return self.R_w
+
+    @property
+    def g(self) -> float:
+        """CommonRoad's gravity constant [m/s^2]."""
+        return G_COMMONROAD
+
+    @property
+    def lock_torques(self) -> tuple[float, float]:
+        """Total braking torques [N m] above which the front / rear wheel cannot roll in
+        straight braking: its share of the torque exceeds ``R_w`` times its peak force
+        ``mu p_dx1 F_z``, with the axle load ``F_z`` shifted by that braking (the front
+        limit solves ``T_sb Tb = mu p_dx1 R_w m (Tb h_s / (m R_w) + g b) / L``, the rear
+        ``(1 - T_sb) Tb = mu p_dx1 R_w m (g a - Tb h_s / (m R_w)) / L``); ``inf`` where the
+        share never catches up with the load it brings (or is 0), or where the limit lies
+        beyond :attr:`tb_max`, past which CommonRoad's acceleration limit holds the torque."""
+        k = self.mu * self.tyre["p_dx1"]
+        g, L, h, m, R = self.g, self.L, self.h_s, self.m, self.R_w
+        inf = float("inf")
+        den_f = L * self.T_sb - k * h
+        front = k * R * m * g * self.b / den_f if den_f > 0 else inf
+        den_r = L * (1 - self.T_sb) + k * h
+        rear = k * R * m * g * self.a / den_r if self.T_sb < 1 else inf
+        return tuple(float(v) if v <= self.tb_max else inf  # type: ignore[return-value]
+                     for v in (front, rear))
+
+    @property
+    def rolling_torque_limit(self) -> float:
+        """The smaller of :attr:`lock_torques` [N m]."""
+        return min(self.lock_torques)
+
+    @property
     def tb_max(self) -> float:
         """Largest braking torque [N m] CommonRoad's acceleration limit lets through:
         ``m R_w a_max``."""

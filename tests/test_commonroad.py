@@ -208,3 +208,47 @@ def test_linearize_takes_a_commonroad_car() -> None:
     assert list(lin.state_labels) == ["vx", "vy", "r", "wf", "wr"]
     with pytest.raises(ValueError, match="paper's car"):
         linearize(x, u, car, form="paper", vx0=20.0)
+
+
+@pytest.mark.parametrize("name", list(CR))
+def test_lock_torques_by_the_tyre_peak(name: str) -> None:
+    # straight braking at 20 m/s: just below the rear limit some slip holds the wheel's
+    # share of the torque, just above none does (a scan of the slip, load transfer included)
+    from vehstab.models.commonroad import commonroad_equations
+
+    car = commonroad_vehicle(name)
+    front, rear = car.lock_torques
+    assert front == float("inf") and rear < car.tb_max == car.m * car.R_w * car.a_max
+    assert car.rolling_torque_limit == rear
+
+    def margin(tb: float) -> float:
+        s = np.linspace(0.0, 1.0, 2001)
+        w = (1 - s) * 20.0 / car.R_w
+        e = commonroad_equations(20.0, 0.0, 0.0, w, w, 0.0, tb, car.to_vector())
+        return float(np.max(-np.asarray(e["Fxr"]).ravel())) * car.R_w - (1 - car.T_sb) * tb
+
+    assert margin(0.99 * rear) > 0 > margin(1.01 * rear)
+
+
+def test_cli_simulate_takes_a_commonroad_car(tmp_path, capsys) -> None:
+    import json
+
+    from vehstab.cli import main
+
+    out = tmp_path / "s"
+    assert main(["simulate", "--vehicle", "commonroad-2", "--vx", "30", "--delta", "0.02",
+                 "--tb", "1300", "--t-final", "2", "--set", "mu=0.9", "--out", str(out),
+                 "--json"]) == 0
+    meta = json.loads((out / "trajectory.meta.json").read_text())
+    assert meta["vehicle"]["family"] == "commonroad-std" and meta["vehicle"]["mu"] == 0.9
+    assert (out / "trajectory.csv").exists()
+    capsys.readouterr()
+    # the rest of the pipeline refuses it in one line (never a silent paper car)
+    assert main(["region", "--vehicle", "commonroad-1", "--out", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "takes the paper's car only" in err[0]
+    assert main(["simulate", "--vehicle", "commonroad-3", "--case", "1", "--out",
+                 str(tmp_path / "c")]) == 2
+    assert main(["simulate", "--vehicle", "commonroad-3", "--vx", "30", "--delta", "0.0",
+                 "--tb", "0", "--set", "Iz=5", "--out", str(tmp_path / "d")]) == 2
+    assert "I_z" in capsys.readouterr().err

@@ -26,7 +26,22 @@ def vehicle_from_args(args: argparse.Namespace, attr: str = "set") -> Any:
     overrides."""
     from vehstab.models import load_vehicle, paper_vehicle
 
-    v = load_vehicle(args.params) if args.params else paper_vehicle()
+    name = getattr(args, "vehicle", None) or "paper"
+    if name != "paper":
+        from vehstab.models.commonroad import commonroad_vehicle
+
+        cmd = getattr(args, "command", "") or ""
+        if cmd not in FAMILY_COMMANDS:
+            raise UserError(f"--vehicle {name}: `vehstab {cmd}` takes the paper's car only so "
+                            "far; a CommonRoad car runs in `vehstab simulate` (the region, "
+                            "the basin, the controllers and the verification follow)")
+        if args.params:
+            raise UserError(f"--params with --vehicle {name}: parameter files are for the "
+                            "paper's car so far; change a CommonRoad car with --set NAME=VALUE "
+                            "(m, I_z, a, b, h_s, R_w, I_y_w, T_sb, a_max, mu, tyre.NAME)")
+        v = commonroad_vehicle(name)
+    else:
+        v = load_vehicle(args.params) if args.params else paper_vehicle()
     changes: dict[str, float] = {}
     for item in getattr(args, attr, None) or []:
         if "=" not in item:
@@ -51,7 +66,17 @@ def output_dir(args: argparse.Namespace) -> Any:
     return fresh_output_dir(args.out, inputs=inputs, command=getattr(args, "command", ""))
 
 
+#: Commands that take a vehicle of either family (``--vehicle commonroad-N``).
+FAMILY_COMMANDS = ("simulate",)
+#: The built-in vehicles of ``--vehicle``.
+VEHICLE_NAMES = ("paper", "commonroad-1", "commonroad-2", "commonroad-3")
+
+
 def add_vehicle_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--vehicle", choices=VEHICLE_NAMES, default="paper",
+                   help="built-in vehicle: the paper's car (default) or CommonRoad's passenger "
+                        "cars 1-3 (single-track drift model with load transfer; `simulate` "
+                        "only so far)")
     p.add_argument("--params", metavar="FILE", help="vehicle parameters (TOML or JSON)")
     p.add_argument("--set", metavar="NAME=VALUE", action="append",
                    help="override one vehicle parameter, e.g. --set mu=0.8 --set front.Dy=2500")
@@ -96,6 +121,9 @@ def validity_warnings(vehicle: Any, delta: float | None = None, tb: float | None
     if delta is not None and abs(delta) > DELTA_WARN:
         out.append(f"|delta| = {abs(delta):g} rad is far beyond tyre saturation (lateral "
                    f"forces peak near 0.1 rad); results are outside the model's validity")
+    if tb is not None and tb > getattr(vehicle, "tb_max", math.inf):
+        out.append(f"Tb = {tb:g} N m is beyond CommonRoad's acceleration limit: the model "
+                   f"holds the torque at {vehicle.tb_max:.0f} N m")
     if tb is not None:
         front, rear = vehicle.lock_torques
         if tb > max(front, rear):

@@ -45,6 +45,9 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
                                        args.wf, args.wr)):
             raise UserError("give either --case or --vx/--vy/--r/--delta/--tb/--wf/--wr, "
                             "not both")
+        if args.vehicle != "paper":
+            raise UserError(f"--case: the paper's cases are for the paper's car; give "
+                            f"--vx, --delta and --tb for {args.vehicle}")
         for c in args.case:
             x0, u = paper_case(c, vehicle)
             runs.append((f"case{c}", x0, u))
