@@ -294,11 +294,11 @@ def _forces(s: Any, alpha: Any, Fz: Any, T: Mapping[str, Any], mu: Any) -> tuple
     ``Fz`` [N], camber 0, with the road factor ``mu`` on the peaks."""
     # pure longitudinal (formula_longitudinal: kappa = -s)
     kx = -s + T["p_hx1"]
-    Dx = mu * T["p_dx1"] * (1 - T["p_dx3"] * 0.0) * Fz
+    Dx = mu * T["p_dx1"] * Fz  # (1 - p_dx3 gamma^2) with camber gamma = 0
     Bx = Fz * T["p_kx1"] / (T["p_cx1"] * Dx)
     F0x = Dx * ca.sin(_mf(Bx, T["p_cx1"], T["p_ex1"], kx) + Fz * T["p_vx1"])
     # pure lateral (formula_lateral; camber 0: S_hy = S_vy = 0)
-    mu_y = mu * T["p_dy1"] * (1 - T["p_dy3"] * 0.0)
+    mu_y = mu * T["p_dy1"]  # (1 - p_dy3 gamma^2), gamma = 0
     Dy = mu_y * Fz
     By = Fz * T["p_ky1"] / (T["p_cy1"] * Dy)
     F0y = Dy * ca.sin(_mf(By, T["p_cy1"], T["p_ey1"], alpha))
@@ -311,7 +311,7 @@ def _forces(s: Any, alpha: Any, Fz: Any, T: Mapping[str, Any], mu: Any) -> tuple
     Byk = T["r_by1"] * ca.cos(ca.atan(T["r_by2"] * (alpha - T["r_by3"])))
     Syk = T["r_hy1"]
     Dyk = F0y / ca.cos(_mf(Byk, T["r_cy1"], T["r_ey1"], Syk))
-    Dvyk = mu_y * Fz * (T["r_vy1"] + T["r_vy3"] * 0.0) * ca.cos(ca.atan(T["r_vy4"] * alpha))
+    Dvyk = mu_y * Fz * T["r_vy1"] * ca.cos(ca.atan(T["r_vy4"] * alpha))  # + r_vy3 gamma
     Svyk = Dvyk * ca.sin(T["r_vy5"] * ca.atan(T["r_vy6"] * s))
     Fy = Dyk * ca.cos(_mf(Byk, T["r_cy1"], T["r_ey1"], s + Syk)) + Svyk
     return Fx, Fy

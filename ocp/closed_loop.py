@@ -662,7 +662,8 @@ def metrics(res: ClosedLoopResult, controller: Any, sc: Scenario,
     short_act = integral_of_shortfall(res.t, cmd_tb, app)
     outside_plant = None
     basin_m: dict[str, Any] = {"time_outside_basin_s": None,
-                               "time_outside_basin_estimate_s": None, "min_basin_margin": None}
+                               "time_outside_basin_estimate_s": None, "min_basin_margin": None,
+                               "basin_failed_checks": None}
     if plant_vehicle is not None:
         outside_plant = time_where(res.t, ~plant_inside(res, plant_vehicle, plant_bound))
         basin_m = basin_metrics(res.t, res.x, res.u, plant_vehicle, road_mu=res.road_mu)

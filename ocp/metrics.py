@@ -200,6 +200,8 @@ def percentiles(values: Any) -> dict[str, float | None]:
 
 #: Control steps between two basin checks of a run (0.1 s at 50 Hz).
 BASIN_EVERY = 5
+#: Speed [m/s] below which a run's state is not judged against a basin (nearly stopped).
+BASIN_V_MIN = 5.0
 
 
 def held_durations(t_check: Any, t_end: float) -> np.ndarray:
@@ -228,21 +230,24 @@ def basin_metrics(t: Any, x: Any, u: Any, vehicle: Any, every: int = BASIN_EVERY
         Lyapunov estimate: the cheap, conservative reading); ``min_basin_margin``: the
         smallest Lyapunov margin ``1 - sqrt(V / level)`` (1 at the equilibrium, 0 on the
         estimate's edge, negative beyond it, which is not necessarily outside the basin;
-        None when no check had a stable equilibrium).
+        None when no check had a stable equilibrium); ``basin_failed_checks``: checks
+        whose equilibrium solve failed (judged neither inside nor outside, counted here).
     """
     from vehstab.region.basin import basin_margins
 
     t = np.asarray(t, float).ravel()
     if t.size < 2:
         return {"time_outside_basin_s": 0.0, "time_outside_basin_estimate_s": 0.0,
-                "min_basin_margin": None}
-    tc, m, has, inside = basin_margins(t, x, u, vehicle, every=every, road_mu=road_mu)
+                "min_basin_margin": None, "basin_failed_checks": 0}
+    tc, m, has, inside, failed = basin_margins(t, x, u, vehicle, every=every,
+                                               road_mu=road_mu, v_min=BASIN_V_MIN)
     x0 = np.asarray(x, float)
-    judged = x0[np.searchsorted(t, tc), 0] >= 5.0
+    judged = (x0[np.searchsorted(t, tc), 0] >= BASIN_V_MIN) & ~failed
     dur = held_durations(tc, float(t[-1]))
     out = judged & ~(has & inside)
     out_est = judged & ~(has & (np.nan_to_num(m, nan=-1.0) >= 0))
     finite = m[np.isfinite(m)]
     return {"time_outside_basin_s": float(np.sum(dur[out])),
             "time_outside_basin_estimate_s": float(np.sum(dur[out_est])),
-            "min_basin_margin": float(np.min(finite)) if finite.size else None}
+            "min_basin_margin": float(np.min(finite)) if finite.size else None,
+            "basin_failed_checks": int(np.sum(failed))}

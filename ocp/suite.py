@@ -32,6 +32,7 @@ __all__ = ["CONTROLLERS", "make_controller", "run_one", "run_suite", "summary_ro
 SUMMARY_KEYS = ("stable", "stopped_by", "max_sideslip_rad", "yaw_rate_rms_error",
                 "time_outside_plant_region_s", "time_outside_controller_bound_s",
                 "time_outside_basin_s", "time_outside_basin_estimate_s", "min_basin_margin",
+                "basin_failed_checks",
                 "braking_distance_m", "stopping_distance_m", "final_speed_mps",
                 "wheel_lock_time_front_s", "wheel_lock_time_rear_s", "longest_wheel_lock_s",
                 "brake_shortfall_Nms", "brake_shortfall_protection_Nms",

@@ -488,11 +488,11 @@ def lyapunov_estimate(eq: Equilibrium, theta: np.ndarray, *, beta_scale: float =
                          f"eigenvalues: {np.round(eq.eigenvalues, 4).tolist()})")
     from scipy.linalg import solve_continuous_lyapunov
 
-    from .system import FastSystem
+    from .equilibria import fast_system
 
     D = _scaling(theta, beta_scale, _theta_yaw_scale(theta) if r_scale is None else r_scale)
     z0 = np.asarray(eq.z, float)
-    A = FastSystem().fj(z0, theta)[1]
+    A = fast_system().fj(z0, theta)[1]
     As = (D[:, None] * A) / D[None, :]
     P = solve_continuous_lyapunov(As.T, -np.eye(4))
     P = 0.5 * (P + P.T)
@@ -717,11 +717,20 @@ class Basin:
                    BasinSettings.from_dict(d["settings"]))
 
 
-def _frame_for(eq: Equilibrium, theta: np.ndarray, st: BasinSettings, others: Any = ()
-               ) -> tuple[_Frame, Lyapunov]:
+def _frame_for(eq: Equilibrium, theta: np.ndarray, st: BasinSettings, others: Any = (),
+               ly: Lyapunov | None = None) -> tuple[_Frame, Lyapunov]:
+    """The slice's geometry and return test at ``eq``; ``ly``: its Lyapunov estimate when
+    the caller has it (else sampled here). An empty estimate (its decrease condition fails
+    at the smallest level sampled) is a :class:`~vehstab.region.NotConvergedError`: no
+    return test, no basin."""
     r_scale = _theta_yaw_scale(theta)
-    ly = lyapunov_estimate(eq, theta, beta_scale=st.sideslip_scale, r_scale=r_scale,
-                           n_samples=st.lyapunov_samples, seed=st.seed)
+    if ly is None:
+        ly = lyapunov_estimate(eq, theta, beta_scale=st.sideslip_scale, r_scale=r_scale,
+                               n_samples=st.lyapunov_samples, seed=st.seed)
+    if not ly.level > 0:
+        raise NotConvergedError("the Lyapunov estimate is empty: its decrease condition "
+                                "fails at the smallest level sampled", Status.FAILED,
+                                float("nan"), np.asarray(eq.z, float))
     frame = _Frame(theta, np.asarray(eq.z, float), ly.scale, ly.P, 0.25 * ly.level,
                    st.sideslip_scale, float(r_scale), _n_sub(eq, st.dt),
                    horizon(eq, st, others))
@@ -932,7 +941,7 @@ def basin_grid(b: Basin, n: int = 41, vehicle: Vehicle | None = None) -> BasinGr
     vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
     st = b.settings
     theta = theta_vector(b.vx, b.delta, b.Tb, vehicle)
-    frame, _ = _frame_for(b.equilibrium, theta, st, b.others)
+    frame, _ = _frame_for(b.equilibrium, theta, st, b.others, b.lyapunov)
     b0 = frame.beta_eq
     s1 = np.linspace(-st.sideslip_box - b0, st.sideslip_box - b0, n) / frame.beta_scale
     s2 = np.linspace(-st.yaw_box, st.yaw_box, n)
@@ -1097,6 +1106,8 @@ class StartOutcomes:
         When the outcome was decided [s] (NaN: undecided).
     sideslip : ndarray (nd, nt)
         Sideslip ``atan(vy / vx)`` [rad] of the connected stable equilibrium (NaN: none).
+    failed : ndarray (nd, nt) bool
+        The connected equilibrium's solve failed there: nothing is known of the cell.
     """
 
     connected_stable: np.ndarray
@@ -1104,6 +1115,7 @@ class StartOutcomes:
     other: np.ndarray
     time: np.ndarray
     sideslip: np.ndarray
+    failed: np.ndarray
 
     @property
     def in_basin(self) -> np.ndarray:
@@ -1111,7 +1123,7 @@ class StartOutcomes:
         return self.connected_stable & (self.outcome == Outcome.RETURNED)
 
 
-def _start_column(job: tuple[Any, ...]) -> list[tuple[bool, int, bool, float, float]]:
+def _start_column(job: tuple[Any, ...]) -> list[tuple[bool, int, bool, float, float, bool]]:
     vx, deltas, tb, z0, vehicle, st = job
     from .stability import first_loss
 
@@ -1124,17 +1136,19 @@ def _start_column(job: tuple[Any, ...]) -> list[tuple[bool, int, bool, float, fl
         try:
             eq, others = connected_equilibrium(vx, float(d), tb, vehicle, st.equilibrium,
                                                branch=branch)
-        except NotConvergedError:  # counted as no connected turn (a verification cell)
-            eq, others = None, tuple(find_equilibria_at(theta, st.equilibrium))
+            failed = False
+        except NotConvergedError:  # said so in `failed`, never taken for "no turn"
+            eq, others, failed = None, (), True
         conn = eq is not None and eq.stable
-        info.append((conn, math.atan2(eq.vy, vx) if conn else float("nan")))
+        info.append((conn, math.atan2(eq.vy, vx) if conn else float("nan"), failed))
         cands = [eq] if conn else []
         cands += [e for e in others if e.stable and not (
             conn and np.allclose(e.z, eq.z, rtol=1e-6, atol=1e-9))]
         for k, e in enumerate(cands):
             frames.append(_frame_for(e, theta, st, others)[0])
             rows.append((i, conn and k == 0))
-    out = [[info[i][0], -1, False, float("nan"), info[i][1]] for i in range(len(deltas))]
+    out = [[info[i][0], -1, False, float("nan"), info[i][1], info[i][2]]
+           for i in range(len(deltas))]
     if frames:
         Z0 = np.repeat(np.asarray(z0, float)[:, None], len(frames), axis=1)
         code, when = _integrate_frames(frames, np.arange(len(frames)), Z0, st)
@@ -1165,10 +1179,10 @@ def start_outcomes(z0: Any, vx: float, delta: Any, Tb: Any, vehicle: Vehicle | N
     t = np.asarray(Tb, float).ravel()
     jobs = [(float(vx), d, float(tb), z, vehicle, st) for tb in t]
     cols = parallel_map(_start_column, jobs, executor, progress, desc="basin of the start")
-    a = np.array(cols, dtype=object).transpose(1, 0, 2)  # (nd, nt, 5)
+    a = np.array(cols, dtype=object).transpose(1, 0, 2)  # (nd, nt, 6)
     return StartOutcomes(a[:, :, 0].astype(bool), a[:, :, 1].astype(int),
                          a[:, :, 2].astype(bool), a[:, :, 3].astype(float),
-                         a[:, :, 4].astype(float))
+                         a[:, :, 4].astype(float), a[:, :, 5].astype(bool))
 
 
 # ----------------------------------------------------------------------------- along a run
@@ -1179,7 +1193,7 @@ RUN_SAMPLES = 2400
 
 def basin_margins(t: Any, x: Any, u: Any, vehicle: Vehicle | None = None, *, every: int = 5,
                   v_min: float = 5.0, n_samples: int = RUN_SAMPLES, road_mu: Any = None
-                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Along a run of the original system: at every ``every``-th step, whether the state
     lies in the basin of the equilibrium of the input being applied, and its Lyapunov
     margin there.
@@ -1204,6 +1218,8 @@ def basin_margins(t: Any, x: Any, u: Any, vehicle: Vehicle | None = None, *, eve
         A stable equilibrium existed.
     in_basin : ndarray bool
         The state lay in its basin (inside the estimate, or returning when integrated).
+    failed : ndarray bool
+        The equilibrium's solve failed at that check (neither inside nor outside).
     """
     vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
     t = np.asarray(t, float).ravel()
@@ -1219,6 +1235,7 @@ def basin_margins(t: Any, x: Any, u: Any, vehicle: Vehicle | None = None, *, eve
     margin = np.full(idx.size, np.nan)
     has = np.zeros(idx.size, bool)
     inside = np.zeros(idx.size, bool)
+    failed = np.zeros(idx.size, bool)
     mus = None if road_mu is None else np.asarray(road_mu, float).ravel()
     if mus is not None and mus.size != t.size:
         raise ValueError(f"basin_margins: road_mu must hold len(t) = {t.size} values")
@@ -1246,8 +1263,10 @@ def basin_margins(t: Any, x: Any, u: Any, vehicle: Vehicle | None = None, *, eve
         if eq is None:
             try:
                 e, _ = connected_equilibrium(vx, d, tb, car, es)
-            except NotConvergedError:
-                e = None  # judged as no stable turn: outside
+            except NotConvergedError:  # said so in `failed`, not taken for "no turn"
+                failed[n] = True
+                prev = None
+                continue
             eq = e if e is not None and e.stable else None
         prev = eq
         if eq is None:
@@ -1258,9 +1277,7 @@ def basin_margins(t: Any, x: Any, u: Any, vehicle: Vehicle | None = None, *, eve
         if margin[n] >= 0:
             inside[n] = True
         else:  # beyond the estimate: does the state return with the input held?
-            frame = _Frame(theta, np.asarray(eq.z, float), ly.scale, ly.P, 0.25 * ly.level,
-                           st.sideslip_scale, _theta_yaw_scale(theta), _n_sub(eq, st.dt),
-                           horizon(eq, st))
+            frame, _ = _frame_for(eq, theta, st, ly=ly)
             code, _ = _integrate(frame, X[k, 1:5].reshape(4, 1).copy(), st)
             inside[n] = bool(code[0] == Outcome.RETURNED)
-    return t[idx], margin, has, inside
+    return t[idx], margin, has, inside, failed

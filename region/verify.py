@@ -290,8 +290,10 @@ class Verification:
     @property
     def status(self) -> Status:
         """``success``, or ``partial`` when some simulations failed (never counted as
-        stable; their number is ``summary["failed_runs"]``)."""
-        return Status.PARTIAL if self.summary.get("failed_runs", 0) else Status.SUCCESS
+        stable; their number is ``summary["failed_runs"]``) or some cells' equilibrium
+        solves for the basin comparison did (``summary["basin_failed_cells"]``)."""
+        bad = self.summary.get("failed_runs", 0) or self.summary.get("basin_failed_cells", 0)
+        return Status.PARTIAL if bad else Status.SUCCESS
 
     def to_dict(self) -> dict[str, Any]:
         return {"maps": {k: m.to_dict() for k, m in self.maps.items()},
@@ -399,10 +401,13 @@ def verify_region(vx: float, delta: Sequence[float] | None = None,
     r[~fz.stable & ins & ~big_slip & late] = "still_moving"
     r[~fz.stable & ins & ~big_slip & ~late] = "integrators_disagree"
     r[fz.failed] = "failed_run"
+    # a cell whose equilibrium solve failed is not "outside the basin": it says so
+    r[so.failed & (fz.stable != ins)] = "basin_failed"
     reasons["basin"] = r
     summary["disagreement_basin"] = {k: int(np.sum(r == k)) for k in (
         "other_attractor", "still_moving", "slow_divergence", "steady_sideslip_above_limit",
-        "integrators_disagree", "failed_run")}
+        "integrators_disagree", "failed_run", "basin_failed")}
+    summary["basin_failed_cells"] = int(np.sum(so.failed))
     summary["basin_cells"] = int(ins.sum())
     summary["basin_map"] = ins.tolist()
     summary["region_cells_start_outside_basin"] = int(np.sum(conn & ~ins))
@@ -428,7 +433,8 @@ def plot_verification(v: Verification, fig: Any = None) -> Any:
              "slow_divergence": ("o", "tab:purple"), "still_moving": ("+", "tab:blue"),
              "other_attractor": ("s", "tab:orange"),
              "steady_sideslip_above_limit": ("D", "tab:brown"),
-             "integrators_disagree": ("*", "r"), "failed_run": ("v", "r")}
+             "integrators_disagree": ("*", "r"), "failed_run": ("v", "r"),
+             "basin_failed": ("v", "m")}
     for ax, (f, title, tag, rkey) in zip(axes, panels, strict=True):
         m = v.maps[f]
         im = ax.pcolormesh(m.delta, m.Tb, m.stable.T.astype(float), cmap=cmap, vmin=0, vmax=1,

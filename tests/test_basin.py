@@ -301,3 +301,40 @@ def test_basin_metrics_follow_the_road(b30: Basin) -> None:
     car = paper_vehicle()
     assert basin_metrics(t, x, u, car)["time_outside_basin_s"] == 0.0
     assert basin_metrics(t, x, u, car, road_mu=mu)["time_outside_basin_s"] == pytest.approx(1.0)
+
+
+def test_failed_solves_are_said_not_dropped(b30: Basin, monkeypatch) -> None:
+    import dataclasses
+
+    import vehstab.region.basin as B
+    from vehstab.ocp.metrics import basin_metrics
+    from vehstab.region.equilibria import NotConvergedError
+    from vehstab.region.system import theta_vector
+
+    real = B.connected_equilibrium
+
+    def failing(vx, delta, Tb, *a, **kw):
+        if abs(delta - 0.03) < 1e-12:
+            raise NotConvergedError("forced", B.Status.FAILED, 1.0, np.zeros(4))
+        return real(vx, delta, Tb, *a, **kw)
+
+    monkeypatch.setattr(B, "connected_equilibrium", failing)
+    # the hand-made run of test_basin_metrics_by_hand: the checks at 1.5 and 1.6 s (steering
+    # 0.03 rad) now fail to solve; they are counted as failed, not as outside
+    t = np.round(np.arange(0, 101) * 0.02, 10)
+    x = np.tile(np.r_[30.0, b30.equilibrium.z], (t.size, 1))
+    u = np.tile([0.012, 250.0], (t.size, 1))
+    x[(t >= 1.0 - 1e-9) & (t < 1.5 - 1e-9), 2] += 0.3
+    u[(t >= 1.5 - 1e-9) & (t < 1.7 - 1e-9), 0] = 0.03
+    m = basin_metrics(t, x, u, paper_vehicle())
+    assert m["basin_failed_checks"] == 2 and m["time_outside_basin_s"] == pytest.approx(0.5)
+    # one start over a (delta, Tb) grid: the failed cell says so
+    so = B.start_outcomes([0.1, 0.1, 130.0, 130.0], 30.0, [0.005, 0.03], [100.0],
+                          settings=BasinSettings(n_rays=8))
+    assert so.failed.tolist() == [[False], [True]]
+    assert not so.connected_stable[1, 0] and so.outcome[1, 0] == -1
+    # an empty Lyapunov estimate gives no return test: an error, not a basin of radius 0
+    theta = theta_vector(*POINT)
+    empty = dataclasses.replace(b30.lyapunov, level=0.0)
+    with pytest.raises(NotConvergedError, match="Lyapunov estimate is empty"):
+        B._frame_for(b30.equilibrium, theta, b30.settings, ly=empty)

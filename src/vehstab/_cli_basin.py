@@ -13,6 +13,7 @@ from vehstab._cli_common import (
     agg,
     angle,
     dask_client,
+    grid_of,
     output_dir,
     positive,
     positive_of,
@@ -27,15 +28,7 @@ from vehstab.core.io import dumps as _dumps
 __all__ = ["COMMANDS"]
 
 
-def _grid(s: str) -> tuple[int, int]:
-    try:
-        a, b = (int(v) for v in s.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--grid expects NDxNT, e.g. 30x30, got {s!r}") \
-            from None
-    if not (2 <= a <= 200 and 2 <= b <= 200):
-        raise argparse.ArgumentTypeError(f"--grid {s}: each size must be in [2, 200]")
-    return a, b
+_grid = grid_of(200, "30x30")
 
 
 def _settings(args: argparse.Namespace) -> Any:

@@ -10,7 +10,8 @@ from typing import Any
 
 from vehstab.core.executor import process_pool, shut_down_after, stop_executor
 
-__all__ = ["UserError", "dask_client", "vehicle_from_args", "output_dir", "add_vehicle_args",
+__all__ = ["UserError", "dask_client", "grid_of", "vehicle_from_args", "output_dir",
+           "add_vehicle_args",
            "agg", "positive", "process_pool", "stop_executor", "shut_down_after",
            "validity_warnings", "angle", "torque", "add_steering_ratio", "resolve_units",
            "Quantity"]
@@ -224,6 +225,22 @@ def resolve_units(args: argparse.Namespace) -> None:
 
     for name, value in vars(args).items():
         setattr(args, name, conv(value, name))
+
+
+def grid_of(high: int, example: str = "30x30") -> Callable[[str], tuple[int, int]]:
+    """The ``--grid NDxNT`` parser: two sizes, each in ``[2, high]``."""
+
+    def parse(s: str) -> tuple[int, int]:
+        try:
+            a, b = (int(v) for v in s.lower().split("x"))
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"--grid expects NDxNT, e.g. {example}, got "
+                                             f"{s!r}") from None
+        if not (2 <= a <= high and 2 <= b <= high):
+            raise argparse.ArgumentTypeError(f"--grid {s}: each size must be in [2, {high}]")
+        return a, b
+
+    return parse
 
 
 def positive_of(conv: Callable[[str], float], name: str) -> Callable[[str], float]:

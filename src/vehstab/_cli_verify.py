@@ -11,6 +11,7 @@ from vehstab._cli_common import (
     add_vehicle_args,
     agg,
     angle,
+    grid_of,
     output_dir,
     positive,
     positive_of,
@@ -27,15 +28,7 @@ __all__ = ["COMMANDS"]
 T_FINAL_RANGE = (0.5, 60.0)
 
 
-def _grid(s: str) -> tuple[int, int]:
-    try:
-        a, b = (int(v) for v in s.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--grid expects NDxNT, e.g. 50x50, got {s!r}") \
-            from None
-    if not (2 <= a <= 400 and 2 <= b <= 400):
-        raise argparse.ArgumentTypeError(f"--grid {s}: each size must be in [2, 400]")
-    return a, b
+_grid = grid_of(400, "50x50")
 
 
 def _cmd_verify(args: argparse.Namespace) -> int:
@@ -115,6 +108,11 @@ def _cmd_verify(args: argparse.Namespace) -> int:
         print(f"vehstab verify: {s['failed_runs']} of {s['n_runs']} simulations failed (counted "
               "unstable, reason failed_run in maps.csv); the result is partial",
               file=sys.stderr)
+        return 1
+    if s.get("basin_failed_cells"):
+        print(f"vehstab verify: the equilibrium solve failed in {s['basin_failed_cells']} "
+              "cells of the basin comparison (reason basin_failed in maps.csv); the result "
+              "is partial", file=sys.stderr)
         return 1
     return 0
 
