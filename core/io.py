@@ -66,6 +66,9 @@ def result_metadata(vehicle: Any = None, **settings: Any) -> dict[str, Any]:
         "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
     }
     if vehicle is not None:
+        from vehstab.models.family import family_of
+
+        meta["model_family"] = family_of(vehicle)
         meta["vehicle"] = vehicle.to_dict()
     if settings:
         meta["settings"] = settings

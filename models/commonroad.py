@@ -59,7 +59,8 @@ import numpy as np
 
 from .dynamics import OUTPUT_NAMES, V_GUARD, ModelForm, VehicleModel
 
-__all__ = ["CommonRoadVehicle", "commonroad_vehicle", "COMMONROAD_VEHICLES", "TYRE_NAMES",
+__all__ = ["CommonRoadVehicle", "commonroad_vehicle", "commonroad_from_mapping",
+           "COMMONROAD_VEHICLES", "TYRE_NAMES",
            "commonroad_param_names", "commonroad_equations", "build_commonroad_model",
            "G_COMMONROAD"]
 
@@ -180,6 +181,69 @@ class CommonRoadVehicle:
         return self.a + self.b
 
     @property
+    def lf(self) -> float:
+        """Centre of mass to front axle [m] under the toolkit's common name (``a``)."""
+        return self.a
+
+    @property
+    def lr(self) -> float:
+        """Centre of mass to rear axle [m] under the toolkit's common name (``b``)."""
+        return self.b
+
+    @property
+    def front_brake_share(self) -> float:
+        """Front share of the braking torque [-] (CommonRoad's ``T_sb``)."""
+        return self.T_sb
+
+    @property
+    def peak_forces(self) -> tuple[float, float, float, float]:
+        """Upper bounds of the tyres' peak forces on a road of ``mu = 1``
+        ``(Dx_f, Dx_r, Dy_f, Dy_r)`` [N]: ``p_dx1 F_z`` and ``p_dy1 F_z`` at each axle's
+        largest load (the front's under the hardest braking CommonRoad lets through, the
+        rear's at rest); their sums exceed ``p_d m g`` by the load transfer."""
+        fzf = self.m * (self.g * self.b + self.h_s * self.a_max) / self.L
+        fzr = self.m * self.g * self.a / self.L
+        t = self.tyre
+        return (t["p_dx1"] * fzf, t["p_dx1"] * fzr, t["p_dy1"] * fzf, t["p_dy1"] * fzr)
+
+    @property
+    def rear_lateral_shape(self) -> tuple[float, float, float]:
+        """``(B, C, E)`` of the pure lateral Magic Formula on this road: ``B = |p_ky1| /
+        (p_cy1 mu p_dy1)`` (the load cancels; the road factor scales the peak, not the
+        stiffness, so the peak lies at a larger slip angle on a slippery road)."""
+        t = self.tyre
+        return (abs(t["p_ky1"]) / (t["p_cy1"] * self.mu * t["p_dy1"]), t["p_cy1"], t["p_ey1"])
+
+    @property
+    def static_loads(self) -> tuple[float, float]:
+        """Front and rear axle loads at rest ``m g b / L``, ``m g a / L`` [N]."""
+        w = self.m * self.g / self.L
+        return w * self.b, w * self.a
+
+    @property
+    def cornering_stiffnesses(self) -> tuple[float, float]:
+        """Front and rear cornering stiffness at the static loads ``|p_ky1| F_z`` [N/rad]
+        (CommonRoad's ``K_y``, whose sign follows its slip-angle convention; the road
+        factor scales the peaks, not the stiffness)."""
+        k = abs(self.tyre["p_ky1"])
+        return tuple(k * fz for fz in self.static_loads)  # type: ignore[return-value]
+
+    @property
+    def understeer_gradient(self) -> float:
+        """Linear stability factor ``K = m (lr/Cf - lf/Cr) / L^2`` [s^2/m^2] at the static
+        loads: 0 for this family (stiffness proportional to the axle load makes the linear
+        car neutral; load transfer and the tyres' saturation make the real car's gain)."""
+        cf, cr = self.cornering_stiffnesses
+        return self.m * (self.b / cf - self.a / cr) / self.L**2
+
+    @property
+    def max_lateral_acceleration(self) -> float:
+        """``a_max = mu p_dy1 g`` [m/s^2]: both axles at their peak lateral force
+        ``mu p_dy1 F_z`` (the loads sum to ``m g``). Not CommonRoad's ``a_max``, which
+        limits the longitudinal acceleration."""
+        return self.mu * self.tyre["p_dy1"] * self.g
+
+    @property
     def Re(self) -> float:
         """The wheel radius [m] under the toolkit's common name (``R_w``)."""
         return self.R_w
@@ -275,6 +339,41 @@ def commonroad_vehicle(name: str = "commonroad-2") -> CommonRoadVehicle:
         raise ValueError(f"unknown CommonRoad vehicle {name!r}; allowed: "
                          f"{', '.join(COMMONROAD_VEHICLES)}")
     return CommonRoadVehicle(**COMMONROAD_VEHICLES[name])
+
+
+def commonroad_from_mapping(d: Mapping[str, Any]) -> CommonRoadVehicle:
+    """A CommonRoad car from a parameter file's mapping: ``family = "commonroad-std"``,
+    optionally ``base = "commonroad-N"`` (the built-in car the other keys change; without
+    it every body parameter must be given), body parameters, and a ``tyre`` table of the
+    coefficients to change. Unknown or missing keys are a ``ValueError`` naming them."""
+    d = dict(d)
+    fam = d.pop("family", "commonroad-std")
+    if fam != "commonroad-std":
+        raise ValueError(f"family = {fam!r}: expected 'commonroad-std'")
+    base = d.pop("base", None)
+    if base is not None:
+        start = commonroad_vehicle(str(base)).to_dict()
+        start.pop("family")
+    else:
+        start = {"name": "commonroad", "tyre": dict(_TYRE)}
+    tyre = d.pop("tyre", {})
+    if not isinstance(tyre, Mapping):
+        raise ValueError("tyre must be a table of CommonRoad tyre coefficients")
+    bad = sorted(set(tyre) - set(TYRE_NAMES))
+    if bad:
+        raise ValueError(f"unknown tyre coefficient(s) {bad}; allowed: {list(TYRE_NAMES)}")
+    known = {"name", *_BODY}
+    bad = sorted(set(d) - known)
+    if bad:
+        raise ValueError(f"unknown CommonRoad vehicle field(s) {bad}; allowed: "
+                         f"{sorted(known | {'family', 'base', 'tyre'})}")
+    start.update(d)
+    start["tyre"] = {**start["tyre"], **{k: float(v) for k, v in tyre.items()}}
+    missing = [k for k in _BODY if k not in start and k != "mu"]
+    if missing:
+        raise ValueError(f"missing CommonRoad vehicle field(s) {missing} (or give "
+                         f"base = one of {list(COMMONROAD_VEHICLES)})")
+    return CommonRoadVehicle(**start)
 
 
 def commonroad_param_names() -> tuple[str, ...]:

@@ -268,10 +268,32 @@ class Vehicle:
         return self.mu * (self.front.Dy + self.rear.Dy) / self.m
 
     @property
+    def front_brake_share(self) -> float:
+        """Front share of the braking torque [-] (``beta``)."""
+        return self.beta
+
+    @property
+    def peak_forces(self) -> tuple[float, float, float, float]:
+        """The tyres' peak forces on a road of ``mu = 1`` ``(Dx_f, Dx_r, Dy_f, Dy_r)`` [N]
+        (independent of the axle load on this car)."""
+        return (self.front.Dx, self.rear.Dx, self.front.Dy, self.rear.Dy)
+
+    @property
+    def rear_lateral_shape(self) -> tuple[float, float, float]:
+        """``(B, C, E)`` of the rear tyre's pure lateral Magic Formula on this road (where
+        its peak lies: ``D`` and ``mu`` scale the force only)."""
+        return (self.rear.By, self.rear.Cy, self.rear.Ey)
+
+    @property
+    def cornering_stiffnesses(self) -> tuple[float, float]:
+        """Front and rear cornering stiffness on this road ``C = B C D mu`` [N/rad]."""
+        return (self.front.cornering_stiffness * self.mu,
+                self.rear.cornering_stiffness * self.mu)
+
+    @property
     def understeer_gradient(self) -> float:
         """Linear stability factor ``K = m (lr/Cf - lf/Cr) / L^2`` [s^2/m^2], ``C = B C D mu``."""
-        cf = self.front.cornering_stiffness * self.mu
-        cr = self.rear.cornering_stiffness * self.mu
+        cf, cr = self.cornering_stiffnesses
         return self.m * (self.lr / cf - self.lf / cr) / self.L**2
 
     # ------------------------------------------------------------------ flat access
@@ -351,8 +373,12 @@ class Vehicle:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> Vehicle:
-        """Build from a (possibly partial) nested dict; missing keys take the paper values."""
+        """Build from a (possibly partial) nested dict; missing keys take the paper values.
+        A ``family`` key, if present, must be ``"paper"``."""
         d = dict(d)
+        fam = d.pop("family", "paper")
+        if fam != "paper":
+            raise ValueError(f"family = {fam!r}: a Vehicle is of the 'paper' family")
         unknown = set(d) - {f.name for f in fields(cls)}
         if unknown:
             raise ValueError(f"unknown vehicle parameter(s) {sorted(unknown)}; "
@@ -392,10 +418,13 @@ def paper_vehicle() -> Vehicle:
     return Vehicle()
 
 
-def load_vehicle(path: str | Path) -> Vehicle:
+def load_vehicle(path: str | Path) -> Any:
     """Read a vehicle from a TOML or JSON file (by suffix); missing keys take paper values.
 
     The file may hold the parameters at its top level or under a ``[vehicle]`` table.
+    ``family = "commonroad-std"`` makes it a CommonRoad car
+    (:func:`vehstab.models.commonroad.commonroad_from_mapping`: its parameters, starting
+    from the built-in car named by ``base``, or all of them given).
     """
     path = Path(path)
     suffix = path.suffix.lower()
@@ -429,19 +458,23 @@ def load_vehicle(path: str | Path) -> Vehicle:
                              "parameters")
         data = data["vehicle"]
     try:
+        if data.get("family", "paper") != "paper":
+            from .commonroad import commonroad_from_mapping
+
+            return commonroad_from_mapping(data)
         return Vehicle.from_dict(data)
     except ValueError as exc:
         raise ValueError(f"parameter file {str(path)!r}: {exc}") from None
 
 
-def vehicle_toml(vehicle: Vehicle) -> str:
+def vehicle_toml(vehicle: Any) -> str:
     """The vehicle as TOML text (scalars first, then ``[front]`` and ``[rear]``)."""
     import tomli_w
 
     return tomli_w.dumps(vehicle.to_dict())
 
 
-def save_vehicle(vehicle: Vehicle, path: str | Path) -> Path:
+def save_vehicle(vehicle: Any, path: str | Path) -> Path:
     """Write a vehicle to TOML or JSON (by suffix), atomically."""
     from vehstab.core.io import atomic_write_text
 

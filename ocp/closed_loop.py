@@ -30,8 +30,9 @@ import numpy as np
 
 from vehstab.core.proc import check_parent
 from vehstab.core.settings import check_keys, typed
-from vehstab.models import HybridPlant, SimulationSettings, Vehicle, paper_vehicle
+from vehstab.models import HybridPlant, SimulationSettings, Vehicle
 from vehstab.models.actuators import Actuators, ActuatorSettings
+from vehstab.models.family import vehicle_arg
 from vehstab.models.sensors import Sensors, SensorSettings
 from vehstab.region.bound import RegionBound, held_bound
 
@@ -114,7 +115,7 @@ class DriverController:
 
     def __init__(self, vehicle: Vehicle | None = None, bound: RegionBound | None = None
                  ) -> None:
-        self.vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
+        self.vehicle = vehicle_arg(vehicle)
         self.bound = as_bound(bound)
         self.n_fallbacks = 0
         self.n_nonconverged = 0
@@ -402,7 +403,7 @@ def run_closed_loop(sc: Scenario, controller: Controller, plant_vehicle: Vehicle
         bound = bound if table is None else table
         plant_bound = plant_bound if plant_table is None else plant_table
     bound, plant_bound = as_bound(bound, "bound"), as_bound(plant_bound, "plant_bound")
-    plant_vehicle = typed(plant_vehicle, Vehicle, "plant_vehicle", paper_vehicle)
+    plant_vehicle = vehicle_arg(plant_vehicle, "plant_vehicle")
     run = typed(run, RunSettings, "run")
     cs = getattr(controller, "settings", None)
     dt = dt or (cs.dt if cs is not None else 0.02)

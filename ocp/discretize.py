@@ -21,7 +21,8 @@ from typing import Any
 
 import casadi as ca
 
-from vehstab.models import ModelForm, build_model
+from vehstab.models import ModelForm
+from vehstab.models.family import family
 
 __all__ = ["substeps", "rk4_step", "rk4_substeps", "actuated_rk4_step", "collocation_step",
            "discrete_step",
@@ -32,30 +33,39 @@ __all__ = ["substeps", "rk4_step", "rk4_substeps", "actuated_rk4_step", "colloca
 WHEEL_RATE = 1400.0
 
 
-def substeps(h: float, vx: float, safety: float = 2.0) -> int:
+def substeps(h: float, vx: float, safety: float = 2.0, wheel_rate: float = WHEEL_RATE
+             ) -> int:
     """RK4 sub-steps over a step of ``h`` [s] at speed ``vx`` [m/s]: the smallest power of
-    two with ``(h / n) * WHEEL_RATE / vx <= safety`` (powers of two: few distinct graphs)."""
+    two with ``(h / n) * wheel_rate / vx <= safety`` (powers of two: few distinct graphs).
+    ``wheel_rate`` [m/s^2]: the vehicle family's
+    (:attr:`~vehstab.models.family.ModelFamily.wheel_rate`; default the paper car's)."""
     if not (h > 0 and math.isfinite(h)):
         raise ValueError(f"h = {h!r} s is outside the allowed range (0, inf)")
     v = max(float(vx), 0.5)
-    need = h * WHEEL_RATE / (v * safety)
+    need = h * float(wheel_rate) / (v * safety)
     n = 1
     while n < need:
         n *= 2
     return n
 
 
+def _tag(fam: str) -> str:
+    return "" if fam == "paper" else "_" + fam.replace("-", "_")
+
+
 @cache
-def rk4_step(form: ModelForm | str, h: float, n_sub: int) -> ca.Function:
-    """``F(x, u, p) -> x_next``: RK4 over ``h`` [s] in ``n_sub`` sub-steps (input held)."""
+def rk4_step(form: ModelForm | str, h: float, n_sub: int, fam: str = "paper") -> ca.Function:
+    """``F(x, u, p) -> x_next``: RK4 over ``h`` [s] in ``n_sub`` sub-steps (input held), of
+    the model family ``fam``."""
     if not (isinstance(n_sub, int) and n_sub >= 1):
         raise ValueError(f"n_sub = {n_sub!r} must be an integer >= 1")
-    model = build_model(form)
+    model = family(fam).model(form)
     x = ca.SX.sym("x", model.n_x)
     u = ca.SX.sym("u", 2)
     p = ca.SX.sym("p", model.n_p)
     xk = rk4_substeps(lambda xx: model.f(xx, u, p), x, h, n_sub)
-    return ca.Function(f"rk4_{model.form.value}_{n_sub}", [x, u, p], [xk], ["x", "u", "p"],
+    return ca.Function(f"rk4_{model.form.value}_{n_sub}{_tag(fam)}", [x, u, p], [xk],
+                       ["x", "u", "p"],
                        ["x_next"])
 
 
@@ -74,8 +84,8 @@ def rk4_substeps(f: Any, x: Any, h: float, n_sub: int) -> Any:
 
 
 @cache
-def actuated_rk4_step(h: float, n_sub: int, tau_steer: float, tau_brake: float
-                      ) -> ca.Function:
+def actuated_rk4_step(h: float, n_sub: int, tau_steer: float, tau_brake: float,
+                      fam: str = "paper") -> ca.Function:
     """``F(x, c, p) -> x_next`` of the car behind its actuators: ``x = (vx, vy, r, wf, wr,
     delta, Tb)`` holds the actual steering [rad] and brake torque [N m], which follow the
     commands ``c`` through first-order lags (:func:`vehstab.models.actuators.lag_rates`,
@@ -87,7 +97,7 @@ def actuated_rk4_step(h: float, n_sub: int, tau_steer: float, tau_brake: float
     if not (tau_steer > 0 and tau_brake > 0):
         raise ValueError("actuated_rk4_step: both lags must be > 0 s")
     act = ActuatorSettings(0.0, tau_steer, tau_brake)
-    model = build_model(ModelForm.ORIGINAL)
+    model = family(fam).model(ModelForm.ORIGINAL)
     x = ca.SX.sym("x", model.n_x + 2)
     c = ca.SX.sym("c", 2)
     p = ca.SX.sym("p", model.n_p)
@@ -97,14 +107,15 @@ def actuated_rk4_step(h: float, n_sub: int, tau_steer: float, tau_brake: float
         return ca.vertcat(model.f(xx[:model.n_x], a, p), lag_rates(a, c, act))
 
     xk = rk4_substeps(f, x, h, n_sub)
-    return ca.Function(f"rk4_actuated_{n_sub}", [x, c, p], [xk], ["x", "u", "p"], ["x_next"])
+    return ca.Function(f"rk4_actuated_{n_sub}{_tag(fam)}", [x, c, p], [xk], ["x", "u", "p"],
+                       ["x_next"])
 
 
 @cache
 def collocation_step(form: ModelForm | str, h: float, degree: int = 3,
-                     n_intervals: int = 2) -> ca.Function:
+                     n_intervals: int = 2, fam: str = "paper") -> ca.Function:
     """``F(x, u, p) -> x_next`` by CasADi's Radau collocation integrator over ``h`` [s]."""
-    model = build_model(form)
+    model = family(fam).model(form)
     x = ca.SX.sym("x", model.n_x)
     u = ca.SX.sym("u", 2)
     p = ca.SX.sym("p", model.n_p)
@@ -112,20 +123,25 @@ def collocation_step(form: ModelForm | str, h: float, degree: int = 3,
     dae = {"x": x, "p": up, "ode": model.f(x, u, p)}
     opts = {"interpolation_order": degree, "number_of_finite_elements": n_intervals,
             "collocation_scheme": "radau", "rootfinder": "newton"}
-    integ = ca.integrator(f"coll_{model.form.value}", "collocation", dae, 0.0, h, opts)
+    integ = ca.integrator(f"coll_{model.form.value}{_tag(fam)}", "collocation", dae, 0.0, h,
+                          opts)
     xs = ca.MX.sym("x", model.n_x)
     us = ca.MX.sym("u", 2)
     ps = ca.MX.sym("p", model.n_p)
     xn = integ(x0=xs, p=ca.vertcat(us, ps))["xf"]
-    return ca.Function(f"coll_{model.form.value}", [xs, us, ps], [xn], ["x", "u", "p"],
+    return ca.Function(f"coll_{model.form.value}{_tag(fam)}", [xs, us, ps], [xn],
+                       ["x", "u", "p"],
                        ["x_next"])
 
 
-def discrete_step(form: ModelForm | str, h: float, vx: float, method: str = "rk4"
-                  ) -> ca.Function:
-    """The discrete model for a step ``h`` [s] at (lowest expected) speed ``vx`` [m/s]."""
+def discrete_step(form: ModelForm | str, h: float, vx: float, method: str = "rk4",
+                  vehicle: Any = None) -> ca.Function:
+    """The discrete model of ``vehicle``'s family (default the paper's) for a step ``h``
+    [s] at (lowest expected) speed ``vx`` [m/s]."""
+    fam = family(vehicle) if vehicle is not None else family("paper")
     if method == "rk4":
-        return rk4_step(ModelForm(form), float(h), substeps(h, vx))
+        return rk4_step(ModelForm(form), float(h),
+                        substeps(h, vx, wheel_rate=fam.wheel_rate(vehicle)), fam.name)
     if method == "collocation":
-        return collocation_step(ModelForm(form), float(h))
+        return collocation_step(ModelForm(form), float(h), fam=fam.name)
     raise ValueError(f"method = {method!r} must be 'rk4' or 'collocation'")

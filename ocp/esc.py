@@ -33,7 +33,8 @@ from typing import Any
 import numpy as np
 
 from vehstab.core.settings import check_keys, typed
-from vehstab.models import Vehicle, paper_vehicle
+from vehstab.models import Vehicle
+from vehstab.models.family import vehicle_arg
 
 from .safety import belief_of, brake_cap, rate_limit, step_inputs
 from .task import (
@@ -119,8 +120,9 @@ class ESC:
 
     def __init__(self, vehicle: Vehicle | None = None, bound: Any = None,
                  settings: MPCSettings | None = None, esc: ESCSettings | None = None) -> None:
-        self.vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
-        self.settings = typed(settings, MPCSettings, "settings")
+        self.vehicle = vehicle_arg(vehicle)
+        self.settings = typed(settings, MPCSettings, "settings",
+                              lambda: MPCSettings.default_for(self.vehicle))
         self.esc = typed(esc, ESCSettings, "esc")
         self.bound = None
         self.n_fallbacks = 0

@@ -48,7 +48,8 @@ import casadi as ca
 import numpy as np
 
 from vehstab.core.settings import check_keys, typed
-from vehstab.models import Vehicle, build_model, paper_vehicle, param_names
+from vehstab.models import Vehicle, build_model, param_names
+from vehstab.models.family import vehicle_arg
 from vehstab.models.sensors import SensorSettings, specific_forces
 
 from .discretize import rk4_substeps, substeps
@@ -223,7 +224,7 @@ class EKF:
 
     def __init__(self, vehicle: Vehicle | None = None, dt: float = 0.02,
                  settings: EKFSettings | None = None) -> None:
-        self.vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
+        self.vehicle = vehicle_arg(vehicle)
         self.settings = typed(settings, EKFSettings, "settings")
         if not (isinstance(dt, (int, float)) and 0 < dt <= 0.1):
             raise ValueError(f"dt = {dt!r} s is outside the allowed range (0, 0.1]")

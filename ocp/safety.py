@@ -9,7 +9,8 @@ from typing import Any
 import numpy as np
 
 from vehstab.core.settings import typed
-from vehstab.models import Vehicle, paper_vehicle, param_names
+from vehstab.models import Vehicle, param_names
+from vehstab.models.family import vehicle_arg
 from vehstab.region.bound import RegionBound, clip_to_bound
 
 from .task import DriverRequest, Fallback, Limits, MPCSettings
@@ -47,8 +48,8 @@ def controller_arguments(vehicle: Vehicle | None, bound: RegionBound | None,
         if bound is not None:
             raise TypeError("give bound= or the deprecated table=, not both")
         bound = table
-    vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
-    settings = typed(settings, MPCSettings, "settings")
+    vehicle = vehicle_arg(vehicle)
+    settings = typed(settings, MPCSettings, "settings", lambda: MPCSettings.default_for(vehicle))
     bound = as_bound(bound)
     if settings.region and bound is None:
         raise ValueError(f"bound: the region-constrained {what} needs a RegionBound "

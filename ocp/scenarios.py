@@ -48,8 +48,8 @@ from typing import Any
 
 import numpy as np
 
-from vehstab.core.settings import typed
-from vehstab.models import Vehicle, paper_vehicle
+from vehstab.models import Vehicle
+from vehstab.models.family import vehicle_arg, vehicle_from_dict
 
 from .task import DriverRequest
 
@@ -98,7 +98,7 @@ def _exact_dmax(vdict_key: str, vx: float, Tb: float) -> float:
 
     from vehstab.region import RegionSettings, first_loss
 
-    v = Vehicle.from_dict(json.loads(vdict_key))
+    v = vehicle_from_dict(json.loads(vdict_key))
     fl, _ = first_loss(vx, Tb, v, RegionSettings(tb_range=(0.0, max(Tb, 1.0)),
                                                  delta_limit=0.2))
     if np.isnan(fl.delta) or fl.delta <= 0:
@@ -148,7 +148,7 @@ def _swd_reference(vdict_key: str, vx: float, share: float) -> float:
 
     from .task import max_lateral_acceleration
 
-    v = Vehicle.from_dict(json.loads(vdict_key))
+    v = vehicle_from_dict(json.loads(vdict_key))
     a_ref = share * max_lateral_acceleration(v)
     L = v.lf + v.lr
 
@@ -334,7 +334,7 @@ class Scenario:
 def nominal_car(vehicle: Vehicle | None = None) -> Vehicle:
     """The car a scenario's requests are scaled on: ``vehicle`` on the nominal dry road
     (``mu =`` :data:`NOMINAL_MU`). The driver does not know the road."""
-    vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
+    vehicle = vehicle_arg(vehicle)
     return vehicle if vehicle.mu == NOMINAL_MU else vehicle.with_values({"mu": NOMINAL_MU})
 
 
@@ -351,7 +351,7 @@ def scenario(name: str, vx0: float, vehicle: Vehicle | None = None, t_final: flo
     sine with dwell's amplitude in multiples of its reference steer ``A`` (default
     :data:`SWD_AMPLITUDE`; the standard's series is :data:`SWD_STEPS`)."""
     vehicle = nominal_car(vehicle)
-    road = typed(road, Vehicle, "road", lambda: vehicle)
+    road = vehicle_arg(road, "road") if road is not None else vehicle
     if name not in SCENARIOS:
         raise ValueError(f"scenario = {name!r} is not one of {', '.join(SCENARIOS)}")
     if isinstance(vx0, bool) or not isinstance(vx0, (int, float, np.integer, np.floating)):

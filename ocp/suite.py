@@ -15,7 +15,8 @@ from typing import Any
 
 from vehstab.core.executor import parallel_map
 from vehstab.core.settings import typed
-from vehstab.models import Vehicle, paper_vehicle
+from vehstab.models import Vehicle
+from vehstab.models.family import vehicle_arg, vehicle_from_dict
 from vehstab.region.bound import DEFAULT_ROADS, BoundSettings, RegionBound, region_bound
 
 from .closed_loop import ClosedLoopResult, DriverController, RunSettings, run_closed_loop
@@ -50,7 +51,7 @@ SUMMARY_KEYS = ("stable", "stopped_by", "max_sideslip_rad", "yaw_rate_rms_error"
 def make_controller(name: str, vehicle: Vehicle, bound: RegionBound | None,
                     settings: MPCSettings | None = None) -> Any:
     """A controller by name (:data:`CONTROLLERS`) with the controller's vehicle model."""
-    st = typed(settings, MPCSettings, "settings")
+    st = typed(settings, MPCSettings, "settings", lambda: MPCSettings.default_for(vehicle))
     if name == "driver":
         return DriverController(vehicle, bound)
     if name == "ltv":
@@ -87,8 +88,8 @@ def run_one(job: dict[str, Any]) -> dict[str, Any]:
     ``settings`` (MPCSettings dict), ``bound``, ``plant_bound`` (RegionBound objects,
     pickled as their arrays: a worker reads no file), ``t_final``. Returns the result's
     dict."""
-    vehicle = Vehicle.from_dict(job["vehicle"])
-    plant = Vehicle.from_dict(job["plant_vehicle"])
+    vehicle = vehicle_from_dict(job["vehicle"])
+    plant = vehicle_from_dict(job["plant_vehicle"])
     bound, plant_bound = job["bound"], job["plant_bound"]
     st = MPCSettings.from_dict(job["settings"])
     run = RunSettings.from_dict(job["run"]) if job.get("run") else RunSettings.ideal()
@@ -139,9 +140,10 @@ def run_suite(scenarios: Sequence[str], controllers: Sequence[str], speeds: Sequ
     controller's and the plant's vehicle are taken as given, or computed (or loaded from
     the cache) once, here, and handed to every run (the controller's over the roads
     :data:`~vehstab.region.bound.DEFAULT_ROADS` when it estimates the road)."""
-    vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
-    plant_vehicle = typed(plant_vehicle, Vehicle, "plant_vehicle", lambda: vehicle)
-    st = typed(settings, MPCSettings, "settings")
+    vehicle = vehicle_arg(vehicle)
+    plant_vehicle = vehicle if plant_vehicle is None else vehicle_arg(plant_vehicle,
+                                                                      "plant_vehicle")
+    st = typed(settings, MPCSettings, "settings", lambda: MPCSettings.default_for(vehicle))
     bs = _bound_settings(bound_settings, table_settings)
     for s in scenarios:
         if s not in SCENARIOS:
@@ -350,8 +352,8 @@ def mismatch_study(scenario_name: str, vx: float, controllers: Sequence[str] = (
     ``controller``, ``belief`` (``"nominal"`` / ``"matched"``), ``plant_mu``, ``belief_mu``,
     ``stable``, ``max_sideslip_rad``, ``time_outside_controller_bound_s`` (the controller's
     bound), ``time_outside_plant_region_s`` (the plant's true region)."""
-    vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
-    st = typed(settings, MPCSettings, "settings")
+    vehicle = vehicle_arg(vehicle)
+    st = typed(settings, MPCSettings, "settings", lambda: MPCSettings.default_for(vehicle))
     bs = _bound_settings(bound_settings, table_settings)
     run = typed(run, RunSettings, "run")
     nominal = controller_bound(vehicle, bs, run, cache=cache, executor=executor,

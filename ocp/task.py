@@ -239,6 +239,25 @@ class MPCSettings:
         Passed unchanged to the back-end (OSQP settings, CasADi conic / nlpsol options).
     """
 
+    @classmethod
+    def default_for(cls, vehicle: Any) -> MPCSettings:
+        """The default settings for ``vehicle``: those of ``MPCSettings()`` with the
+        torques (``limits.tb_max``, ``limits.tb_rate``, ``weights.tb``,
+        ``weights.tb_rate``, ``tb_window``) scaled by its family's
+        :attr:`~vehstab.models.family.ModelFamily.torque_scale` (1 for the paper's car:
+        the defaults themselves)."""
+        from vehstab.models.family import family
+
+        st = cls()
+        k = float(family(vehicle).torque_scale(vehicle))
+        if k == 1.0:
+            return st
+        lim = dataclasses.replace(st.limits, tb_max=st.limits.tb_max * k,
+                                  tb_rate=st.limits.tb_rate * k)
+        w = dataclasses.replace(st.weights, tb=st.weights.tb * k,
+                                tb_rate=st.weights.tb_rate * k)
+        return dataclasses.replace(st, limits=lim, weights=w, tb_window=st.tb_window * k)
+
     horizon: int = 30
     dt: float = 0.02
     limits: Limits = field(default_factory=Limits)

@@ -8,14 +8,14 @@ would go negative are cut back to the boundary.
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 
 import casadi as ca
 import numpy as np
 
 from vehstab.models.fastcall import FastFunction, per_thread_cache
 
-from .system import system_functions
+from .system import p_family, system_functions
 
 __all__ = ["batch_newton", "mapped", "PRUNE_WINDOW"]
 
@@ -23,36 +23,37 @@ __all__ = ["batch_newton", "mapped", "PRUNE_WINDOW"]
 PRUNE_WINDOW = 4
 
 
-@lru_cache(maxsize=1)
-def _fns() -> tuple[ca.Function, ca.Function, ca.Function]:
+@cache
+def _fns(fam: str = "paper") -> tuple[ca.Function, ca.Function, ca.Function]:
     """``F(z, t3, pv)``, ``FZ(z, t3, pv)`` with ``theta = (t3, pv)``: ``t3 = (vx, delta, Tb)``
     varies per column, the vehicle vector ``pv`` is shared (converting a full theta matrix
     per call would cost more than the model itself)."""
-    fns = system_functions()
+    fns = system_functions(fam)
     n_th = fns["F"].size_in(1)[0]
     z = ca.SX.sym("z", 4)
     t3 = ca.SX.sym("t3", 3)
     pv = ca.SX.sym("pv", n_th - 3)
     f, fz, fth = fns["FJ"](z, ca.vertcat(t3, pv))
-    return (ca.Function("F_b", [z, t3, pv], [f]),
-            ca.Function("FZ_b", [z, t3, pv], [f, ca.reshape(fz, 16, 1)]),
-            ca.Function("FZT_b", [z, t3, pv], [f, ca.reshape(fz, 16, 1),
+    tag = "" if fam == "paper" else "_" + fam.replace("-", "_")
+    return (ca.Function("F_b" + tag, [z, t3, pv], [f]),
+            ca.Function("FZ_b" + tag, [z, t3, pv], [f, ca.reshape(fz, 16, 1)]),
+            ca.Function("FZT_b" + tag, [z, t3, pv], [f, ca.reshape(fz, 16, 1),
                                                ca.reshape(fth[:, :3], 12, 1)]))
 
 
-@lru_cache(maxsize=3)
-def _compiled_fn(which: int) -> ca.Function:
+@cache
+def _compiled_fn(which: int, fam: str = "paper") -> ca.Function:
     from vehstab.models.codegen import compile_function
 
-    return compile_function(_fns()[which], "-O3")
+    return compile_function(_fns(fam)[which], "-O3")
 
 
 @per_thread_cache
-def _mapped(which: int, n: int, compiled: bool = False) -> FastFunction:
+def _mapped(which: int, n: int, compiled: bool = False, fam: str = "paper") -> FastFunction:
     # compiled: the single-point Function is compiled once and mapped at every size (a map
     # of the loaded library costs ~1.4x a compiled map, and no size ever waits for gcc)
-    fn = _compiled_fn(which) if compiled else _fns()[which]
-    return FastFunction(fn.map(f"{_fns()[which].name()}_map{n}", "serial", n, [2], []))
+    fn = _compiled_fn(which, fam) if compiled else _fns(fam)[which]
+    return FastFunction(fn.map(f"{_fns(fam)[which].name()}_map{n}", "serial", n, [2], []))
 
 
 def mapped(which: int, Z: np.ndarray, t3: np.ndarray, pv: np.ndarray, compiled: bool = False
@@ -64,7 +65,7 @@ def mapped(which: int, Z: np.ndarray, t3: np.ndarray, pv: np.ndarray, compiled: 
     Outputs are ``f`` (4 x N), ``f_z`` (16 x N, column-major 4 x 4 per point) and
     ``f_t3`` (12 x N, column-major 4 x 3). ``compiled`` evaluates generated C of the same
     mapped Function (built once per size, cached on disk; see
-    :func:`vehstab.models.codegen.compile_function`)."""
+    :func:`vehstab.models.codegen.compile_function`). The model family is ``pv``'s."""
     n = Z.shape[1]
     m = _bucket(n)  # a few sizes only: each mapped Function is built once
     t3 = np.asarray(t3, float)
@@ -74,7 +75,7 @@ def mapped(which: int, Z: np.ndarray, t3: np.ndarray, pv: np.ndarray, compiled: 
         t3 = np.concatenate([t3, np.repeat(t3[:, -1:], m - n, axis=1)], axis=1)
     if m > n:
         Z = np.concatenate([Z, np.repeat(Z[:, -1:], m - n, axis=1)], axis=1)
-    out = _mapped(which, m, compiled)(Z, t3, pv)
+    out = _mapped(which, m, compiled, p_family(pv).name)(Z, t3, pv)
     return tuple(o.reshape(-1, m)[:, :n] for o in out)
 
 

@@ -51,7 +51,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from functools import lru_cache
+from functools import cache, lru_cache
 from typing import Any
 
 import casadi as ca
@@ -59,7 +59,8 @@ import numpy as np
 
 from vehstab.core.settings import check_fields, check_keys, typed
 from vehstab.core.status import Status
-from vehstab.models import Vehicle, paper_vehicle
+from vehstab.models import Vehicle
+from vehstab.models.family import vehicle_arg
 
 from .equilibria import (
     Equilibrium,
@@ -68,7 +69,7 @@ from .equilibria import (
     find_equilibria_at,
     solve_equilibrium_at,
 )
-from .system import THETA_NAMES, system_functions, theta_vector
+from .system import system_functions, theta_family, theta_names, theta_vector, wheel_radius
 
 __all__ = ["BasinSettings", "Basin", "BasinGrid", "Lyapunov", "NoStableEquilibrium",
            "basin", "basin_grid", "classify_starts", "connected_equilibrium",
@@ -204,20 +205,20 @@ def yaw_scale(vx: float, vehicle: Vehicle) -> float:
 
 
 def _theta_yaw_scale(theta: np.ndarray) -> float:
-    return yaw_scale(float(theta[0]), Vehicle.from_vector(theta[3:]))
+    return yaw_scale(float(theta[0]), theta_family(theta).from_vector(theta[3:]))
 
 
 # ----------------------------------------------------------------------------- integration
-@lru_cache(maxsize=16)
-def _chunk_function(n_sub: int, batch: int = 64) -> Any:
+@lru_cache(maxsize=32)
+def _chunk_function(n_sub: int, batch: int = 64, fam: str = "paper") -> Any:
     """Compiled ``(Z (5 x batch), (theta, dt)) -> Z`` over ``_STEPS`` steps of ``dt``:
     ``Z`` = (vy, r, wf, wr, max |vy| so far); RK4 steps of ``dt / n_sub`` with the wheel
     speeds held >= 0 after each sub-step."""
     from vehstab.models.codegen import compile_function, have_compiler
 
-    F = system_functions()["F"]
+    F = system_functions(fam)["F"]
     z = ca.SX.sym("z", 5)
-    th = ca.SX.sym("theta", len(THETA_NAMES))
+    th = ca.SX.sym("theta", len(theta_names(fam)))
     dt = ca.SX.sym("dt")
     n_steps = _STEPS
     hs = dt / n_sub
@@ -230,7 +231,8 @@ def _chunk_function(n_sub: int, batch: int = 64) -> Any:
         x = x + hs / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
         x = ca.vertcat(x[0], x[1], ca.fmax(x[2], 0), ca.fmax(x[3], 0))
         m = ca.fmax(m, ca.fabs(x[0]))
-    one = ca.Function(f"basin_chunk_{n_sub}", [z, ca.vertcat(th, dt)], [ca.vertcat(x, m)])
+    tag = "" if fam == "paper" else "_" + fam.replace("-", "_")
+    one = ca.Function(f"basin_chunk_{n_sub}{tag}", [z, ca.vertcat(th, dt)], [ca.vertcat(x, m)])
     fn = one.map(batch)
     return compile_function(fn) if have_compiler() else fn
 
@@ -322,7 +324,11 @@ def _integrate_frames(frames: list[_Frame], which: np.ndarray, Z0: np.ndarray,
     if n == 0:
         return code, when
     n_sub = max(f.n_sub for f in frames)
-    big, small = _chunk_function(n_sub, _BATCH), _chunk_function(n_sub, _SMALL)
+    fams = {theta_family(f.theta).name for f in frames}
+    if len(fams) != 1:
+        raise ValueError(f"the starts' frames are of several model families {sorted(fams)}")
+    fam = fams.pop()
+    big, small = _chunk_function(n_sub, _BATCH, fam), _chunk_function(n_sub, _SMALL, fam)
     TH = np.column_stack([np.r_[f.theta, st.dt] for f in frames])[:, which]
     ZE = np.column_stack([f.z_eq for f in frames])[:, which]
     DD = np.column_stack([f.D for f in frames])[:, which]
@@ -440,12 +446,12 @@ class Lyapunov:
                    int(d["n_samples"]), int(d["seed"]))
 
 
-@lru_cache(maxsize=1)
-def _mapped_F() -> Any:
+@cache
+def _mapped_F(fam: str = "paper") -> Any:
     from vehstab.models.codegen import compile_function, have_compiler
 
     # theta is one column for every start (reduce_in): 2.7x faster than mapping it
-    fn = system_functions()["F"].map(1024, [False, True], [False])
+    fn = system_functions(fam)["F"].map(1024, [False, True], [False])
     return compile_function(fn) if have_compiler() else fn
 
 
@@ -456,14 +462,14 @@ def _rhs(Z: np.ndarray, theta: np.ndarray) -> np.ndarray:
     n = Z.shape[1]
     pad = (-n) % 1024
     Zp = np.hstack([Z, np.repeat(Z[:, -1:], pad, axis=1)]) if pad else Z
-    F = shared_fast_function(_mapped_F())  # buffers, no DM conversions
+    F = shared_fast_function(_mapped_F(theta_family(theta).name))  # buffers, no DM conversions
     out = np.hstack([F(Zp[:, j:j + 1024], theta)[0].reshape(4, 1024, order="F")
                      for j in range(0, Zp.shape[1], 1024)])
     return out[:, :n]
 
 
 def _scaling(theta: np.ndarray, beta_scale: float, r_scale: float) -> np.ndarray:
-    vx, re = theta[0], theta[THETA_NAMES.index("Re")]
+    vx, re = theta[0], wheel_radius(theta)
     w = vx * _SLIP_SCALE / re
     return np.array([1.0 / (vx * beta_scale), 1.0 / r_scale, 1.0 / w, 1.0 / w])
 
@@ -488,11 +494,11 @@ def lyapunov_estimate(eq: Equilibrium, theta: np.ndarray, *, beta_scale: float =
                          f"eigenvalues: {np.round(eq.eigenvalues, 4).tolist()})")
     from scipy.linalg import solve_continuous_lyapunov
 
-    from .equilibria import fast_system
+    from .equilibria import fast_system_of
 
     D = _scaling(theta, beta_scale, _theta_yaw_scale(theta) if r_scale is None else r_scale)
     z0 = np.asarray(eq.z, float)
-    A = fast_system().fj(z0, theta)[1]
+    A = fast_system_of(theta).fj(z0, theta)[1]
     As = (D[:, None] * A) / D[None, :]
     P = solve_continuous_lyapunov(As.T, -np.eye(4))
     P = 0.5 * (P + P.T)
@@ -537,7 +543,7 @@ def connected_equilibrium(vx: float, delta: float, Tb: float, vehicle: Vehicle |
     at this ``(vx, Tb)`` when the caller has it (a margin map reuses one per column)."""
     from .stability import first_loss
 
-    vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
+    vehicle = vehicle_arg(vehicle)
     es = typed(settings, EquilibriumSettings, "settings")
     theta = theta_vector(vx, delta, Tb, vehicle)
     others = tuple(find_equilibria_at(theta, es))
@@ -755,7 +761,7 @@ def classify_starts(z0: Any, vx: float, delta: float, Tb: float,
     """What starts ``z0`` ((4,) or (N, 4): vy [m/s], r [rad/s], wf, wr [rad/s]) of the
     frozen-speed system do with respect to its connected stable equilibrium (or
     ``equilibrium``): :class:`Outcome` codes and the times [s] they were decided."""
-    vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
+    vehicle = vehicle_arg(vehicle)
     st = typed(settings, BasinSettings, "settings")
     theta = theta_vector(vx, delta, Tb, vehicle)
     if equilibrium is not None:
@@ -815,7 +821,7 @@ def basin(vx: float, delta: float, Tb: float, vehicle: Vehicle | None = None,
     >>> b.status.value, b.equilibrium.type.value, 0.2 < b.margin < 1.0
     ('success', 'stable_focus', True)
     """
-    vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
+    vehicle = vehicle_arg(vehicle)
     st = typed(settings, BasinSettings, "settings")
     theta = theta_vector(vx, delta, Tb, vehicle)
     if equilibrium is not None:
@@ -938,7 +944,7 @@ def basin_grid(b: Basin, n: int = 41, vehicle: Vehicle | None = None) -> BasinGr
     :meth:`Basin.contains`."""
     if not (isinstance(n, int) and 3 <= n <= 1001):
         raise ValueError(f"n = {n!r} must be an integer in [3, 1001]")
-    vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
+    vehicle = vehicle_arg(vehicle)
     st = b.settings
     theta = theta_vector(b.vx, b.delta, b.Tb, vehicle)
     frame, _ = _frame_for(b.equilibrium, theta, st, b.others, b.lyapunov)
@@ -1040,7 +1046,7 @@ def margin_map(vx: float, delta: Any, Tb: Any, vehicle: Vehicle | None = None,
     process pool or a Dask client; None: here)."""
     from vehstab.core.executor import parallel_map
 
-    vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
+    vehicle = vehicle_arg(vehicle)
     st = typed(settings, BasinSettings, "settings")
     d = np.asarray(delta, float).ravel()
     t = np.asarray(Tb, float).ravel()
@@ -1069,7 +1075,7 @@ def sample_trajectories(b: Basin, vehicle: Vehicle | None = None, n: int = 4,
     """
     from vehstab.models import SimulationSettings, simulate
 
-    vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
+    vehicle = vehicle_arg(vehicle)
     closed = np.flatnonzero(~b.open)
     if closed.size == 0:
         return []
@@ -1170,7 +1176,7 @@ def start_outcomes(z0: Any, vx: float, delta: Any, Tb: Any, vehicle: Vehicle | N
     ``executor``."""
     from vehstab.core.executor import parallel_map
 
-    vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
+    vehicle = vehicle_arg(vehicle)
     st = typed(settings, BasinSettings, "settings")
     z = np.asarray(z0, float).ravel()
     if z.size != 4 or not np.all(np.isfinite(z)):
@@ -1221,7 +1227,7 @@ def basin_margins(t: Any, x: Any, u: Any, vehicle: Vehicle | None = None, *, eve
     failed : ndarray bool
         The equilibrium's solve failed at that check (neither inside nor outside).
     """
-    vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
+    vehicle = vehicle_arg(vehicle)
     t = np.asarray(t, float).ravel()
     X = np.asarray(x, float)
     U = np.asarray(u, float)

@@ -21,7 +21,8 @@ import numpy as np
 
 from vehstab.core.settings import typed
 from vehstab.core.status import Status
-from vehstab.models import Vehicle, paper_vehicle
+from vehstab.models import Vehicle
+from vehstab.models.family import vehicle_arg
 
 from .continuation import (
     Branch,
@@ -36,7 +37,9 @@ from .system import (
     Z_NAMES,
     polyline_distance,
     system_functions,
+    theta_family,
     theta_index,
+    theta_names,
     theta_vector,
 )
 
@@ -49,15 +52,17 @@ Z_SCALE = np.array([1.0, 0.1, 10.0, 10.0])
 _WHEEL_EPS = 1e-6  # rad/s: a wheel slower than this counts as locked
 
 
-@lru_cache(maxsize=64)
-def _param_function(k: int) -> ca.Function:
-    F = system_functions()["F"]
+@lru_cache(maxsize=128)
+def _param_function(k: int, fam: str = "paper") -> ca.Function:
+    F = system_functions(fam)["F"]
+    names = theta_names(fam)
     z = ca.SX.sym("z", 4)
     lam = ca.SX.sym("lam")
-    q = ca.SX.sym("q", len(THETA_NAMES))
-    th = ca.vertcat(q[:k], lam, q[k + 1:]) if k + 1 < len(THETA_NAMES) else ca.vertcat(q[:k], lam)
+    q = ca.SX.sym("q", len(names))
+    th = ca.vertcat(q[:k], lam, q[k + 1:]) if k + 1 < len(names) else ca.vertcat(q[:k], lam)
     # CasADi names allow [A-Za-z0-9_] only: "front.Dy" -> "F_front_Dy"
-    return ca.Function("F_" + THETA_NAMES[k].replace(".", "_"), [z, lam, q], [F(z, th)])
+    tag = "" if fam == "paper" else fam.replace("-", "_") + "_"
+    return ca.Function("F_" + tag + names[k].replace(".", "_"), [z, lam, q], [F(z, th)])
 
 
 _PROBLEMS: dict[tuple[int, int, tuple[float, ...]], ContinuationProblem] = {}
@@ -68,9 +73,10 @@ def vehicle_problem(theta: np.ndarray, param: str, box: SearchBox | None = None
     """Continuation problem of the equivalent system in ``param``, other entries of
     ``theta`` fixed. Events: ``left_box`` (``|vy|``, ``|r|`` beyond the box) and ``wheel_lock``
     (a wheel speed reaching 0, i.e. slip -1)."""
-    k = theta_index(param)
-    box = typed(box, SearchBox, "box")
     theta = np.asarray(theta, float)
+    fam = theta_family(theta).name
+    k = theta_index(param, fam)
+    box = typed(box, SearchBox, "box")
     # per thread: a problem owns FastFunction buffers, which threads must not share
     key = (threading.get_ident(), k, tuple(np.round(theta, 15)) + (box.vy_max, box.r_max))
     if key in _PROBLEMS:
@@ -83,7 +89,7 @@ def vehicle_problem(theta: np.ndarray, param: str, box: SearchBox | None = None
         return [vy_max - abs(vy), r_max - abs(r), wf - _WHEEL_EPS, wr - _WHEEL_EPS]
 
     scale = LAM_SCALES.get(param, max(0.1 * abs(theta[k]), 1e-3))
-    prob = ContinuationProblem(_param_function(k), theta, z_scale=Z_SCALE, lam_scale=scale,
+    prob = ContinuationProblem(_param_function(k, fam), theta, z_scale=Z_SCALE, lam_scale=scale,
                                events=events,
                                event_names=("left_box", "left_box", "wheel_lock", "wheel_lock"),
                                param_name=param, z_names=Z_NAMES)
@@ -207,7 +213,7 @@ def bifurcation_diagram(
         sought to seed branches; for ``Tb`` over the range below the torque at which no
         wheel can roll (:attr:`~vehstab.models.Vehicle.rolling_torque_limit`).
     """
-    vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
+    vehicle = vehicle_arg(vehicle)
     eq_settings = typed(eq_settings, EquilibriumSettings, "eq_settings")
     st = typed(settings, ContinuationSettings, "settings")
     lo, hi = sorted(map(float, lam_range))
@@ -215,8 +221,8 @@ def bifurcation_diagram(
         raise ValueError(f"range must be two finite numbers LO < HI, got {lam_range!r}")
     if n_seeds < 1:
         raise ValueError(f"n_seeds = {n_seeds!r} must be >= 1")
-    k = theta_index(param)
-    _check_param_range(param, lo, hi)
+    k = theta_index(param, vehicle)
+    _check_param_range(param, lo, hi, vehicle)
     theta0 = theta_vector(vx, delta, Tb, vehicle)
     branches: list[Branch] = []
     seed_hi = hi
@@ -240,15 +246,21 @@ def bifurcation_diagram(
                               vehicle.to_dict())
 
 
-def _check_param_range(param: str, lo: float, hi: float) -> None:
+def _check_param_range(param: str, lo: float, hi: float, vehicle: Any = None) -> None:
     if param == "Tb" and lo < 0:
         raise ValueError(f"Tb range [{lo:g}, {hi:g}] N m must lie in [0, inf)")
     if param == "vx" and lo <= 0:
         raise ValueError(f"vx range [{lo:g}, {hi:g}] m/s must lie in (0, inf)")
     if param == "delta" and max(abs(lo), abs(hi)) >= np.pi / 2:
         raise ValueError("delta range must lie in (-pi/2, pi/2) rad")
-    if param == "beta" and (lo < 0 or hi > 1):
+    if param in ("beta", "T_sb") and (lo < 0 or hi > 1):
         raise ValueError(f"beta range [{lo:g}, {hi:g}] must lie in [0, 1]")
+    if vehicle is not None and not isinstance(vehicle, Vehicle):
+        if param in ("vx", "delta", "Tb") or param.startswith("tyre."):
+            return
+        for v in (lo, hi):  # the family's own validation names the range
+            vehicle.with_values({param: v})
+        return
     from vehstab.models.parameters import PARAMETER_RANGES
 
     name = param.split(".", 1)[1] if param.startswith(("front.", "rear.")) else param

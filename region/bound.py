@@ -54,7 +54,8 @@ from typing import Any
 import numpy as np
 
 from vehstab.core.settings import check_keys, typed
-from vehstab.models import Vehicle, paper_vehicle
+from vehstab.models import Vehicle
+from vehstab.models.family import vehicle_arg, vehicle_from_dict
 
 __all__ = ["BoundSettings", "RegionBound", "region_bound", "half_planes", "clip_to_bound",
            "held_bound",
@@ -94,10 +95,12 @@ class BoundSettings:
     ----------
     speeds : tuple of float
         Grid speeds [m/s], increasing, at least 2.
-    tb_max : float
-        Largest braking torque [N m] of the grid (from 0).
-    tb_step : float
-        Grid step in Tb [N m].
+    tb_max : float or None
+        Largest braking torque [N m] of the grid (from 0); None (the default): the
+        vehicle family's (:attr:`~vehstab.models.family.ModelFamily.bound_tb_grid`,
+        1000 N m for the paper's car), filled in by :meth:`for_vehicle`.
+    tb_step : float or None
+        Grid step in Tb [N m]; None: the family's (10 N m for the paper's car).
     delta_scan : float
         Largest steering angle [rad] a first-loss scan goes to; beyond it the region counts
         as unbounded.
@@ -111,8 +114,8 @@ class BoundSettings:
     """
 
     speeds: tuple[float, ...] = DEFAULT_SPEEDS
-    tb_max: float = 1000.0
-    tb_step: float = 10.0
+    tb_max: float | None = None
+    tb_step: float | None = None
     delta_scan: float = 0.15
     delta_cap: float = 0.1
     margin_pad: float = 2e-4
@@ -125,9 +128,13 @@ class BoundSettings:
             raise ValueError(f"speeds = {self.speeds!r} must be >= 2 increasing positive "
                              "speeds [m/s]")
         object.__setattr__(self, "speeds", sp)
-        if not (np.isfinite(self.tb_max) and self.tb_max > 0):
+        if self.tb_max is not None and not (np.isfinite(self.tb_max) and self.tb_max > 0):
             raise ValueError(f"tb_max = {self.tb_max!r} N m is outside the allowed range (0, inf)")
-        if not (np.isfinite(self.tb_step) and 0 < self.tb_step <= self.tb_max / 2):
+        if self.tb_step is not None and self.tb_max is not None and not (
+                np.isfinite(self.tb_step) and 0 < self.tb_step <= self.tb_max / 2):
+            raise ValueError(f"tb_step = {self.tb_step!r} N m is outside the allowed range "
+                             f"(0, tb_max/2]")
+        if self.tb_step is not None and not (np.isfinite(self.tb_step) and self.tb_step > 0):
             raise ValueError(f"tb_step = {self.tb_step!r} N m is outside the allowed range "
                              f"(0, tb_max/2]")
         if not (0 < self.delta_scan < np.pi / 2):
@@ -140,8 +147,22 @@ class BoundSettings:
         if not (0 <= self.margin_pad < 0.01):
             raise ValueError(f"margin_pad = {self.margin_pad!r} rad is outside [0, 0.01)")
 
+    def for_vehicle(self, vehicle: Any) -> BoundSettings:
+        """These settings with ``tb_max`` and ``tb_step`` filled in from ``vehicle``'s
+        family where they are None."""
+        if self.tb_max is not None and self.tb_step is not None:
+            return self
+        from vehstab.models.family import family
+
+        hi, step = family(vehicle).bound_tb_grid(vehicle)
+        return dataclasses.replace(self, tb_max=float(self.tb_max or hi),
+                                   tb_step=float(self.tb_step or step))
+
     @property
     def tb_grid(self) -> np.ndarray:
+        if self.tb_max is None or self.tb_step is None:
+            raise ValueError("BoundSettings.tb_grid: tb_max and tb_step are not set; call "
+                             "for_vehicle(vehicle) first")
         n = int(round(self.tb_max / self.tb_step))
         return np.linspace(0.0, n * self.tb_step, n + 1)
 
@@ -170,7 +191,7 @@ def _scan(job: tuple[dict[str, Any], float, tuple[float, ...], float]) -> list[f
     from .stability import RegionSettings, first_loss
 
     vdict, vx, tbs, dscan = job
-    v = Vehicle.from_dict(vdict)
+    v = vehicle_from_dict(vdict)
     st = RegionSettings(tb_range=(0.0, max(max(tbs), 1.0)), delta_limit=dscan)
     return [float(first_loss(vx, float(tb), v, st)[0].delta) for tb in tbs]
 
@@ -397,7 +418,7 @@ def _layer_from_dict(d: Any) -> tuple[_Layer, BoundSettings, str]:
         raise ValueError("region bound arrays have the wrong shapes")
     if not (np.isfinite(layer.margin) and layer.margin >= 0 and layer.max_violation <= 1e-12):
         raise ValueError("region bound margin check failed")
-    again = _layer_from_values(exact, check, st, Vehicle.from_dict(layer.vehicle), model)
+    again = _layer_from_values(exact, check, st, vehicle_from_dict(layer.vehicle), model)
     if abs(again.margin - layer.margin) > 1e-12 or \
             abs(again.max_violation - layer.max_violation) > 1e-12:
         raise ValueError("region bound: its stored margin is not the one its values give")
@@ -473,11 +494,14 @@ class RegionBound:
     @classmethod
     def compute(cls, vehicle: Vehicle | None = None, settings: BoundSettings | None = None,
                 *, mus: Sequence[float] | None = None, executor: Any = None,
-                progress: bool = False, model: str = MODEL) -> RegionBound:
+                progress: bool = False, model: str | None = None) -> RegionBound:
         """Scan the grid and the held-out points of every layer, fit, validate (no
         cache)."""
-        vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
-        st = typed(settings, BoundSettings, "settings")
+        from vehstab.models.family import family
+
+        vehicle = vehicle_arg(vehicle)
+        model = model or family(vehicle).cache_name
+        st = typed(settings, BoundSettings, "settings").for_vehicle(vehicle)
         layers = [_compute_layer(v, st, model, executor, progress)
                   for v in _layer_vehicles(vehicle, mus)]
         bound = cls._from_layers(layers, st, model)
@@ -807,7 +831,7 @@ class RegionBound:
                             self.settings, self.model) for k in range(self.mu.size)]
 
     def _layer_vehicle(self, k: int) -> Vehicle:
-        return Vehicle.from_dict(self.vehicle).with_values({"mu": float(self.mu[k])})
+        return vehicle_from_dict(self.vehicle).with_values({"mu": float(self.mu[k])})
 
     def to_dict(self) -> dict[str, Any]:
         layers = self.layer_dicts()
@@ -924,7 +948,7 @@ def _pair_scan(job: tuple[dict[str, Any], list[tuple[float, float]], float]) -> 
     from .stability import RegionSettings, first_loss
 
     vdict, pts, dscan = job
-    v = Vehicle.from_dict(vdict)
+    v = vehicle_from_dict(vdict)
     top = max(max(t for _, t in pts), 1.0)
     st = RegionSettings(tb_range=(0.0, top), delta_limit=dscan)
     return [float(first_loss(vx, tb, v, st)[0].delta) for vx, tb in pts]
@@ -1005,7 +1029,7 @@ def _mu_margins(bound: RegionBound, vehicle: Vehicle, folder: Path | None, execu
 def region_bound(vehicle: Vehicle | None = None, settings: BoundSettings | None = None, *,
                  mus: Sequence[float] | None = None, cache: bool | str | Path = True,
                  executor: Any = None, progress: bool = False,
-                 model: str = MODEL) -> RegionBound:
+                 model: str | None = None) -> RegionBound:
     """The region bound of ``vehicle``, each layer from the disk cache when it holds a
     valid one.
 
@@ -1022,13 +1046,21 @@ def region_bound(vehicle: Vehicle | None = None, settings: BoundSettings | None 
         Where the scans run when a layer is computed.
     progress : bool
         Progress bar while computing.
-    model : str
-        The vehicle model family (part of the key).
+    model : str, optional
+        The vehicle model's name in the key; default (and the only value allowed) the
+        family's :attr:`~vehstab.models.family.ModelFamily.cache_name`
+        (``"paper-single-track"`` for the paper's car).
     """
     from vehstab.core.cache import cache_dir
+    from vehstab.models.family import family
 
-    vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
-    st = typed(settings, BoundSettings, "settings")
+    vehicle = vehicle_arg(vehicle)
+    own = family(vehicle).cache_name
+    if model is None:
+        model = own
+    elif model != own:
+        raise ValueError(f"model = {model!r}: the vehicle is of the model {own!r}")
+    st = typed(settings, BoundSettings, "settings").for_vehicle(vehicle)
     if isinstance(cache, bool) or cache is None:
         folder = cache_dir("tables") if cache else None
     else:

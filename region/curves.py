@@ -37,7 +37,7 @@ from .continuation import (
     critical_pair,
 )
 from .equilibria import SearchBox
-from .system import THETA_NAMES, system_functions
+from .system import system_functions, theta_family, theta_names, wheel_radius
 
 __all__ = ["curve_problem", "curve_function", "trace_curve", "fold_null_vector", "CURVE_KINDS"]
 
@@ -61,12 +61,13 @@ def _build_curve_function(F: ca.Function, kind: str, k1: int, k2: int) -> ca.Fun
     return ca.Function(f"{kind}_curve", [x, lam, ca.vertcat(q, scale)], [g])
 
 
-@lru_cache(maxsize=32)
-def curve_function(kind: str, k1: int, k2: int) -> ca.Function:
+@lru_cache(maxsize=64)
+def curve_function(kind: str, k1: int, k2: int, fam: str = "paper") -> ca.Function:
     """The vehicle's fold (``kind="fold"``) or Hopf curve system in the parameters of
     indices ``k1`` (an unknown) and ``k2`` (the continuation parameter) of ``theta``:
-    ``G(x, lam, (theta, scale))`` with ``x = (z, p1)`` (see :func:`curve_problem`)."""
-    return _build_curve_function(system_functions()["F"], kind, k1, k2)
+    ``G(x, lam, (theta, scale))`` with ``x = (z, p1)`` (see :func:`curve_problem`), for
+    the model family ``fam``."""
+    return _build_curve_function(system_functions(fam)["F"], kind, k1, k2)
 
 
 _GENERIC: dict[tuple[int, str, int, int], tuple[ca.Function, ca.Function]] = {}
@@ -182,25 +183,26 @@ def curve_problem(kind: str, theta: np.ndarray, p1: str = "delta", p2: str = "Tb
     if kind not in CURVE_KINDS:
         raise ValueError(f"kind must be one of {CURVE_KINDS}, got {kind!r}")
     vehicle = system is None
-    pnames = tuple(THETA_NAMES) if vehicle else tuple(names or ())
+    theta = np.asarray(theta, float)
+    fam = theta_family(theta).name if vehicle else ""
+    pnames = theta_names(fam) if vehicle else tuple(names or ())
     if p1 not in pnames or p2 not in pnames:
         raise ValueError(f"p1, p2 must be among the parameters {', '.join(pnames)}")
     k1, k2 = pnames.index(p1), pnames.index(p2)
     if k1 == k2:
         raise ValueError("p1 and p2 must differ")
     box = typed(box, SearchBox, "box")
-    theta = np.asarray(theta, float)
     lo1, hi1 = p1_range if p1_range is not None else (-np.inf, np.inf)
     if vehicle:
         n = 4
-        G = curve_function(kind, k1, k2)
+        G = curve_function(kind, k1, k2, fam)
         zs = _Z_SCALE if z_scale is None else np.asarray(z_scale, float)
     else:
         n = system.size_in(0)[0]
         G = _generic_curve_function(system, kind, k1, k2)
         zs = np.ones(n) if z_scale is None else np.asarray(z_scale, float)
     # (shared buffers: every input is written before each evaluation)
-    base = system_functions()["F"] if vehicle else system
+    base = system_functions(fam)["F"] if vehicle else system
     adjugate = kind == "fold" and n <= ADJUGATE_MAX  # the fold tests from one call
     if adjugate:
         cusp = shared_fast_function(_cusp_function(base))
@@ -236,8 +238,8 @@ def curve_problem(kind: str, theta: np.ndarray, p1: str = "delta", p2: str = "Tb
         return last[2]
 
     if vehicle:  # scale of the determinant row: its size at the straight, free-rolling state
-        w0 = theta[0] / theta[THETA_NAMES.index("Re")]
-        A0 = shared_fast_function(_jacobian_function(system_functions()["F"]))(
+        w0 = theta[0] / wheel_radius(theta)
+        A0 = shared_fast_function(_jacobian_function(base))(
             np.array([0.0, 0.0, w0, w0]), theta)[0].reshape(n, n, order="F")
         d0 = abs(np.linalg.det(A0 if kind == "fold" else bialternate(A0))) or 1.0
     else:

@@ -14,7 +14,7 @@ import dataclasses
 import enum
 import math
 from dataclasses import dataclass, field
-from functools import lru_cache
+from functools import cache, lru_cache
 from typing import Any
 
 import casadi as ca
@@ -23,16 +23,19 @@ import numpy as np
 from vehstab.core.linalg import eigvals, eigvals_finite
 from vehstab.core.settings import check_keys, typed
 from vehstab.core.status import Status
-from vehstab.models import Vehicle, paper_vehicle
+from vehstab.models import Vehicle
+from vehstab.models.family import vehicle_arg
 from vehstab.models.fastcall import FastFunction, per_thread_cache
 
 from ._newton import PRUNE_WINDOW, batch_newton, mapped
 from .system import (
-    THETA_NAMES,
     FastSystem,
     front_wheel_speed,
     system_functions,
+    theta_family,
+    theta_names,
     theta_vector,
+    wheel_radius,
 )
 
 __all__ = [
@@ -119,8 +122,13 @@ class SearchBox:
         if not (-1.0 <= self.slip_min < self.slip_max <= 1.0):
             raise ValueError("slip_min, slip_max must satisfy -1 <= slip_min < slip_max <= 1")
 
-    def contains(self, z: np.ndarray, slips: np.ndarray, tol: float = 1e-9) -> bool:
-        in_slip = np.all(slips >= self.slip_min - tol) and np.all(slips <= self.slip_max + tol)
+    def contains(self, z: np.ndarray, slips: np.ndarray, tol: float = 1e-9,
+                 rolling_slip: float = 0.0) -> bool:
+        """Is the state ``z`` with longitudinal slips ``slips`` in the box? ``slip_max``
+        is counted from the slip of a wheel rolling free (``rolling_slip``, the model
+        family's :attr:`~vehstab.models.family.ModelFamily.rolling_slip`)."""
+        in_slip = np.all(slips >= self.slip_min - tol) and np.all(
+            slips <= self.slip_max + rolling_slip + tol)
         return bool(abs(z[0]) <= self.vy_max + tol and abs(z[1]) <= self.r_max + tol
                     and z[2] >= -tol and z[3] >= -tol and in_slip)
 
@@ -326,30 +334,40 @@ class Equilibrium:
 
 # --------------------------------------------------------------------------- helpers
 @per_thread_cache
-def fast_system() -> FastSystem:
-    """This thread's :class:`~vehstab.region.system.FastSystem` (the equivalent system's
-    ``f`` and Jacobians at microsecond call cost; one per thread, built once)."""
-    return FastSystem()
+def fast_system(fam: str = "paper") -> FastSystem:
+    """This thread's :class:`~vehstab.region.system.FastSystem` of the family ``fam``
+    (the equivalent system's ``f`` and Jacobians at microsecond call cost; one per thread
+    and family, built once)."""
+    return FastSystem(fam)
 
 
-@lru_cache(maxsize=1)
-def _certificate_function() -> ca.Function:
+def fast_system_of(theta: np.ndarray) -> FastSystem:
+    """This thread's :class:`~vehstab.region.system.FastSystem` of ``theta``'s family."""
+    return fast_system(theta_family(theta).name)
+
+
+def _tag(fam: str) -> str:
+    return "" if fam == "paper" else "_" + fam.replace("-", "_")
+
+
+@cache
+def _certificate_function(fam: str = "paper") -> ca.Function:
     """``(z, theta) -> (f, f_z, slips)``: everything an Equilibrium records, in one call."""
-    fns = system_functions()
+    fns = system_functions(fam)
     z = ca.SX.sym("z", 4)
-    th = ca.SX.sym("theta", len(THETA_NAMES))
+    th = ca.SX.sym("theta", len(theta_names(fam)))
     f, fz, _ = fns["FJ"](z, th)
     y = fns["Y"](z, th)
-    return ca.Function("eq_cert", [z, th], [f, fz, y[:4]])
+    return ca.Function("eq_cert" + _tag(fam), [z, th], [f, fz, y[:4]])
 
 
 @per_thread_cache
-def _certificate_fast() -> FastFunction:
-    return FastFunction(_certificate_function())
+def _certificate_fast(fam: str = "paper") -> FastFunction:
+    return FastFunction(_certificate_function(fam))
 
 
 def _certificate(z: np.ndarray, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    f, fz, sl = _certificate_fast()(z, theta)
+    f, fz, sl = _certificate_fast(theta_family(theta).name)(z, theta)
     return f, fz.reshape(4, 4, order="F") if fz.ndim == 1 else fz, sl
 
 
@@ -400,8 +418,9 @@ SINGLE_SOLVE_STEPS = 20
 LINE_SEARCH_TRIALS = 8
 
 
-@lru_cache(maxsize=8)
-def _newton_step(tol: float, trials: int = LINE_SEARCH_TRIALS) -> ca.Function:
+@lru_cache(maxsize=16)
+def _newton_step(tol: float, trials: int = LINE_SEARCH_TRIALS, fam: str = "paper"
+                 ) -> ca.Function:
     """``(z, theta, done, r) -> (z_next, moved, done, r_next)`` (packed): one damped
     Newton step on the exact Jacobian, the same rule as
     :func:`~vehstab.region._newton.batch_newton`: the step is cut so the wheel speeds stay
@@ -410,10 +429,11 @@ def _newton_step(tol: float, trials: int = LINE_SEARCH_TRIALS) -> ca.Function:
     acceptance, to the floating-point floor) or when no trial is accepted (then ``done``).
     ``r`` is carried as the residual ``|f|`` at ``z``; ``r_next`` is the residual at
     ``z_next``. The halvings are evaluated only where the first trial fails, and nothing
-    once ``done`` (short-circuit conditionals)."""
-    fns = system_functions()
+    once ``done`` (short-circuit conditionals). ``fam``: the model family."""
+    fns = system_functions(fam)
+    n_th = len(theta_names(fam))
     z = ca.SX.sym("z", 4)
-    th = ca.SX.sym("theta", len(THETA_NAMES))
+    th = ca.SX.sym("theta", n_th)
     f, fz, _ = fns["FJ"](z, th)
     nf = ca.norm_2(f)
     dz = -ca.solve(fz, f)
@@ -423,7 +443,7 @@ def _newton_step(tol: float, trials: int = LINE_SEARCH_TRIALS) -> ca.Function:
     z1 = z + lam_max * dz
     nf1 = ca.norm_2(fns["F"](z1, th))
     ok1 = nf1 <= (1 - 1e-4 * lam_max) * nf
-    first = ca.Function("eq_step_first", [z, th], [z1, ok1, dz, lam_max, nf, nf1])
+    first = ca.Function("eq_step_first" + _tag(fam), [z, th], [z1, ok1, dz, lam_max, nf, nf1])
     # the halvings: lam_max / 2 ... / 2^(K-1)
     dzs, lms, nfs = ca.SX.sym("dz", 4), ca.SX.sym("lam"), ca.SX.sym("nf")
     nxt, moved, rn = z, ca.SX(0), nfs
@@ -443,7 +463,7 @@ def _newton_step(tol: float, trials: int = LINE_SEARCH_TRIALS) -> ca.Function:
     # free symbols, which re-evaluated ``first`` inside three of them); a converged or
     # stuck point is marked done, and later steps evaluate nothing
     zm = ca.MX.sym("z", 4)
-    tm = ca.MX.sym("theta", len(THETA_NAMES))
+    tm = ca.MX.sym("theta", n_th)
     z1m, dzm, lmm, nfm, nf1m = (ca.MX.sym(n, k) for n, k in (
         ("z1", 4), ("dz", 4), ("lam", 1), ("nf", 1), ("nf1", 1)))
     args = [zm, tm, z1m, dzm, lmm, nfm, nf1m]
@@ -460,7 +480,7 @@ def _newton_step(tol: float, trials: int = LINE_SEARCH_TRIALS) -> ca.Function:
                        [branch(which, zm, tm, f1, f3, f4, f5, f6)])
     idle = ca.Function("eq_step_idle", [zm, tm, rm], [ca.vertcat(zm, 0, 1, rm)])
     dn = ca.MX.sym("done")
-    return ca.Function("eq_newton_step_sc", [zm, tm, dn, rm],
+    return ca.Function("eq_newton_step_sc" + _tag(fam), [zm, tm, dn, rm],
                        [ca.Function.if_else("eq_step_done", idle, live)(dn, zm, tm, rm)])
 
 
@@ -470,9 +490,9 @@ _P_X, _P_ITS, _P_RES, _P_OK = slice(0, 5), 5, 6, 7
 _P_F, _P_FZ, _P_SL = slice(8, 12), slice(12, 28), slice(28, 32)
 
 
-@lru_cache(maxsize=8)
+@lru_cache(maxsize=16)
 def _newton_function(tol: float, steps: int = SINGLE_SOLVE_STEPS, prune_after: int | None = None,
-                     trials: int = LINE_SEARCH_TRIALS) -> ca.Function:
+                     trials: int = LINE_SEARCH_TRIALS, fam: str = "paper") -> ca.Function:
     """``(z0, theta) -> packed``: up to ``steps`` damped Newton steps
     (:func:`_newton_step`) in one Function, then the certificate at the end point (as
     :func:`_certificate_function`), packed in one vector (one copy per call; layout
@@ -484,9 +504,9 @@ def _newton_function(tol: float, steps: int = SINGLE_SOLVE_STEPS, prune_after: i
     residual did not halve over the last :data:`~vehstab.region._newton.PRUNE_WINDOW`
     steps is given up). Built in MX around the step Function, so its generated C holds the
     step once."""
-    step = _newton_step(tol, trials)
+    step = _newton_step(tol, trials, fam)
     z0 = ca.MX.sym("z0", 4)
-    th = ca.MX.sym("theta", len(THETA_NAMES))
+    th = ca.MX.sym("theta", len(theta_names(fam)))
     # one iteration on the state (z, steps moved, done, r, the last four residuals, k),
     # folded ``steps`` times: the C holds one loop, not ``steps`` copies (a graph and a
     # source that take milliseconds to build and hash at every start-up)
@@ -500,17 +520,17 @@ def _newton_function(tol: float, steps: int = SINGLE_SOLVE_STEPS, prune_after: i
         done_n = ca.logic_or(done_n, ca.logic_and(k + 1 >= start, rn > 0.5 * hist[0]))
     it_fn = ca.Function("eq_newton_iter", [st, th], [ca.vertcat(
         out[:4], its + out[4], done_n, rn, hist[1:], rn, k + 1)])
-    r0 = ca.norm_2(system_functions()["F"](z0, th)) if prune_after is not None else ca.MX(0)
+    r0 = ca.norm_2(system_functions(fam)["F"](z0, th)) if prune_after is not None else ca.MX(0)
     s0 = ca.vertcat(z0, 0, 0, r0, ca.repmat(r0, 4, 1), 0)
     s_end = it_fn.fold(steps)(s0, ca.repmat(th, 1, steps))
     z, its = s_end[:4], s_end[4]
-    f, fz, sl = _certificate_function()(z, th)
+    f, fz, sl = _certificate_function(fam)(z, th)
     res = ca.norm_2(f)
     # accepted: |f| <= tol, wheels >= 0, and f_z finite (s - s == 0 fails for inf and NaN)
     s = ca.sum1(ca.vec(fz))
     ok = ca.logic_and(ca.logic_and(res <= tol, s - s == 0),
                       ca.logic_and(z[2] >= 0, z[3] >= 0))
-    return ca.Function("eq_newton_solve", [z0, th],
+    return ca.Function("eq_newton_solve" + _tag(fam), [z0, th],
                        [ca.densify(ca.vertcat(th[0], z, its, res, ok, f, ca.vec(fz), sl))])
 
 
@@ -543,9 +563,9 @@ def _each_start(S: _SingleSolve, Z0: np.ndarray, theta: np.ndarray) -> np.ndarra
 
 @per_thread_cache
 def _single_solve(tol: float, compiled: bool = False, steps: int = SINGLE_SOLVE_STEPS,
-                  prune_after: int | None = None, trials: int = LINE_SEARCH_TRIALS
-                  ) -> _SingleSolve:
-    fn = _newton_function(tol, steps, prune_after, trials)
+                  prune_after: int | None = None, trials: int = LINE_SEARCH_TRIALS,
+                  fam: str = "paper") -> _SingleSolve:
+    fn = _newton_function(tol, steps, prune_after, trials, fam)
     if compiled:
         from vehstab.models.codegen import compile_function
 
@@ -581,7 +601,8 @@ def _search(Z0: np.ndarray, theta: np.ndarray, settings: EquilibriumSettings
                                    compiled=compiled, prune_after=settings.prune_after)
         return Z, res, its, None
     out = _each_start(_single_solve(settings.tol, True, settings.max_iter,
-                                    settings.prune_after, _SEARCH_TRIALS), Z0, theta)
+                                    settings.prune_after, _SEARCH_TRIALS,
+                                    theta_family(theta).name), Z0, theta)
     res = np.where(out[_P_OK] == 1.0, out[_P_RES], np.inf)
     return out[1:5], res, out[_P_ITS].astype(int), out
 
@@ -590,21 +611,21 @@ _ZSCALE = np.array([1.0, 0.1, 10.0, 10.0])  # variable scaling for Ipopt: m/s, r
 _RSCALE = np.array([1.0, 1.0, 100.0, 100.0])  # residual scaling: wheel rows are ~100x larger
 
 
-@lru_cache(maxsize=8)
-def _ipopt(options: tuple[tuple[str, Any], ...]) -> ca.Function:
+@lru_cache(maxsize=16)
+def _ipopt(options: tuple[tuple[str, Any], ...], fam: str = "paper") -> ca.Function:
     """Bounded least squares ``min |f(z)/s|^2`` on the scaled state, for hard starts."""
-    F = system_functions()["F"]
+    F = system_functions(fam)["F"]
     zs = ca.SX.sym("zs", 4)
-    th = ca.SX.sym("theta", len(THETA_NAMES))
+    th = ca.SX.sym("theta", len(theta_names(fam)))
     g = F(zs * ca.DM(_ZSCALE), th) / ca.DM(_RSCALE)
     opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.tol": 1e-14,
             "ipopt.max_iter": 300, "ipopt.sb": "yes"}
     opts.update(dict(options))
-    return ca.nlpsol("eq_ipopt", "ipopt", {"x": zs, "p": th, "f": ca.sumsqr(g)}, opts)
+    return ca.nlpsol("eq_ipopt" + _tag(fam), "ipopt", {"x": zs, "p": th, "f": ca.sumsqr(g)}, opts)
 
 
 def _ipopt_bounds(theta: np.ndarray, box: SearchBox) -> tuple[np.ndarray, np.ndarray]:
-    vx, re = theta[0], theta[3 + _RE_INDEX]
+    vx, re = theta[0], wheel_radius(theta)
     wmax = vx * (1 + box.slip_max) / re * 1.5 + 1.0
     lo = np.array([-box.vy_max, -box.r_max, 0.0, 0.0])
     hi = np.array([box.vy_max, box.r_max, wmax, wmax])
@@ -613,12 +634,9 @@ def _ipopt_bounds(theta: np.ndarray, box: SearchBox) -> tuple[np.ndarray, np.nda
 
 def _rolling_wheels(z: np.ndarray, theta: np.ndarray) -> np.ndarray:
     """The start with its wheels reset to a small braking slip at its own (vy, r)."""
-    vx, re = theta[0], theta[3 + _RE_INDEX]
+    vx, re = theta[0], wheel_radius(theta)
     vxf = front_wheel_speed(z[0], z[1], theta)
     return np.array([z[0], z[1], max(vxf, 0.1) * 0.98 / re, vx * 0.98 / re])
-
-
-_RE_INDEX = THETA_NAMES.index("Re") - 3
 
 
 def default_guess(vehicle: Vehicle, vx: float, delta: float, Tb: float) -> np.ndarray:
@@ -626,7 +644,7 @@ def default_guess(vehicle: Vehicle, vx: float, delta: float, Tb: float) -> np.nd
     with the wheels at their free-rolling speed."""
     K = vehicle.understeer_gradient
     r = delta * vx / (vehicle.L * (1 + K * vx**2))
-    cr = vehicle.rear.cornering_stiffness * vehicle.mu
+    cr = vehicle.cornering_stiffnesses[1]
     # rear slip angle carries m vx r lf / L: alpha_r = -(vy - lr r)/vx
     alpha_r = vehicle.m * vx * r * vehicle.lf / (vehicle.L * cr)
     vy = vehicle.lr * r - alpha_r * vx
@@ -668,7 +686,7 @@ def solve_equilibrium(
     NotConvergedError
         If no solver reached ``settings.tol`` (the error carries status and residual).
     """
-    vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
+    vehicle = vehicle_arg(vehicle)
     settings = settings or _DEFAULT_SETTINGS
     theta = theta_vector(vx, delta, Tb, vehicle)
     z0 = default_guess(vehicle, vx, delta, Tb) if guess is None else np.asarray(guess, float)
@@ -691,7 +709,8 @@ def solve_equilibrium_at(theta: np.ndarray, z0: np.ndarray, settings: Equilibriu
     """
     if settings.method != "ipopt":
         # (CasADi evaluates: a diverging start gives inf/nan silently, rejected in C)
-        S = _single_solve(settings.tol, settings.use_compiled)
+        S = _single_solve(settings.tol, settings.use_compiled, SINGLE_SOLVE_STEPS, None,
+                          LINE_SEARCH_TRIALS, theta_family(theta).name)
         S.z0[:] = z0
         S.theta[:] = theta
         S.evaluate()
@@ -700,7 +719,7 @@ def solve_equilibrium_at(theta: np.ndarray, z0: np.ndarray, settings: Equilibriu
             return _equilibrium(out[_P_X], theta, float(out[_P_RES]), out[_P_FZ],
                                 out[_P_SL], int(out[_P_ITS]), "newton", fz_finite=True)
         z, r = out[1:5], float(out[_P_RES])
-    best_z, best_r = z0, float(np.linalg.norm(fast_system().f(z0, theta)))
+    best_z, best_r = z0, float(np.linalg.norm(fast_system_of(theta).f(z0, theta)))
     if settings.method in ("auto", "newton"):
         if np.isfinite(r) and r < best_r:
             best_z, best_r = z, r
@@ -712,7 +731,8 @@ def solve_equilibrium_at(theta: np.ndarray, z0: np.ndarray, settings: Equilibriu
         if res[0] < best_r:
             best_z, best_r = Z[:, 0], float(res[0])
     if settings.method in ("auto", "ipopt"):
-        solver = _ipopt(tuple(sorted(settings.solver_options.items())))
+        solver = _ipopt(tuple(sorted(settings.solver_options.items())),
+                        theta_family(theta).name)
         lbx, ubx = _ipopt_bounds(theta, settings.box)
         for start in (z0, _rolling_wheels(z0, theta)):
             sol = solver(x0=np.clip(start / _ZSCALE, lbx, ubx), p=theta, lbx=lbx, ubx=ubx)
@@ -735,7 +755,7 @@ def _starts(theta: np.ndarray, settings: EquilibriumSettings) -> np.ndarray:
     """The designed start set: a (vy, r) grid over the box times wheel guesses on both
     sides of each tyre's force peak (rolling: small slip; sliding: large slip)."""
     box = settings.box
-    vx, re = theta[0], theta[3 + _RE_INDEX]
+    vx, re = theta[0], wheel_radius(theta)
     vys = np.linspace(-box.vy_max, box.vy_max, settings.n_vy)
     rs = np.linspace(-box.r_max, box.r_max, settings.n_r)
     kap = [k for k in (-0.02, -0.6) if box.slip_min <= k <= box.slip_max] or [
@@ -779,7 +799,7 @@ def find_equilibria(
     >>> len(eqs), sum(e.stable for e in eqs), max(e.residual for e in eqs) < 1e-10
     (3, 1, True)
     """
-    vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
+    vehicle = vehicle_arg(vehicle)
     settings = typed(settings, EquilibriumSettings, "settings")
     theta = theta_vector(vx, delta, Tb, vehicle)
     return find_equilibria_at(theta, settings)
@@ -800,16 +820,17 @@ def find_equilibria_at(theta: np.ndarray, settings: EquilibriumSettings) -> list
         same = np.all(np.abs(Z[:, ok] - s[:, None]) <= 1e-6 * (1 + np.abs(s[:, None])), axis=0)
         ok = ok[~same]
     eqs = []
+    roll = theta_family(theta).rolling_slip
     for k in found:
         if packed is not None:  # the certificate at the start's end point, from C
             col = packed[:, k].copy()
-            if settings.box.contains(col[1:5], col[_P_SL][:2]):
+            if settings.box.contains(col[1:5], col[_P_SL][:2], rolling_slip=roll):
                 eqs.append(_equilibrium(col[_P_X], theta, float(col[_P_RES]), col[_P_FZ],
                                         col[_P_SL], int(its[k]), "batch-newton",
                                         fz_finite=True))
             continue
         cert = _certificate(Z[:, k], theta)
-        if settings.box.contains(Z[:, k], cert[2][:2]):
+        if settings.box.contains(Z[:, k], cert[2][:2], rolling_slip=roll):
             eqs.append(_from_certificate(Z[:, k], theta, cert, int(its[k]), "batch-newton"))
     return sorted(eqs, key=lambda e: (e.vy, e.r))
 
@@ -876,7 +897,7 @@ def solve_equilibria(
     point. Points that do not converge are flagged (``converged`` False, NaN state), never
     returned as equilibria.
     """
-    vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
+    vehicle = vehicle_arg(vehicle)
     settings = typed(settings, EquilibriumSettings, "settings")
     V, D, T = (a.ravel() for a in np.broadcast_arrays(np.asarray(vx, float),
                                                       np.asarray(delta, float),

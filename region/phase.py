@@ -13,11 +13,11 @@ from typing import Any
 
 import numpy as np
 
-from vehstab.core.settings import typed
-from vehstab.models import Vehicle, paper_vehicle, simulate
+from vehstab.models import Vehicle, simulate
+from vehstab.models.family import vehicle_arg
 
 from .equilibria import Equilibrium, EquilibriumSettings, find_equilibria_at
-from .system import THETA_NAMES, front_wheel_speed, system_functions, theta_vector
+from .system import front_wheel_speed, system_functions, theta_family, theta_vector, wheel_radius
 
 __all__ = ["PhasePortrait", "phase_portrait", "relaxed_wheels"]
 
@@ -30,10 +30,10 @@ def relaxed_wheels(vy: np.ndarray, r: np.ndarray, theta: np.ndarray, iters: int 
     from a small braking slip. Where the brake torque exceeds what the tyre can hold the
     wheel has no rolling equilibrium; there the value is NaN.
     """
-    FJ = system_functions()["FJ"]
+    FJ = system_functions(theta_family(theta).name)["FJ"]
     vy = np.asarray(vy, float).ravel()
     r = np.asarray(r, float).ravel()
-    vx, re = theta[0], theta[THETA_NAMES.index("Re")]
+    vx, re = theta[0], wheel_radius(theta)
     vxf = front_wheel_speed(vy, r, theta)
     W = np.vstack([vy, r, np.maximum(vxf, 0.1) * 0.99 / re, np.full_like(vy, vx * 0.99 / re)])
     for _ in range(iters):
@@ -109,14 +109,14 @@ def phase_portrait(
     ``starts``: (vy, r) initial points of the trajectories (default: a ring of 12 around
     the centre of the window).
     """
-    vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
+    vehicle = vehicle_arg(vehicle)
     theta = theta_vector(vx, delta, Tb, vehicle)
     vys = np.linspace(*vy_range, n_grid)
     rs = np.linspace(*r_range, n_grid)
     VY, R = np.meshgrid(vys, rs)
     wf, wr = relaxed_wheels(VY.ravel(), R.ravel(), theta)
     Z = np.vstack([VY.ravel(), R.ravel(), np.nan_to_num(wf), np.nan_to_num(wr)])
-    f = np.asarray(system_functions()["F"](Z, theta)).reshape(4, -1)
+    f = np.asarray(system_functions(vehicle)["F"](Z, theta)).reshape(4, -1)
     bad = np.isnan(wf) | np.isnan(wr)
     dvy = np.where(bad, np.nan, f[0]).reshape(VY.shape)
     dr = np.where(bad, np.nan, f[1]).reshape(VY.shape)

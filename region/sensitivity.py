@@ -17,23 +17,23 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from vehstab.core.settings import typed
-from vehstab.models import Vehicle, paper_vehicle
+from vehstab.models import Vehicle
+from vehstab.models.family import family_of, vehicle_arg
 
 from .curves import curve_function, curve_problem
 from .stability import RegionSettings, first_loss
-from .system import THETA_NAMES, theta_index, theta_vector
+from .system import theta_index, theta_names, theta_vector
 
 __all__ = ["BoundarySensitivity", "boundary_sensitivity"]
 
 
 @lru_cache(maxsize=8)
-def _jacobians(kind: str) -> ca.Function:
-    k1, k2 = theta_index("delta"), theta_index("Tb")
-    G = curve_function(kind, k1, k2)
+def _jacobians(kind: str, fam: str = "paper") -> ca.Function:
+    k1, k2 = theta_index("delta", fam), theta_index("Tb", fam)
+    G = curve_function(kind, k1, k2, fam)
     x = ca.SX.sym("x", 5)
     lam = ca.SX.sym("lam")
-    q = ca.SX.sym("q", len(THETA_NAMES) + 1)
+    q = ca.SX.sym("q", len(theta_names(fam)) + 1)
     g = G(x, lam, q)
     return ca.Function(f"{kind}_sens", [x, lam, q],
                        [g, ca.densify(ca.jacobian(g, x)), ca.densify(ca.jacobian(g, q))])
@@ -91,7 +91,7 @@ def boundary_sensitivity(vx: float, Tb: float, vehicle: Vehicle | None = None,
                          settings: RegionSettings | None = None) -> BoundarySensitivity:
     """Sensitivities of ``delta_max`` at ``(vx [m/s], Tb [N m])`` to the speed and every
     vehicle parameter (the boundary point is found by a first-loss scan)."""
-    vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
+    vehicle = vehicle_arg(vehicle)
     fl, _ = first_loss(vx, Tb, vehicle, settings)
     if fl.kind not in ("fold", "wheel_lock", "hopf") or not fl.delta > 0:
         raise ValueError(f"no fold or Hopf boundary at vx = {vx:g}, Tb = {Tb:g} "
@@ -101,11 +101,13 @@ def boundary_sensitivity(vx: float, Tb: float, vehicle: Vehicle | None = None,
     prob = curve_problem(kind, th)  # for the determinant scale used in the system
     q = prob.q
     x = np.r_[fl.z, fl.delta]
-    g, gx, gq = (np.asarray(m) for m in _jacobians(kind)(x, Tb, q))
-    dx = -np.linalg.solve(gx, gq[:, :len(THETA_NAMES)])
+    fam = family_of(vehicle)
+    names_all = theta_names(fam)
+    g, gx, gq = (np.asarray(m) for m in _jacobians(kind, fam)(x, Tb, q))
+    dx = -np.linalg.solve(gx, gq[:, :len(names_all)])
     ddelta = dx[4]
-    keep = [i for i, n in enumerate(THETA_NAMES) if n not in ("delta", "Tb")]
-    names = tuple(THETA_NAMES[i] for i in keep)
+    keep = [i for i, n in enumerate(names_all) if n not in ("delta", "Tb")]
+    names = tuple(names_all[i] for i in keep)
     vals = th[keep]
     der = ddelta[keep]
     with np.errstate(divide="ignore", invalid="ignore"):

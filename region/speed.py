@@ -25,7 +25,8 @@ from numpy.polynomial import legendre
 from vehstab.core.executor import parallel_map
 from vehstab.core.settings import typed
 from vehstab.core.status import Status
-from vehstab.models import Vehicle, paper_vehicle
+from vehstab.models import Vehicle
+from vehstab.models.family import vehicle_arg, vehicle_from_dict
 
 from .stability import RegionSettings, StabilityRegion, stability_region
 
@@ -109,15 +110,21 @@ class RegionFit:
         return cls(**d)
 
 
-def _fold_part(r: StabilityRegion) -> tuple[np.ndarray, np.ndarray, float]:
-    """Exact boundary points of the first fold-bounded stretch, and where it ends [N m]."""
+def _fold_part(r: StabilityRegion) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """Exact boundary points of the first fold-bounded stretch, where it starts and where
+    it ends [N m]. The stretch starts at the first fold point (a leading stretch without a
+    bound up to the delta limit, as CommonRoad's car has at Tb near 0, is left out)."""
     tb, dl, kd = r.boundary_tb, r.boundary_delta, np.array(r.boundary_kind)
-    stop = np.flatnonzero((kd != "fold") | np.isnan(dl))
+    fold = (kd == "fold") & ~np.isnan(dl)
+    if not fold.any():
+        return tb[:0], dl[:0], float(tb[0]), float(tb[0])
+    i0 = int(np.argmax(fold))
+    stop = np.flatnonzero(~fold[i0:]) + i0
     end = tb[stop[0]] if stop.size else tb[-1]
-    m = (tb < end) & (kd == "fold") & ~np.isnan(dl)
-    if stop.size and stop[0] > 0:
+    m = (tb < end) & fold & (tb >= tb[i0])
+    if stop.size and stop[0] > i0:
         end = tb[stop[0] - 1]
-    return tb[m], dl[m], float(end)
+    return tb[m], dl[m], float(tb[i0]), float(end)
 
 
 def fit_region(regions: Sequence[StabilityRegion], deg_vx: int = 3, deg_tb: int = 6,
@@ -126,13 +133,14 @@ def fit_region(regions: Sequence[StabilityRegion], deg_vx: int = 3, deg_tb: int 
     if not regions:
         raise ValueError("fit_region needs at least one region")
     parts = [_fold_part(r) for r in regions]
-    tb_hi = min(p[2] for p in parts)
-    tb_lo = max(float(r.settings.tb_range[0]) for r in regions)
+    tb_hi = min(p[3] for p in parts)
+    tb_lo = max(max(float(r.settings.tb_range[0]), p[2]) for r, p in zip(regions, parts,
+                                                                           strict=True))
     if not tb_hi > tb_lo:
         raise ValueError("no common fold-bounded Tb interval to fit")
     V, T, D = [], [], []
-    for r, (tb, dl, _) in zip(regions, parts, strict=True):
-        m = tb <= tb_hi
+    for r, (tb, dl, _, _) in zip(regions, parts, strict=True):
+        m = (tb <= tb_hi) & (tb >= tb_lo)
         V.append(np.full(m.sum(), r.vx))
         T.append(tb[m])
         D.append(dl[m])
@@ -152,7 +160,7 @@ def fit_region(regions: Sequence[StabilityRegion], deg_vx: int = 3, deg_tb: int 
     if validation:
         viol = []
         for r in validation:
-            tb, dl, _ = _fold_part(r)
+            tb, dl, _, _ = _fold_part(r)
             m = (tb >= tb_lo) & (tb <= tb_hi)
             if m.any():
                 viol.append(float(np.max(fit.inner(r.vx, tb[m]) - dl[m])))
@@ -240,9 +248,7 @@ class Region3D:
         """Write JSON (atomically) with package versions, the vehicle and the settings."""
         from vehstab.core.io import result_metadata, write_json
 
-        from ..models import Vehicle as _V
-
-        meta = result_metadata(_V.from_dict(self.vehicle) if self.vehicle else None,
+        meta = result_metadata(vehicle_from_dict(self.vehicle) if self.vehicle else None,
                                **{"region_settings": self.settings.to_dict(), **metadata})
         return write_json(path, {"metadata": meta, "region": self.to_dict()})
 
@@ -277,7 +283,7 @@ def region_task(args: tuple[float, dict[str, Any], dict[str, Any]]) -> dict[str,
     """One region as a picklable task for a process pool or Dask: ``(vx, vehicle dict,
     settings dict) -> StabilityRegion.to_dict()``."""
     vx, vdict, sdict = args
-    return stability_region(vx, Vehicle.from_dict(vdict), RegionSettings.from_dict(sdict)).to_dict()
+    return stability_region(vx, vehicle_from_dict(vdict), RegionSettings.from_dict(sdict)).to_dict()
 
 
 def region_over_speed(
@@ -308,8 +314,8 @@ def region_over_speed(
     """
     if isinstance(speeds, (str, bytes)) or not hasattr(speeds, "__iter__"):
         raise TypeError(f"speeds must be a sequence of speeds [m/s], got {speeds!r}")
-    vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
-    st = typed(settings, RegionSettings, "settings")
+    vehicle = vehicle_arg(vehicle)
+    st = typed(settings, RegionSettings, "settings").for_vehicle(vehicle)
     sp = sorted(float(v) for v in speeds)
     if not sp or any(not (np.isfinite(v) and v > 0) for v in sp):
         raise ValueError(f"speeds must be positive and finite [m/s], got {list(speeds)!r}")

@@ -33,7 +33,8 @@ import numpy as np
 
 from vehstab.core.settings import check_keys, typed
 from vehstab.core.status import Status
-from vehstab.models import Vehicle, paper_vehicle
+from vehstab.models import Vehicle
+from vehstab.models.family import vehicle_arg
 
 from .bifurcation import Z_SCALE, merge_halves, vehicle_problem
 from .boundary import (
@@ -58,7 +59,7 @@ from .equilibria import (
     EquilibriumSettings,
     NotConvergedError,
     SearchBox,
-    fast_system,
+    fast_system_of,
     find_equilibria_at,
     solve_equilibrium_at,
 )
@@ -85,8 +86,11 @@ class RegionSettings:
 
     Attributes
     ----------
-    tb_range : (float, float)
-        Braking torques [N m] covered.
+    tb_range : (float, float) or None
+        Braking torques [N m] covered; None (the default) takes the vehicle family's
+        (:attr:`~vehstab.models.family.ModelFamily.default_tb_range`: 0 to 900 N m for
+        the paper's car, 0 to ``m R_w a_max`` for CommonRoad's), filled in by
+        :meth:`for_vehicle` before a region is computed.
     n_tb : int
         First-loss scans (sampled torques, ends included); the boundary between them comes
         from the traced curves.
@@ -116,7 +120,7 @@ class RegionSettings:
         points in Tb, where their pieces end), ``h_max=0.1``.
     """
 
-    tb_range: tuple[float, float] = (0.0, 900.0)
+    tb_range: tuple[float, float] | None = None
     n_tb: int = 19
     delta_limit: float = 0.2
     components: bool = False
@@ -141,9 +145,11 @@ class RegionSettings:
             object.__setattr__(self, "scan_options", dict(solver_options))
         if not (isinstance(self.refine, int) and 0 <= self.refine <= 20):
             raise ValueError(f"refine = {self.refine!r} must be an integer in [0, 20]")
-        lo, hi = self.tb_range
-        if not (np.isfinite(lo) and np.isfinite(hi) and 0 <= lo < hi):
-            raise ValueError(f"tb_range = {self.tb_range!r} must satisfy 0 <= LO < HI [N m]")
+        if self.tb_range is not None:
+            lo, hi = self.tb_range
+            if not (np.isfinite(lo) and np.isfinite(hi) and 0 <= lo < hi):
+                raise ValueError(f"tb_range = {self.tb_range!r} must satisfy 0 <= LO < HI "
+                                 "[N m]")
         if not (isinstance(self.n_tb, int) and self.n_tb >= 2):
             raise ValueError(f"n_tb = {self.n_tb!r} must be an integer >= 2")
         if not (0 < self.delta_limit < np.pi / 2):
@@ -154,7 +160,8 @@ class RegionSettings:
         if not isinstance(self.equilibrium, EquilibriumSettings):
             raise ValueError("equilibrium must be an EquilibriumSettings")
         self.curve_settings()  # rejects unknown keys
-        object.__setattr__(self, "tb_range", (float(lo), float(hi)))
+        if self.tb_range is not None:
+            object.__setattr__(self, "tb_range", (float(lo), float(hi)))
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> RegionSettings:
@@ -167,14 +174,24 @@ class RegionSettings:
             d["box"] = SearchBox(**d["box"])
         if isinstance(d.get("equilibrium"), dict):
             d["equilibrium"] = EquilibriumSettings.from_dict(d["equilibrium"])
-        if "tb_range" in d:
+        if d.get("tb_range") is not None:
             d["tb_range"] = tuple(d["tb_range"])
         return cls(**d)
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
-        d["tb_range"] = list(self.tb_range)
+        d["tb_range"] = None if self.tb_range is None else list(self.tb_range)
         return d
+
+    def for_vehicle(self, vehicle: Any) -> RegionSettings:
+        """These settings with ``tb_range`` filled in from ``vehicle``'s family when it is
+        None (unchanged otherwise)."""
+        if self.tb_range is not None:
+            return self
+        from vehstab.models.family import family
+
+        return dataclasses.replace(self, tb_range=tuple(
+            family(vehicle).default_tb_range(vehicle)))
 
     def equilibrium_settings(self, **changes: Any) -> EquilibriumSettings:
         """The equilibrium settings with this region's box (and ``changes``)."""
@@ -520,7 +537,7 @@ def _classify_straight(e: Any, theta: np.ndarray, share: float) -> str:
     """Kind of instability of straight running itself: by the leading eigenvalue and its
     eigenvector (a wheel mode: wheel lock; a complex pair: Hopf; else a fold-type, real
     divergence)."""
-    A = fast_system().fj(e.z, theta)[1]
+    A = fast_system_of(theta).fj(e.z, theta)[1]
     ev, vecs = np.linalg.eig(A)
     k = int(np.argmax(ev.real))
     if abs(ev[k].imag) > 1e-9 * max(1.0, abs(ev[k])):
@@ -557,7 +574,7 @@ def first_loss(vx: float, Tb: float, vehicle: Vehicle | None = None,
     >>> fl.kind, round(fl.delta, 6)
     ('fold', 0.016166)
     """
-    vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
+    vehicle = vehicle_arg(vehicle)
     st = typed(settings, RegionSettings, "settings")
     th = theta_vector(vx, 0.0, Tb, vehicle)
     w = vx / vehicle.Re
@@ -622,13 +639,13 @@ def stability_region(vx: float, vehicle: Vehicle | None = None,
                      settings: RegionSettings | None = None) -> StabilityRegion:
     """The stability region at speed ``vx`` [m/s] (see the module docstring and
     :mod:`vehstab.region.boundary` for how the boundary is built)."""
-    vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
+    vehicle = vehicle_arg(vehicle)
     st = typed(settings, RegionSettings, "settings")
     if not (isinstance(vx, (int, float, np.integer, np.floating)) and not isinstance(vx, bool)):
         raise TypeError(f"vx must be a number [m/s], got {type(vx).__name__}")
     if not (np.isfinite(vx) and vx > 0):
         raise ValueError(f"vx = {vx!r} m/s is outside the allowed range (0, inf)")
-    return _Builder(float(vx), vehicle, st).run()
+    return _Builder(float(vx), vehicle, st.for_vehicle(vehicle)).run()
 
 
 class _Builder:

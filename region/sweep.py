@@ -22,7 +22,8 @@ import numpy as np
 
 from vehstab.core.executor import parallel_map
 from vehstab.core.settings import typed
-from vehstab.models import Vehicle, paper_vehicle
+from vehstab.models import Vehicle
+from vehstab.models.family import vehicle_arg
 
 from .speed import region_task
 from .stability import RegionSettings, StabilityRegion
@@ -102,8 +103,8 @@ def sweep(
         Worker processes of the local cluster started when neither ``client`` nor
         ``address`` is given.
     """
-    vehicle = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
-    st = typed(settings, RegionSettings, "settings")
+    vehicle = vehicle_arg(vehicle)
+    st = typed(settings, RegionSettings, "settings").for_vehicle(vehicle)
     names = tuple(grid)
     values = tuple(np.asarray(grid[n], float) for n in names)
     for n, v in zip(names, values, strict=True):

@@ -244,7 +244,7 @@ def test_cli_simulate_takes_a_commonroad_car(tmp_path, capsys) -> None:
     assert (out / "trajectory.csv").exists()
     capsys.readouterr()
     # the rest of the pipeline refuses it in one line (never a silent paper car)
-    assert main(["region", "--vehicle", "commonroad-1", "--out", str(tmp_path / "r")]) == 2
+    assert main(["mpc", "--vehicle", "commonroad-1", "--out", str(tmp_path / "r")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "takes the paper's car only" in err[0]
     assert main(["simulate", "--vehicle", "commonroad-3", "--case", "1", "--out",

@@ -26,23 +26,24 @@ def vehicle_from_args(args: argparse.Namespace, attr: str = "set") -> Any:
     """The vehicle of ``--params`` and the ``--set`` (or another repeatable option)
     overrides."""
     from vehstab.models import load_vehicle, paper_vehicle
+    from vehstab.models.family import family_of
 
     name = getattr(args, "vehicle", None) or "paper"
     if name != "paper":
         from vehstab.models.commonroad import commonroad_vehicle
 
-        cmd = getattr(args, "command", "") or ""
-        if cmd not in FAMILY_COMMANDS:
-            raise UserError(f"--vehicle {name}: `vehstab {cmd}` takes the paper's car only so "
-                            "far; a CommonRoad car runs in `vehstab simulate` (the region, "
-                            "the basin, the controllers and the verification follow)")
         if args.params:
-            raise UserError(f"--params with --vehicle {name}: parameter files are for the "
-                            "paper's car so far; change a CommonRoad car with --set NAME=VALUE "
-                            "(m, I_z, a, b, h_s, R_w, I_y_w, T_sb, a_max, mu, tyre.NAME)")
+            raise UserError(f"--params with --vehicle {name}: give one of them (a file of "
+                            "the CommonRoad family starts from a built-in car with "
+                            "base = \"commonroad-N\")")
         v = commonroad_vehicle(name)
     else:
         v = load_vehicle(args.params) if args.params else paper_vehicle()
+    cmd = getattr(args, "command", "") or ""
+    fam = family_of(v)
+    if fam != "paper" and cmd not in FAMILY_COMMANDS:
+        raise UserError(f"`vehstab {cmd}` takes the paper's car only so far, not the {fam} "
+                        f"family; it runs in `vehstab {'|'.join(FAMILY_COMMANDS)}`")
     changes: dict[str, float] = {}
     for item in getattr(args, attr, None) or []:
         if "=" not in item:
@@ -68,7 +69,8 @@ def output_dir(args: argparse.Namespace) -> Any:
 
 
 #: Commands that take a vehicle of either family (``--vehicle commonroad-N``).
-FAMILY_COMMANDS = ("simulate",)
+FAMILY_COMMANDS = ("params", "simulate", "equilibria", "bifurcation", "region", "sweep",
+                   "phase", "basin")
 #: The built-in vehicles of ``--vehicle``.
 VEHICLE_NAMES = ("paper", "commonroad-1", "commonroad-2", "commonroad-3")
 
@@ -76,8 +78,7 @@ VEHICLE_NAMES = ("paper", "commonroad-1", "commonroad-2", "commonroad-3")
 def add_vehicle_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--vehicle", choices=VEHICLE_NAMES, default="paper",
                    help="built-in vehicle: the paper's car (default) or CommonRoad's passenger "
-                        "cars 1-3 (single-track drift model with load transfer; `simulate` "
-                        "only so far)")
+                        "cars 1-3 (single-track drift model with load transfer)")
     p.add_argument("--params", metavar="FILE", help="vehicle parameters (TOML or JSON)")
     p.add_argument("--set", metavar="NAME=VALUE", action="append",
                    help="override one vehicle parameter, e.g. --set mu=0.8 --set front.Dy=2500")

@@ -34,7 +34,7 @@ def _cmd_params(args: argparse.Namespace) -> int:
 def _cmd_simulate(args: argparse.Namespace) -> int:
     agg()
     from vehstab.core.io import result_metadata, save_figure, write_json
-    from vehstab.models import paper_case, simulate
+    from vehstab.models import Vehicle, paper_case, simulate
 
     vehicle = vehicle_from_args(args)
     dest = output_dir(args)  # --out checked before any computation
@@ -45,9 +45,9 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
                                        args.wf, args.wr)):
             raise UserError("give either --case or --vx/--vy/--r/--delta/--tb/--wf/--wr, "
                             "not both")
-        if args.vehicle != "paper":
+        if not isinstance(vehicle, Vehicle):
             raise UserError(f"--case: the paper's cases are for the paper's car; give "
-                            f"--vx, --delta and --tb for {args.vehicle}")
+                            f"--vx, --delta and --tb for {getattr(vehicle, 'name', '')}")
         for c in args.case:
             x0, u = paper_case(c, vehicle)
             runs.append((f"case{c}", x0, u))

@@ -7,6 +7,8 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 __all__ = ["COMMANDS"]
 
 
@@ -188,7 +190,7 @@ def _cmd_region(args: argparse.Namespace) -> int:
     if not 0 <= args.workers <= 64:
         raise UserError(f"--workers {args.workers} is outside the allowed range [0, 64] "
                         "(0: one per core, at most 4)")
-    settings = RegionSettings(tb_range=tuple(args.tb_range), delta_limit=args.delta_max,
+    settings = RegionSettings(tb_range=_tb_range(args), delta_limit=args.delta_max,
                               n_tb=args.n_tb, components=args.components)
     workers = args.workers or min(os.cpu_count() or 1, 4)
     fit = not args.no_fit and len(speeds) >= 2
@@ -216,11 +218,13 @@ def _cmd_region(args: argparse.Namespace) -> int:
             save_figure(fig, out / "region_3d.png")
         files = sorted(p.name for p in out.iterdir())
     out = Path(args.out)
+    t0, t1, t2 = tbs = _table_torques(R.regions[0])
     summary = {
         "speeds": R.speeds.tolist(),
+        "vehicle": getattr(vehicle, "name", "paper"),
         "area": [r.area for r in R.regions],
         "delta_max_at_Tb": {str(t): [_num(r.delta_max(t)) for r in R.regions]
-                            for t in (0.0, 250.0, 500.0)},
+                            for t in tbs},
         "fit": None if R.fit is None else {k: v for k, v in R.fit.to_dict().items()
                                            if k != "coef"},
         "files": files,
@@ -230,11 +234,11 @@ def _cmd_region(args: argparse.Namespace) -> int:
     else:
         print(f"stability regions at {len(R.regions)} speed(s) -> {out}/region.json, "
               f"boundary_vx*.csv, PNGs")
-        print(f"{'vx [m/s]':>9} {'area [rad N m]':>15} {'dmax@0':>8} {'dmax@250':>9} "
-              f"{'dmax@500':>9}  [rad]")
+        heads = "".join(f" {'dmax@' + format(t, 'g'):>9}" for t in tbs)
+        print(f"{'vx [m/s]':>9} {'area [rad N m]':>15}{heads}  [rad]")
         for r in R.regions:
-            print(f"{r.vx:9g} {r.area:15.3f} {_fmt(r, 0.0)} {_fmt(r, 250.0)} {_fmt(r, 500.0)}")
-        if any(r.kind_at(t) == "delta_limit" for r in R.regions for t in (0.0, 250.0, 500.0)):
+            print(f"{r.vx:9g} {r.area:15.3f} {_fmt(r, t0)} {_fmt(r, t1)} {_fmt(r, t2)}")
+        if any(r.kind_at(t) == "delta_limit" for r in R.regions for t in tbs):
             print("  * no bound up to the delta limit (kind delta_limit)")
         if R.fit is not None:
             f = R.fit
@@ -250,6 +254,23 @@ def _cmd_region(args: argparse.Namespace) -> int:
               f"partial in region.json): {failed[0][1]}", file=sys.stderr)
         return 1
     return 0
+
+
+def _tb_range(args: argparse.Namespace) -> tuple[float, float] | None:
+    """``--tb-range``, or None: the vehicle family's default."""
+    return None if args.tb_range is None else tuple(args.tb_range)
+
+
+def _table_torques(region: Any) -> tuple[float, float, float]:
+    """The three torques [N m] of the summary table: 0, 250 and 500 N m on the paper's
+    range; on another range its start and the round torques nearest a quarter and a half
+    of it."""
+    lo, hi = region.settings.tb_range
+    if (lo, hi) == (0.0, 900.0):
+        return (0.0, 250.0, 500.0)
+    step = 10 ** np.floor(np.log10(max(hi - lo, 1.0) / 4))
+    return (lo, float(lo + np.round((hi - lo) / 4 / step) * step),
+            float(lo + np.round((hi - lo) / 2 / step) * step))
 
 
 def _num(x: Any) -> float | None:
@@ -289,7 +310,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         raise UserError(f"--vx: repeated speed in {args.vx}")
     if args.workers is not None and not 1 <= args.workers <= 64:
         raise UserError(f"--workers {args.workers} is outside the allowed range [1, 64]")
-    settings = RegionSettings(tb_range=tuple(args.tb_range), delta_limit=args.delta_max,
+    settings = RegionSettings(tb_range=_tb_range(args), delta_limit=args.delta_max,
                               n_tb=args.n_tb)
     if not args.serial:
         try:
@@ -369,8 +390,9 @@ def _register(sub: Any) -> None:
                                    "boundary_vx{speed}.csv and PNGs into --out.")
     p.add_argument("--vx", type=positive("--vx"), nargs="+",
                    help="speed(s) [m/s] (default 30 to 50 step 1)")
-    p.add_argument("--tb-range", type=torque, nargs=2, default=(0.0, 900.0), metavar=("LO", "HI"),
-                   help="braking torques [N m] (default 0 900)")
+    p.add_argument("--tb-range", type=torque, nargs=2, default=None, metavar=("LO", "HI"),
+                   help="braking torques [N m] (default 0 900 for the paper's car; 0 to "
+                        "m R_w a_max for a CommonRoad car)")
     p.add_argument("--delta-max", type=positive_of(angle, "--delta-max"), default=0.2,
                    help="largest steering angle considered [rad] (default 0.2)")
     p.add_argument("--n-tb", type=int, default=19, help="first-loss scans per speed (19)")
@@ -393,8 +415,9 @@ def _register(sub: Any) -> None:
     p.add_argument("--grid", action="append", required=True, metavar="NAME=V1,V2,...",
                    help="a vehicle parameter and its values, e.g. --grid mu=0.8,1.0")
     p.add_argument("--vx", type=positive("--vx"), nargs="+", help="speeds [m/s] (30 40 50)")
-    p.add_argument("--tb-range", type=torque, nargs=2, default=(0.0, 900.0), metavar=("LO", "HI"),
-                   help="braking torques covered [N m] (default 0 900)")
+    p.add_argument("--tb-range", type=torque, nargs=2, default=None, metavar=("LO", "HI"),
+                   help="braking torques covered [N m] (default 0 900 for the paper's car; "
+                        "0 to m R_w a_max for a CommonRoad car)")
     p.add_argument("--delta-max", type=positive_of(angle, "--delta-max"), default=0.2,
                    help="largest steering angle considered [rad] (default 0.2)")
     p.add_argument("--n-tb", type=int, default=19,
