@@ -66,10 +66,9 @@ def result_metadata(vehicle: Any = None, **settings: Any) -> dict[str, Any]:
         "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
     }
     if vehicle is not None:
-        from vehstab.models.family import family_of
-
-        meta["model_family"] = family_of(vehicle)
-        meta["vehicle"] = vehicle.to_dict()
+        d = vehicle.to_dict()
+        meta["model_family"] = d.get("family", "paper")  # (core imports no floor above it)
+        meta["vehicle"] = d
     if settings:
         meta["settings"] = settings
     return meta

@@ -277,6 +277,11 @@ class CommonRoadVehicle:
         """The smaller of :attr:`lock_torques` [N m]."""
         return min(self.lock_torques)
 
+    def rolling_torque_limit_on(self, mu: float) -> float:
+        """:attr:`rolling_torque_limit` [N m] on the road ``mu`` (not proportional to it:
+        the load transfer grows with the torque)."""
+        return self.with_values({"mu": float(mu)}).rolling_torque_limit
+
     @property
     def tb_max(self) -> float:
         """Largest braking torque [N m] CommonRoad's acceleration limit lets through:

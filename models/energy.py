@@ -54,12 +54,17 @@ ENERGY_NAMES = ("long", "lat", "yaw", "wheel_f", "wheel_r")
 
 
 @cache
-def power_function(form: ModelForm | str = ModelForm.ORIGINAL) -> ca.Function:
+def power_function(form: ModelForm | str = ModelForm.ORIGINAL, fam: str = "paper"
+                   ) -> ca.Function:
     """``(x, u, p) -> P``: the powers of :data:`POWER_NAMES` [W] for a 5-state form
-    (``original`` or ``paper``)."""
+    (``original`` or ``paper``) of the model family ``fam``. CommonRoad's car
+    (``"commonroad-std"``): the same rows from its own forces, the brake torque after its
+    acceleration limit and split ``T_sb``, no drag, no inertia force."""
     form = ModelForm(form)
     if form is ModelForm.EQUIVALENT:
         raise ValueError("form: the energy budget needs vx as a state (original or paper)")
+    if fam != "paper":
+        return _commonroad_powers(form)
     model = build_model(form)
     x = ca.SX.sym("x", 5)
     u = ca.SX.sym("u", 2)
@@ -91,10 +96,43 @@ def power_function(form: ModelForm | str = ModelForm.ORIGINAL) -> ca.Function:
                        ["x", "u", "p"], ["P"])
 
 
+def _commonroad_powers(form: ModelForm) -> ca.Function:
+    from .commonroad import build_commonroad_model, commonroad_equations
+
+    model = build_commonroad_model(form)  # refuses the paper's inertia-force form
+    x = ca.SX.sym("x", 5)
+    u = ca.SX.sym("u", 2)
+    p = ca.SX.sym("p", model.n_p)
+    vx, vy, r, wf, wr = (x[i] for i in range(5))
+    e = commonroad_equations(vx, vy, r, wf, wr, u[0], u[1], p)
+    names = model.p_names
+    m, Rw, share = (p[names.index(n)] for n in ("m", "R_w", "T_sb"))
+    TB = m * Rw * e["acc"]  # < 0 braking: the torque CommonRoad lets through
+    zero = 0.0 * vx
+    # the wheel centres' forward speeds as the body moves them (CommonRoad's slip clips
+    # them at 0; the power does not)
+    lf = p[names.index("a")]
+    uf = vx * ca.cos(u[0]) + (vy + lf * r) * ca.sin(u[0])
+    rows = [share * TB * wf, (1 - share) * TB * wr,
+            e["Fxf"] * (uf - Rw * wf), e["Fxr"] * (vx - Rw * wr),
+            e["Fyf"] * e["vyf"], e["Fyr"] * e["vyr"], zero, zero, zero, m * vx * vy * r]
+    return ca.Function(f"power_{form.value}_commonroad_std", [x, u, p],
+                       [ca.densify(ca.vertcat(*rows))], ["x", "u", "p"], ["P"])
+
+
 def kinetic_energies(x: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """Kinetic energies [J] of :data:`ENERGY_NAMES` for states ``x`` (N, 5)."""
-    names = param_names()
-    m, Iz, J = (float(p[names.index(n)]) for n in ("m", "Iz", "J"))
+    """Kinetic energies [J] of :data:`ENERGY_NAMES` for states ``x`` (N, 5), with the
+    mass, yaw and wheel inertias of ``p`` (either family: read from its length)."""
+    from .family import family_of_p
+
+    p = np.asarray(p, float).ravel()
+    try:
+        fam = family_of_p(p)
+    except ValueError:  # a form's p: the vehicle vector and the frozen / nominal speed
+        fam = family_of_p(p[:-1])
+    names = fam.param_names
+    keys = ("m", "Iz", "J") if fam.name == "paper" else ("m", "I_z", "I_y_w")
+    m, Iz, J = (float(p[names.index(n)]) for n in keys)
     x = np.atleast_2d(np.asarray(x, float))
     return np.column_stack([0.5 * m * x[:, 0] ** 2, 0.5 * m * x[:, 1] ** 2,
                             0.5 * Iz * x[:, 2] ** 2, 0.5 * J * x[:, 3] ** 2,

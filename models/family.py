@@ -49,7 +49,7 @@ U_UNITS = ("rad", "N m")
 VEHICLE_PROPERTIES = ("L", "lf", "lr", "Re", "m", "mu", "g", "lock_torques",
                       "rolling_torque_limit", "max_lateral_acceleration",
                       "understeer_gradient", "cornering_stiffnesses", "front_brake_share",
-                      "peak_forces", "rear_lateral_shape")
+                      "peak_forces", "rear_lateral_shape", "rolling_torque_limit_on")
 
 
 @dataclass(frozen=True)

@@ -260,6 +260,11 @@ class Vehicle:
         the smaller of :attr:`lock_torques`."""
         return min(self.lock_torques)
 
+    def rolling_torque_limit_on(self, mu: float) -> float:
+        """:attr:`rolling_torque_limit` [N m] on the road ``mu`` (proportional to it on
+        this car)."""
+        return self.rolling_torque_limit * (float(mu) / self.mu)
+
     @property
     def max_lateral_acceleration(self) -> float:
         """``a_max = mu (Dy_front + Dy_rear) / m`` [m/s^2]: the lateral acceleration at both

@@ -32,7 +32,7 @@ import numpy as np
 from vehstab.core.settings import check_keys, typed
 from vehstab.core.status import Status
 
-from .dynamics import ModelForm, VehicleModel, build_model
+from .dynamics import ModelForm, VehicleModel
 from .fastcall import FastFunction
 from .parameters import Vehicle, paper_vehicle
 
@@ -208,15 +208,11 @@ def _augmented(form: ModelForm, pose: bool, energy: bool, family: str = "paper"
                ) -> tuple[ca.Function, ca.Function]:
     """``(xa, u, p) -> xa_dot`` and its Jacobian, ``xa = (x, [X, Y, psi], [work])``: the
     model of ``family``, the ground pose and the accumulated work of each power of
-    :data:`~vehstab.models.energy.POWER_NAMES` (the paper's car only)."""
+    :data:`~vehstab.models.energy.POWER_NAMES`."""
     from .energy import POWER_NAMES, power_function
+    from .family import family as _family
 
-    if family == "paper":
-        model = build_model(form)
-    else:
-        from .commonroad import build_commonroad_model
-
-        model = build_commonroad_model(form)
+    model = _family(family).model(form)
     n = model.n_x
     na = n + (3 if pose else 0) + (len(POWER_NAMES) if energy else 0)
     xa = ca.SX.sym("xa", na)
@@ -228,7 +224,7 @@ def _augmented(form: ModelForm, pose: bool, energy: bool, family: str = "paper"
         vx = p[model.n_p - 1] if form is ModelForm.EQUIVALENT else None
         parts.append(pose_rates(x, xa[n + 2], vx))
     if energy:
-        parts.append(power_function(form)(x, u, p))
+        parts.append(power_function(form, family)(x, u, p))
     rhs = ca.vertcat(*parts)
     tag = f"{form.value}_{int(pose)}{int(energy)}" + ("" if family == "paper" else "_cr")
     f = ca.Function(f"fa_{tag}", [xa, u, p], [ca.densify(rhs)], ["xa", "u", "p"], ["xadot"])
@@ -281,9 +277,6 @@ class HybridPlant:
         if st.energy and not self.has_vx:
             raise ValueError("settings.energy: the energy budget needs a 5-state form "
                              "(original or paper)")
-        if st.energy and self.family != "paper":
-            raise ValueError("settings.energy: the energy budget is written for the paper's "
-                             f"car; the {self.family} family has none yet")
         if st.pose or st.energy:
             fa, ja = _augmented(self.model.form, st.pose, st.energy, self.family)
             self._f, self._jac = FastFunction(fa), FastFunction(ja)

@@ -26,8 +26,6 @@ import numpy as np
 
 from vehstab.core.settings import check_keys
 
-from .dynamics import build_model
-
 __all__ = ["SensorSettings", "Sensors", "SENSOR_NAMES", "specific_forces"]
 
 SENSOR_NAMES = ("r_gyro", "ax", "ay", "wf", "wr", "delta", "Tb")
@@ -97,8 +95,11 @@ class SensorSettings:
 def specific_forces(x: Any, u: Any, p: Any) -> tuple[Any, Any]:
     """``(ax, ay)`` [m/s^2]: the specific force along the body axes at state ``x``, input
     ``u``, parameters ``p`` (numpy or CasADi): ``ax = dvx/dt - vy r``, ``ay = dvy/dt +
-    vx r``, the force over the mass, from the model's own right-hand side (one formula)."""
-    f = build_model("original").f(x, u, p)
+    vx r``, the force over the mass, from the model's own right-hand side (one formula;
+    the model family is ``p``'s)."""
+    from .family import family_of_p
+
+    f = family_of_p(p).model("original").f(x, u, p)
     return f[0] - x[1] * x[2], f[1] + x[0] * x[2]
 
 

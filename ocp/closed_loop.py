@@ -646,7 +646,8 @@ def metrics(res: ClosedLoopResult, controller: Any, sc: Scenario,
         # a braked wheel sliding past its peak (slip below KAPPA_LOCK): locked in all but
         # the wheel speed, which on a slippery road runs down to 0 for seconds
         k = wheel_slips(res.x[:-1], res.u[:-1, 0], plant_vehicle)
-        braked = (plant_vehicle.beta > 0, plant_vehicle.beta < 1)
+        share = plant_vehicle.front_brake_share
+        braked = (share > 0, share < 1)
         for j, w in enumerate(("front", "rear")):
             mask = (k[:, j] < KAPPA_LOCK) & braked[j] & (res.u[:-1, 1] > 0)
             slide[w] = time_where(res.t, mask)

@@ -27,13 +27,12 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from vehstab.models import Vehicle, param_names
+from vehstab.models import Vehicle
 
 from .transcription import StateConstraint
 
 __all__ = ["envelope_constraints", "rear_peak_slip_angle"]
 
-_MU = param_names().index("mu")
 
 
 @lru_cache(maxsize=32)
@@ -54,8 +53,8 @@ def _peak_angle(By: float, Cy: float, Ey: float) -> float:
 def rear_peak_slip_angle(vehicle: Vehicle) -> float:
     """Slip angle [rad] of the rear tyre's peak pure lateral force (Magic Formula: ``D`` and
     the road's mu scale the force, not where its peak lies)."""
-    t = vehicle.rear
-    return _peak_angle(float(t.By), float(t.Cy), float(t.Ey))
+    B, C, E = vehicle.rear_lateral_shape
+    return _peak_angle(float(B), float(C), float(E))
 
 
 def envelope_constraints(vehicle: Vehicle, alpha_peak: float | None = None
@@ -69,10 +68,13 @@ def envelope_constraints(vehicle: Vehicle, alpha_peak: float | None = None
         raise ValueError(f"alpha_peak = {a_peak!r} rad is outside the allowed range (0, pi/2)")
     grip = vehicle.max_lateral_acceleration / vehicle.mu  # a_max / mu [m/s^2]
     lr = vehicle.lr
+    from vehstab.models.family import family
+
+    i_mu = family(vehicle).mu_index
     tan_peak = float(np.tan(a_peak))
 
     def yaw(x: Any, u: Any, p: Any) -> Any:
-        r_max = p[_MU] * grip / ca.fmax(x[0], 1.0)
+        r_max = p[i_mu] * grip / ca.fmax(x[0], 1.0)
         return ca.vertcat(x[2] - r_max, -x[2] - r_max)
 
     def rear_slip(x: Any, u: Any, p: Any) -> Any:

@@ -48,8 +48,8 @@ import casadi as ca
 import numpy as np
 
 from vehstab.core.settings import check_keys, typed
-from vehstab.models import Vehicle, build_model, param_names
-from vehstab.models.family import vehicle_arg
+from vehstab.models import Vehicle
+from vehstab.models.family import family, vehicle_arg
 from vehstab.models.sensors import SensorSettings, specific_forces
 
 from .discretize import rk4_substeps, substeps
@@ -57,7 +57,6 @@ from .discretize import rk4_substeps, substeps
 __all__ = ["EKFSettings", "EKF", "Estimate", "STATE_NAMES"]
 
 STATE_NAMES = ("vx", "vy", "r", "wf", "wr", "gyro_bias", "mu")
-_MU = param_names().index("mu")
 
 
 @dataclass(frozen=True)
@@ -158,11 +157,12 @@ class Estimate:
 
 @lru_cache(maxsize=16)
 def _step_function(dt: float, n_sub: int, sensors: tuple[float, ...], q: tuple[float, ...],
-                   mu_lo: float, mu_hi: float) -> ca.Function:
+                   mu_lo: float, mu_hi: float, fam: str = "paper") -> ca.Function:
     """``(z, P, u, u_now, y, p) -> (z+, P+, innovation)``: one prediction over the step
     under the input ``u`` and the update with the measurements ``y`` taken under
-    ``u_now``."""
-    model = build_model("original")
+    ``u_now``, on the model family ``fam``."""
+    model = family(fam).model("original")
+    _MU = family(fam).mu_index
     z = ca.SX.sym("z", 7)
     P = ca.SX.sym("P", 7, 7)
     u = ca.SX.sym("u", 2)
@@ -210,7 +210,8 @@ def _step_function(dt: float, n_sub: int, sensors: tuple[float, ...], q: tuple[f
     IKH = ca.DM.eye(7) - K @ H
     Pn = IKH @ Pp @ IKH.T + K @ R @ K.T
     Pn = 0.5 * (Pn + Pn.T)
-    return ca.Function(f"ekf_step_{n_sub}", [z, P, u, un, y, p], [zn, Pn, nu],
+    tag = "" if fam == "paper" else "_" + fam.replace("-", "_")
+    return ca.Function(f"ekf_step_{n_sub}{tag}", [z, P, u, un, y, p], [zn, Pn, nu],
                        ["z", "P", "u", "u_now", "y", "p"], ["z_next", "P_next", "innovation"])
 
 
@@ -241,7 +242,7 @@ class EKF:
             fn = _step_function(self.dt, n_sub, tuple(float(v) for v in np.r_[
                 st.sensors.gyro, st.sensors.accel, st.sensors.wheel, st.sensors.steer,
                 st.sensors.brake]), tuple([*st.q_states, st.q_bias, st.q_mu]),
-                *st.mu_range)
+                *st.mu_range, family(self.vehicle).name)
             from vehstab.models.codegen import compile_function, have_compiler
             from vehstab.models.fastcall import FastFunction
 
@@ -291,7 +292,8 @@ class EKF:
         u_now = np.array([y[5], max(float(y[6]), 0.0)])
         u = 0.5 * (self._u + u_now)
         self._u = u_now
-        n_sub = substeps(self.dt, max(self.z[0], 1.0))
+        n_sub = substeps(self.dt, max(self.z[0], 1.0),
+                         wheel_rate=family(self.vehicle).wheel_rate(self.vehicle))
         zn, Pn, _ = self._fn(n_sub)(self.z, self.P, u, u_now, y[:5], self.p)
         zn = np.asarray(zn, float).ravel()
         Pn = np.asarray(Pn, float).reshape(7, 7)

@@ -40,12 +40,12 @@ import scipy.sparse as sp
 from vehstab.core.outcome import SolveOutcome, casadi_outcome, osqp_outcome
 from vehstab.core.status import Status
 from vehstab.models import Vehicle
+from vehstab.models.family import family
 from vehstab.region.bound import REGION_TOL, RegionBound, half_planes, held_bound
 
 from .discretize import substeps
 from .prediction import Prediction
 from .safety import (
-    _MU,
     band_for,
     belief_of,
     brake_cap,
@@ -53,6 +53,7 @@ from .safety import (
     controller_arguments,
     fallback_input,
     injected_outcome,
+    mu_index,
     step_inputs,
     usable_iterate,
 )
@@ -135,7 +136,9 @@ class LTVMPC:
             raise ValueError(f"MPCSettings.discretization = {self.settings.discretization!r}: "
                              "the LTV-MPC linearises the RK4 map; collocation is for the NMPC")
         self.p = self.vehicle.to_vector()
-        self.pred = Prediction(self.settings)  # the car behind its actuators, dead time
+        self.pred = Prediction(self.settings, self.vehicle)  # behind its actuators, dead time
+        self._mu_i = mu_index(self.vehicle)
+        self._wheel_rate = family(self.vehicle).wheel_rate(self.vehicle)
         self.nx = self.pred.nx
         self._band: Any = None  # the roads the bound is read for (None: its own)
         self._mu = float(self.vehicle.mu)  # the road its model uses now
@@ -260,13 +263,13 @@ class LTVMPC:
         d = self.pred.delay
         x, d_req, t_req, u_prev, vx_low = step_inputs(x, request, self._u_prev, st, d)
         mu, band, actual = belief_of(belief, self.vehicle, u_prev)
-        self.p[_MU] = mu
+        self.p[self._mu_i] = mu
         # wheel-lock protection on the lowest road believed in
         cap, cap_now = brake_cap(x, np.r_[actual[0], u_prev[1]], self.vehicle, st,
                                  cap_road(self.bound, band[0]))
         self._band = band_for(self.bound, band)
         self._mu = mu
-        n_sub = substeps(st.dt, vx_low)
+        n_sub = substeps(st.dt, vx_low, wheel_rate=self._wheel_rate)
         x = self.pred.ahead(self.pred.state(x, actual), self.p, n_sub, u_prev)
         if self._plan_u is None:
             ub = np.column_stack([np.clip(d_req, -lim.delta, lim.delta),

@@ -40,13 +40,13 @@ import casadi as ca
 import numpy as np
 
 from vehstab.core.status import Status
-from vehstab.models import ModelForm, Vehicle, vehicle_equations
+from vehstab.models import ModelForm, Vehicle
+from vehstab.models.family import family
 from vehstab.region.bound import REGION_TOL, RegionBound, clip_to_bound, held_bound
 
 from .discretize import collocation_step, substeps
 from .prediction import Prediction
 from .safety import (
-    _MU,
     SAFE_SHARE,
     band_for,
     belief_of,
@@ -55,6 +55,7 @@ from .safety import (
     controller_arguments,
     fallback_input,
     injected_outcome,
+    mu_index,
     step_inputs,
     usable_iterate,
 )
@@ -88,16 +89,24 @@ DECEL_MARGIN = 2.0
 WARMUP_ROUNDS = 10
 
 
-def max_deceleration(vehicle: Vehicle, mu: float, vx: float, delta: float) -> float:
+def max_deceleration(vehicle: Any, mu: float, vx: float, delta: float) -> float:
     """The largest ``-dvx/dt`` [m/s^2] the tyres and the drag give at speed ``vx`` [m/s] on
     the road ``mu`` with the steering within ``delta`` [rad], leaving out ``vy r``: both
     axles' longitudinal peaks and the front's lateral peak turned by the steering, ``mu (Dx_f
-    + Dx_r + Dy_f sin delta)``, plus the model's drag ``Fwx(vx)``, over the mass (the Magic
-    Formula never exceeds its peak ``mu D``, combined slip only lowers it)."""
-    e = vehicle_equations(vx, 0.0, 0.0, vx / vehicle.Re, vx / vehicle.Re, 0.0, 0.0,
-                          vehicle.to_vector())
-    tyres = mu * (vehicle.front.Dx + vehicle.rear.Dx + vehicle.front.Dy * np.sin(abs(delta)))
-    return float((tyres + float(e["Fwx"])) / vehicle.m)
+    + Dx_r + Dy_f sin delta)`` (:attr:`~vehstab.models.Vehicle.peak_forces`, upper bounds
+    under load transfer), plus the model's drag ``Fwx(vx)`` (its output; none on
+    CommonRoad's car), over the mass (the Magic Formula never exceeds its peak ``mu D``,
+    combined slip only lowers it)."""
+    from vehstab.models import OUTPUT_NAMES
+    from vehstab.models.family import vehicle_model
+
+    w = vx / vehicle.Re
+    y = vehicle_model(vehicle, "original").outputs([vx, 0.0, 0.0, w, w], [0.0, 0.0],
+                                                   vehicle.to_vector())
+    fwx = float(np.asarray(y).ravel()[OUTPUT_NAMES.index("Fwx")])
+    dxf, dxr, dyf, _ = vehicle.peak_forces
+    tyres = mu * (dxf + dxr + dyf * np.sin(abs(delta)))
+    return float((tyres + fwx) / vehicle.m)
 
 
 class NMPC:
@@ -132,7 +141,9 @@ class NMPC:
                 raise TypeError("state_constraints must hold StateConstraint objects, got "
                                 f"{type(c).__name__}")
         self.p = self.vehicle.to_vector()
-        self.pred = Prediction(self.settings)  # the car behind its actuators, dead time
+        self.pred = Prediction(self.settings, self.vehicle)  # behind its actuators, dead time
+        self._mu_i = mu_index(self.vehicle)
+        self._wheel_rate = family(self.vehicle).wheel_rate(self.vehicle)
         self._np = self.p.size
         self._solvers: dict[int, OCPSolver] = {}
         self._active: int | None = None
@@ -164,7 +175,7 @@ class NMPC:
             if self.pred.lagged:
                 raise ValueError("MPCSettings.discretization = 'collocation' models no "
                                  "actuator lags: use actuators=ActuatorSettings.none()")
-            F = collocation_step(ModelForm.ORIGINAL, float(st.dt))
+            F = collocation_step(ModelForm.ORIGINAL, float(st.dt), fam=family(self.vehicle).name)
         else:
             F = self.pred.step_function(n_sub)
         region = bool(st.region and self.bound is not None)
@@ -391,12 +402,12 @@ class NMPC:
         d = self.pred.delay
         x, d_req, t_req, u_prev, vx_low = step_inputs(x, request, self._u_prev, st, d)
         mu, band_, actual = belief_of(belief, self.vehicle, u_prev)
-        self.p[_MU] = mu
+        self.p[self._mu_i] = mu
         band = band_for(self.bound, band_)
         # wheel-lock protection on the lowest road believed in
         cap, cap_now = brake_cap(x, np.r_[actual[0], u_prev[1]], self.vehicle, st,
                                  cap_road(self.bound, band_[0]))
-        n_sub = substeps(st.dt, vx_low)
+        n_sub = substeps(st.dt, vx_low, wheel_rate=self._wheel_rate)
         x = self.pred.ahead(self.pred.state(x, actual), self.p, n_sub, u_prev)
         tb0 = time.perf_counter()
         fresh = n_sub not in self._solvers

@@ -37,11 +37,15 @@ __all__ = ["Prediction"]
 
 
 class Prediction:
-    """The nominal plant of a controller with ``settings`` (module docstring)."""
+    """The nominal plant of a controller with ``settings`` (module docstring), of
+    ``vehicle``'s model family (default the paper's)."""
 
-    def __init__(self, settings: MPCSettings) -> None:
+    def __init__(self, settings: MPCSettings, vehicle: Any = None) -> None:
+        from vehstab.models.family import family
+
         act = settings.actuators
         self.settings = settings
+        self.family = family(vehicle).name if vehicle is not None else "paper"
         self.lagged = act.tau_steer > 0 and act.tau_brake > 0
         self.nx = 7 if self.lagged else 5
         self.delay = int(round(act.dead_time / settings.dt))
@@ -54,9 +58,10 @@ class Prediction:
             st = self.settings
             self._fns[n_sub] = (actuated_rk4_step(float(st.dt), n_sub,
                                                   st.actuators.tau_steer,
-                                                  st.actuators.tau_brake)
+                                                  st.actuators.tau_brake, self.family)
                                 if self.lagged else
-                                rk4_step(ModelForm.ORIGINAL, float(st.dt), n_sub))
+                                rk4_step(ModelForm.ORIGINAL, float(st.dt), n_sub,
+                                         self.family))
         return self._fns[n_sub]
 
     def reset(self) -> None:

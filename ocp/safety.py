@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from vehstab.core.settings import typed
-from vehstab.models import Vehicle, param_names
+from vehstab.models import Vehicle
 from vehstab.models.family import vehicle_arg
 from vehstab.region.bound import RegionBound, clip_to_bound
 
@@ -146,14 +146,14 @@ KAPPA_LOCK = -0.3
 def wheel_slips(x: Any, delta: Any, vehicle: Vehicle) -> np.ndarray:
     """Longitudinal slips ``(kappa_f, kappa_r)`` [-] of states ``x = (vx, vy, r, wf, wr)``
     (one row, or one per row) at steering ``delta`` [rad]: the model's own outputs (one
-    formula, :func:`vehstab.models.build_model`), negative braking, -1 a locked wheel.
+    formula, :func:`vehstab.models.family.vehicle_model`), negative braking, -1 a locked wheel.
     Returns shape ``(2,)`` or ``(n, 2)``."""
-    from vehstab.models import build_model
+    from vehstab.models.family import vehicle_model
 
     X = np.atleast_2d(np.asarray(x, float))
     d = np.broadcast_to(np.asarray(delta, float), (X.shape[0],))
     U = np.vstack([d, np.zeros(X.shape[0])])
-    model = build_model("original")
+    model = vehicle_model(vehicle, "original")
     y = np.asarray(model.outputs(X.T, U, vehicle.to_vector()), float)  # (n_outputs, n)
     k = y.reshape(-1, X.shape[0])[:2].T
     return k[0] if np.ndim(x) == 1 else k
@@ -170,11 +170,12 @@ def brake_cap(x: np.ndarray, u_prev: np.ndarray, vehicle: Vehicle, settings: MPC
     step releases it as an ABS would: the torque comes down at the actuator's rate until
     the wheel rolls again."""
     lim = settings.limits
-    scale = 1.0 if mu is None else float(mu) / vehicle.mu
-    cap = min((1.0 - settings.lock_margin) * vehicle.rolling_torque_limit * scale, lim.tb_max)
+    limit = vehicle.rolling_torque_limit if mu is None else vehicle.rolling_torque_limit_on(mu)
+    cap = min((1.0 - settings.lock_margin) * limit, lim.tb_max)
     now = cap
     kf, kr = (float(v) for v in wheel_slips(x, float(u_prev[0]), vehicle))
-    front_braked, rear_braked = vehicle.beta > 0, vehicle.beta < 1
+    share = vehicle.front_brake_share
+    front_braked, rear_braked = share > 0, share < 1
     if (front_braked and kf < KAPPA_LOCK) or (rear_braked and kr < KAPPA_LOCK):
         now = min(cap, max(float(u_prev[1]) - lim.tb_rate * settings.dt, 0.0))
     return float(cap), float(now)
@@ -218,7 +219,11 @@ def injected_outcome(settings: MPCSettings, t: float) -> Any:
     return None if f is None else injected_fault(f.kind)
 
 
-_MU = param_names().index("mu")
+def mu_index(vehicle: Any) -> int:
+    """Position of the road factor in ``vehicle``'s parameter vector."""
+    from vehstab.models.family import family
+
+    return family(vehicle).mu_index
 
 
 def belief_of(belief: Any, vehicle: Vehicle, u_prev: np.ndarray

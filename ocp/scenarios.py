@@ -3,6 +3,10 @@
 The paper vehicle has about 0.29 g of grip (its tyre peaks do not scale with load), so the
 manoeuvres are scaled to it:
 
+Torques are the paper car's; another family's car scales them by its
+:attr:`~vehstab.models.family.ModelFamily.torque_scale` (its dry-road rolling-torque limit
+over the paper car's: 300 N m is 36 % of the way to wheel lock on either).
+
 ``brake-in-turn``
     From the stable steady turn at ``0.7 delta_max(vx0, 0)`` without braking, a brake ramp
     to 300 N m over 1 s from t = 1 s; from t = 2 s the driver steers (in 0.2 s) to
@@ -368,18 +372,22 @@ def scenario(name: str, vx0: float, vehicle: Vehicle | None = None, t_final: flo
         raise ValueError(f"amplitude is a parameter of the sine with dwell, not of {name!r}")
     w = vx0 / vehicle.Re
     L = vehicle.lf + vehicle.lr
+    from vehstab.models.family import family
+
+    k_tb = family(vehicle).torque_scale(vehicle)  # 1 for the paper's car
+    tb_brake, tb_lane = 300.0 * k_tb, 200.0 * k_tb
     if name in ("brake-in-turn", "mu-step"):
         from vehstab.region import solve_equilibrium
 
-        d0 = 0.7 * exact_delta_max(vehicle, vx0, 0.0)
+        d0 = 0.7 * _turn_dmax(vehicle, vx0, 0.01 * tb_brake)
         if road.mu < vehicle.mu:  # a road that cannot hold the nominal turn
-            d0 = min(d0, 0.7 * exact_delta_max(road, vx0, 0.0))
-        d1 = 1.5 * exact_delta_max(vehicle, vx0, 300.0)
+            d0 = min(d0, 0.7 * _turn_dmax(road, vx0, 0.01 * tb_brake))
+        d1 = 1.5 * exact_delta_max(vehicle, vx0, tb_brake)
         e = solve_equilibrium(vx0, d0, 0.0, road, guess=[0.0, 0.3 * vx0 * d0 / L, w, w])
         if not e.stable:
             raise RuntimeError(f"brake-in-turn: the steady turn at {d0:.5f} rad is not stable")
         return Scenario(name, float(vx0), np.asarray(e.x, float), t_final,
-                        {"delta0": d0, "delta1": d1, "tb": 300.0}, None, L,
+                        {"delta0": d0, "delta1": d1, "tb": tb_brake}, None, L,
                         ROAD_CHANGES.get(name, ()))
     x0 = np.array([vx0, 0.0, 0.0, w, w])
     if name in ("sine-with-dwell", "sine-with-dwell-brake"):
@@ -393,9 +401,20 @@ def scenario(name: str, vx0: float, vehicle: Vehicle | None = None, t_final: flo
                         {"amplitude": float(k) * a_ref, "amplitude_A": float(k),
                          "reference_steer": a_ref, "bos": SWD_BOS,
                          "cos": swd_end_of_steer(),
-                         "tb": 300.0 if name == "sine-with-dwell-brake" else 0.0}, None, L)
+                         "tb": tb_brake if name == "sine-with-dwell-brake" else 0.0}, None, L)
     if name == "step-steer-brake":
-        d1 = 1.5 * exact_delta_max(vehicle, vx0, 300.0)
-        return Scenario(name, float(vx0), x0, t_final, {"delta1": d1, "tb": 300.0}, None, L)
+        d1 = 1.5 * exact_delta_max(vehicle, vx0, tb_brake)
+        return Scenario(name, float(vx0), x0, t_final, {"delta1": d1, "tb": tb_brake}, None, L)
     course = LaneChangeCourse.for_speed(vx0)
-    return Scenario(name, float(vx0), x0, t_final, {"tb": 200.0}, course, L)
+    return Scenario(name, float(vx0), x0, t_final, {"tb": tb_lane}, course, L)
+
+
+def _turn_dmax(vehicle: Any, vx: float, tb_small: float) -> float:
+    """The bound [rad] the brake-in-turn's steady turn is scaled on: the exact first loss
+    without braking, or, where the region has no bound there (CommonRoad's car: at
+    ``Tb = 0`` both axles saturate at once and the turn stays stable to the delta limit;
+    docs/VEHICLES.md), at the small torque ``tb_small`` [N m], where its fold begins."""
+    try:
+        return exact_delta_max(vehicle, vx, 0.0)
+    except ValueError:
+        return exact_delta_max(vehicle, vx, tb_small)

@@ -194,6 +194,13 @@ class Region3D:
     settings: RegionSettings = field(default_factory=RegionSettings)
     vehicle: dict[str, Any] = field(default_factory=dict)
 
+    def __post_init__(self) -> None:
+        if self.settings.tb_range is None:
+            from .stability import _vehicle_of
+
+            object.__setattr__(self, "settings", self.settings.for_vehicle(_vehicle_of(
+                self.vehicle)))
+
     @property
     def speeds(self) -> np.ndarray:
         return np.array([r.vx for r in self.regions])

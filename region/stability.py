@@ -364,6 +364,12 @@ class StabilityRegion:
     segments: tuple[BoundarySegment, ...] = ()
     notes: tuple[str, ...] = ()
 
+    def __post_init__(self) -> None:
+        # a region always knows its torque axis: settings left at None take the family's
+        if self.settings.tb_range is None:
+            object.__setattr__(self, "settings", self.settings.for_vehicle(_vehicle_of(
+                self.vehicle)))
+
     # ----------------------------------------------------------------- queries
     def delta_max(self, Tb: Any) -> np.ndarray:
         """Largest ``|delta|`` [rad] of the connected region at ``Tb`` [N m]: the first loss
@@ -520,6 +526,14 @@ class StabilityRegion:
 
 
 # --------------------------------------------------------------------------- computation
+def _vehicle_of(d: dict[str, Any]) -> Any:
+    """The vehicle of a result's ``vehicle`` dict (the paper's car for an empty one)."""
+    from vehstab.models import paper_vehicle
+    from vehstab.models.family import vehicle_from_dict
+
+    return vehicle_from_dict(d) if d else paper_vehicle()
+
+
 def _wheel_dominated(v: np.ndarray, share: float) -> bool:
     """Is the (scaled) vector almost all one wheel's speed (front or rear)?"""
     vs = np.abs(np.asarray(v) / Z_SCALE)

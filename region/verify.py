@@ -63,6 +63,7 @@ import numpy as np
 from vehstab.core.settings import check_fields
 from vehstab.core.status import Status
 from vehstab.models import SimulationSettings, Vehicle, paper_vehicle, simulate
+from vehstab.models.family import family_of, is_vehicle, vehicle_from_dict
 
 from .stability import RegionSettings, StabilityRegion, stability_region
 
@@ -95,12 +96,22 @@ def _check_grid(d: np.ndarray, t: np.ndarray) -> None:
         raise ValueError("Tb: braking torques must be >= 0 N m")
 
 
-def _check_vehicle(vehicle: Any) -> Vehicle:
+def _forms(vehicle: Any) -> tuple[str, ...]:
+    """The systems an energy map runs for ``vehicle``: :data:`FORMS` less the paper's
+    inertia-force system where its family has none (CommonRoad's car)."""
+    from vehstab.models import ModelForm
+    from vehstab.models.family import family
+
+    return tuple(f for f in FORMS if f != "paper" or ModelForm.PAPER in family(vehicle).forms)
+
+
+def _check_vehicle(vehicle: Any) -> Any:
     if vehicle is None:
         return paper_vehicle()
-    if not isinstance(vehicle, Vehicle):
-        raise TypeError(f"vehicle must be a Vehicle, got {type(vehicle).__name__}")
-    return vehicle
+    if is_vehicle(vehicle):
+        return vehicle
+    raise TypeError(f"vehicle must be a Vehicle or a CommonRoadVehicle, got "
+                    f"{type(vehicle).__name__}")
 
 
 def paper_stable(budget: Any) -> bool:
@@ -124,7 +135,7 @@ def _row(job: tuple[dict[str, Any], float, float, tuple[float, ...], str, float,
     """One row of a map (fixed delta): per Tb (energy_share, paper, spun, share at the
     end, budget closure error, failed)."""
     vdict, vx, delta, tbs, form, t_final, rtol = job
-    v = Vehicle.from_dict(vdict)
+    v = vehicle_from_dict(vdict)
     w = vx / v.Re
     if form == "frozen":
         return [_frozen_cell(v, vx, delta, tb, t_final, rtol) for tb in tbs]
@@ -160,7 +171,11 @@ def _frozen_cell(v: Vehicle, vx: float, delta: float, tb: float, t_final: float,
     xi = vy ** 2 / (vx ** 2 + vy ** 2)
     tail = tr.t >= tr.t[0] + 0.8 * (tr.t[-1] - tr.t[0])
     share_ok = not spun and bool(np.max(xi[tail]) < SHARE_LIMIT)
-    lat_yaw = 0.5 * v.m * vy ** 2 + 0.5 * v.Iz * r ** 2
+    from vehstab.models import kinetic_energies
+
+    X = np.column_stack([np.full_like(vy, vx), vy, r, tr.x[:, 2], tr.x[:, 3]])
+    E = kinetic_energies(X, v.to_vector())  # the family's own mass and inertias
+    lat_yaw = E[:, 1] + E[:, 2]
     return (share_ok and not failed, bool(lat_yaw[-1] <= lat_yaw[0]) and not failed, spun,
             float(xi[-1]), 0.0, failed)
 
@@ -236,6 +251,9 @@ def energy_map(vx: float, delta: Sequence[float], Tb: Sequence[float],
     if not (np.isfinite(vx) and vx > 1.0):
         raise ValueError(f"vx = {vx!r} m/s is outside the allowed range (1, inf)")
     vehicle = _check_vehicle(vehicle)
+    if form not in _forms(vehicle):
+        raise ValueError(f"form = {form!r}: the {family_of(vehicle)} family has no "
+                         "inertia-force (paper) system; its maps are 'original' and 'frozen'")
     d = np.asarray(delta, float).ravel()
     t = np.asarray(Tb, float).ravel()
     _check_grid(d, t)
@@ -329,15 +347,24 @@ def verify_region(vx: float, delta: Sequence[float] | None = None,
                   region: StabilityRegion | None = None, t_final: float = 5.0,
                   executor: Any = None, progress: bool = False) -> Verification:
     """Energy maps (original and inertia-force systems) against the bifurcation region at
-    ``vx`` [m/s]; default grid 30 x 30 over delta 0..0.05 rad, Tb 0..800 N m."""
+    ``vx`` [m/s]; default grid 30 x 30 over delta 0..0.05 rad, Tb 0..800 N m (times the
+    family's :attr:`~vehstab.models.family.ModelFamily.torque_scale`: 0..3040 N m on
+    CommonRoad's BMW). A family without the inertia-force system (CommonRoad's) has no
+    ``paper`` map: its ``*_equivalent`` summary entries are None."""
+    from vehstab.models.family import family
+
     vehicle = _check_vehicle(vehicle)
+    fam = family(vehicle)
+    forms = _forms(vehicle)
     d = np.linspace(0.0, 0.05, 30) if delta is None else np.asarray(delta, float).ravel()
-    t = np.linspace(0.0, 800.0, 30) if Tb is None else np.asarray(Tb, float).ravel()
+    t = np.linspace(0.0, 800.0 * fam.torque_scale(vehicle), 30) if Tb is None else \
+        np.asarray(Tb, float).ravel()
     _check_grid(d, t)
     dlim = max(0.2, 1.01 * float(np.max(np.abs(d))))
     if region is None:
+        top = max(fam.default_tb_range(vehicle)[1], float(t.max()))
         region = stability_region(vx, vehicle, RegionSettings(
-            tb_range=(0.0, max(900.0, float(t.max()))), components=True, delta_limit=dlim))
+            tb_range=(0.0, top), components=True, delta_limit=dlim))
     elif not isinstance(region, StabilityRegion):
         raise TypeError(f"region must be a StabilityRegion, got {type(region).__name__}")
     elif region.settings.delta_limit < float(np.max(np.abs(d))) or \
@@ -348,12 +375,18 @@ def verify_region(vx: float, delta: Sequence[float] | None = None,
     conn = np.array([[bool(region.contains(di, ti)) for ti in t] for di in d])
     allc = conn | np.array([[_components_contain(region, di, ti) for ti in t] for di in d])
     maps = {f: energy_map(vx, d, t, vehicle, form=f, t_final=t_final, executor=executor,
-                          progress=progress) for f in FORMS}
+                          progress=progress) for f in forms}
     summary: dict[str, Any] = {"vx": float(vx), "grid": [int(d.size), int(t.size)],
                                "t_final": t_final, "criterion": "energy_share",
-                               "share_limit": SHARE_LIMIT}
+                               "share_limit": SHARE_LIMIT, "model_family": fam.name,
+                               "forms": list(forms)}
     reasons = {}
     for f, tag in (("original", ""), ("paper", "_equivalent"), ("frozen", "_frozen")):
+        if f not in maps:
+            for k in ("agreement", "iou", "agreement_all", "iou_all",
+                      "paper_criterion_agreement", "disagreement"):
+                summary[k + tag] = None
+            continue
         m = maps[f]
         summary["agreement" + tag], summary["iou" + tag] = agreement_and_iou(m.stable, conn)
         summary["agreement_all" + tag], summary["iou_all" + tag] = agreement_and_iou(m.stable,
@@ -369,8 +402,8 @@ def verify_region(vx: float, delta: Sequence[float] | None = None,
                                          ("outside_basin", "transient", "slow_divergence",
                                           "failed_run")}
     summary["budget_max_rel_error"] = float(max(np.max(maps[f].budget_error)
-                                                for f in ("original", "paper")))
-    summary["n_runs"] = int(len(FORMS) * d.size * t.size)
+                                                for f in ("original", "paper") if f in maps))
+    summary["n_runs"] = int(len(forms) * d.size * t.size)
     summary["failed_runs"] = int(sum(int(np.sum(m.failed)) for m in maps.values()))
     # the frozen-speed map against "a stable equilibrium exists and the start lies in its
     # basin", the start classified by the basin's own integrator (region/basin.py)
@@ -424,6 +457,7 @@ def plot_verification(v: Verification, fig: Any = None) -> Any:
 
     panels = [("original", "original system (speed falling)", "", "original"),
               ("paper", "with the inertia force (paper form)", "_equivalent", "paper")]
+    panels = [pn for pn in panels if pn[0] in v.maps]
     if "frozen" in v.maps and "basin" in v.reasons:
         panels.append(("frozen", "frozen speed, against the basin", "_basin", "basin"))
     fig = fig or plt.figure(figsize=(5.2 * len(panels) + 1.5, 5.4), layout="constrained")

@@ -168,7 +168,7 @@ def test_road_factor_and_lock_margin() -> None:
 
 def test_the_hybrid_plant_runs_a_commonroad_car() -> None:
     # simulate() takes the car: its LSODA run of a braking turn ends where CommonRoad's own
-    # equations, integrated tightly, end; the energy budget (the paper's car's) is refused
+    # equations, integrated tightly, end; the energy budget closes (its own powers)
     from vehstab.models import SimulationSettings, simulate
 
     car, pcr = commonroad_vehicle("commonroad-1"), CR["commonroad-1"]()
@@ -188,9 +188,9 @@ def test_the_hybrid_plant_runs_a_commonroad_car() -> None:
                   atol=1e-11).y[:, -1]
     ref = np.array([b[0] * math.cos(b[1]), b[0] * math.sin(b[1]), b[2], b[3], b[4]])
     assert np.max(np.abs(run.x[-1] - ref) / np.maximum(np.abs(ref), 1e-3)) < 1e-6
-    with pytest.raises(ValueError, match="energy budget"):
-        simulate([25.0, 0.0, 0.0, w, w], [delta, tb], 1.0, car,
-                 settings=SimulationSettings(energy=True))
+    e = simulate([25.0, 0.0, 0.0, w, w], [delta, tb], 1.0, car,
+                 settings=SimulationSettings(energy=True, rtol=1e-9, atol=1e-9)).energy()
+    assert e.max_relative_error < 1e-7 and e.term("drag_x")[-1] == 0.0
     with pytest.raises(TypeError, match="Vehicle or a CommonRoadVehicle"):
         simulate([25.0, 0.0, 0.0, w, w], [delta, tb], 1.0, {"m": 1000.0})
 
@@ -243,10 +243,6 @@ def test_cli_simulate_takes_a_commonroad_car(tmp_path, capsys) -> None:
     assert meta["vehicle"]["family"] == "commonroad-std" and meta["vehicle"]["mu"] == 0.9
     assert (out / "trajectory.csv").exists()
     capsys.readouterr()
-    # the rest of the pipeline refuses it in one line (never a silent paper car)
-    assert main(["mpc", "--vehicle", "commonroad-1", "--out", str(tmp_path / "r")]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "takes the paper's car only" in err[0]
     assert main(["simulate", "--vehicle", "commonroad-3", "--case", "1", "--out",
                  str(tmp_path / "c")]) == 2
     assert main(["simulate", "--vehicle", "commonroad-3", "--vx", "30", "--delta", "0.0",

@@ -108,6 +108,10 @@ def _cmd_basin(args: argparse.Namespace) -> int:
         return 0
     nd, nt = args.grid
     delta = np.linspace(0.0, args.delta_max, nd)
+    if args.tb_max is None:  # the paper car's 800 N m, scaled to the car
+        from vehstab.models.family import family
+
+        args.tb_max = 800.0 * family(vehicle).torque_scale(vehicle)
     tb = np.linspace(0.0, args.tb_max, nt)
     pool = dask_client(args.scheduler) if args.scheduler else process_pool(args.workers)
     with shut_down_after(pool) as ex:  # a Dask client is closed, our work cancelled
@@ -166,8 +170,9 @@ def _register(sub: Any) -> None:
                    help="a margin map over NDxNT cells in (delta, Tb), each 2..200")
     p.add_argument("--delta-max", type=positive_of(angle, "--delta-max"), default=0.04,
                    help="largest steering angle of the map [rad] (default 0.04)")
-    p.add_argument("--tb-max", type=positive_of(torque, "--tb-max"), default=800.0,
-                   help="largest braking torque of the map [N m] (default 800)")
+    p.add_argument("--tb-max", type=positive_of(torque, "--tb-max"), default=None,
+                   help="largest braking torque of the map [N m] (default 800 for the paper's car, "
+                        "scaled by the rolling-torque limit for another family's)")
     p.add_argument("--rays", type=int, default=64, help="rays per basin, 8..4096 (default 64)")
     p.add_argument("--t-final", type=positive("--t-final"), default=None,
                    help="longest integration of a start [s], at most 600 (default: 8 time "

@@ -88,7 +88,9 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
         agg()
     vehicle = vehicle_from_args(args)
     plant_args = argparse.Namespace(params=args.plant_params or args.params,
-                                    set=[*(args.set or []), *(args.plant_set or [])])
+                                    set=[*(args.set or []), *(args.plant_set or [])],
+                                    vehicle=None if args.plant_params else args.vehicle,
+                                    command=args.command)
     plant = vehicle_from_args(plant_args)
     scen = list(SCENARIOS) if args.scenario == "all" else [args.scenario]
     ctrls = args.controller or (list(CONTROLLERS) if args.scenario == "all" else ["ltv"])
@@ -142,10 +144,17 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
     sensors = SensorSettings(seed=args.seed) if args.sensor_noise == "default" else \
         SensorSettings.none(seed=args.seed)
     run = RunSettings(args.estimator, sensors, plant_act)
-    st = MPCSettings(horizon=args.horizon, dt=args.dt, qp=args.qp, nlp=args.nlp,
-                     faults=tuple(args.fault or ()), actuators=nominal)
+    from dataclasses import replace
+
+    from vehstab.models.family import family_of
+
+    if family_of(plant) != family_of(vehicle):
+        raise UserError(f"the plant ({family_of(plant)}) and the controller's model "
+                        f"({family_of(vehicle)}) must be of one model family")
+    st = replace(MPCSettings.default_for(vehicle), horizon=args.horizon, dt=args.dt,
+                 qp=args.qp, nlp=args.nlp, faults=tuple(args.fault or ()), actuators=nominal)
     ts = BoundSettings(**({"speeds": tuple(args.table_speeds)} if args.table_speeds else {}),
-                       tb_step=args.table_tb_step)
+                       tb_step=args.table_tb_step).for_vehicle(vehicle)
     cache: Any = args.cache if args.cache else True
     settings_meta = {"mpc": st.to_dict(), "bound": ts.to_dict(), "run": run.to_dict(),
                      "scenarios": scen,
@@ -294,8 +303,9 @@ def _register(sub: Any) -> None:
     p.add_argument("--table-speeds", type=positive("--table-speeds"), nargs="+",
                    help="speeds [m/s] of the region bound's grid (default 0.5 ... 60 m/s, "
                         "22 speeds)")
-    p.add_argument("--table-tb-step", type=positive_of(torque, "--table-tb-step"), default=10.0,
-                   help="Tb step [N m] of the region bound's grid (default 10)")
+    p.add_argument("--table-tb-step", type=positive_of(torque, "--table-tb-step"), default=None,
+                   help="Tb step [N m] of the region bound's grid (default 10 for the paper's "
+                        "car, 25 for a CommonRoad car)")
     p.add_argument("--cache", metavar="DIR",
                    help="region-bound cache folder (default tables/ under $VEHSTAB_CACHE or "
                         "~/.cache/vehstab)")

@@ -51,6 +51,10 @@ def _cmd_verify(args: argparse.Namespace) -> int:
     vehicle = vehicle_from_args(args)
     nd, nt = args.grid
     delta = np.linspace(0.0, args.delta_max, nd)
+    if args.tb_max is None:  # the paper car's 800 N m, scaled to the car
+        from vehstab.models.family import family
+
+        args.tb_max = 800.0 * family(vehicle).torque_scale(vehicle)
     tb = np.linspace(0.0, args.tb_max, nt)
     out = output_dir(args)
     pool = process_pool(args.workers)
@@ -72,14 +76,19 @@ def _cmd_verify(args: argparse.Namespace) -> int:
         lines = ["delta_rad,Tb_Nm,region,stable_original,stable_inertia,paper_original,"
                  "paper_inertia,spun_original,reason_original,reason_inertia,stable_frozen,"
                  "in_basin,reason_frozen,reason_basin"]
-        mo, mp_, mf = v.maps["original"], v.maps["paper"], v.maps["frozen"]
+        mo, mp_, mf = v.maps["original"], v.maps.get("paper"), v.maps["frozen"]
+
+        def inertia(a: Any, i: int, j: int) -> str:  # empty where the family has no form
+            return "" if mp_ is None else str(int(getattr(mp_, a)[i, j]))
+
         for i, d in enumerate(delta):
             for j, t in enumerate(tb):
                 lines.append(f"{d:.6g},{t:.6g},{int(v.region_connected[i, j])},"
-                             f"{int(mo.stable[i, j])},{int(mp_.stable[i, j])},"
-                             f"{int(mo.paper[i, j])},{int(mp_.paper[i, j])},"
+                             f"{int(mo.stable[i, j])},{inertia('stable', i, j)},"
+                             f"{int(mo.paper[i, j])},{inertia('paper', i, j)},"
                              f"{int(mo.spun[i, j])},{v.reasons['original'][i, j]},"
-                             f"{v.reasons['paper'][i, j]},{int(mf.stable[i, j])},"
+                             f"{'' if mp_ is None else v.reasons['paper'][i, j]},"
+                             f"{int(mf.stable[i, j])},"
                              f"{int(basin_map[i, j])},{v.reasons['frozen'][i, j]},"
                              f"{v.reasons['basin'][i, j]}")
         atomic_write_text(tmp / "maps.csv", "\n".join(lines) + "\n")
@@ -91,13 +100,16 @@ def _cmd_verify(args: argparse.Namespace) -> int:
     if args.json:
         print(_dumps(s))
     else:
+        inert = ("no inertia-force system in this family" if s["agreement_equivalent"] is None
+                 else f"with the inertia force {s['agreement_equivalent']:.3f} "
+                      f"(IoU {s['iou_equivalent']:.3f})")
         print(f"vx = {args.vx:g} m/s, {nd} x {nt} grid: agreement {s['agreement']:.3f} "
-              f"(IoU {s['iou']:.3f}); with the inertia force {s['agreement_equivalent']:.3f} "
-              f"(IoU {s['iou_equivalent']:.3f}); the paper's criterion "
+              f"(IoU {s['iou']:.3f}); {inert}; the paper's criterion "
               f"{s['paper_criterion_agreement']:.3f}; budget closure "
               f"{s['budget_max_rel_error']:.1e}")
         print(f"disagreements (original): {s['disagreement']}")
-        print(f"disagreements (inertia force): {s['disagreement_equivalent']}")
+        if s["disagreement_equivalent"] is not None:
+            print(f"disagreements (inertia force): {s['disagreement_equivalent']}")
         print(f"frozen speed: agreement with the region {s['agreement_frozen']:.3f} (IoU "
               f"{s['iou_frozen']:.3f}); with 'a stable turn exists and the start is in its "
               f"basin' {s['agreement_basin']:.3f} (IoU {s['iou_basin']:.3f}); disagreements "
@@ -136,8 +148,9 @@ def _register(sub: Any) -> None:
                    help="cells NDxNT in (delta, Tb), each 2..400 (default 30x30)")
     p.add_argument("--delta-max", type=positive_of(angle, "--delta-max"), default=0.05,
                    help="largest steering angle of the grid [rad], at most 0.35 (default 0.05)")
-    p.add_argument("--tb-max", type=positive_of(torque, "--tb-max"), default=800.0,
-                   help="largest braking torque of the grid [N m] (default 800)")
+    p.add_argument("--tb-max", type=positive_of(torque, "--tb-max"), default=None,
+                   help="largest braking torque of the grid [N m] (default 800 for the paper's "
+                        "car, scaled by the rolling-torque limit for another family's)")
     p.add_argument("--t-final", type=positive("--t-final"), default=5.0,
                    help="simulated time per cell [s], 0.5 to 60 (default 5)")
     p.add_argument("--workers", type=int, default=2, help="worker processes, 1..64 (default 2)")

@@ -198,6 +198,8 @@ def _cached(part: str, settings: dict[str, Any], vehicle: Any,
 
 # --------------------------------------------------------------------------- the parts
 def _part_model(w: _Writer, car: Any, st: PaperSettings, executor: Any) -> str:
+    if not _is_paper(car):
+        return _part_model_family(w, car, st, executor)
     import matplotlib.pyplot as plt
 
     from vehstab.models import build_model, paper_case, simulate
@@ -247,7 +249,88 @@ def _part_model(w: _Writer, car: Any, st: PaperSettings, executor: Any) -> str:
         "m/s^2:\n\n" + tab + "\n" + figmd + "\n" + tab2)
 
 
+def _is_paper(car: Any) -> bool:
+    from vehstab.models.family import family_of
+
+    return family_of(car) == "paper"
+
+
+def _k(car: Any) -> float:
+    """The car's torque scale (1 for the paper's): the paper's torques, scaled to it."""
+    from vehstab.models.family import family
+
+    return float(family(car).torque_scale(car))
+
+
+def _part_model_family(w: _Writer, car: Any, st: PaperSettings, executor: Any) -> str:
+    """Another family's car: the paper's three cases with the torques scaled to its brakes,
+    on the hybrid plant with the energy budget (the paper's table is the paper car's)."""
+    import matplotlib.pyplot as plt
+
+    from vehstab.models import PAPER_CASES, SimulationSettings, simulate
+    from vehstab.models.family import family
+
+    fam, k = family(car), _k(car)
+    fig, axs = plt.subplots(1, 3, figsize=(14, 4), layout="constrained")
+    rows, worst = [], 0.0
+    for case, (vx, vy, r, delta, tb) in PAPER_CASES.items():
+        u = [delta, tb * k]
+        w0 = vx / car.Re
+        run = simulate([vx, vy, r, w0, w0], u, 5.0, car,
+                       settings=SimulationSettings(energy=True))
+        err = run.energy().max_relative_error
+        worst = max(worst, err)
+        axs[0].plot(run.t, run["vy"], label=f"case {case}: Tb = {u[1]:.0f} N m")
+        axs[1].plot(run.t, run["r"], label=f"case {case}")
+        axs[2].plot(run.t, run["vx"], label=f"case {case}")
+        locks = "; ".join(f"{e.wheel} {e.kind} at {e.t:.3f} s" for e in run.events) or "none"
+        rows.append([case, delta, u[1], float(run["vy"][-1]), float(run["r"][-1]),
+                     float(run["vx"][-1]), err, locks])
+    for a, lab in zip(axs, ("lateral speed vy [m/s]", "yaw rate r [rad/s]",
+                            "forward speed vx [m/s]"), strict=True):
+        a.set_xlabel("time t [s]")
+        a.set_ylabel(lab)
+        a.grid(alpha=0.3)
+        a.legend()
+    fig.suptitle(f"The paper's three cases on {car.name} (torques scaled by {k:.3f})")
+    w.numbers["model_family"] = fam.name
+    w.numbers["energy_budget_max_rel_error"] = worst
+    figmd = w.figure(fig, "cases", "The paper's three cases, torques scaled to the car")
+    tab = w.table("cases", ["case", "delta_rad", "Tb_Nm", "vy_end_m_s", "r_end_rad_s",
+                            "vx_end_m_s", "budget_rel_error", "wheel_events"], rows)
+    return (f"The car is {car.name} of the `{fam.name}` family (docs/VEHICLES.md): "
+            "CommonRoad's single-track drift model with static load transfer, written in "
+            "CasADi and checked against CommonRoad's own implementation in the tests "
+            "(right-hand sides to 1e-9, trajectories to 1e-6). The paper's table and its "
+            "inertia-force system belong to the paper's car; here are the paper's three "
+            f"cases with the torques scaled to this car's brakes (x {k:.3f}: its "
+            "rolling-torque limit over the paper car's), on the hybrid plant with wheel lock "
+            f"and the energy budget (closed to {worst:.1e}):\n\n" + figmd + "\n" + tab)
+
+
+def _part_equilibria_family(w: _Writer, car: Any, st: PaperSettings, executor: Any) -> str:
+    from vehstab.region import find_equilibria
+
+    k = _k(car)
+    rows, counts = [], []
+    for tb in np.linspace(0.0, 800.0 * k, 9):
+        eqs = find_equilibria(30.0, 0.015, float(tb), car)
+        counts.append(len(eqs))
+        for e in eqs:
+            rows.append([float(tb), e.vy, e.r, e.wf, e.wr, e.residual, e.type.value])
+    worst = max(r[5] for r in rows)
+    w.numbers["equilibria_max_residual"] = worst
+    w.numbers["equilibria_counts"] = counts
+    tab = w.table("equilibria", ["Tb_Nm", "vy_m_s", "r_rad_s", "wf_rad_s", "wr_rad_s",
+                                 "residual", "type"], rows, fmt="{:.6g}")
+    return ("Every equilibrium in the search box at 30 m/s, delta = 0.015 rad, over the "
+            "braking torque (Newton from a designed start set on the exact Jacobian; largest "
+            f"residual {worst:.1e}); counts {counts}:\n\n" + tab)
+
+
 def _part_equilibria(w: _Writer, car: Any, st: PaperSettings, executor: Any) -> str:
+    if not _is_paper(car):
+        return _part_equilibria_family(w, car, st, executor)
     from vehstab.reference import paper_table_saddle
     from vehstab.region import solve_equilibrium
 
@@ -279,7 +362,8 @@ def _part_bifurcation(w: _Writer, car: Any, st: PaperSettings, executor: Any) ->
 
     from vehstab.region import bifurcation_diagram, phase_portrait
 
-    d = bifurcation_diagram(30.0, 0.015, 0.0, "Tb", (0.0, 800.0), car)
+    k = _k(car)
+    d = bifurcation_diagram(30.0, 0.015, 0.0, "Tb", (0.0, 800.0 * k), car)
     rows = [[s.kind, s.value, s.z[0], s.z[1], s.z[2], s.z[3]] for s in d.special_points]
     tab = w.table("special_points", ["kind", "Tb_Nm", "vy_m_s", "r_rad_s", "wf_rad_s",
                                      "wr_rad_s"], rows, fmt="{:.8g}")
@@ -289,10 +373,12 @@ def _part_bifurcation(w: _Writer, car: Any, st: PaperSettings, executor: Any) ->
     figmd = w.figure(ax.figure, "bifurcation", "Equilibria against the braking torque at "
                      "30 m/s, delta = 0.015 rad")
     fig, axs = plt.subplots(1, 2, figsize=(13, 5.5), layout="constrained")
-    for ax, tb in zip(axs, (150.0, 400.0), strict=True):
+    tbs = (150.0, 400.0) if _is_paper(car) else (
+        0.5 * folds[0], min(1.5 * folds[0], 800.0 * k)) if folds else (150.0 * k, 400.0 * k)
+    for ax, tb in zip(axs, tbs, strict=True):
         phase_portrait(30.0, 0.015, tb, car).plot(ax=ax)
-    figmd2 = w.figure(fig, "phase", "Phase portraits in (vy, r) before (150 N m) and after "
-                      "(400 N m) the first fold")
+    figmd2 = w.figure(fig, "phase", f"Phase portraits in (vy, r) before ({tbs[0]:.0f} N m) "
+                      f"and after ({tbs[1]:.0f} N m) the first fold")
     return (f"Continued in the braking torque, the equilibria of the paper's configuration "
             f"meet folds at {', '.join(f'{v:.4f}' for v in folds)} N m; every special point "
             "is located to 1e-9 N m:\n\n" + tab + "\n" + figmd + "\n" + figmd2)
@@ -329,7 +415,8 @@ def _part_region3d(w: _Writer, car: Any, st: PaperSettings, executor: Any) -> st
                                           progress=False).to_dict(), Region3D.from_dict)
     f = R.fit
     rows = []
-    tbs = np.linspace(0.0, 500.0, 2001)
+    k = _k(car)
+    tbs = np.linspace(0.0, 500.0 * k, 2001)
     for v in (30.0, 40.0, 50.0):
         r = R.region(v)
         area = float(np.trapezoid(2 * r.delta_max(tbs), tbs))
@@ -341,6 +428,14 @@ def _part_region3d(w: _Writer, car: Any, st: PaperSettings, executor: Any) -> st
                                "min_Tb_for_0.02rad_Nm"], rows)
     fig2 = w.figure(R.plot("2d").figure, "regions_2d", "Regions over speed")
     fig3 = w.figure(R.plot("3d").figure, "region_3d", "The fitted 3-D region")
+    if not _is_paper(car):
+        return (f"Regions at {len(st.speeds_3d)} speeds from {st.speeds_3d[0]:g} to "
+                f"{st.speeds_3d[-1]:g} m/s, fitted in closed form on Tb in "
+                f"[{f.tb_domain[0]:.4g}, {f.tb_domain[1]:.4g}] N m (rms {f.rms:.1e} rad, "
+                f"largest error {f.max_error:.1e} rad) with a validated inner approximation "
+                f"(margin {f.margin:.1e} rad). The paper's 500 N m sentence is about the "
+                f"paper's car; at the same share of this car's brakes ({500.0 * k:.0f} N m):"
+                "\n\n" + fig2 + "\n" + fig3 + "\n" + tab)
     a30, a50 = rows[0][1], rows[-1][1]
     d30, d50 = rows[0][2], rows[-1][2]
     t30, t50 = rows[0][3], rows[-1][3]
@@ -367,13 +462,13 @@ def _part_region3d(w: _Writer, car: Any, st: PaperSettings, executor: Any) -> st
 
 def _part_energy(w: _Writer, car: Any, st: PaperSettings, executor: Any) -> str:
     from vehstab.region import verify_region
-    from vehstab.region.verify import Verification, plot_verification
+    from vehstab.region.verify import Verification, _forms, plot_verification
 
     nd, nt = st.verify_grid
     delta = np.linspace(0.0, 0.05, nd)
-    tb = np.linspace(0.0, 800.0, nt)
+    tb = np.linspace(0.0, 800.0 * _k(car), nt)
     v = _cached("energy", {"vx": 30.0, "grid": [nd, nt], "t_final": 5.0,
-                           "systems": ["original", "paper", "frozen"], "basin": 1}, car,
+                           "systems": list(_forms(car)), "basin": 1}, car,
                 lambda: verify_region(30.0, delta, tb, car, t_final=5.0,
                                       executor=executor).to_dict(), Verification.from_dict)
     s = v.summary
@@ -382,10 +477,13 @@ def _part_energy(w: _Writer, car: Any, st: PaperSettings, executor: Any) -> str:
                                                     "agreement_frozen", "iou_frozen",
                                                     "agreement_basin", "iou_basin",
                                                     "budget_max_rel_error")}
+    def na(x: Any) -> Any:
+        return "n/a (no inertia-force system)" if x is None else x
+
     rows = [["original (no inertia force)", s["agreement"], s["iou"],
              s["paper_criterion_agreement"]],
-            ["with the inertia force", s["agreement_equivalent"], s["iou_equivalent"],
-             s["paper_criterion_agreement_equivalent"]],
+            ["with the inertia force", na(s["agreement_equivalent"]),
+             na(s["iou_equivalent"]), na(s["paper_criterion_agreement_equivalent"])],
             ["frozen speed", s["agreement_frozen"], s["iou_frozen"],
              s["paper_criterion_agreement_frozen"]],
             ["frozen speed against 'the start lies in the basin'", s["agreement_basin"],
@@ -443,6 +541,13 @@ TITLES = {
 }
 
 
+#: Titles of the parts that differ on another family's car (the paper's data is its car's).
+FAMILY_TITLES = {
+    "model": "1. The model and the paper's three cases",
+    "equilibria": "2. Equilibria over the braking torque",
+}
+
+
 _PART_FUNCTIONS: dict[str, Callable[[_Writer, Any, PaperSettings, Any], str]] = {
     "model": _part_model, "equilibria": _part_equilibria, "bifurcation": _part_bifurcation,
     "regions": _part_regions, "region3d": _part_region3d, "energy": _part_energy,
@@ -495,10 +600,11 @@ def paper_report(out: str | Path, settings: PaperSettings | None = None, vehicle
     import vehstab
     from vehstab.core.io import atomic_write_text, fresh_output_dir, result_metadata, write_json
     from vehstab.core.settings import typed
-    from vehstab.models import Vehicle, paper_vehicle
 
     st = typed(settings, PaperSettings, "settings")
-    car = typed(vehicle, Vehicle, "vehicle", paper_vehicle)
+    from vehstab.models.family import vehicle_arg
+
+    car = vehicle_arg(vehicle)
     sections: list[tuple[str, str]] = []
     dest = fresh_output_dir(out, inputs=inputs, command="paper")
     bar = None
@@ -513,14 +619,19 @@ def paper_report(out: str | Path, settings: PaperSettings | None = None, vehicle
                 if bar is not None:
                     bar.set_postfix_str(part)
                 body = _PART_FUNCTIONS[part](w, car, st, executor)
-                sections.append((TITLES[part], body))
+                title = TITLES[part] if _is_paper(car) else FAMILY_TITLES.get(part,
+                                                                             TITLES[part])
+                sections.append((title, body))
                 if bar is not None:
                     bar.update(1)
             meta = result_metadata(car, command="paper", **st.to_dict())
             mode = "fast settings (coarse grids, few runs)" if st.fast else "full settings"
+            which = ("the built-in paper vehicle" if _is_paper(car) else
+                     f"{car.name} (the paper's study on another vehicle family; "
+                     "docs/VEHICLES.md)")
             head = (f"# Wang et al. (2023), *Research on the Vehicle Steering and Braking "
-                    f"Stability Region*, reproduced\n\nvehstab {vehstab.__version__}, the "
-                    f"built-in paper vehicle; {mode}. Numbers: `report.json`; figures: "
+                    f"Stability Region*, reproduced\n\nvehstab {vehstab.__version__}, "
+                    f"{which}; {mode}. Numbers: `report.json`; figures: "
                     "`figures/`; tables: `tables/`.\n")
             md = head + "".join(f"\n## {t}\n\n{b}\n" for t, b in sections)
             atomic_write_text(tmp / "report.md", md)
