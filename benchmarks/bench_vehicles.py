@@ -92,15 +92,17 @@ def main() -> None:
                 r = regions[name, vx]
                 lock = v.rolling_torque_limit
                 # torque as a share of the car's own lock torque: the cars' brakes differ 4x
-                tb = np.linspace(*r.settings.tb_range, 1500)
-                d = r.delta_max(tb)
-                d = np.where(np.isnan(d), np.nan, d)
+                tb = np.linspace(*r.settings.tb_range, 3000)
+                d = np.asarray(r.delta_max(tb), float)
                 share = tb / lock
-                ax.plot(d, share, color=c, label=f"{name} (lock {lock:.0f} N m)")
-                ax.plot(-d, share, color=c)
+                d = np.where(d > 0, d, np.nan)  # straight running unstable: no region
+                ax.fill_betweenx(share, -d, d, color=c, alpha=0.12 if name == "paper" else
+                                 0.22, lw=0)
+                ax.plot(d, share, color=c, lw=1.2, label=f"{name} (lock {lock:.0f} N m)")
+                ax.plot(-d, share, color=c, lw=1.2)
             ax.set_title(f"vx = {vx:g} m/s")
             ax.set_xlabel("steering angle delta [rad]")
-            ax.set_xlim(-0.045, 0.045)
+            ax.set_xlim(-0.045, 0.045)  # (CommonRoad's cars reach 0.2 rad below ~3 N m)
             ax.set_ylim(0, 1.15)
             ax.grid(alpha=0.3)
         axes[0].set_ylabel("braking torque / the car's rolling-torque limit [-]")

@@ -71,6 +71,8 @@ _WHERE: dict[str, str] = {
     "THETA_NAMES": "system",
     "Z_NAMES": "system",
     "theta_index": "system",
+    "theta_names": "system",
+    "theta_family": "system",
     "theta_vector": "system",
     "EnergyMap": "verify",
     "Verification": "verify",

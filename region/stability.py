@@ -601,7 +601,12 @@ def first_loss(vx: float, Tb: float, vehicle: Vehicle | None = None,
         e = solve_equilibrium_at(th, np.array([0.0, 0.0, 0.97 * w, 0.97 * w]),
                                  st.equilibrium_settings())
     except NotConvergedError:
-        return no_rolling, None
+        # no straight equilibrium near the start below the rolling limit: the search over
+        # the whole box tells a fold at delta = 0 (an imperfect pitchfork: CommonRoad's
+        # tyre is slightly asymmetric, and braking makes its car oversteer) from lock
+        e = _nearest_straight(th, st)
+        if e is None:
+            return no_rolling, None
     if e.slips[0] < -0.5 or e.slips[1] < -0.5:
         # a wheel on the falling side of its tyre curve: past lock
         return FirstLoss(Tb, 0.0, "wheel_lock", e.z, (), "straight_unstable"), None
@@ -634,6 +639,16 @@ def first_loss(vx: float, Tb: float, vehicle: Vehicle | None = None,
     d, kind, z, idx = min(losses, key=lambda t: t[0])
     return FirstLoss(Tb, float(d), kind, np.asarray(z, float), _stretches(b, idx + 1),
                      b.stop_reason), b
+
+
+def _nearest_straight(theta: np.ndarray, st: RegionSettings) -> Any:
+    """The equilibrium at ``theta`` nearest straight running (smallest scaled ``(vy, r)``)
+    among all in the search box with both wheels rolling, or None."""
+    eqs = [e for e in find_equilibria_at(theta, st.equilibrium_settings())
+           if e.slips[0] > -0.5 and e.slips[1] > -0.5]
+    if not eqs:
+        return None
+    return min(eqs, key=lambda e: (e.vy / Z_SCALE[0]) ** 2 + (e.r / Z_SCALE[1]) ** 2)
 
 
 def _loses_stability(ev: np.ndarray, kind: str) -> bool:

@@ -318,3 +318,24 @@ def test_commonroad_basin_and_verification() -> None:
     assert s["forms"] == ["original", "frozen"] and s["agreement_equivalent"] is None
     assert s["budget_max_rel_error"] < 1e-6 and s["failed_runs"] == 0
     assert 0.0 <= s["agreement"] <= 1.0
+
+
+def test_straight_braking_limit_against_the_linear_load_transfer_formula(cr_region) -> None:
+    """Where the region closes to straight running (delta_max = 0), against the linear
+    single-track car with CommonRoad's load-proportional cornering stiffness: its
+    understeer gradient under a deceleration a is
+    ``K(a) = (b / (g b + h a) - a_cg / (g a_cg - h a)) / (|p_ky1| L)``, and straight
+    running is unstable once ``K vx^2 < -1``. The nonlinear model's limit lies a few per
+    cent below it (braking slip also lowers the tyres' lateral stiffness)."""
+    from scipy.optimize import brentq
+
+    v = commonroad_vehicle("commonroad-2")
+    k, g, h = abs(v.tyre["p_ky1"]), 9.81, v.h_s
+
+    def K(acc: float) -> float:
+        return (v.b / (g * v.b + h * acc) - v.a / (g * v.a - h * acc)) / (k * v.L)
+
+    linear = v.m * v.R_w * brentq(lambda acc: K(acc) * 40.0**2 + 1.0, 1e-6, 9.0)
+    tb = np.linspace(200.0, 3000.0, 2801)
+    closed = tb[np.asarray(cr_region.delta_max(tb)) == 0.0]
+    assert closed.size and 0.9 * linear < closed[0] < linear  # 1208 against 1249 N m
