@@ -47,7 +47,7 @@ __all__ = ["vehicle_problem", "BifurcationDiagram", "bifurcation_diagram", "merg
            "LAM_SCALES"]
 
 #: Typical change of each continuation parameter (arclength scaling).
-LAM_SCALES = {"Tb": 100.0, "delta": 0.01, "vx": 5.0, "mu": 0.1, "beta": 0.1}
+LAM_SCALES = {"Tb": 100.0, "delta": 0.01, "vx": 5.0, "mu": 0.1, "beta": 0.1, "T_sb": 0.1}
 Z_SCALE = np.array([1.0, 0.1, 10.0, 10.0])
 _WHEEL_EPS = 1e-6  # rad/s: a wheel slower than this counts as locked
 

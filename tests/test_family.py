@@ -230,6 +230,11 @@ def test_cli_runs_the_region_of_a_commonroad_car(tmp_path, capsys) -> None:
     assert summary["vehicle"] == data["metadata"]["vehicle"]["name"]
     # the summary's torques are the car's own axis: 0, a quarter and a half of it
     assert list(summary["delta_max_at_Tb"]) == ["0.0", "1000.0", "2000.0"]
+    # the family's own parameter names, in continuation too
+    assert main(["bifurcation", "--vehicle", "commonroad-2", "--vx", "30", "--delta", "0.01",
+                 "--tb", "500", "--param", "T_sb", "--range", "0.4", "0.8", "--out",
+                 str(tmp_path / "b")]) == 0
+    capsys.readouterr()
     # a file of the other family with --vehicle is refused in one line
     f = tmp_path / "p.toml"
     f.write_text("m = 1500.0\n", encoding="utf-8")

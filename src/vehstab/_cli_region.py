@@ -73,7 +73,7 @@ def _cmd_bifurcation(args: argparse.Namespace) -> int:
 
     vehicle = vehicle_from_args(args)
     dest = output_dir(args)  # --out checked before any computation
-    theta_index(args.param)
+    theta_index(args.param, vehicle)
     lo, hi = args.range
     if not lo < hi:
         raise UserError(f"--range needs LO < HI, got {lo:g} {hi:g}")
