@@ -1,0 +1,305 @@
+"""Interval evaluation of CasADi SX Functions in ball arithmetic (python-flint's ``arb``).
+
+The first piece of the certified region (issue 26): every SX Function of the model (the
+right-hand side, its exact Jacobian, the fold and Hopf systems) is a straight-line program
+of CasADi instructions. :class:`IntervalFunction` walks that program once and evaluates it
+on balls (``flint.arb``: a midpoint and a radius, every operation rounded outwards), so
+each output is an enclosure of the exact real-number value of the Function over the input
+box: every real input in the box gives an output in the enclosure.
+
+Why python-flint's ``arb`` and not mpmath's ``iv``: ``arb`` is FLINT's C library (rigorous
+ball arithmetic, maintained with FLINT), 20-100x faster than mpmath's pure-Python
+intervals, and has every function the model uses (``atan``, ``atan2``, ``sqrt``, ``sin``,
+``cos``, ``exp``, ``log``, ``tanh``, ``min``, ``max``, ``abs``, ``sgn``, ``union``).
+
+The model's kinks are enclosed soundly:
+
+- comparisons (``<``, ``<=``, ``==``, ``!=``) give 1 or 0 where the balls decide them, the
+  ball ``[0, 1]`` where they do not; ``not``, ``and``, ``or`` act on such values;
+- ``if_else_zero(c, x)`` (CasADi's only conditional in SX: ``if_else(c, a, b)`` is
+  ``if_else_zero(c, a) + if_else_zero(not c, b)``) is ``x`` where ``c`` is 1, 0 where it is
+  0, and the hull of ``x`` and 0 where the box holds both, so a box straddling a kink
+  encloses both sides (loosely: :func:`split_at` splits the box there);
+- ``fabs``, ``fmin``, ``fmax``, ``sign`` are ``arb``'s own sound enclosures; a Jacobian's
+  ``sign`` over a box that holds the kink is ``[-1, 1]``: the hull of both one-sided
+  derivatives (Clarke's generalised Jacobian), which keeps a mean-value (Krawczyk) test
+  sound across the kink.
+
+An operation with no sound enclosure on its ball (``sqrt`` or ``log`` of a ball reaching
+below 0, a division by a ball holding 0) gives an infinite or NaN ball, never a finite
+wrong one: a certificate built on it fails.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+__all__ = ["IntervalFunction", "ball", "hull", "lower", "upper", "width", "is_finite",
+           "flint_version", "split_at"]
+
+
+def _flint() -> Any:
+    try:
+        import flint
+    except ImportError as e:  # pragma: no cover - a declared dependency
+        raise ImportError("interval evaluation needs python-flint (pip install "
+                          "python-flint)") from e
+    return flint
+
+
+def flint_version() -> str:
+    """The python-flint version the enclosures were computed with."""
+    return str(_flint().__version__)
+
+
+def ball(lo: float, hi: float | None = None) -> Any:
+    """The ball enclosing ``[lo, hi]`` exactly (both ends inside; ``hi`` default ``lo``: a
+    point). ``ValueError`` for NaN or ``lo > hi``."""
+    arb = _flint().arb
+    hi = lo if hi is None else hi
+    lo, hi = float(lo), float(hi)
+    if math.isnan(lo) or math.isnan(hi) or lo > hi:
+        raise ValueError(f"an interval needs lo <= hi, got [{lo!r}, {hi!r}]")
+    a = arb(lo)
+    return a if lo == hi else a.union(arb(hi))
+
+
+def hull(a: Any, b: Any) -> Any:
+    """The smallest ball holding both."""
+    return a.union(b)
+
+
+def lower(a: Any) -> float:
+    """A float at or below every point of the ball (rounded down)."""
+    return float(_round(a.lower(), -1))
+
+
+def upper(a: Any) -> float:
+    """A float at or above every point of the ball (rounded up)."""
+    return float(_round(a.upper(), +1))
+
+
+def width(a: Any) -> float:
+    """``upper - lower`` (inf for an unbounded or NaN ball)."""
+    if not is_finite(a):
+        return math.inf
+    return upper(a) - lower(a)
+
+
+def is_finite(a: Any) -> bool:
+    """Is the ball finite (not NaN, bounded)?"""
+    return bool(a.is_finite())
+
+
+def _round(x: Any, direction: int) -> float:
+    """A float bounding the exact ``arb`` endpoint ``x`` from below (-1) or above (+1)."""
+    v = float(x.mid())
+    if not math.isfinite(v) or x == _flint().arb(v):  # (==: both exact and equal)
+        return v
+    return math.nextafter(v, direction * math.inf)
+
+
+def _lt(a: Any, b: Any, arb: Any, unknown: Any) -> Any:
+    if a < b:
+        return arb(1)
+    if a >= b:
+        return arb(0)
+    return unknown
+
+
+def _le(a: Any, b: Any, arb: Any, unknown: Any) -> Any:
+    if a <= b:
+        return arb(1)
+    if a > b:
+        return arb(0)
+    return unknown
+
+
+def _eq(a: Any, b: Any, arb: Any, unknown: Any) -> Any:
+    if a == b:  # arb: certainly equal (both exact and equal)
+        return arb(1)
+    if a != b:  # certainly different (disjoint)
+        return arb(0)
+    return unknown
+
+
+def _truth(c: Any) -> int | None:
+    """1, 0, or None (undecided) for a boolean ball."""
+    if c.is_zero():
+        return 0
+    if c.is_exact() and c == 1:
+        return 1
+    if not c.contains(0):
+        return 1
+    return None
+
+
+class IntervalFunction:
+    """Ball evaluation of the SX Function ``fn`` (module docstring).
+
+    Parameters
+    ----------
+    fn : casadi.Function
+        An SX Function (MX Functions are expanded first).
+
+    Call it with one sequence per input, in the input's nonzero order (column-major for a
+    dense input), of balls, floats or pairs (lo, hi). It returns one object array of balls
+    per output, shaped like the output (structural zeros are an exact 0).
+    """
+
+    def __init__(self, fn: ca.Function) -> None:
+        if not fn.is_a("SXFunction"):
+            fn = fn.expand()
+        self.fn = fn
+        ops = []
+        for k in range(fn.n_instructions()):
+            op = fn.instruction_id(k)
+            const = fn.instruction_constant(k) if op == ca.OP_CONST else None
+            ops.append((op, tuple(fn.instruction_input(k)), tuple(fn.instruction_output(k)),
+                        const))
+        self._ops = ops
+        self._n_w = fn.sz_w()
+        self._n_in = [fn.nnz_in(i) for i in range(fn.n_in())]
+        self._sp_out = [fn.sparsity_out(i) for i in range(fn.n_out())]
+        known = set(_UNARY) | set(_BINARY) | {ca.OP_INPUT, ca.OP_OUTPUT, ca.OP_CONST,
+                                              ca.OP_IF_ELSE_ZERO, ca.OP_LT, ca.OP_LE,
+                                              ca.OP_EQ, ca.OP_NE, ca.OP_NOT, ca.OP_AND,
+                                              ca.OP_OR, ca.OP_CONSTPOW, ca.OP_POW}
+        names = {getattr(ca, n): n for n in dir(ca) if n.startswith("OP_")}
+        bad = sorted({names.get(op, str(op)) for op, *_ in ops if op not in known})
+        if bad:
+            raise ValueError(f"{fn.name()}: no sound interval rule for {bad}")
+
+    def __call__(self, *args: Any) -> list[np.ndarray]:
+        flint = _flint()
+        arb = flint.arb
+        unknown = arb(0).union(arb(1))
+        if len(args) != len(self._n_in):
+            raise ValueError(f"{self.fn.name()} takes {len(self._n_in)} inputs, got "
+                             f"{len(args)}")
+        ins = []
+        for i, (a, n) in enumerate(zip(args, self._n_in, strict=True)):
+            vals = [_as_ball(v) for v in (np.asarray(a, dtype=object).ravel(order="F")
+                                         if not isinstance(a, (list, tuple)) else a)]
+            if len(vals) != n:
+                raise ValueError(f"input {i} of {self.fn.name()} has {n} entries, got "
+                                 f"{len(vals)}")
+            ins.append(vals)
+        w: list[Any] = [arb(0)] * self._n_w
+        outs = [[arb(0)] * sp.nnz() for sp in self._sp_out]
+        for op, i, o, c in self._ops:
+            if op == ca.OP_INPUT:
+                w[o[0]] = ins[i[0]][i[1]]
+            elif op == ca.OP_OUTPUT:
+                outs[o[0]][o[1]] = w[i[0]]
+            elif op == ca.OP_CONST:
+                w[o[0]] = arb(c)
+            elif op in _UNARY:
+                w[o[0]] = _UNARY[op](w[i[0]])
+            elif op in _BINARY:
+                w[o[0]] = _BINARY[op](w[i[0]], w[i[1]])
+            elif op == ca.OP_CONSTPOW or op == ca.OP_POW:
+                w[o[0]] = _pow(w[i[0]], w[i[1]], arb)
+            elif op == ca.OP_LT:
+                w[o[0]] = _lt(w[i[0]], w[i[1]], arb, unknown)
+            elif op == ca.OP_LE:
+                w[o[0]] = _le(w[i[0]], w[i[1]], arb, unknown)
+            elif op == ca.OP_EQ:
+                w[o[0]] = _eq(w[i[0]], w[i[1]], arb, unknown)
+            elif op == ca.OP_NE:
+                w[o[0]] = 1 - _eq(w[i[0]], w[i[1]], arb, unknown)
+            elif op == ca.OP_NOT:
+                t = _truth(w[i[0]])
+                w[o[0]] = unknown if t is None else arb(1 - t)
+            elif op == ca.OP_AND:
+                ta, tb = _truth(w[i[0]]), _truth(w[i[1]])
+                w[o[0]] = arb(0) if 0 in (ta, tb) else arb(1) if (ta, tb) == (1, 1) \
+                    else unknown
+            elif op == ca.OP_OR:
+                ta, tb = _truth(w[i[0]]), _truth(w[i[1]])
+                w[o[0]] = arb(1) if 1 in (ta, tb) else arb(0) if (ta, tb) == (0, 0) \
+                    else unknown
+            elif op == ca.OP_IF_ELSE_ZERO:
+                t = _truth(w[i[0]])
+                x = w[i[1]]
+                w[o[0]] = x if t == 1 else arb(0) if t == 0 else x.union(arb(0))
+        res = []
+        for sp, vals in zip(self._sp_out, outs, strict=True):
+            A = np.empty(sp.shape, dtype=object)
+            A.fill(arb(0))
+            rows, cols = sp.get_triplet()
+            for k, (r, c_) in enumerate(zip(rows, cols, strict=True)):
+                A[r, c_] = vals[k]
+            res.append(A)
+        return res
+
+
+def _as_ball(v: Any) -> Any:
+    arb = _flint().arb
+    if isinstance(v, arb):
+        return v
+    if isinstance(v, (tuple, list)) and len(v) == 2:
+        return ball(v[0], v[1])
+    return ball(float(v))
+
+
+def _pow(a: Any, b: Any, arb: Any) -> Any:
+    if b.is_exact() and b.is_integer():
+        n = int(b.unique_fmpz())
+        if n >= 0:
+            return a ** n
+        return 1 / (a ** (-n))
+    return a ** b  # arb: NaN where the base reaches below 0
+
+
+def _sq(a: Any) -> Any:
+    return a ** 2  # arb's square: never below 0
+
+
+def _sign(a: Any) -> Any:
+    return a.sgn()
+
+
+def _fabs(a: Any) -> Any:
+    """``|a|`` as the hull of its exact bounds (``abs`` of an ``arb`` keeps the radius
+    around ``|mid|``: sound, but below 0 for a ball holding 0)."""
+    if not a.is_finite():
+        return abs(a)
+    return a.abs_lower().union(a.abs_upper())
+
+
+_UNARY = {
+    ca.OP_NEG: lambda a: -a, ca.OP_SQ: _sq, ca.OP_TWICE: lambda a: 2 * a,
+    ca.OP_SQRT: lambda a: a.sqrt(), ca.OP_EXP: lambda a: a.exp(), ca.OP_LOG: lambda a: a.log(),
+    ca.OP_SIN: lambda a: a.sin(), ca.OP_COS: lambda a: a.cos(), ca.OP_TAN: lambda a: a.tan(),
+    ca.OP_ATAN: lambda a: a.atan(), ca.OP_ASIN: lambda a: a.asin(),
+    ca.OP_ACOS: lambda a: a.acos(), ca.OP_TANH: lambda a: a.tanh(),
+    ca.OP_SINH: lambda a: a.sinh(), ca.OP_COSH: lambda a: a.cosh(),
+    ca.OP_FABS: _fabs, ca.OP_SIGN: _sign, ca.OP_INV: lambda a: 1 / a,
+    ca.OP_ASSIGN: lambda a: a,
+}
+_BINARY = {
+    ca.OP_ADD: lambda a, b: a + b, ca.OP_SUB: lambda a, b: a - b,
+    ca.OP_MUL: lambda a, b: a * b, ca.OP_DIV: lambda a, b: a / b,
+    ca.OP_FMIN: lambda a, b: a.min(b), ca.OP_FMAX: lambda a, b: a.max(b),
+    ca.OP_ATAN2: lambda a, b: a.atan2(b),
+}
+
+
+def split_at(lo: Sequence[float], hi: Sequence[float], k: int, value: float | None = None
+             ) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
+    """The box ``[lo, hi]`` split in coordinate ``k`` at ``value`` (default its middle):
+    two boxes sharing that face (a kink's location, where the hull of both sides is loose)."""
+    lo, hi = np.array(lo, float), np.array(hi, float)
+    v = 0.5 * (lo[k] + hi[k]) if value is None else float(value)
+    if not lo[k] < v < hi[k]:
+        raise ValueError(f"split value {v!r} is not inside [{lo[k]!r}, {hi[k]!r}]")
+    a_hi, b_lo = hi.copy(), lo.copy()
+    a_hi[k] = v
+    b_lo[k] = v
+    return (lo, a_hi), (b_lo, hi)
