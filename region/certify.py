@@ -1,0 +1,210 @@
+"""Interval certificates of equilibria and of their stability (issue 26, first pieces).
+
+Built on :mod:`vehstab.region.interval` (python-flint's ``arb`` balls, outward rounding):
+
+- :func:`certify_equilibrium`: the Krawczyk test on a box ``Z`` in the state, for every
+  parameter in a box ``Theta`` (points or intervals: a steering and torque box, say).
+  With ``m`` the box's centre, ``Y`` a float inverse of the Jacobian at ``m`` and the
+  interval Jacobian ``J(Z, Theta)``,
+  ``K = m - Y f(m, Theta) + (I - Y J(Z, Theta)) (Z - m)``; ``K`` inside the interior of
+  ``Z`` proves that for every parameter in ``Theta`` the system has exactly one
+  equilibrium in ``Z`` (Krawczyk 1969, Moore 1977; the interval Jacobian encloses the
+  Clarke Jacobian across the model's kinks, which keeps the mean-value argument sound).
+  ``K`` disjoint from ``Z``, or ``f(Z, Theta)`` not holding 0, proves there is none.
+- :func:`certify_stable`: the Routh-Hurwitz conditions of the characteristic polynomial
+  ``s^4 + a1 s^3 + a2 s^2 + a3 s + a4`` of ``J(Z, Theta)``, each coefficient enclosed over
+  the boxes (sums of principal minors): ``a1, a3, a4 > 0``, ``a1 a2 - a3 > 0`` and
+  ``a1 a2 a3 - a3^2 - a1^2 a4 > 0`` proven for the whole enclosure prove every Jacobian in
+  it Hurwitz, so every equilibrium in ``Z`` for every parameter in ``Theta`` is
+  asymptotically stable (where the model is smooth there; a box straddling a kink is
+  proven on the hull of both sides, which only makes the test harder to pass).
+
+Together (:func:`certify_box`): every input of the box has exactly one equilibrium in
+``Z``, and it is stable. Results are :class:`Certificate` objects with what was proven.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cache
+from typing import Any
+
+import numpy as np
+
+from .interval import IntervalFunction, ball, is_finite, lower, upper
+
+__all__ = ["Certificate", "certify_equilibrium", "certify_stable", "certify_box",
+           "hurwitz_margins"]
+
+
+@cache
+def _fj(fam: str) -> IntervalFunction:
+    from .system import system_functions
+
+    return IntervalFunction(system_functions(fam)["FJ"])
+
+
+@dataclass(frozen=True)
+class Certificate:
+    """What an interval test proved about a box.
+
+    Attributes
+    ----------
+    kind : str
+        ``"equilibrium"``, ``"stability"`` or ``"stable_equilibrium"``.
+    proven : bool
+        True only when the property is proven for the whole box.
+    claim : str
+        What is proven (or, if not, what was tested).
+    z_lo, z_hi : ndarray (4,)
+        The state box ``(vy [m/s], r [rad/s], wf, wr [rad/s])``.
+    theta_lo, theta_hi : ndarray
+        The parameter box (``theta`` layout; equal ends for a fixed entry).
+    details : dict
+        The test's numbers (the Krawczyk image's box, the Routh-Hurwitz margins' lower
+        bounds, ``no_zero`` when the box provably holds no equilibrium).
+    """
+
+    kind: str
+    proven: bool
+    claim: str
+    z_lo: np.ndarray
+    z_hi: np.ndarray
+    theta_lo: np.ndarray
+    theta_hi: np.ndarray
+    details: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"kind": self.kind, "proven": self.proven, "claim": self.claim,
+                "z_lo": self.z_lo.tolist(), "z_hi": self.z_hi.tolist(),
+                "theta_lo": self.theta_lo.tolist(), "theta_hi": self.theta_hi.tolist(),
+                "details": self.details}
+
+
+def _boxes(z_lo: Any, z_hi: Any, theta_lo: Any, theta_hi: Any | None
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    zl, zh = np.asarray(z_lo, float).ravel(), np.asarray(z_hi, float).ravel()
+    tl = np.asarray(theta_lo, float).ravel()
+    th = tl.copy() if theta_hi is None else np.asarray(theta_hi, float).ravel()
+    if zl.shape != (4,) or zh.shape != (4,) or np.any(zl > zh):
+        raise ValueError("z_lo, z_hi must be 4 numbers each with z_lo <= z_hi")
+    if tl.shape != th.shape or np.any(tl > th):
+        raise ValueError("theta_lo, theta_hi must have one length with theta_lo <= theta_hi")
+    return zl, zh, tl, th
+
+
+def certify_equilibrium(z_lo: Any, z_hi: Any, theta_lo: Any, theta_hi: Any | None = None
+                        ) -> Certificate:
+    """The Krawczyk test (module docstring) on the state box ``[z_lo, z_hi]`` for every
+    ``theta`` in ``[theta_lo, theta_hi]`` (default: the point ``theta_lo``)."""
+    from .system import theta_family
+
+    zl, zh, tl, th = _boxes(z_lo, z_hi, theta_lo, theta_hi)
+    fj = _fj(theta_family(tl).name)
+    Z = [ball(a, b) for a, b in zip(zl, zh, strict=True)]
+    T = [ball(a, b) for a, b in zip(tl, th, strict=True)]
+    m = 0.5 * (zl + zh)
+    fZ, JZ, _ = fj(Z, T)
+    fZ = fZ.ravel()
+    claim = "exactly one equilibrium in the box for every parameter in its box"
+    if any(is_finite(v) and (lower(v) > 0 or upper(v) < 0) for v in fZ):
+        return Certificate("equilibrium", False, claim, zl, zh, tl, th,
+                           {"no_zero": True, "reason": "f over the box excludes 0"})
+    # f(m, Theta) in the mean-value form in the parameters, f(m, c) + f_theta(m, Theta)
+    # (Theta - c), intersected with its direct enclosure (both are enclosures)
+    c = 0.5 * (tl + th)
+    Mb = [ball(v) for v in m]
+    fc, _, _ = fj(Mb, [ball(v) for v in c])
+    fmd, _, Jt = fj(Mb, T)
+    dT = np.array([T[k] - ball(c[k]) for k in range(len(T))], dtype=object)
+    fmv = fc.ravel() + Jt.dot(dT)
+    fm = np.array([a.intersection(b) if a.overlaps(b) else a
+                   for a, b in zip(fmv, fmd.ravel(), strict=True)], dtype=object)
+    from .system import system_functions
+
+    A = np.asarray(system_functions(theta_family(tl).name)["FJ"](m, c)[1], float)
+    try:
+        Y = np.linalg.inv(A)
+    except np.linalg.LinAlgError:
+        return Certificate("equilibrium", False, claim, zl, zh, tl, th,
+                           {"reason": "singular Jacobian at the centre"})
+    Yb = np.array([[ball(float(y)) for y in row] for row in Y], dtype=object)
+    eye = np.array([[ball(1.0 if i == j else 0.0) for j in range(4)] for i in range(4)],
+                   dtype=object)
+    D = np.array([Z[i] - ball(m[i]) for i in range(4)], dtype=object)
+    K = np.array([ball(v) for v in m], dtype=object) - Yb.dot(fm) + \
+        (eye - Yb.dot(JZ)).dot(D)
+    k_lo = np.array([lower(k) for k in K])
+    k_hi = np.array([upper(k) for k in K])
+    finite = all(is_finite(k) for k in K)
+    inside = finite and bool(np.all(k_lo > zl) and np.all(k_hi < zh))
+    disjoint = finite and bool(np.any(k_hi < zl) or np.any(k_lo > zh))
+    det = {"krawczyk_lo": k_lo.tolist(), "krawczyk_hi": k_hi.tolist()}
+    if disjoint:
+        det.update(no_zero=True, reason="the Krawczyk image misses the box")
+    elif not inside:
+        det["reason"] = ("the Krawczyk image is not inside the box" if finite else
+                         "an enclosure is unbounded (a division by a ball holding 0)")
+    return Certificate("equilibrium", inside, claim, zl, zh, tl, th, det)
+
+
+def hurwitz_margins(J: np.ndarray) -> list[Any]:
+    """Balls of the Routh-Hurwitz quantities ``(a1, a3, a4, a1 a2 - a3,
+    a1 a2 a3 - a3^2 - a1^2 a4)`` of the 4 x 4 ball matrix ``J``'s characteristic
+    polynomial (all > 0: Hurwitz)."""
+    idx = range(4)
+
+    def minor(rows: tuple[int, ...]) -> Any:  # a principal minor
+        return _det(np.array([[J[i, j] for j in rows] for i in rows], dtype=object))
+
+    from itertools import combinations
+
+    s1 = sum((J[i, i] for i in idx), ball(0.0))
+    s2 = sum((minor(c) for c in combinations(idx, 2)), ball(0.0))
+    s3 = sum((minor(c) for c in combinations(idx, 3)), ball(0.0))
+    s4 = minor(tuple(idx))
+    a1, a2, a3, a4 = -s1, s2, -s3, s4
+    return [a1, a3, a4, a1 * a2 - a3, a1 * a2 * a3 - a3 * a3 - a1 * a1 * a4]
+
+
+def _det(M: np.ndarray) -> Any:
+    n = M.shape[0]
+    if n == 1:
+        return M[0, 0]
+    if n == 2:
+        return M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]
+    total = ball(0.0)
+    for k in range(n):
+        sub = np.delete(np.delete(M, 0, axis=0), k, axis=1)
+        total = total + ((-1) ** k) * M[0, k] * _det(sub)
+    return total
+
+
+def certify_stable(z_lo: Any, z_hi: Any, theta_lo: Any, theta_hi: Any | None = None
+                   ) -> Certificate:
+    """The Routh-Hurwitz test (module docstring) of the Jacobian over the boxes."""
+    from .system import theta_family
+
+    zl, zh, tl, th = _boxes(z_lo, z_hi, theta_lo, theta_hi)
+    Z = [ball(a, b) for a, b in zip(zl, zh, strict=True)]
+    T = [ball(a, b) for a, b in zip(tl, th, strict=True)]
+    _, JZ, _ = _fj(theta_family(tl).name)(Z, T)
+    marg = hurwitz_margins(JZ)
+    lows = [lower(v) if is_finite(v) else -np.inf for v in marg]
+    ok = all(v > 0 for v in lows)
+    return Certificate("stability", ok, "every Jacobian over the boxes is Hurwitz (all "
+                       "eigenvalues in the open left half-plane)", zl, zh, tl, th,
+                       {"hurwitz_lower_bounds": lows})
+
+
+def certify_box(z_lo: Any, z_hi: Any, theta_lo: Any, theta_hi: Any | None = None
+                ) -> Certificate:
+    """Both: for every parameter in the box exactly one equilibrium in the state box, and
+    it is stable."""
+    e = certify_equilibrium(z_lo, z_hi, theta_lo, theta_hi)
+    s = certify_stable(z_lo, z_hi, theta_lo, theta_hi)
+    return Certificate("stable_equilibrium", e.proven and s.proven,
+                       "exactly one equilibrium in the state box for every parameter in "
+                       "its box, and it is asymptotically stable", e.z_lo, e.z_hi,
+                       e.theta_lo, e.theta_hi, {"equilibrium": e.details,
+                                                "stability": s.details})

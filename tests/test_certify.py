@@ -1,0 +1,85 @@
+"""Interval certificates of equilibria and their stability (issue 26, first pieces), with
+the issue's negative controls: a box holding two equilibria, a box without one, and an
+unstable equilibrium beside the boundary must each fail to certify."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("flint")
+
+from vehstab.region import find_equilibria, first_loss, theta_vector  # noqa: E402
+from vehstab.region.certify import (  # noqa: E402
+    certify_box,
+    certify_equilibrium,
+    certify_stable,
+)
+from vehstab.region.system import system_functions  # noqa: E402
+
+S = np.array([1.0, 0.1, 10.0, 10.0])  # the states' scales: m/s, rad/s, rad/s, rad/s
+
+
+@pytest.fixture(scope="module")
+def turn():
+    th = theta_vector(30.0, 0.01, 300.0)
+    eqs = find_equilibria(30.0, 0.01, 300.0)
+    return th, eqs
+
+
+def test_a_stable_turn_is_certified_and_a_box_of_inputs_too(turn) -> None:
+    th, eqs = turn
+    e = next(x for x in eqs if x.stable)
+    c = certify_box(e.z - 1e-3 * S, e.z + 1e-3 * S, th)
+    assert c.proven and c.kind == "stable_equilibrium"
+    # the Krawczyk image lies strictly inside the box, and holds the float solution
+    lo, hi = (np.array(c.details["equilibrium"][k]) for k in ("krawczyk_lo", "krawczyk_hi"))
+    assert np.all(lo > e.z - 1e-3 * S) and np.all(hi < e.z + 1e-3 * S)
+    assert np.all(lo <= e.z) and np.all(e.z <= hi)
+    # every steering within 1e-5 rad and torque within 0.5 N m of the point: the state box
+    # sized from the equilibrium's sensitivity (exact Jacobians), three times over
+    _, fz, ft = (np.asarray(a, float) for a in system_functions()["FJ"](e.z, th))
+    sens = np.abs(np.linalg.solve(fz, ft[:, 1:3]))
+    rad = 3 * (sens[:, 0] * 1e-5 + sens[:, 1] * 0.5) + 1e-5 * S
+    tl, th_ = th.copy(), th.copy()
+    tl[1:3] -= (1e-5, 0.5)
+    th_[1:3] += (1e-5, 0.5)
+    assert certify_box(e.z - rad, e.z + rad, tl, th_).proven
+
+
+def test_negative_controls(turn) -> None:
+    th, eqs = turn
+    e = next(x for x in eqs if x.stable)
+    saddle = eqs[0]
+    assert not saddle.stable
+    # a box holding two equilibria (the turn and a saddle): uniqueness cannot be proven
+    lo = np.minimum(saddle.z, e.z) - 0.01 * S
+    hi = np.maximum(saddle.z, e.z) + 0.01 * S
+    assert not certify_equilibrium(lo, hi, th).proven
+    # a box beside the turn holding none: not certified, and proven empty
+    c = certify_equilibrium(e.z + 0.05 * S, e.z + 0.06 * S, th)
+    assert not c.proven and c.details.get("no_zero")
+    # the saddle is certified an equilibrium, but not stable
+    assert certify_equilibrium(saddle.z - 1e-4 * S, saddle.z + 1e-4 * S, th).proven
+    assert not certify_stable(saddle.z - 1e-4 * S, saddle.z + 1e-4 * S, th).proven
+    # just past the region's boundary (the fold at Tb = 300 N m): the unstable partner of
+    # the turn, a hair inside, fails the stability test; the turn itself passes
+    fl, _ = first_loss(30.0, 300.0)
+    d = fl.delta - 2e-5
+    th2 = theta_vector(30.0, d, 300.0)
+    near = sorted(find_equilibria(30.0, d, 300.0), key=lambda x: np.linalg.norm(
+        (x.z - fl.z) / S))[:2]
+    assert {x.stable for x in near} == {True, False}
+    for x in near:
+        r = 1e-6 * S
+        assert certify_equilibrium(x.z - r, x.z + r, th2).proven
+        assert certify_stable(x.z - r, x.z + r, th2).proven is bool(x.stable)
+
+
+def test_commonroad_turn_is_certified() -> None:
+    from vehstab.models.commonroad import commonroad_vehicle
+
+    v = commonroad_vehicle("commonroad-2")
+    th = theta_vector(30.0, 0.005, 300.0, v)
+    e = next(x for x in find_equilibria(30.0, 0.005, 300.0, v) if x.stable)
+    assert certify_box(e.z - 1e-4 * S, e.z + 1e-4 * S, th).proven
