@@ -20,7 +20,13 @@ Built on :mod:`vehstab.region.interval` (python-flint's ``arb`` balls, outward r
   proven on the hull of both sides, which only makes the test harder to pass).
 
 Together (:func:`certify_box`): every input of the box has exactly one equilibrium in
-``Z``, and it is stable. Results are :class:`Certificate` objects with what was proven.
+``Z``, and it is stable. :func:`certify_curve_point` runs the same Krawczyk test on the
+augmented fold (or Hopf) system ``(f(z; delta, Tb) = 0, det f_z = 0)`` (Hopf: the
+bialternate product's determinant) in ``x = (z, delta)`` at a fixed ``Tb``: a proof that
+the box holds exactly one fold (Hopf) point, i.e. one boundary point of that kind. Near a
+cusp or a Bogdanov-Takens point the augmented system is singular and the test fails by
+construction: those are the exclusion zones. Results are :class:`Certificate` objects with
+what was proven.
 """
 
 from __future__ import annotations
@@ -34,7 +40,7 @@ import numpy as np
 from .interval import IntervalFunction, ball, is_finite, lower, upper
 
 __all__ = ["Certificate", "certify_equilibrium", "certify_stable", "certify_box",
-           "hurwitz_margins"]
+           "hurwitz_margins", "certify_curve_point"]
 
 
 @cache
@@ -91,6 +97,86 @@ def _boxes(z_lo: Any, z_hi: Any, theta_lo: Any, theta_hi: Any | None
     if tl.shape != th.shape or np.any(tl > th):
         raise ValueError("theta_lo, theta_hi must have one length with theta_lo <= theta_hi")
     return zl, zh, tl, th
+
+
+def _krawczyk(fj: Any, fjd: Any, lo: np.ndarray, hi: np.ndarray, args: list[Any]
+              ) -> tuple[bool, bool, dict[str, Any]]:
+    """The Krawczyk test of ``g(x) = 0`` on the box ``[lo, hi]``: ``fj(X, *args) -> (g,
+    g_x)`` in balls, ``fjd(m) -> g_x`` in floats at the centre. Returns ``(unique zero
+    proven, no zero proven, details)`` (the parameters' spread enters through ``args``)."""
+    n = lo.size
+    X = [ball(a, b) for a, b in zip(lo, hi, strict=True)]
+    gX, JX = fj(X, *args)[:2]
+    gX = gX.ravel()
+    if any(is_finite(v) and (lower(v) > 0 or upper(v) < 0) for v in gX):
+        return False, True, {"no_zero": True, "reason": "g over the box excludes 0"}
+    m = 0.5 * (lo + hi)
+    gm = fj([ball(v) for v in m], *args)[0].ravel()
+    try:
+        Y = np.linalg.inv(np.asarray(fjd(m), float))
+    except np.linalg.LinAlgError:
+        return False, False, {"reason": "singular Jacobian at the centre"}
+    Yb = np.array([[ball(float(y)) for y in row] for row in Y], dtype=object)
+    eye = np.array([[ball(1.0 if i == j else 0.0) for j in range(n)] for i in range(n)],
+                   dtype=object)
+    D = np.array([X[i] - ball(m[i]) for i in range(n)], dtype=object)
+    K = np.array([ball(v) for v in m], dtype=object) - Yb.dot(gm) + (eye - Yb.dot(JX)).dot(D)
+    k_lo = np.array([lower(k) for k in K])
+    k_hi = np.array([upper(k) for k in K])
+    finite = all(is_finite(k) for k in K)
+    inside = finite and bool(np.all(k_lo > lo) and np.all(k_hi < hi))
+    disjoint = finite and bool(np.any(k_hi < lo) or np.any(k_lo > hi))
+    det: dict[str, Any] = {"krawczyk_lo": k_lo.tolist(), "krawczyk_hi": k_hi.tolist()}
+    if disjoint:
+        det.update(no_zero=True, reason="the Krawczyk image misses the box")
+    elif not inside:
+        det["reason"] = ("the Krawczyk image is not inside the box" if finite else
+                         "an enclosure is unbounded (a division by a ball holding 0)")
+    return inside, disjoint, det
+
+
+@cache
+def _curve_fns(kind: str, fam: str) -> tuple[IntervalFunction, Any]:
+    import casadi as ca
+
+    from .curves import curve_function
+    from .system import theta_index
+
+    G = curve_function(kind, theta_index("delta", fam), theta_index("Tb", fam), fam)
+    x = ca.SX.sym("x", 5)
+    lam = ca.SX.sym("lam")
+    q = ca.SX.sym("q", G.size_in(2)[0])
+    g = G(x, lam, q)
+    GJ = ca.Function(f"{kind}_gj", [x, lam, q], [ca.densify(g), ca.densify(ca.jacobian(g, x))])
+    return IntervalFunction(GJ), GJ
+
+
+def certify_curve_point(kind: str, x_lo: Any, x_hi: Any, Tb: float, theta: Any
+                        ) -> Certificate:
+    """Krawczyk on the augmented ``kind`` (``"fold"`` or ``"hopf"``) system in ``x = (vy,
+    r, wf, wr, delta)`` at the braking torque ``Tb`` [N m], the other entries of ``theta``
+    fixed: proven, the box holds exactly one fold (Hopf) point of the frozen-speed system."""
+    from .system import theta_family
+
+    if kind not in ("fold", "hopf"):
+        raise ValueError(f"kind must be 'fold' or 'hopf', got {kind!r}")
+    lo, hi = np.asarray(x_lo, float).ravel(), np.asarray(x_hi, float).ravel()
+    if lo.shape != (5,) or hi.shape != (5,) or np.any(lo > hi):
+        raise ValueError("x_lo, x_hi must be 5 numbers each (vy, r, wf, wr, delta), lo <= hi")
+    th = np.asarray(theta, float).ravel()
+    fi, GJ = _curve_fns(kind, theta_family(th).name)
+    q = np.r_[th, 1.0]  # (theta, the test's scale): the scale does not move the zero
+    args = [[ball(float(Tb))], [ball(v) for v in q]]
+
+    def fjd(m: np.ndarray) -> np.ndarray:
+        return np.asarray(GJ(m, float(Tb), q)[1], float)
+
+    ok, none, det = _krawczyk(fi, fjd, lo, hi, args)
+    th_box = th.copy()
+    th_box[2] = float(Tb)
+    return Certificate(kind, ok, f"exactly one {kind} point of the frozen-speed system in "
+                       "the box (vy, r, wf, wr, delta) at this Tb", lo[:4], hi[:4], th_box,
+                       th_box, {**det, "delta_lo": float(lo[4]), "delta_hi": float(hi[4])})
 
 
 def certify_equilibrium(z_lo: Any, z_hi: Any, theta_lo: Any, theta_hi: Any | None = None

@@ -83,3 +83,32 @@ def test_commonroad_turn_is_certified() -> None:
     th = theta_vector(30.0, 0.005, 300.0, v)
     e = next(x for x in find_equilibria(30.0, 0.005, 300.0, v) if x.stable)
     assert certify_box(e.z - 1e-4 * S, e.z + 1e-4 * S, th).proven
+
+
+def test_boundary_points_are_certified_folds_and_hopf_points(turn) -> None:
+    """The region's boundary at 30 m/s: the fold at 300 N m and the Hopf point in the
+    Hopf stretch (589 N m) are each proven the one point of their kind in a small box; a
+    box around a regular point of the branch (a stable turn, no fold) is not."""
+    from vehstab.region import stability_region
+    from vehstab.region.certify import certify_curve_point
+
+    S5 = np.r_[S, 0.01]
+    fl, _ = first_loss(30.0, 300.0)
+    x = np.r_[fl.z, fl.delta]
+    c = certify_curve_point("fold", x - 1e-4 * S5, x + 1e-4 * S5, 300.0,
+                            theta_vector(30.0, fl.delta, 300.0))
+    assert c.proven and c.kind == "fold"
+    assert c.details["delta_lo"] < fl.delta < c.details["delta_hi"]
+    hopf = next(sg for sg in stability_region(30.0).segments if sg.kind == "hopf")
+    tb = 0.5 * (hopf.tb_lo + hopf.tb_hi)
+    fh, _ = first_loss(30.0, tb)
+    assert fh.kind == "hopf"
+    xh = np.r_[fh.z, fh.delta]
+    assert certify_curve_point("hopf", xh - 1e-6 * S5, xh + 1e-6 * S5, tb,
+                               theta_vector(30.0, fh.delta, tb)).proven
+    # negative control: a regular equilibrium on the branch, no fold in its box
+    th, eqs = turn
+    e = next(x for x in eqs if x.stable)
+    xr = np.r_[e.z, 0.01]
+    c = certify_curve_point("fold", xr - 1e-4 * S5, xr + 1e-4 * S5, 300.0, th)
+    assert not c.proven and c.details.get("no_zero")
