@@ -294,3 +294,111 @@ def certify_box(z_lo: Any, z_hi: Any, theta_lo: Any, theta_hi: Any | None = None
                        "its box, and it is asymptotically stable", e.z_lo, e.z_hi,
                        e.theta_lo, e.theta_hi, {"equilibrium": e.details,
                                                 "stability": s.details})
+
+
+# ----------------------------------------------------------------------------- the boundary
+#: Half-widths tried for a boundary point's box, in units of the states' and the steering's
+#: scales (vy 1 m/s, r 0.1 rad/s, wheels 10 rad/s, delta 0.01 rad): the first that proves.
+BOX_WIDTHS = (1e-6, 1e-8, 1e-10)
+_X_SCALE = np.array([1.0, 0.1, 10.0, 10.0, 0.01])
+_SCHEMA = "vehstab.certificate/1"
+
+
+def model_hash(theta: Any) -> str:
+    """SHA-256 of what a certificate is about: the frozen-speed system's CasADi Function (its
+    serialisation), the full parameter vector ``theta`` and CasADi's version."""
+    import hashlib
+
+    import casadi as ca
+
+    from .system import system_functions, theta_family
+
+    th = np.asarray(theta, float).ravel()
+    fam = theta_family(th).name
+    blob = "|".join([_SCHEMA, fam, ca.__version__, system_functions(fam)["F"].serialize(),
+                     ",".join(repr(float(v)) for v in th)])
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def certify_boundary(region: Any, vehicle: Any = None, *, stride: int = 1
+                     ) -> dict[str, Any]:
+    """Certify the fold and Hopf points of ``region``'s boundary on its traced curves
+    (every ``stride``-th point of a curve where it is the region's boundary, within 1e-6
+    rad of ``delta_max``): each in the smallest box of
+    :data:`BOX_WIDTHS` that proves it the one point of its kind; a point none proves is
+    listed as failed, with its distance to the curve's nearest cusp or Bogdanov-Takens
+    point (where the augmented system is singular: the exclusion zones). Returns the
+    certificate as plain data (:func:`check_certificate` re-proves it)."""
+    from vehstab.models.family import vehicle_arg
+
+    from . import interval
+    from .system import theta_vector
+
+    vehicle = vehicle_arg(vehicle)
+    vx = float(region.vx)
+    boxes = []
+    for ci, c in enumerate(region.curves):
+        kind = "hopf" if c.kind == "hopf" else "fold"
+        codim2 = [(float(sp.value), float(sp.z[4])) for sp in c.special_points
+                  if sp.kind in ("cusp", "bogdanov_takens")]
+        # the curve's points on the region's own boundary (a traced curve goes on past it,
+        # where it bounds the stability of other equilibria)
+        dm = np.asarray(region.delta_max(c.Tb), float)
+        on = np.asarray(c.on_boundary, bool) & (np.abs(np.abs(c.delta) - dm) <= 1e-6)
+        idx = np.flatnonzero(on)[::max(int(stride), 1)]
+        for i in idx:
+            tb, d = float(c.Tb[i]), float(c.delta[i])
+            x = np.r_[c.z[i], d]
+            th = theta_vector(vx, d, tb, vehicle)
+            got = None
+            for w in BOX_WIDTHS:
+                cert = certify_curve_point(kind, x - w * _X_SCALE, x + w * _X_SCALE, tb, th)
+                if cert.proven:
+                    got = (w, cert)
+                    break
+            near = min((np.hypot((tb - a) / 100.0, (d - b) / 0.01) for a, b in codim2),
+                       default=float("inf"))
+            boxes.append({"curve": ci, "kind": kind, "Tb": tb,
+                          "x_lo": (x - (got[0] if got else BOX_WIDTHS[0]) * _X_SCALE).tolist(),
+                          "x_hi": (x + (got[0] if got else BOX_WIDTHS[0]) * _X_SCALE).tolist(),
+                          "proven": got is not None,
+                          "claim": f"exactly one {kind} point in the box at this Tb",
+                          "codim2_distance": float(near)})
+    th0 = theta_vector(vx, 0.0, 0.0, vehicle)
+    n_ok = sum(b["proven"] for b in boxes)
+    return {"schema": _SCHEMA, "vx": vx, "vehicle": vehicle.to_dict(),
+            "model_hash": model_hash(th0), "library": "python-flint",
+            "library_version": interval.flint_version(), "boxes": boxes,
+            "proven": n_ok, "failed": len(boxes) - n_ok}
+
+
+def check_certificate(cert: dict[str, Any]) -> dict[str, Any]:
+    """Re-check a certificate from scratch: rebuild the model from the vehicle it names,
+    compare the model hash, and re-prove every box it claims proven (trusting nothing in
+    the file but the boxes themselves). Returns ``{"ok", "hash_ok", "reproven",
+    "failed": [indices], "message"}``."""
+    from vehstab.models.family import vehicle_from_dict
+
+    from .system import theta_vector
+
+    if cert.get("schema") != _SCHEMA:
+        raise ValueError(f"not a vehstab certificate (schema {cert.get('schema')!r})")
+    vehicle = vehicle_from_dict(cert["vehicle"])
+    vx = float(cert["vx"])
+    hash_ok = model_hash(theta_vector(vx, 0.0, 0.0, vehicle)) == cert["model_hash"]
+    failed, n = [], 0
+    for k, b in enumerate(cert["boxes"]):
+        if not b.get("proven"):
+            continue
+        n += 1
+        lo, hi = np.asarray(b["x_lo"], float), np.asarray(b["x_hi"], float)
+        d = 0.5 * (lo[4] + hi[4])
+        th = theta_vector(vx, d, float(b["Tb"]), vehicle)
+        if not certify_curve_point(b["kind"], lo, hi, float(b["Tb"]), th).proven:
+            failed.append(k)
+    ok = hash_ok and not failed
+    msg = ("every box re-proven" if ok else
+           "the model or its parameters differ from the certificate's" if not hash_ok else
+           f"{len(failed)} of {n} boxes not re-proven")
+    return {"ok": ok, "hash_ok": hash_ok, "reproven": n - len(failed), "failed": failed,
+            "message": msg}

@@ -112,3 +112,41 @@ def test_boundary_points_are_certified_folds_and_hopf_points(turn) -> None:
     xr = np.r_[e.z, 0.01]
     c = certify_curve_point("fold", xr - 1e-4 * S5, xr + 1e-4 * S5, 300.0, th)
     assert not c.proven and c.details.get("no_zero")
+
+
+def test_cli_certifies_the_boundary_and_checks_it_from_scratch(tmp_path, capsys) -> None:
+    """``vehstab certify`` proves the region's boundary points at 30 m/s; ``--check``
+    re-proves them; a certificate whose vehicle was changed, or whose box was moved off
+    its fold, is refused (exit 1)."""
+    import json
+
+    from vehstab.cli import main
+    from vehstab.region import stability_region
+
+    out = tmp_path / "c"
+    assert main(["certify", "--vx", "30", "--stride", "4", "--out", str(out), "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["library"] == "python-flint" and s["proven"] >= 60 and s["failed"] <= 1
+    data = json.loads((out / "certificate.json").read_text())
+    cert = data["certificate"]
+    # every proven box sits on the region's boundary: its delta is delta_max at its Tb
+    r = stability_region(30.0)
+    for b in cert["boxes"]:
+        if b["proven"]:
+            d = 0.5 * (b["x_lo"][4] + b["x_hi"][4])
+            assert abs(abs(d) - float(r.delta_max(b["Tb"]))) <= 1e-6
+    assert main(["certify", "--check", str(out / "certificate.json")]) == 0
+    capsys.readouterr()
+    bad = json.loads(json.dumps(data))
+    bad["certificate"]["vehicle"]["mu"] = 0.9
+    (tmp_path / "bad.json").write_text(json.dumps(bad))
+    assert main(["certify", "--check", str(tmp_path / "bad.json")]) == 1
+    assert "DIFFERS" in capsys.readouterr().out
+    moved = json.loads(json.dumps(data))
+    b = next(b for b in moved["certificate"]["boxes"] if b["proven"])
+    w = b["x_hi"][4] - b["x_lo"][4]
+    b["x_lo"][4] += 2 * w  # the box beside its fold: no fold in it
+    b["x_hi"][4] += 2 * w
+    (tmp_path / "moved.json").write_text(json.dumps(moved))
+    assert main(["certify", "--check", str(tmp_path / "moved.json")]) == 1
+    assert "1 of" in capsys.readouterr().out

@@ -70,7 +70,7 @@ def output_dir(args: argparse.Namespace) -> Any:
 
 #: Commands that take a vehicle of either family (``--vehicle commonroad-N``).
 FAMILY_COMMANDS = ("params", "simulate", "equilibria", "bifurcation", "region", "sweep",
-                   "phase", "basin", "mpc", "verify", "paper")
+                   "phase", "basin", "mpc", "verify", "paper", "certify")
 #: The built-in vehicles of ``--vehicle``.
 VEHICLE_NAMES = ("paper", "commonroad-1", "commonroad-2", "commonroad-3")
 

@@ -54,6 +54,7 @@ def _commands() -> list[Callable[[Any], None]]:
     """Every subcommand, each defined in its own module."""
     from vehstab import (
         _cli_basin,
+        _cli_certify,
         _cli_model,
         _cli_mpc,
         _cli_paper,
@@ -62,7 +63,8 @@ def _commands() -> list[Callable[[Any], None]]:
     )
 
     return [*_cli_model.COMMANDS, *_cli_region.COMMANDS, *_cli_basin.COMMANDS,
-            *_cli_verify.COMMANDS, *_cli_mpc.COMMANDS, *_cli_paper.COMMANDS]
+            *_cli_verify.COMMANDS, *_cli_mpc.COMMANDS, *_cli_paper.COMMANDS,
+            *_cli_certify.COMMANDS]
 
 
 def main(argv: Sequence[str] | None = None) -> int:
