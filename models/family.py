@@ -35,7 +35,7 @@ from .dynamics import ModelForm, VehicleModel, build_model
 from .parameters import Vehicle, paper_vehicle, param_names
 
 __all__ = ["ModelFamily", "family", "vehicle_model", "family_of", "is_vehicle", "FAMILIES",
-           "vehicle_arg", "vehicle_from_dict", "family_of_p",
+           "vehicle_arg", "vehicle_from_dict", "family_of_p", "function_suffix",
            "X_NAMES", "X_UNITS", "U_NAMES", "U_UNITS", "VEHICLE_PROPERTIES"]
 
 #: The states every family has, in vector order, and their units.
@@ -268,6 +268,13 @@ def vehicle_from_dict(d: Any) -> Any:
     """A vehicle of either family from its ``to_dict`` (the ``family`` key, default
     ``"paper"``)."""
     return family(dict(d).get("family", "paper")).from_dict(d)
+
+
+def function_suffix(fam: str) -> str:
+    """The suffix of a family's CasADi Function names: empty for the paper's car (its
+    names as they were), ``"_commonroad_std"`` for CommonRoad's (CasADi names allow
+    ``[A-Za-z0-9_]`` only)."""
+    return "" if fam == "paper" else "_" + fam.replace("-", "_")
 
 
 def vehicle_arg(vehicle: Any, name: str = "vehicle") -> Any:

@@ -23,6 +23,7 @@ import casadi as ca
 
 from vehstab.models import ModelForm
 from vehstab.models.family import family
+from vehstab.models.family import function_suffix as _tag
 
 __all__ = ["substeps", "rk4_step", "rk4_substeps", "actuated_rk4_step", "collocation_step",
            "discrete_step",
@@ -47,10 +48,6 @@ def substeps(h: float, vx: float, safety: float = 2.0, wheel_rate: float = WHEEL
     while n < need:
         n *= 2
     return n
-
-
-def _tag(fam: str) -> str:
-    return "" if fam == "paper" else "_" + fam.replace("-", "_")
 
 
 @cache

@@ -49,7 +49,7 @@ import numpy as np
 
 from vehstab.core.settings import check_keys, typed
 from vehstab.models import Vehicle
-from vehstab.models.family import family, vehicle_arg
+from vehstab.models.family import family, function_suffix, vehicle_arg
 from vehstab.models.sensors import SensorSettings, specific_forces
 
 from .discretize import rk4_substeps, substeps
@@ -210,8 +210,7 @@ def _step_function(dt: float, n_sub: int, sensors: tuple[float, ...], q: tuple[f
     IKH = ca.DM.eye(7) - K @ H
     Pn = IKH @ Pp @ IKH.T + K @ R @ K.T
     Pn = 0.5 * (Pn + Pn.T)
-    tag = "" if fam == "paper" else "_" + fam.replace("-", "_")
-    return ca.Function(f"ekf_step_{n_sub}{tag}", [z, P, u, un, y, p], [zn, Pn, nu],
+    return ca.Function(f"ekf_step_{n_sub}{function_suffix(fam)}", [z, P, u, un, y, p], [zn, Pn, nu],
                        ["z", "P", "u", "u_now", "y", "p"], ["z_next", "P_next", "innovation"])
 
 

@@ -13,6 +13,7 @@ from functools import cache
 import casadi as ca
 import numpy as np
 
+from vehstab.models.family import function_suffix
 from vehstab.models.fastcall import FastFunction, per_thread_cache
 
 from .system import p_family, system_functions
@@ -34,7 +35,7 @@ def _fns(fam: str = "paper") -> tuple[ca.Function, ca.Function, ca.Function]:
     t3 = ca.SX.sym("t3", 3)
     pv = ca.SX.sym("pv", n_th - 3)
     f, fz, fth = fns["FJ"](z, ca.vertcat(t3, pv))
-    tag = "" if fam == "paper" else "_" + fam.replace("-", "_")
+    tag = function_suffix(fam)
     return (ca.Function("F_b" + tag, [z, t3, pv], [f]),
             ca.Function("FZ_b" + tag, [z, t3, pv], [f, ca.reshape(fz, 16, 1)]),
             ca.Function("FZT_b" + tag, [z, t3, pv], [f, ca.reshape(fz, 16, 1),

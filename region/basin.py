@@ -60,7 +60,7 @@ import numpy as np
 from vehstab.core.settings import check_fields, check_keys, typed
 from vehstab.core.status import Status
 from vehstab.models import Vehicle
-from vehstab.models.family import vehicle_arg
+from vehstab.models.family import function_suffix, vehicle_arg
 
 from .equilibria import (
     Equilibrium,
@@ -231,8 +231,8 @@ def _chunk_function(n_sub: int, batch: int = 64, fam: str = "paper") -> Any:
         x = x + hs / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
         x = ca.vertcat(x[0], x[1], ca.fmax(x[2], 0), ca.fmax(x[3], 0))
         m = ca.fmax(m, ca.fabs(x[0]))
-    tag = "" if fam == "paper" else "_" + fam.replace("-", "_")
-    one = ca.Function(f"basin_chunk_{n_sub}{tag}", [z, ca.vertcat(th, dt)], [ca.vertcat(x, m)])
+    one = ca.Function(f"basin_chunk_{n_sub}{function_suffix(fam)}", [z, ca.vertcat(th, dt)],
+                      [ca.vertcat(x, m)])
     fn = one.map(batch)
     return compile_function(fn) if have_compiler() else fn
 

@@ -22,7 +22,7 @@ import numpy as np
 from vehstab.core.settings import typed
 from vehstab.core.status import Status
 from vehstab.models import Vehicle
-from vehstab.models.family import vehicle_arg
+from vehstab.models.family import function_suffix, vehicle_arg
 
 from .continuation import (
     Branch,
@@ -61,8 +61,8 @@ def _param_function(k: int, fam: str = "paper") -> ca.Function:
     q = ca.SX.sym("q", len(names))
     th = ca.vertcat(q[:k], lam, q[k + 1:]) if k + 1 < len(names) else ca.vertcat(q[:k], lam)
     # CasADi names allow [A-Za-z0-9_] only: "front.Dy" -> "F_front_Dy"
-    tag = "" if fam == "paper" else fam.replace("-", "_") + "_"
-    return ca.Function("F_" + tag + names[k].replace(".", "_"), [z, lam, q], [F(z, th)])
+    return ca.Function("F_" + names[k].replace(".", "_") + function_suffix(fam), [z, lam, q],
+                       [F(z, th)])
 
 
 _PROBLEMS: dict[tuple[int, int, tuple[float, ...]], ContinuationProblem] = {}

@@ -99,11 +99,13 @@ def _boxes(z_lo: Any, z_hi: Any, theta_lo: Any, theta_hi: Any | None
     return zl, zh, tl, th
 
 
-def _krawczyk(fj: Any, fjd: Any, lo: np.ndarray, hi: np.ndarray, args: list[Any]
-              ) -> tuple[bool, bool, dict[str, Any]]:
+def _krawczyk(fj: Any, fjd: Any, lo: np.ndarray, hi: np.ndarray, args: list[Any],
+              centre: Any = None) -> tuple[bool, bool, dict[str, Any]]:
     """The Krawczyk test of ``g(x) = 0`` on the box ``[lo, hi]``: ``fj(X, *args) -> (g,
-    g_x)`` in balls, ``fjd(m) -> g_x`` in floats at the centre. Returns ``(unique zero
-    proven, no zero proven, details)`` (the parameters' spread enters through ``args``)."""
+    g_x, ...)`` in balls, ``fjd(m) -> g_x`` in floats at the centre ``m``, ``centre(m)``
+    (default ``g`` at the point ``m``) the enclosure of ``g(m)`` over the parameters.
+    Returns ``(unique zero proven, no zero proven, details)`` (the parameters' spread
+    enters through ``args``)."""
     n = lo.size
     X = [ball(a, b) for a, b in zip(lo, hi, strict=True)]
     gX, JX = fj(X, *args)[:2]
@@ -111,7 +113,7 @@ def _krawczyk(fj: Any, fjd: Any, lo: np.ndarray, hi: np.ndarray, args: list[Any]
     if any(is_finite(v) and (lower(v) > 0 or upper(v) < 0) for v in gX):
         return False, True, {"no_zero": True, "reason": "g over the box excludes 0"}
     m = 0.5 * (lo + hi)
-    gm = fj([ball(v) for v in m], *args)[0].ravel()
+    gm = fj([ball(v) for v in m], *args)[0].ravel() if centre is None else centre(m)
     try:
         Y = np.linalg.inv(np.asarray(fjd(m), float))
     except np.linalg.LinAlgError:
@@ -183,55 +185,31 @@ def certify_equilibrium(z_lo: Any, z_hi: Any, theta_lo: Any, theta_hi: Any | Non
                         ) -> Certificate:
     """The Krawczyk test (module docstring) on the state box ``[z_lo, z_hi]`` for every
     ``theta`` in ``[theta_lo, theta_hi]`` (default: the point ``theta_lo``)."""
-    from .system import theta_family
+    from .system import system_functions, theta_family
 
     zl, zh, tl, th = _boxes(z_lo, z_hi, theta_lo, theta_hi)
-    fj = _fj(theta_family(tl).name)
-    Z = [ball(a, b) for a, b in zip(zl, zh, strict=True)]
+    fam = theta_family(tl).name
+    fj = _fj(fam)
     T = [ball(a, b) for a, b in zip(tl, th, strict=True)]
-    m = 0.5 * (zl + zh)
-    fZ, JZ, _ = fj(Z, T)
-    fZ = fZ.ravel()
-    claim = "exactly one equilibrium in the box for every parameter in its box"
-    if any(is_finite(v) and (lower(v) > 0 or upper(v) < 0) for v in fZ):
-        return Certificate("equilibrium", False, claim, zl, zh, tl, th,
-                           {"no_zero": True, "reason": "f over the box excludes 0"})
-    # f(m, Theta) in the mean-value form in the parameters, f(m, c) + f_theta(m, Theta)
-    # (Theta - c), intersected with its direct enclosure (both are enclosures)
     c = 0.5 * (tl + th)
-    Mb = [ball(v) for v in m]
-    fc, _, _ = fj(Mb, [ball(v) for v in c])
-    fmd, _, Jt = fj(Mb, T)
-    dT = np.array([T[k] - ball(c[k]) for k in range(len(T))], dtype=object)
-    fmv = fc.ravel() + Jt.dot(dT)
-    fm = np.array([a.intersection(b) if a.overlaps(b) else a
-                   for a, b in zip(fmv, fmd.ravel(), strict=True)], dtype=object)
-    from .system import system_functions
 
-    A = np.asarray(system_functions(theta_family(tl).name)["FJ"](m, c)[1], float)
-    try:
-        Y = np.linalg.inv(A)
-    except np.linalg.LinAlgError:
-        return Certificate("equilibrium", False, claim, zl, zh, tl, th,
-                           {"reason": "singular Jacobian at the centre"})
-    Yb = np.array([[ball(float(y)) for y in row] for row in Y], dtype=object)
-    eye = np.array([[ball(1.0 if i == j else 0.0) for j in range(4)] for i in range(4)],
-                   dtype=object)
-    D = np.array([Z[i] - ball(m[i]) for i in range(4)], dtype=object)
-    K = np.array([ball(v) for v in m], dtype=object) - Yb.dot(fm) + \
-        (eye - Yb.dot(JZ)).dot(D)
-    k_lo = np.array([lower(k) for k in K])
-    k_hi = np.array([upper(k) for k in K])
-    finite = all(is_finite(k) for k in K)
-    inside = finite and bool(np.all(k_lo > zl) and np.all(k_hi < zh))
-    disjoint = finite and bool(np.any(k_hi < zl) or np.any(k_lo > zh))
-    det = {"krawczyk_lo": k_lo.tolist(), "krawczyk_hi": k_hi.tolist()}
-    if disjoint:
-        det.update(no_zero=True, reason="the Krawczyk image misses the box")
-    elif not inside:
-        det["reason"] = ("the Krawczyk image is not inside the box" if finite else
-                         "an enclosure is unbounded (a division by a ball holding 0)")
-    return Certificate("equilibrium", inside, claim, zl, zh, tl, th, det)
+    def centre(m: np.ndarray) -> np.ndarray:
+        # f(m, Theta) in the mean-value form in the parameters, f(m, c) + f_theta(m, Theta)
+        # (Theta - c), intersected with its direct enclosure (both are enclosures)
+        Mb = [ball(v) for v in m]
+        fc = fj(Mb, [ball(v) for v in c])[0].ravel()
+        fmd, _, Jt = fj(Mb, T)
+        dT = np.array([T[k] - ball(c[k]) for k in range(len(T))], dtype=object)
+        fmv = fc + Jt.dot(dT)
+        return np.array([a.intersection(b) if a.overlaps(b) else a
+                         for a, b in zip(fmv, fmd.ravel(), strict=True)], dtype=object)
+
+    def fjd(m: np.ndarray) -> np.ndarray:
+        return np.asarray(system_functions(fam)["FJ"](m, c)[1], float)
+
+    ok, _, det = _krawczyk(fj, fjd, zl, zh, [T], centre)
+    return Certificate("equilibrium", ok, "exactly one equilibrium in the box for every "
+                       "parameter in its box", zl, zh, tl, th, det)
 
 
 def hurwitz_margins(J: np.ndarray) -> list[Any]:

@@ -24,6 +24,7 @@ from vehstab.core.linalg import eigvals, eigvals_finite
 from vehstab.core.settings import check_keys, typed
 from vehstab.core.status import Status
 from vehstab.models import Vehicle
+from vehstab.models.family import function_suffix as _tag
 from vehstab.models.family import vehicle_arg
 from vehstab.models.fastcall import FastFunction, per_thread_cache
 
@@ -344,10 +345,6 @@ def fast_system(fam: str = "paper") -> FastSystem:
 def fast_system_of(theta: np.ndarray) -> FastSystem:
     """This thread's :class:`~vehstab.region.system.FastSystem` of ``theta``'s family."""
     return fast_system(theta_family(theta).name)
-
-
-def _tag(fam: str) -> str:
-    return "" if fam == "paper" else "_" + fam.replace("-", "_")
 
 
 @cache

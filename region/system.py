@@ -22,7 +22,14 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from vehstab.models.family import ModelFamily, family, family_of_p, is_vehicle
+from vehstab.models.family import (
+    ModelFamily,
+    family,
+    family_of_p,
+    function_suffix,
+    is_vehicle,
+    vehicle_arg,
+)
 from vehstab.models.fastcall import FastFunction
 
 __all__ = [
@@ -117,13 +124,7 @@ def theta_vector(vx: float, delta: float, Tb: float, vehicle: Any = None) -> np.
         warnings.warn("theta_vector(vehicle, vx, delta, Tb) is deprecated: call "
                       "theta_vector(vx, delta, Tb, vehicle)", DeprecationWarning, stacklevel=2)
         vx, delta, Tb, vehicle = delta, Tb, vehicle, vx  # type: ignore[assignment]
-    if vehicle is None:
-        from vehstab.models import paper_vehicle
-
-        vehicle = paper_vehicle()
-    elif not is_vehicle(vehicle):
-        raise TypeError(f"vehicle must be a vehicle of a known family, got "
-                        f"{type(vehicle).__name__}")
+    vehicle = vehicle_arg(vehicle)
     vx, delta, Tb = float(vx), float(delta), float(Tb)
     if not (0 < vx < math.inf and 0 <= Tb < math.inf and -_HALF_PI < delta < _HALF_PI):
         _check_operating_point(vx, delta, Tb)  # (NaN fails every comparison above)
@@ -172,7 +173,7 @@ def _system_functions(name: str) -> dict[str, ca.Function]:
     p = ca.vertcat(th[3:], th[0])  # the equivalent form takes (vehicle..., vx)
     f = model.f(z, u, p)
     d = ca.densify
-    tag = "" if name == "paper" else "_" + name.replace("-", "_")
+    tag = function_suffix(name)
     F = ca.Function("F_eq" + tag, [z, th], [d(f)], ["z", "theta"], ["f"])
     FJ = ca.Function("FJ_eq" + tag, [z, th], [d(f), d(ca.jacobian(f, z)), d(ca.jacobian(f, th))],
                      ["z", "theta"], ["f", "f_z", "f_theta"])

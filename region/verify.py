@@ -62,8 +62,8 @@ import numpy as np
 
 from vehstab.core.settings import check_fields
 from vehstab.core.status import Status
-from vehstab.models import SimulationSettings, Vehicle, paper_vehicle, simulate
-from vehstab.models.family import family_of, is_vehicle, vehicle_from_dict
+from vehstab.models import SimulationSettings, Vehicle, simulate
+from vehstab.models.family import family_of, vehicle_arg, vehicle_from_dict
 
 from .stability import RegionSettings, StabilityRegion, stability_region
 
@@ -104,14 +104,6 @@ def _forms(vehicle: Any) -> tuple[str, ...]:
 
     return tuple(f for f in FORMS if f != "paper" or ModelForm.PAPER in family(vehicle).forms)
 
-
-def _check_vehicle(vehicle: Any) -> Any:
-    if vehicle is None:
-        return paper_vehicle()
-    if is_vehicle(vehicle):
-        return vehicle
-    raise TypeError(f"vehicle must be a Vehicle or a CommonRoadVehicle, got "
-                    f"{type(vehicle).__name__}")
 
 
 def paper_stable(budget: Any) -> bool:
@@ -250,7 +242,7 @@ def energy_map(vx: float, delta: Sequence[float], Tb: Sequence[float],
                          "'frozen' (the frozen-speed system)")
     if not (np.isfinite(vx) and vx > 1.0):
         raise ValueError(f"vx = {vx!r} m/s is outside the allowed range (1, inf)")
-    vehicle = _check_vehicle(vehicle)
+    vehicle = vehicle_arg(vehicle)
     if form not in _forms(vehicle):
         raise ValueError(f"form = {form!r}: the {family_of(vehicle)} family has no "
                          "inertia-force (paper) system; its maps are 'original' and 'frozen'")
@@ -353,7 +345,7 @@ def verify_region(vx: float, delta: Sequence[float] | None = None,
     ``paper`` map: its ``*_equivalent`` summary entries are None."""
     from vehstab.models.family import family
 
-    vehicle = _check_vehicle(vehicle)
+    vehicle = vehicle_arg(vehicle)
     fam = family(vehicle)
     forms = _forms(vehicle)
     d = np.linspace(0.0, 0.05, 30) if delta is None else np.asarray(delta, float).ravel()

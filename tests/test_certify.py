@@ -47,6 +47,24 @@ def test_a_stable_turn_is_certified_and_a_box_of_inputs_too(turn) -> None:
     assert certify_box(e.z - rad, e.z + rad, tl, th_).proven
 
 
+def test_hurwitz_margins_by_hand() -> None:
+    """diag(-1, -2, -3, -4): (s+1)(s+2)(s+3)(s+4) = s^4 + 10 s^3 + 35 s^2 + 50 s + 24, so
+    a1 = 10, a3 = 50, a4 = 24, a1 a2 - a3 = 300, a1 a2 a3 - a3^2 - a1^2 a4 = 12600; with
+    +1 for -1 the constant term is -24 and the test fails."""
+    from vehstab.region.certify import hurwitz_margins
+    from vehstab.region.interval import ball, lower, upper
+
+    def margins(diag):
+        J = np.array([[ball(diag[i] if i == j else 0.0) for j in range(4)]
+                      for i in range(4)], dtype=object)
+        return [(lower(v), upper(v)) for v in hurwitz_margins(J)]
+
+    for (lo, hi), ref in zip(margins([-1.0, -2.0, -3.0, -4.0]), (10, 50, 24, 300, 12600),
+                             strict=True):
+        assert lo == pytest.approx(ref, abs=1e-9) and hi == pytest.approx(ref, abs=1e-9)
+    assert margins([1.0, -2.0, -3.0, -4.0])[2] == pytest.approx((-24.0, -24.0), abs=1e-9)
+
+
 def test_negative_controls(turn) -> None:
     th, eqs = turn
     e = next(x for x in eqs if x.stable)

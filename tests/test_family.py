@@ -95,6 +95,19 @@ def test_wheel_rate_bounds_the_wheel_eigenvalues(name: str) -> None:
     assert rate > 10 * family("paper").wheel_rate(paper_vehicle())
 
 
+def test_search_box_counts_slip_from_free_rolling() -> None:
+    """``slip_max = 0`` counted from the family's free-rolling slip: CommonRoad's wheel
+    rolls free at kappa = +0.0015 (its tyre's shifts), inside a box with
+    ``rolling_slip = 0.01`` and outside the paper car's (0)."""
+    from vehstab.region.equilibria import SearchBox
+
+    box, z = SearchBox(), np.array([0.0, 0.0, 100.0, 100.0])
+    assert not box.contains(z, np.array([0.0015, 0.001]))
+    assert box.contains(z, np.array([0.0015, 0.001]), rolling_slip=0.01)
+    assert not box.contains(z, np.array([0.011, 0.0]), rolling_slip=0.01)
+    assert family("commonroad-std").rolling_slip == 0.01 and family("paper").rolling_slip == 0
+
+
 def test_commonroad_energy_budget_closes() -> None:
     """The CommonRoad car's powers (its own forces, the torque after its acceleration limit)
     sum to the rate of its kinetic energy, through lock and release and a spin."""
@@ -287,7 +300,15 @@ def test_commonroad_controller_in_closed_loop(cr_bound) -> None:
     m, md = res.metrics, drv.metrics
     assert md["max_sideslip_rad"] >= 0.5 and not md["stable"]  # the driver spins
     assert m["stable"] and m["max_sideslip_rad"] < 0.1
-    assert m["time_outside_plant_region_s"] == 0.0
+    # judged without the controller's table: the exact first loss of stability (fresh
+    # scans of the region's own definition) at the applied inputs, every 0.25 s
+    from vehstab.region import RegionSettings, first_loss
+
+    st_r = RegionSettings(tb_range=(0.0, v.tb_max))
+    for k in range(0, res.t.size - 1, 12):
+        vx, (d, tb) = float(res.x[k, 0]), res.u[k]
+        exact = first_loss(vx, float(tb), v, st_r)[0].delta
+        assert np.isnan(exact) or abs(d) <= exact + 1e-6, (res.t[k], d, exact)
 
 
 def test_commonroad_basin_and_verification() -> None:

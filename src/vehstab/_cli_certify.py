@@ -59,6 +59,11 @@ def _cmd_certify(args: argparse.Namespace) -> int:
         meta = result_metadata(vehicle, command="certify", vx=args.vx, stride=args.stride)
         write_json(out / "certificate.json", {"metadata": meta, "certificate": cert})
         save_figure(_figure(region, cert), out / f"certify_vx{args.vx:g}.png")
+    if cert["proven"] + cert["failed"] == 0:  # nothing to prove is no certificate
+        print(f"vehstab certify: the region at {args.vx:g} m/s has no traced fold or Hopf "
+              "point on its boundary: nothing was certified (certificate.json is empty)",
+              file=sys.stderr)
+        return 1
     summary = {k: cert[k] for k in ("vx", "proven", "failed", "model_hash", "library",
                                     "library_version")}
     if args.json:

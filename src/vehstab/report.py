@@ -223,18 +223,8 @@ def _part_model(w: _Writer, car: Any, st: PaperSettings, executor: Any) -> str:
     for case in (1, 2, 3):
         x0, u = paper_case(case, car)
         run = simulate(x0, u, 5.0, car)
-        axs[0].plot(run.t, run["vy"], label=f"case {case}: Tb = {u[1]:g} N m")
-        axs[1].plot(run.t, run["r"], label=f"case {case}")
-        axs[2].plot(run.t, run["vx"], label=f"case {case}")
-        locks = "; ".join(f"{e.wheel} {e.kind} at {e.t:.3f} s" for e in run.events) or "none"
-        case_rows.append([case, float(u[0]), float(u[1]), float(run["vy"][-1]),
-                          float(run["r"][-1]), float(run["vx"][-1]), locks])
-    for a, lab in zip(axs, ("lateral speed vy [m/s]", "yaw rate r [rad/s]",
-                            "forward speed vx [m/s]"), strict=True):
-        a.set_xlabel("time t [s]")
-        a.set_ylabel(lab)
-        a.grid(alpha=0.3)
-        a.legend()
+        case_rows.append([case, float(u[0]), float(u[1]), *_plot_case(axs, run, case, u[1])])
+    _label_case_axes(axs)
     fig.suptitle("The paper's three simulation cases (30 m/s, delta = 0.015 rad, wheels "
                  "rolling freely at the start)")
     figmd = w.figure(fig, "cases", "The three simulation cases of the paper")
@@ -247,6 +237,25 @@ def _part_model(w: _Writer, car: Any, st: PaperSettings, executor: Any) -> str:
         "lateral, yaw and wheel derivatives vanish up to the table's rounding, and its "
         f"inertia-force derivative reproduces the printed `dvx` column to {dvx_err:.1e} "
         "m/s^2:\n\n" + tab + "\n" + figmd + "\n" + tab2)
+
+
+def _plot_case(axs: Any, run: Any, case: int, tb: float) -> list[Any]:
+    """Draw one simulation case on the three panels; its end state (vy, r, vx) and its
+    wheel events, for the table."""
+    axs[0].plot(run.t, run["vy"], label=f"case {case}: Tb = {tb:g} N m")
+    axs[1].plot(run.t, run["r"], label=f"case {case}")
+    axs[2].plot(run.t, run["vx"], label=f"case {case}")
+    locks = "; ".join(f"{e.wheel} {e.kind} at {e.t:.3f} s" for e in run.events) or "none"
+    return [float(run["vy"][-1]), float(run["r"][-1]), float(run["vx"][-1]), locks]
+
+
+def _label_case_axes(axs: Any) -> None:
+    for a, lab in zip(axs, ("lateral speed vy [m/s]", "yaw rate r [rad/s]",
+                            "forward speed vx [m/s]"), strict=True):
+        a.set_xlabel("time t [s]")
+        a.set_ylabel(lab)
+        a.grid(alpha=0.3)
+        a.legend()
 
 
 def _is_paper(car: Any) -> bool:
@@ -280,18 +289,9 @@ def _part_model_family(w: _Writer, car: Any, st: PaperSettings, executor: Any) -
                        settings=SimulationSettings(energy=True))
         err = run.energy().max_relative_error
         worst = max(worst, err)
-        axs[0].plot(run.t, run["vy"], label=f"case {case}: Tb = {u[1]:.0f} N m")
-        axs[1].plot(run.t, run["r"], label=f"case {case}")
-        axs[2].plot(run.t, run["vx"], label=f"case {case}")
-        locks = "; ".join(f"{e.wheel} {e.kind} at {e.t:.3f} s" for e in run.events) or "none"
-        rows.append([case, delta, u[1], float(run["vy"][-1]), float(run["r"][-1]),
-                     float(run["vx"][-1]), err, locks])
-    for a, lab in zip(axs, ("lateral speed vy [m/s]", "yaw rate r [rad/s]",
-                            "forward speed vx [m/s]"), strict=True):
-        a.set_xlabel("time t [s]")
-        a.set_ylabel(lab)
-        a.grid(alpha=0.3)
-        a.legend()
+        *ends, locks = _plot_case(axs, run, case, u[1])
+        rows.append([case, delta, u[1], *ends, err, locks])
+    _label_case_axes(axs)
     fig.suptitle(f"The paper's three cases on {car.name} (torques scaled by {k:.3f})")
     w.numbers["model_family"] = fam.name
     w.numbers["energy_budget_max_rel_error"] = worst
