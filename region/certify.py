@@ -40,7 +40,8 @@ import numpy as np
 from .interval import IntervalFunction, ball, is_finite, lower, upper
 
 __all__ = ["Certificate", "certify_equilibrium", "certify_stable", "certify_box",
-           "hurwitz_margins", "certify_curve_point"]
+           "hurwitz_margins", "certify_curve_point", "certify_input_box", "input_box_test",
+           "tangent_plane", "float_contraction"]
 
 
 @cache
@@ -212,10 +213,11 @@ def certify_equilibrium(z_lo: Any, z_hi: Any, theta_lo: Any, theta_hi: Any | Non
                        "parameter in its box", zl, zh, tl, th, det)
 
 
-def hurwitz_margins(J: np.ndarray) -> list[Any]:
+def hurwitz_margins(J: np.ndarray, zero: Any = None) -> list[Any]:
     """Balls of the Routh-Hurwitz quantities ``(a1, a3, a4, a1 a2 - a3,
     a1 a2 a3 - a3^2 - a1^2 a4)`` of the 4 x 4 ball matrix ``J``'s characteristic
-    polynomial (all > 0: Hurwitz)."""
+    polynomial (all > 0: Hurwitz). ``zero`` is the sums' start (default the ball 0; any
+    ring's 0 for symbolic entries)."""
     idx = range(4)
 
     def minor(rows: tuple[int, ...]) -> Any:  # a principal minor
@@ -223,24 +225,33 @@ def hurwitz_margins(J: np.ndarray) -> list[Any]:
 
     from itertools import combinations
 
-    s1 = sum((J[i, i] for i in idx), ball(0.0))
-    s2 = sum((minor(c) for c in combinations(idx, 2)), ball(0.0))
-    s3 = sum((minor(c) for c in combinations(idx, 3)), ball(0.0))
+    z0 = ball(0.0) if zero is None else zero
+    s1 = sum((J[i, i] for i in idx), z0)
+    s2 = sum((minor(c) for c in combinations(idx, 2)), z0)
+    s3 = sum((minor(c) for c in combinations(idx, 3)), z0)
     s4 = minor(tuple(idx))
     a1, a2, a3, a4 = -s1, s2, -s3, s4
     return [a1, a3, a4, a1 * a2 - a3, a1 * a2 * a3 - a3 * a3 - a1 * a1 * a4]
 
 
 def _det(M: np.ndarray) -> Any:
-    n = M.shape[0]
+    """Determinant of a small ball matrix by Laplace expansion along the first row."""
+    rows = [list(r) for r in M]
+    return _det_rows(rows, list(range(len(rows))))
+
+
+def _det_rows(rows: list[list[Any]], cols: list[int]) -> Any:
+    n = len(cols)
+    r = rows[len(rows) - n]
     if n == 1:
-        return M[0, 0]
+        return r[cols[0]]
     if n == 2:
-        return M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]
-    total = ball(0.0)
-    for k in range(n):
-        sub = np.delete(np.delete(M, 0, axis=0), k, axis=1)
-        total = total + ((-1) ** k) * M[0, k] * _det(sub)
+        r2 = rows[len(rows) - 1]
+        return r[cols[0]] * r2[cols[1]] - r[cols[1]] * r2[cols[0]]
+    total = None
+    for k, c in enumerate(cols):
+        term = r[c] * _det_rows(rows, cols[:k] + cols[k + 1:])
+        total = term if total is None else (total - term if k % 2 else total + term)
     return total
 
 
@@ -272,6 +283,392 @@ def certify_box(z_lo: Any, z_hi: Any, theta_lo: Any, theta_hi: Any | None = None
                        "its box, and it is asymptotically stable", e.z_lo, e.z_hi,
                        e.theta_lo, e.theta_hi, {"equilibrium": e.details,
                                                 "stability": s.details})
+
+
+# --------------------------------------------------------------------- boxes of inputs
+@cache
+def _manifold_fns(fam: str) -> tuple[IntervalFunction, IntervalFunction]:
+    """The frozen-speed system along its equilibria's tangent plane: with ``q = (d delta,
+    d Tb)`` and ``u`` the state's offset from that plane, ``g(q, u) = f(zc + S q + u,
+    theta + E q)``. Returns the interval Functions of ``(g, g_u, g_q, d vec(g_u)/dv,
+    d vec(g_q)/dv)`` with ``v = (u, q)`` and of ``(g, g_u, g_q)`` alone (for the tangent
+    point); inputs ``q, u, zc, S, theta``."""
+    import casadi as ca
+
+    from vehstab.models.family import function_suffix
+
+    from .system import system_functions, theta_index
+
+    F = system_functions(fam)["F"]
+    n = F.size_in(1)[0]
+    E = np.zeros((n, 2))
+    E[theta_index("delta", fam), 0] = 1.0
+    E[theta_index("Tb", fam), 1] = 1.0
+    q, u, zc = ca.SX.sym("q", 2), ca.SX.sym("u", 4), ca.SX.sym("zc", 4)
+    S, th = ca.SX.sym("S", 4, 2), ca.SX.sym("theta", n)
+    g = F(zc + S @ q + u, th + ca.DM(E) @ q)
+    gu, gq = ca.jacobian(g, u), ca.jacobian(g, q)
+    v = ca.vertcat(u, q)
+    tag = function_suffix(fam)
+    M = ca.Function("manifold" + tag, [q, u, zc, S, th],
+                    [g, gu, gq, ca.jacobian(ca.vec(gu), v), ca.jacobian(ca.vec(gq), v)])
+    P = ca.Function("manifold_point" + tag, [q, u, zc, S, th], [g, gu, gq])
+    return IntervalFunction(M), IntervalFunction(P)
+
+
+def _bmat(A: Any) -> np.ndarray:
+    """A float array as an object array of exact point balls."""
+    import flint
+
+    A = np.atleast_2d(np.asarray(A, float))
+    arb = flint.arb
+    out = np.empty(A.size, dtype=object)
+    out[:] = [arb(x) for x in A.ravel().tolist()]
+    return out.reshape(A.shape)
+
+
+def _real_basis(A: np.ndarray) -> np.ndarray:
+    """Real eigenbasis of ``A`` (a complex pair as its real and imaginary parts), the
+    similarity that makes the Hurwitz test of a matrix box near ``A`` nearly diagonal."""
+    lam, V = np.linalg.eig(A)
+    cols: list[np.ndarray] = []
+    used: set[int] = set()
+    for k in range(lam.size):
+        if k in used:
+            continue
+        used.add(k)
+        if abs(lam[k].imag) > 1e-12 * max(1.0, abs(lam[k])):
+            j = min((j for j in range(lam.size) if j not in used),
+                    key=lambda j: abs(lam[j] - lam[k].conjugate()))
+            used.add(j)
+            cols += [V[:, k].real, V[:, k].imag]
+        else:
+            cols.append(V[:, k].real)
+    T = np.column_stack(cols)
+    return T if np.linalg.cond(T) < 1e8 else np.eye(A.shape[0])
+
+
+def _hurwitz_similar(JU: np.ndarray, A: np.ndarray) -> list[Any]:
+    """Routh-Hurwitz margins of ``T^-1 J T`` over the ball matrix ``JU``, ``T`` the real
+    eigenbasis of the float matrix ``A`` (a similarity keeps the characteristic
+    polynomial; ``T^-1`` is enclosed by arb, so the box holds every ``T^-1 J T``)."""
+    import flint
+
+    T = _real_basis(A)
+    Ti = np.array(flint.arb_mat(T.tolist()).inv().tolist(), dtype=object)
+    return hurwitz_margins(Ti.dot(JU).dot(_bmat(T)))
+
+
+def _isect(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Entrywise intersection of two enclosures of the same quantities."""
+    out = np.empty(A.shape, dtype=object)
+    for idx in np.ndindex(A.shape):
+        a, b = A[idx], B[idx]
+        out[idx] = a.intersection(b) if (is_finite(a) and is_finite(b) and a.overlaps(b)) \
+            else (a if is_finite(a) else b)
+    return out
+
+
+def input_box_test(zc: Any, S: Any, rho: Any, theta: Any, half_width: Any
+                   ) -> dict[str, Any]:
+    """The interval test of one box of inputs, for a given tangent-plane parametrisation
+    (the proof holds whatever ``zc``, ``S`` and ``rho`` are; they only decide whether it
+    succeeds).
+
+    Parameters
+    ----------
+    zc : array (4,)
+        The state at the box's centre (an equilibrium there, in floats) [m/s, rad/s, ...].
+    S : array (4, 2)
+        Columns: the equilibrium's sensitivity to ``delta`` [per rad] and ``Tb`` [per N m].
+    rho : array (4,)
+        Half-widths of the offset box ``U`` around the tangent plane (state units).
+    theta : array
+        The full parameter vector at the box's centre (:func:`theta_vector`).
+    half_width : (float, float)
+        The box ``Q``: ``delta`` within ``hd`` [rad] and ``Tb`` within ``ht`` [N m] of the
+        centre's.
+
+    Returns
+    -------
+    dict
+        ``equilibrium`` (proven: for every input in the box exactly one equilibrium in
+        ``zc + S q + U``), ``stable`` (proven: every Jacobian over that set is Hurwitz),
+        ``proven`` (both), ``smooth`` (no kink in the box: the second-order form was
+        used), ``krawczyk_radius`` (the image's half-widths), ``contraction`` (the row-sum
+        norm of ``|I - Y J|``'s magnitude), ``hurwitz_lower_bounds``, ``reason``.
+    """
+    from .system import theta_family
+
+    zc = np.asarray(zc, float).ravel()
+    S = np.asarray(S, float).reshape(4, 2)
+    rho = np.asarray(rho, float).ravel()
+    th = np.asarray(theta, float).ravel()
+    hd, ht = (float(v) for v in half_width)
+    if zc.shape != (4,) or rho.shape != (4,) or np.any(rho <= 0) or hd < 0 or ht < 0:
+        raise ValueError("zc and rho must be 4 numbers (rho > 0), half_width two >= 0")
+    MI, PI = _manifold_fns(theta_family(th).name)
+    P = [zc, np.asarray(S.ravel(order="F")), th]  # float points: exact balls
+    Q = np.array([ball(-hd, hd), ball(-ht, ht)], dtype=object)
+    U = np.array([ball(-r, r) for r in rho], dtype=object)
+    # at the tangent point, exactly (point balls): g(0, 0), g_u(0, 0), g_q(0, 0)
+    g0, J0, gq0 = PI(np.zeros(2), np.zeros(4), *P)
+    g0 = g0.ravel()
+    (gN, guN, gqN, H1, H2), smooth = MI.evaluate(list(Q), list(U), *P)
+    V = np.r_[U, Q]
+    if smooth:
+        # second-order: the derivatives' mean values from the tangent point, intersected
+        # with the direct enclosures (both hold every value over the box)
+        dJ = H1.dot(V).reshape(4, 4, order="F")  # holds J(v) - J(0) over the box
+        JU = _isect(J0 + dJ, guN)
+        G = _isect(gq0 + H2.dot(V).reshape(4, 2, order="F"), gqN)
+    else:
+        JU, G = guN, gqN
+    gQ = g0 + G.dot(Q)
+    Jc = np.array([[float(v.mid()) for v in row] for row in J0])
+    out: dict[str, Any] = {"equilibrium": False, "stable": False, "proven": False,
+                           "smooth": bool(smooth), "reason": ""}
+    try:
+        Y = np.linalg.inv(Jc)
+    except np.linalg.LinAlgError:
+        out["reason"] = "singular Jacobian at the centre"
+        return out
+    eye = _bmat(np.eye(4))
+    Yb = _bmat(Y)
+    if smooth:
+        # a preconditioner affine in q, Y(q) = Y + Y_1 q_1 + Y_2 q_2 with Y_j = -Y J_j Y
+        # (J_j = dJ/dq_j, the middle of its enclosure over the box, in floats: any
+        # choice is sound), makes I - Y(q) J(q) second order in the box instead of
+        # first: its mean value over the box, with dE/du_k = -Y(q) dJ/du_k and
+        # dE/dq_j = -Y_j J - Y(q) dJ/dq_j
+        Yj = [-Y @ np.array([[float(H1[r + 4 * c, 4 + j].mid()) for c in range(4)]
+                             for r in range(4)]) @ Y for j in range(2)]
+        Yjb = [_bmat(m) for m in Yj]
+        YQ = Yb + Yjb[0] * Q[0] + Yjb[1] * Q[1]
+        E = eye - Yb.dot(J0)
+        for k in range(6):
+            dk = H1[:, k].reshape(4, 4, order="F")
+            dE = -YQ.dot(dk) if k < 4 else -Yjb[k - 4].dot(JU) - YQ.dot(dk)
+            E = E + dE * V[k]
+        C = _isect(E, eye - YQ.dot(JU))
+    else:
+        YQ = Yb
+        C = eye - Yb.dot(JU)
+    K = -YQ.dot(gQ) + C.dot(U)
+    if not all(is_finite(k) for k in K) or not all(is_finite(c) for c in C.ravel()):
+        out["reason"] = "an enclosure is unbounded"
+        return out
+    kr = np.array([max(-lower(k), upper(k)) for k in K])
+    out["krawczyk_radius"] = kr.tolist()
+    Cm = np.array([[max(-lower(c), upper(c)) for c in row] for row in C])
+    out["contraction"] = float(np.max(Cm.sum(axis=1)))
+    out["contraction_matrix"] = Cm.tolist()
+    out["equilibrium"] = bool(np.all(kr < rho))
+    marg = None
+    if smooth:
+        # the margins' mean value along the box, h(J(v)) - h(J(0)) in grad h(JU) (J(v) -
+        # J(0)), keeps what the entrywise box JU forgets: its entries move together
+        hI = _hurwitz_fn()
+        h0, _ = hI(list(J0.ravel(order="F")))
+        _, gh = hI(list(JU.ravel(order="F")))
+        marg = list(h0.ravel() + gh.dot(dJ.ravel(order="F")))
+    if marg is None or not all(is_finite(v) and lower(v) > 0 for v in marg):
+        # the margins of the whole box JU after a similarity to the centre's eigenbasis
+        sim = _hurwitz_similar(JU, Jc)
+        marg = sim if marg is None else [
+            a.intersection(b) if (is_finite(a) and is_finite(b) and a.overlaps(b)) else
+            (b if is_finite(b) else a) for a, b in zip(marg, sim, strict=True)]
+    lows = [lower(v) if is_finite(v) else -np.inf for v in marg]
+    out["hurwitz_lower_bounds"] = lows
+    out["stable"] = bool(all(v > 0 for v in lows))
+    out["proven"] = out["equilibrium"] and out["stable"]
+    if not out["equilibrium"]:
+        out["reason"] = "the Krawczyk image is not inside the offset box"
+    elif not out["stable"]:
+        out["reason"] = "a Routh-Hurwitz margin is not proven positive"
+    return out
+
+
+@cache
+def _hurwitz_fn() -> IntervalFunction:
+    """The Routh-Hurwitz quantities of a 4 x 4 matrix and their gradient in its entries
+    (column-major), as polynomials (:func:`hurwitz_margins` on symbols)."""
+    import casadi as ca
+
+    j = ca.SX.sym("J", 16)
+    Jm = np.array([[j[r + 4 * c] for c in range(4)] for r in range(4)], dtype=object)
+    h = ca.vertcat(*hurwitz_margins(Jm, zero=0))
+    return IntervalFunction(ca.Function("hurwitz_margins", [j], [h, ca.jacobian(h, j)]))
+
+
+def _points(Z: np.ndarray, T3: np.ndarray, th: np.ndarray, which: int
+            ) -> tuple[np.ndarray, ...]:
+    """``f`` (and ``f_z``, ``f_(vx, delta, Tb)``) at the columns of ``Z`` with the inputs
+    ``T3`` (3 x N: vx, delta, Tb) and ``th``'s vehicle entries, in one mapped call."""
+    from ._newton import mapped
+
+    return mapped(which, np.ascontiguousarray(Z, float), np.ascontiguousarray(T3, float),
+                  np.ascontiguousarray(th[3:], float))
+
+
+def tangent_plane(z: Any, theta: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The equilibrium near ``z`` at ``theta`` (Newton, floats), its Jacobian ``f_z`` and
+    its sensitivity ``S`` (4 x 2) to ``(delta [rad], Tb [N m])``. ``ValueError`` saying
+    why when Newton does not reach an equilibrium (residual > 1e-8)."""
+    from .system import theta_family, theta_index
+
+    th = np.asarray(theta, float).ravel()
+    fam = theta_family(th).name
+    if [theta_index(k, fam) for k in ("vx", "delta", "Tb")] != [0, 1, 2]:
+        raise ValueError("theta must start with (vx, delta, Tb)")  # pragma: no cover
+    zc = np.asarray(z, float).ravel().copy()
+    if zc.shape != (4,) or not np.all(np.isfinite(zc)):
+        raise ValueError("the guess z must be 4 finite numbers (vy, r, wf, wr)")
+    t3 = th[:3].reshape(3, 1)
+    for _ in range(12):
+        f, fz, ft = _points(zc.reshape(4, 1), t3, th, 2)
+        Jz = fz.reshape(4, 4, order="F")
+        if not (np.all(np.isfinite(Jz)) and np.all(np.isfinite(f))):
+            raise ValueError("no finite Jacobian at the Newton iterate")
+        if np.max(np.abs(f)) <= 1e-12:
+            break
+        try:
+            dz = np.linalg.solve(Jz, f.ravel())
+        except np.linalg.LinAlgError:
+            raise ValueError("singular Jacobian at the Newton iterate") from None
+        zc = zc - dz
+        if np.max(np.abs(dz) / _Z_SCALE) < 1e-7:
+            # the step's own residual is ~|dz|^2: an equilibrium to 1e-13 or so, and the
+            # Jacobian of the last point serves (the tests take any zc and S; these only
+            # decide how well they do)
+            f = np.zeros(4)
+            break
+    r = float(np.max(np.abs(f)))
+    if r > 1e-8:
+        raise ValueError(f"Newton did not reach an equilibrium at the centre (residual "
+                         f"{r:.3g})")
+    Jt = ft.reshape(4, 3, order="F")
+    return zc, Jz, -np.linalg.solve(Jz, Jt[:, 1:3])
+
+
+#: The screen's points: the box's corners and edge midpoints, in units of its half-widths.
+_SCREEN = np.array([(a, b) for a in (-1.0, 0.0, 1.0) for b in (-1.0, 0.0, 1.0)
+                    if (a, b) != (0.0, 0.0)]).T
+
+
+def float_contraction(zc: Any, S: Any, theta: Any, half_width: Any
+                      ) -> tuple[float, bool, list[float]]:
+    """A float forecast of :func:`input_box_test`: the largest row-sum norm of ``I - Y(q)
+    f_z(q)`` over the box's corners and edge midpoints on the tangent plane (``Y(q)`` the
+    test's preconditioner, affine in the inputs), and whether every one of those
+    Jacobians is Hurwitz, and the forecast at the midpoints of the steering edges and of
+    the torque edges (which input makes the box too large). Not a proof: a cheap screen
+    before one (see :data:`vehstab.region.inner.FORECAST_MAX`)."""
+    th = np.asarray(theta, float).ravel()
+    zc, S = np.asarray(zc, float), np.asarray(S, float).reshape(4, 2)
+    hd, ht = (float(v) for v in half_width)
+    q = _SCREEN * np.array([[hd], [ht]])
+    Z = np.c_[zc, zc[:, None] + S @ q]
+    T3 = np.repeat(th[:3].reshape(3, 1), q.shape[1] + 1, axis=1)
+    T3[1:3, 1:] += q
+    _, fz = _points(Z, T3, th, 1)
+    J = fz.T.reshape(-1, 4, 4).transpose(0, 2, 1)  # column-major per point
+    if not np.all(np.isfinite(J)):
+        return float("inf"), False, [float("inf"), float("inf")]
+    Y = np.linalg.inv(J[0])
+    # the test's preconditioner is affine in the inputs, Y(q) = Y - sum_j Y J_j Y q_j
+    # (J_j = dJ/dq_j, here by central differences over the box): forecast I - Y(q) J(q)
+    pts = [tuple(p) for p in _SCREEN.T]
+    J1 = [(J[1 + pts.index((1.0, 0.0))] - J[1 + pts.index((-1.0, 0.0))]) / (2 * hd or 1.0),
+          (J[1 + pts.index((0.0, 1.0))] - J[1 + pts.index((0.0, -1.0))]) / (2 * ht or 1.0)]
+    YJY = np.array([Y @ J1[j] @ Y for j in range(2)])
+    Yq = Y[None] - np.einsum("jab,jk->kab", YJY, q)
+    rows = np.abs(np.eye(4) - Yq @ J[1:]).sum(axis=2).max(axis=1)  # per point
+    along = [float(max(rows[pts.index((a, 0.0))] for a in (-1.0, 1.0))),
+             float(max(rows[pts.index((0.0, b))] for b in (-1.0, 1.0)))]
+    return float(rows.max()), bool(np.max(np.linalg.eigvals(J[1:]).real) < 0), along
+
+
+def certify_input_box(z: Any, theta: Any, half_width: Any, *, tries: int = 3,
+                      tangent: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+                      ) -> Certificate:
+    """Prove that every input in a box of ``(delta, Tb)`` has a stable equilibrium.
+
+    The box is ``theta``'s steering within ``hd`` [rad] and braking torque within ``ht``
+    [N m] (``half_width = (hd, ht)``), the rest of ``theta`` fixed. ``z`` is a guess of the
+    equilibrium at the centre: it is refined by Newton, its sensitivity ``S`` to the two
+    inputs spans the tangent plane (:func:`tangent_plane`), and the parametric Krawczyk
+    test (:func:`input_box_test`) runs on ``g(q, u) = f(zc + S q + u, theta + q)`` with
+    ``u`` in a small box ``U`` (its size found in at most ``tries`` passes). Proven: for
+    every input in the box exactly one equilibrium in ``zc + S q + U``, and it is
+    asymptotically stable (Routh-Hurwitz over the whole set, after a similarity to the
+    centre's eigenbasis). Returns a :class:`Certificate` of kind ``"stable_input_box"``;
+    its ``details`` hold ``zc``, ``S`` and ``rho`` (what a check re-runs) and the test's
+    numbers. ``tangent``, the result of :func:`tangent_plane` at ``theta`` when the
+    caller has it, skips the Newton solve (``z`` is then ignored)."""
+    from .system import theta_family, theta_index
+
+    th = np.asarray(theta, float).ravel()
+    fam = theta_family(th).name
+    hd, ht = (float(v) for v in half_width)
+    if not (np.isfinite(hd) and np.isfinite(ht) and hd >= 0 and ht >= 0):
+        raise ValueError(f"half_width = {half_width!r} must be two numbers >= 0 (steering "
+                         "[rad], braking torque [N m])")
+    cols = [theta_index("delta", fam), theta_index("Tb", fam)]
+    tl, tu = th.copy(), th.copy()
+    tl[cols] -= (hd, ht)
+    tu[cols] += (hd, ht)
+    z0 = np.asarray(z, float).ravel()
+    try:
+        zc, Jz, S = tangent_plane(z0, th) if tangent is None else tangent
+    except ValueError as e:
+        return Certificate("stable_input_box", False, _INPUT_CLAIM, z0, z0, tl, tu,
+                           {"reason": str(e)})
+    if np.max(np.linalg.eigvals(Jz).real) >= 0:
+        return Certificate("stable_input_box", False, _INPUT_CLAIM, zc, zc, tl, tu,
+                           {"reason": "the equilibrium at the centre is not stable",
+                            "zc": zc.tolist(), "S": S.tolist()})
+    Y = np.linalg.inv(Jz)
+    # the offset's size: the tangent plane's miss at the corners (second order), twelve
+    # times (the enclosure of the miss is wider than the miss: at 4x and 8x, half the
+    # first tries failed on the paper's car)
+    q = np.array([[-hd, -hd, hd, hd], [-ht, ht, -ht, ht]])
+    T3 = np.repeat(th[:3].reshape(3, 1), 4, axis=1)
+    T3[1:3] += q
+    miss = np.abs(Y @ _points(zc[:, None] + S @ q, T3, th, 0)[0]).T
+    rho = 12.0 * np.max(miss, axis=0) + 1e-12 * (_Z_SCALE + np.abs(zc))
+    res: dict[str, Any] = {}
+    for _ in range(max(int(tries), 1)):
+        res = input_box_test(zc, S, rho, th, (hd, ht))
+        if res["proven"] or res["equilibrium"] or "krawczyk_radius" not in res or \
+                res["contraction"] >= _RETRY_CONTRACTION:
+            break  # proven, or a larger U will not help (stability failed, weak contraction)
+        # K <= a + |C| rho with a the part that does not scale with U: the smallest U
+        # the same enclosures would prove, with a margin
+        Cm = np.asarray(res["contraction_matrix"])
+        a = np.maximum(np.asarray(res["krawczyk_radius"]) - Cm @ rho, 0.0)
+        try:
+            need = np.linalg.solve(np.eye(4) - 1.25 * Cm, 1.25 * a)
+        except np.linalg.LinAlgError:
+            need = np.full(4, -1.0)
+        rho = np.maximum(need, 1.5 * rho) if np.all(need > 0) else \
+            np.maximum(1.5 * np.asarray(res["krawczyk_radius"]), 2.0 * rho)
+    U_lo = zc - np.abs(S) @ [hd, ht] - rho
+    U_hi = zc + np.abs(S) @ [hd, ht] + rho
+    return Certificate("stable_input_box", bool(res.get("proven")), _INPUT_CLAIM, U_lo,
+                       U_hi, tl, tu, {**res, "zc": zc.tolist(), "S": S.tolist(),
+                                      "rho": rho.tolist(), "half_width": [hd, ht]})
+
+
+_Z_SCALE = np.array([1.0, 0.1, 10.0, 10.0])  # vy [m/s], r [rad/s], wheels [rad/s]
+#: A failed Krawczyk test is retried with a larger offset box only below this contraction
+#: (above 1 no offset box can prove it; on the paper's car at 30 m/s retries proved 77-92
+#: % of the boxes that first failed with a contraction under 0.5, 42 % at 0.5-0.7, 5-8 %
+#: at 0.7-1; stopping those retries at 0.7 did not cover more in a minute).
+_RETRY_CONTRACTION = 1.0
+
+_INPUT_CLAIM = ("for every steering and braking torque in the box exactly one equilibrium "
+                "in zc + S q + U, and it is asymptotically stable")
 
 
 # ----------------------------------------------------------------------------- the boundary
@@ -350,11 +747,16 @@ def certify_boundary(region: Any, vehicle: Any = None, *, stride: int = 1
             "proven": n_ok, "failed": len(boxes) - n_ok}
 
 
-def check_certificate(cert: dict[str, Any]) -> dict[str, Any]:
+def check_certificate(cert: dict[str, Any], executor: Any = None, workers: int = 1
+                      ) -> dict[str, Any]:
     """Re-check a certificate from scratch: rebuild the model from the vehicle it names,
-    compare the model hash, and re-prove every box it claims proven (trusting nothing in
-    the file but the boxes themselves). Returns ``{"ok", "hash_ok", "reproven",
-    "failed": [indices], "message"}``."""
+    compare the model hash, and re-prove every box it claims proven, the boundary points'
+    and the inner region's (trusting nothing in the file but the boxes themselves; the
+    inner boxes' parametrisations only decide whether a proof succeeds, never what it
+    proves). ``executor`` and ``workers`` share the inner boxes out
+    (:func:`~vehstab.region.inner.check_inner`). Returns ``{"ok", "hash_ok",
+    "reproven", "failed": [indices], "inner_reproven", "inner_failed": [indices],
+    "message"}``."""
     from vehstab.models.family import vehicle_from_dict
 
     from .system import theta_vector
@@ -374,9 +776,20 @@ def check_certificate(cert: dict[str, Any]) -> dict[str, Any]:
         th = theta_vector(vx, d, float(b["Tb"]), vehicle)
         if not certify_curve_point(b["kind"], lo, hi, float(b["Tb"]), th).proven:
             failed.append(k)
-    ok = hash_ok and not failed
+    inner_ok, inner_n, inner_failed = True, 0, []
+    if cert.get("inner") is not None:
+        from .inner import InnerCover, check_inner
+
+        cover = InnerCover.from_dict(cert["inner"])
+        if float(cover.vx) != vx:
+            raise ValueError(f"the inner cover is at {cover.vx} m/s, the certificate at {vx}")
+        r = check_inner(cover, vehicle, executor=executor, workers=workers)
+        inner_ok, inner_n, inner_failed = r["ok"], r["reproven"], r["failed"]
+    ok = hash_ok and not failed and inner_ok
+    n_inner = inner_n + len(inner_failed)
     msg = ("every box re-proven" if ok else
            "the model or its parameters differ from the certificate's" if not hash_ok else
-           f"{len(failed)} of {n} boxes not re-proven")
+           f"{len(failed)} of {n} boundary boxes and {len(inner_failed)} of {n_inner} inner "
+           "boxes not re-proven")
     return {"ok": ok, "hash_ok": hash_ok, "reproven": n - len(failed), "failed": failed,
-            "message": msg}
+            "inner_reproven": inner_n, "inner_failed": inner_failed, "message": msg}

@@ -164,6 +164,8 @@ class IntervalFunction:
                         const))
         self._ops = ops
         self._n_w = fn.sz_w()
+        self._prog: Any = None
+        self._places: list[Any] | None = None
         self._n_in = [fn.nnz_in(i) for i in range(fn.n_in())]
         self._sp_out = [fn.sparsity_out(i) for i in range(fn.n_out())]
         known = set(_UNARY) | set(_BINARY) | {ca.OP_INPUT, ca.OP_OUTPUT, ca.OP_CONST,
@@ -176,67 +178,161 @@ class IntervalFunction:
             raise ValueError(f"{fn.name()}: no sound interval rule for {bad}")
 
     def __call__(self, *args: Any) -> list[np.ndarray]:
-        flint = _flint()
-        arb = flint.arb
-        unknown = arb(0).union(arb(1))
+        return self.evaluate(*args)[0]
+
+    def evaluate(self, *args: Any) -> tuple[list[np.ndarray], bool]:
+        """The outputs (as :meth:`__call__`) and ``smooth``: True when no kink of the
+        program lies in the box (every ``fabs`` and ``sign`` argument away from 0, every
+        ``fmin``/``fmax`` pair and comparison decided, every ``if_else_zero`` condition
+        decided), so the program is smooth (analytic) on the whole box and its derivatives'
+        enclosures may be used in a mean-value form of a derivative too. False when a kink
+        may lie inside: only first-order mean values are sound there (the Clarke Jacobian).
+        """
         if len(args) != len(self._n_in):
             raise ValueError(f"{self.fn.name()} takes {len(self._n_in)} inputs, got "
                              f"{len(args)}")
         ins = []
+        arb = _flint().arb
         for i, (a, n) in enumerate(zip(args, self._n_in, strict=True)):
-            vals = [_as_ball(v) for v in (np.asarray(a, dtype=object).ravel(order="F")
-                                         if not isinstance(a, (list, tuple)) else a)]
+            if isinstance(a, np.ndarray) and a.dtype.kind == "f":
+                vals = [arb(v) for v in a.ravel(order="F").tolist()]  # float points: exact
+            else:
+                vals = [_as_ball(v) for v in (np.asarray(a, dtype=object).ravel(order="F")
+                                             if not isinstance(a, (list, tuple)) else a)]
             if len(vals) != n:
                 raise ValueError(f"input {i} of {self.fn.name()} has {n} entries, got "
                                  f"{len(vals)}")
             ins.append(vals)
-        w: list[Any] = [arb(0)] * self._n_w
-        outs = [[arb(0)] * sp.nnz() for sp in self._sp_out]
-        for op, i, o, c in self._ops:
-            if op == ca.OP_INPUT:
-                w[o[0]] = ins[i[0]][i[1]]
-            elif op == ca.OP_OUTPUT:
-                outs[o[0]][o[1]] = w[i[0]]
-            elif op == ca.OP_CONST:
-                w[o[0]] = arb(c)
-            elif op in _UNARY:
-                w[o[0]] = _UNARY[op](w[i[0]])
-            elif op in _BINARY:
-                w[o[0]] = _BINARY[op](w[i[0]], w[i[1]])
-            elif op == ca.OP_CONSTPOW or op == ca.OP_POW:
-                w[o[0]] = _pow(w[i[0]], w[i[1]], arb)
-            elif op == ca.OP_LT:
-                w[o[0]] = _lt(w[i[0]], w[i[1]], arb, unknown)
-            elif op == ca.OP_LE:
-                w[o[0]] = _le(w[i[0]], w[i[1]], arb, unknown)
-            elif op == ca.OP_EQ:
-                w[o[0]] = _eq(w[i[0]], w[i[1]], arb, unknown)
-            elif op == ca.OP_NE:
-                w[o[0]] = 1 - _eq(w[i[0]], w[i[1]], arb, unknown)
-            elif op == ca.OP_NOT:
-                t = _truth(w[i[0]])
-                w[o[0]] = unknown if t is None else arb(1 - t)
-            elif op == ca.OP_AND:
-                ta, tb = _truth(w[i[0]]), _truth(w[i[1]])
-                w[o[0]] = arb(0) if 0 in (ta, tb) else arb(1) if (ta, tb) == (1, 1) \
-                    else unknown
-            elif op == ca.OP_OR:
-                ta, tb = _truth(w[i[0]]), _truth(w[i[1]])
-                w[o[0]] = arb(1) if 1 in (ta, tb) else arb(0) if (ta, tb) == (0, 0) \
-                    else unknown
-            elif op == ca.OP_IF_ELSE_ZERO:
-                t = _truth(w[i[0]])
-                x = w[i[1]]
-                w[o[0]] = x if t == 1 else arb(0) if t == 0 else x.union(arb(0))
+        outs = [[None] * sp.nnz() for sp in self._sp_out]
+        kinks: list[int] = []
+        self._program()(ins, outs, kinks)
+        return self._shape(outs, _flint().arb(0)), not kinks
+
+    def _shape(self, outs: list[list[Any]], zero: Any) -> list[np.ndarray]:
+        """The outputs' nonzeros placed in object arrays of the outputs' shapes."""
+        if self._places is None:
+            self._places = []
+            for sp in self._sp_out:
+                rows, cols = sp.get_triplet()
+                self._places.append((sp.shape, (np.asarray(rows, int), np.asarray(cols, int)),
+                                     sp.nnz() == sp.numel()))
         res = []
-        for sp, vals in zip(self._sp_out, outs, strict=True):
-            A = np.empty(sp.shape, dtype=object)
-            A.fill(arb(0))
-            rows, cols = sp.get_triplet()
-            for k, (r, c_) in enumerate(zip(rows, cols, strict=True)):
-                A[r, c_] = vals[k]
+        for (shape, idx, dense), vals in zip(self._places, outs, strict=True):
+            A = np.empty(shape, dtype=object)
+            if not dense:
+                A.fill(zero)
+            if vals:
+                tmp = np.empty(len(vals), dtype=object)
+                tmp[:] = vals
+                A[idx] = tmp
             res.append(A)
         return res
+
+    def _program(self) -> Any:
+        """The instructions as one generated Python function of straight-line ``arb``
+        operations (compiled once, on first use): the same operations in the same order
+        as walking the list, without its dispatch (3-4x faster)."""
+        if self._prog is not None:
+            return self._prog
+        arb = _flint().arb
+        consts: list[Any] = []
+        lines = ["def _prog(ins, outs, kinks):"]
+        bin_ops = {ca.OP_ADD: "+", ca.OP_SUB: "-", ca.OP_MUL: "*", ca.OP_DIV: "/"}
+        helpers = {ca.OP_FMIN: "_fmin", ca.OP_FMAX: "_fmax", ca.OP_ATAN2: "_atan2",
+                   ca.OP_LT: "_lt", ca.OP_LE: "_le", ca.OP_EQ: "_eq", ca.OP_NE: "_ne",
+                   ca.OP_AND: "_and", ca.OP_OR: "_or", ca.OP_IF_ELSE_ZERO: "_iez",
+                   ca.OP_CONSTPOW: "_pow", ca.OP_POW: "_pow"}
+        unary = {ca.OP_NEG: "-{}", ca.OP_TWICE: "2 * {}", ca.OP_ASSIGN: "{}",
+                 ca.OP_INV: "1 / {}", ca.OP_SQRT: "{}.sqrt()", ca.OP_EXP: "{}.exp()",
+                 ca.OP_LOG: "{}.log()", ca.OP_SIN: "{}.sin()", ca.OP_COS: "{}.cos()",
+                 ca.OP_TAN: "{}.tan()", ca.OP_ATAN: "{}.atan()", ca.OP_ASIN: "{}.asin()",
+                 ca.OP_ACOS: "{}.acos()", ca.OP_TANH: "{}.tanh()", ca.OP_SINH: "{}.sinh()",
+                 ca.OP_COSH: "{}.cosh()", ca.OP_SQ: "_sq({})", ca.OP_FABS: "_fabs_k({}, kinks)",
+                 ca.OP_SIGN: "_sign_k({}, kinks)", ca.OP_NOT: "_not({})"}
+        kinked = {ca.OP_FMIN, ca.OP_FMAX, ca.OP_LT, ca.OP_LE, ca.OP_EQ, ca.OP_NE,
+                  ca.OP_IF_ELSE_ZERO}
+        for op, i, o, c in self._ops:
+            if op == ca.OP_INPUT:
+                lines.append(f" w{o[0]} = ins[{i[0]}][{i[1]}]")
+            elif op == ca.OP_OUTPUT:
+                lines.append(f" outs[{o[0]}][{o[1]}] = w{i[0]}")
+            elif op == ca.OP_CONST:
+                consts.append(arb(c))
+                lines.append(f" w{o[0]} = C[{len(consts) - 1}]")
+            elif op in bin_ops:
+                lines.append(f" w{o[0]} = w{i[0]} {bin_ops[op]} w{i[1]}")
+            elif op in unary:
+                lines.append(f" w{o[0]} = " + unary[op].format(f"w{i[0]}"))
+            elif op in helpers:
+                extra = ", kinks" if op in kinked else ""
+                lines.append(f" w{o[0]} = {helpers[op]}(w{i[0]}, w{i[1]}{extra})")
+            else:  # pragma: no cover - refused in __init__
+                raise ValueError(f"no interval rule for instruction {op}")
+        lines.append(" return None")
+        unknown = arb(0).union(arb(1))
+        env = {"C": consts, "_sq": _sq, "_pow": lambda a, b: _pow(a, b, arb),
+               "_fabs_k": _fabs_k, "_sign_k": _sign_k,
+               "_fmin": lambda a, b, k: _pair_kink(a, b, k) or a.min(b),
+               "_fmax": lambda a, b, k: _pair_kink(a, b, k) or a.max(b),
+               "_atan2": lambda a, b: a.atan2(b),
+               "_lt": lambda a, b, k: _decided(_lt(a, b, arb, unknown), k),
+               "_le": lambda a, b, k: _decided(_le(a, b, arb, unknown), k),
+               "_eq": lambda a, b, k: _decided(_eq(a, b, arb, unknown), k),
+               "_ne": lambda a, b, k: _decided(1 - _eq(a, b, arb, unknown), k),
+               "_not": lambda a: _not(a, arb, unknown),
+               "_and": lambda a, b, k: _and(a, b, arb, unknown),
+               "_or": lambda a, b, k: _or(a, b, arb, unknown),
+               "_iez": lambda c, x, k: _iez(c, x, arb, k)}
+        exec(compile("\n".join(lines), f"<interval {self.fn.name()}>", "exec"), env)
+        self._prog = env["_prog"]
+        return self._prog
+
+
+def _decided(v: Any, kinks: list[int]) -> Any:
+    if not (v.is_exact() and (v.is_zero() or v == 1)):
+        kinks.append(1)
+    return v
+
+
+def _pair_kink(a: Any, b: Any, kinks: list[int]) -> None:
+    """Record a kink of ``fmin``/``fmax`` when the two balls overlap (returns None)."""
+    if a.overlaps(b):
+        kinks.append(1)
+
+
+def _fabs_k(a: Any, kinks: list[int]) -> Any:
+    if a.contains(0):
+        kinks.append(1)
+    return _fabs(a)
+
+
+def _sign_k(a: Any, kinks: list[int]) -> Any:
+    if a.contains(0):
+        kinks.append(1)
+    return _sign(a)
+
+
+def _not(a: Any, arb: Any, unknown: Any) -> Any:
+    t = _truth(a)
+    return unknown if t is None else arb(1 - t)
+
+
+def _and(a: Any, b: Any, arb: Any, unknown: Any) -> Any:
+    ta, tb = _truth(a), _truth(b)
+    return arb(0) if 0 in (ta, tb) else arb(1) if (ta, tb) == (1, 1) else unknown
+
+
+def _or(a: Any, b: Any, arb: Any, unknown: Any) -> Any:
+    ta, tb = _truth(a), _truth(b)
+    return arb(1) if 1 in (ta, tb) else arb(0) if (ta, tb) == (0, 0) else unknown
+
+
+def _iez(c: Any, x: Any, arb: Any, kinks: list[int]) -> Any:
+    t = _truth(c)
+    if t is None:
+        kinks.append(1)
+        return x.union(arb(0))
+    return x if t == 1 else arb(0)
 
 
 def _as_ball(v: Any) -> Any:
@@ -252,13 +348,31 @@ def _pow(a: Any, b: Any, arb: Any) -> Any:
     if b.is_exact() and b.is_integer():
         n = int(b.unique_fmpz())
         if n >= 0:
-            return a ** n
-        return 1 / (a ** (-n))
+            return _ipow(a, n)
+        return 1 / _ipow(a, -n)
     return a ** b  # arb: NaN where the base reaches below 0
 
 
+def _ipow(a: Any, n: int) -> Any:
+    """``a ** n`` for an integer ``n >= 0`` as the hull of the exact image (arb's own power
+    of a ball is its midpoint's power with a radius bound: ``[1.5, 3.5] ** 2`` comes out as
+    ``[+/- 12.3]``, below 0, and a ball holding 0 to an odd power as NaN; sound, but it
+    throws the kinks' and the squares' tightness away). Monotone on each side of 0."""
+    if n == 0:
+        return a * 0 + 1
+    if n == 1 or not a.is_finite():
+        return a if n == 1 else a ** n
+    lo, hi = a.lower(), a.upper()
+    if n % 2 == 1 or lo >= 0:
+        return (lo ** n).union(hi ** n)
+    if hi <= 0:
+        return (hi ** n).union(lo ** n)
+    m = (-lo).max(hi)
+    return (m ** n).union(lo * 0)
+
+
 def _sq(a: Any) -> Any:
-    return a ** 2  # arb's square: never below 0
+    return _ipow(a, 2)
 
 
 def _sign(a: Any) -> Any:

@@ -142,9 +142,11 @@ def test_cli_certifies_the_boundary_and_checks_it_from_scratch(tmp_path, capsys)
     from vehstab.region import stability_region
 
     out = tmp_path / "c"
-    assert main(["certify", "--vx", "30", "--stride", "4", "--out", str(out), "--json"]) == 0
+    assert main(["certify", "--vx", "30", "--stride", "4", "--out", str(out), "--json",
+                 "--inner-budget", "3", "--inner-tb", "300", "340", "--workers", "1"]) == 0
     s = json.loads(capsys.readouterr().out)
     assert s["library"] == "python-flint" and s["proven"] >= 60 and s["failed"] <= 1
+    assert s["inner"]["boxes"] >= 1 and 0 < s["inner"]["fraction"] <= 1
     data = json.loads((out / "certificate.json").read_text())
     cert = data["certificate"]
     # every proven box sits on the region's boundary: its delta is delta_max at its Tb
@@ -168,3 +170,138 @@ def test_cli_certifies_the_boundary_and_checks_it_from_scratch(tmp_path, capsys)
     (tmp_path / "moved.json").write_text(json.dumps(moved))
     assert main(["certify", "--check", str(tmp_path / "moved.json")]) == 1
     assert "1 of" in capsys.readouterr().out
+    # an inner box stretched past what was proven is refused too
+    grown = json.loads(json.dumps(data))
+    ib = grown["certificate"]["inner"]["boxes"][0]
+    ib["half_width"] = [20 * v for v in ib["half_width"]]
+    (tmp_path / "grown.json").write_text(json.dumps(grown))
+    assert main(["certify", "--check", str(tmp_path / "grown.json"), "--workers", "1"]) == 1
+    import re
+
+    assert re.search(r"0 of \d+ boundary boxes and 1 of \d+ inner boxes not re-proven",
+                     capsys.readouterr().out)
+    assert main(["certify", "--vx", "30", "--inner-budget", "-1", "--out",
+                 str(tmp_path / "x")]) == 2
+    assert "--inner-budget" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------ boxes of inputs (inner)
+def test_an_input_box_is_proven_and_its_claim_holds_at_sampled_inputs(turn) -> None:
+    """A box of 2e-4 rad x 4 N m around (0.01 rad, 300 N m) at 30 m/s is proven; at 40
+    random inputs in it, Newton (floats, independent of the proof) finds the equilibrium
+    within the claimed set ``zc + S q + U`` and numpy's eigenvalues call it stable; the
+    stored parametrisation re-proves it."""
+    from vehstab.region.certify import certify_input_box, input_box_test
+    from vehstab.region.system import system_functions
+
+    th, eqs = turn
+    e = next(x for x in eqs if x.stable)
+    hw = (1e-4, 2.0)
+    c = certify_input_box(e.z, th, hw)
+    assert c.proven and c.kind == "stable_input_box"
+    zc, S_, rho = (np.asarray(c.details[k]) for k in ("zc", "S", "rho"))
+    FJ = system_functions()["FJ"]
+    rng = np.random.default_rng(7)
+    for q in rng.uniform(-1, 1, (40, 2)) * hw:
+        t = th.copy()
+        t[1:3] += q
+        z = zc + S_ @ q
+        for _ in range(30):
+            f, J, _ = (np.asarray(a, float) for a in FJ(z, t))
+            z = z - np.linalg.solve(J, f.ravel())
+        assert np.max(np.abs(np.asarray(FJ(z, t)[0], float))) < 1e-10
+        assert np.all(np.abs(z - zc - S_ @ q) <= rho)
+        assert np.max(np.linalg.eigvals(np.asarray(FJ(z, t)[1], float)).real) < 0
+    assert input_box_test(zc, S_, rho, th, hw)["proven"]
+
+
+def test_input_boxes_across_the_boundary_fail(turn) -> None:
+    """Negative controls: a box reaching past the fold at 300 N m; a box on the unstable
+    partner of the turn just inside the fold; a box just past the Hopf boundary (an
+    unstable focus): none is proven."""
+    from vehstab.region import stability_region
+    from vehstab.region.certify import certify_input_box
+
+    fl, _ = first_loss(30.0, 300.0)
+    d = fl.delta - 1e-4
+    th = theta_vector(30.0, d, 300.0)
+    eq = sorted(find_equilibria(30.0, d, 300.0), key=lambda x: np.linalg.norm(
+        (x.z - fl.z) / S))[:2]
+    stable = next(x for x in eq if x.stable)
+    saddle = next(x for x in eq if not x.stable)
+    assert certify_input_box(stable.z, th, (1e-5, 0.1)).proven  # inside: proven
+    assert not certify_input_box(stable.z, th, (3e-4, 0.1)).proven  # reaches the fold
+    c = certify_input_box(saddle.z, th, (1e-5, 0.1))
+    assert not c.proven and "not stable" in c.details["reason"]
+    hopf = next(sg for sg in stability_region(30.0).segments if sg.kind == "hopf")
+    tb = 0.5 * (hopf.tb_lo + hopf.tb_hi)
+    fh, _ = first_loss(30.0, tb)
+    dh = fh.delta + 2e-4
+    c = certify_input_box(fh.z, theta_vector(30.0, dh, tb), (1e-5, 0.1))
+    assert not c.proven
+
+
+def test_inner_cover_by_hand_and_checked_from_scratch() -> None:
+    """The cover of 300-340 N m at 30 m/s, run to its smallest boxes (deterministic):
+    every box inside the traced region, no two overlapping, the certified area their sum
+    (by hand: 4 hd ht each), the traced area the trapezoid of 2 delta_max; every box
+    re-proven from the boxes alone, and a box stretched 8 times is refused. A finer
+    smallest box only adds boxes."""
+    from vehstab.region import stability_region
+    from vehstab.region.inner import (
+        InnerBox,
+        InnerCover,
+        InnerSettings,
+        certify_inner,
+        check_inner,
+    )
+
+    r = stability_region(30.0)
+    st = InnerSettings(time_budget=None, tb_range=(300.0, 340.0),
+                       start_half_width=(2e-3, 10.0), min_half_width=(2.5e-4, 1.25))
+    cov = certify_inner(r, settings=st)
+    assert cov.status.value == "success" and cov.remaining_area == 0.0
+    assert len(cov.boxes) >= 10
+    for b in cov.boxes:
+        tb = np.linspace(b.Tb - b.half_width[1], b.Tb + b.half_width[1], 21)
+        assert abs(b.delta) + b.half_width[0] <= np.min(r.delta_max(tb)) + 1e-12
+        assert 300.0 <= b.Tb - b.half_width[1] and b.Tb + b.half_width[1] <= 340.0
+    lo = np.array([(b.delta - b.half_width[0], b.Tb - b.half_width[1]) for b in cov.boxes])
+    hi = np.array([(b.delta + b.half_width[0], b.Tb + b.half_width[1]) for b in cov.boxes])
+    for i in range(len(lo)):  # interiors pairwise disjoint
+        overlap = np.all((lo[i] < hi - 1e-12) & (lo < hi[i] - 1e-12), axis=1)
+        overlap[i] = False
+        assert not overlap.any()
+    assert cov.certified_area == pytest.approx(
+        sum(4 * b.half_width[0] * b.half_width[1] for b in cov.boxes), rel=1e-12)
+    g = np.linspace(300.0, 340.0, 20001)
+    traced = float(np.trapezoid(2 * r.delta_max(g), g))
+    assert cov.traced_area == pytest.approx(traced, rel=1e-4)
+    assert cov.fraction == pytest.approx(cov.certified_area / traced, rel=1e-4)
+    assert 0.5 < cov.fraction <= 1.0
+    assert InnerBox(0.0, 0.0, (1e-3, 2.0), (0,) * 4, (0,) * 8, (1,) * 4).area == 0.008
+    assert check_inner(InnerCover.from_dict(cov.to_dict()))["ok"]
+    d = cov.to_dict()
+    d["boxes"][3]["half_width"] = [8 * v for v in d["boxes"][3]["half_width"]]
+    assert check_inner(d)["failed"] == [3]
+    finer = certify_inner(r, settings=InnerSettings(
+        time_budget=None, tb_range=(300.0, 340.0), start_half_width=(2e-3, 10.0),
+        min_half_width=(1.25e-4, 0.625)))
+    assert finer.certified_area >= cov.certified_area
+
+
+def test_inner_settings_are_checked() -> None:
+    from vehstab.region.inner import InnerSettings
+
+    with pytest.raises(ValueError, match="time_budget"):
+        InnerSettings(time_budget=-1.0)
+    with pytest.raises(ValueError, match="min_half_width"):
+        InnerSettings(min_half_width=(0.0, 1.0))
+    with pytest.raises(ValueError, match="start_half_width must be at least"):
+        InnerSettings(start_half_width=(1e-6, 1.0), min_half_width=(1e-5, 0.1))
+    with pytest.raises(ValueError, match="tb_range"):
+        InnerSettings(tb_range=(10.0, 5.0))
+    with pytest.raises(ValueError, match="unknown inner setting"):
+        InnerSettings.from_dict({"budget": 3})
+    st = InnerSettings(time_budget=5.0, tb_range=(0.0, 100.0))
+    assert InnerSettings.from_dict(st.to_dict()) == st

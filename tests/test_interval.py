@@ -120,3 +120,34 @@ def test_floats_lie_in_their_enclosures(family: str) -> None:
             for e, v in zip(genc, gv, strict=True):
                 tol = 1e-9 * (1 + abs(v))
                 assert lower(e) - tol <= v <= upper(e) + tol
+
+
+def test_integer_powers_are_the_exact_hulls() -> None:
+    """``x ** n`` of a ball: the image's hull by hand (arb's own power of a ball holding 0
+    was NaN, and ``[1.5, 3.5] ** 2`` came out as ``[-0.25, 12.25]``)."""
+    from vehstab.region.interval import _ipow
+
+    def ends(a):
+        return lower(a), upper(a)
+
+    assert ends(_ipow(ball(-2.0, 3.0), 2)) == pytest.approx((0.0, 9.0), abs=1e-7)
+    assert ends(_ipow(ball(1.5, 3.5), 2)) == pytest.approx((2.25, 12.25), abs=1e-7)
+    assert ends(_ipow(ball(-3.5, -1.5), 2)) == pytest.approx((2.25, 12.25), abs=1e-7)
+    assert ends(_ipow(ball(-1.0, 2.0), 3)) == pytest.approx((-1.0, 8.0), abs=1e-7)
+    assert ends(_ipow(ball(-1.0, 2.0), 4)) == pytest.approx((0.0, 16.0), abs=1e-7)
+    x = ca.SX.sym("x")
+    e = _one(x ** 2, x, -1e-3, 2e-3)  # CasADi's OP_SQ
+    assert is_finite(e) and lower(e) > -1e-12 and upper(e) == pytest.approx(4e-6, rel=1e-6)
+
+
+def test_smooth_flag_says_whether_a_kink_is_in_the_box() -> None:
+    """``evaluate`` reports a kink in the box (where only first-order mean values are
+    sound): ``fabs`` and ``sign`` of a ball holding 0, an undecided ``fmax``, comparison
+    or conditional; none when the box decides them all."""
+    x = ca.SX.sym("x")
+    for expr in (ca.fabs(x), ca.sign(x), ca.fmax(x, 0.2), ca.if_else(x < 0.1, x, -x)):
+        f = IntervalFunction(ca.Function("f", [x], [expr]))
+        assert f.evaluate([ball(-0.5, 0.5)])[1] is False
+        assert f.evaluate([ball(0.3, 0.5)])[1] is True
+    f = IntervalFunction(ca.Function("f", [x], [ca.sin(x) * x]))
+    assert f.evaluate([ball(-0.5, 0.5)])[1] is True
