@@ -105,6 +105,13 @@ class ModelFamily:
         its rolling-torque limit on the dry road over the paper car's (824 N m), so a
         request of 300 N m on the paper's car (36 % of the way to wheel lock) is the same
         share of this car's.
+    lock_margins : callable
+        ``lock_margins(p, Tb) -> (front, rear)``: for the parameters ``p`` (a mapping from
+        :attr:`param_names` to numbers or CasADi symbols) and the total braking torque
+        ``Tb`` [N m], each wheel's straight-braking lock margin [N m]: the most its tyre
+        can return, ``R_e`` times its peak longitudinal force, less its share of ``Tb``
+        (negative: the wheel has no rolling steady state). Zero at :attr:`lock_torques`;
+        written symbolically so the certificates can enclose it in intervals.
     """
 
     name: str
@@ -122,6 +129,7 @@ class ModelFamily:
     cache_name: str
     wheel_rate: Callable[[Any], float]
     torque_scale: Callable[[Any], float]
+    lock_margins: Callable[[Any, Any], tuple[Any, Any]]
 
     x_names = X_NAMES
     x_units = X_UNITS
@@ -172,7 +180,26 @@ def _paper() -> ModelFamily:
                        (ModelForm.ORIGINAL, ModelForm.EQUIVALENT, ModelForm.PAPER),
                        "lf", "Re", True, 0.0, lambda v: (0.0, 900.0),
                        lambda v: (1000.0, 10.0), "paper-single-track", lambda v: 1400.0,
-                       lambda v: 1.0)
+                       lambda v: 1.0, _paper_lock_margins)
+
+
+def _paper_lock_margins(p: Any, Tb: Any) -> tuple[Any, Any]:
+    # the paper's tyre: |F_x| <= mu D_x (|sin| <= 1, the combined-slip weight <= 1)
+    return (p["mu"] * p["front.Dx"] * p["Re"] - p["beta"] * Tb,
+            p["mu"] * p["rear.Dx"] * p["Re"] - (1 - p["beta"]) * Tb)
+
+
+def _commonroad_lock_margins(p: Any, Tb: Any) -> tuple[Any, Any]:
+    # CommonRoad's tyre: |F_x| <= mu p_dx1 F_z, the axle loads shifted by the braking
+    # deceleration Tb / (m R_w) (MODEL: F_zf = m (g b + a_x h_s) / L)
+    from .commonroad import G_COMMONROAD
+
+    k = p["mu"] * p["tyre.p_dx1"]
+    ax = Tb / (p["m"] * p["R_w"])
+    L = p["a"] + p["b"]
+    fzf = p["m"] * (G_COMMONROAD * p["b"] + ax * p["h_s"]) / L
+    fzr = p["m"] * (G_COMMONROAD * p["a"] - ax * p["h_s"]) / L
+    return (k * fzf * p["R_w"] - p["T_sb"] * Tb, k * fzr * p["R_w"] - (1 - p["T_sb"]) * Tb)
 
 
 def _commonroad() -> ModelFamily:
@@ -188,7 +215,7 @@ def _commonroad() -> ModelFamily:
                        (ModelForm.ORIGINAL, ModelForm.EQUIVALENT), "a", "R_w", False, 0.01,
                        lambda v: (0.0, float(v.tb_max)),
                        lambda v: (25.0 * math.ceil(v.tb_max / 25.0), 25.0), "commonroad-std",
-                       _commonroad_wheel_rate, _paper_torque_ratio)
+                       _commonroad_wheel_rate, _paper_torque_ratio, _commonroad_lock_margins)
 
 
 def _paper_torque_ratio(v: Any) -> float:

@@ -41,7 +41,7 @@ from .interval import IntervalFunction, ball, is_finite, lower, upper
 
 __all__ = ["Certificate", "certify_equilibrium", "certify_stable", "certify_box",
            "hurwitz_margins", "certify_curve_point", "certify_input_box", "input_box_test",
-           "tangent_plane", "float_contraction"]
+           "tangent_plane", "float_contraction", "certify_lock"]
 
 
 @cache
@@ -671,6 +671,118 @@ _INPUT_CLAIM = ("for every steering and braking torque in the box exactly one eq
                 "in zc + S q + U, and it is asymptotically stable")
 
 
+# ------------------------------------------------------------------------- wheel lock
+@cache
+def _lock_fns(fam: str) -> tuple[IntervalFunction, Any]:
+    """The family's lock margins (:attr:`~vehstab.models.family.ModelFamily.lock_margins`)
+    and their derivative in ``Tb``, as a Function of the full ``theta``."""
+    import casadi as ca
+
+    from vehstab.models.family import family, function_suffix
+
+    from .system import theta_index, theta_names
+
+    names = theta_names(fam)
+    th = ca.SX.sym("theta", len(names))
+    p = {n: th[i] for i, n in enumerate(names)}
+    m = ca.vertcat(*family(fam).lock_margins(p, th[theta_index("Tb", fam)]))
+    fn = ca.Function("lock_margins" + function_suffix(fam), [th],
+                     [m, ca.jacobian(m, th[theta_index("Tb", fam)])])
+    return IntervalFunction(fn), fn
+
+
+def certify_lock(kind: str, theta: Any, tb_lo: float, tb_hi: float, wheel: int
+                 ) -> Certificate:
+    """Interval certificates of straight-braking wheel lock on ``[tb_lo, tb_hi]`` [N m]
+    (the rest of ``theta`` fixed), for ``wheel`` 0 (front) or 1 (rear).
+
+    ``kind="lock_point"``: the wheel's lock margin (its tyre's most, ``R_e`` times its peak
+    longitudinal force, less its share of ``Tb``) is positive at ``tb_lo``, negative at
+    ``tb_hi`` and decreasing over the box: exactly one lock torque lies in it.
+    ``kind="locked"``: the margin is negative over the whole box: the wheel's brake
+    torque exceeds all its tyre can return, so it has no rolling steady state (the bound
+    on the force is the model's own, e.g. ``|F_x| <= mu D_x`` for the paper's tyre)."""
+    from .system import theta_family, theta_index
+
+    if kind not in ("lock_point", "locked"):
+        raise ValueError(f"kind must be 'lock_point' or 'locked', got {kind!r}")
+    if wheel not in (0, 1):
+        raise ValueError(f"wheel must be 0 (front) or 1 (rear), got {wheel!r}")
+    if not (np.isfinite(tb_lo) and np.isfinite(tb_hi) and tb_lo < tb_hi):
+        raise ValueError(f"need tb_lo < tb_hi, got [{tb_lo!r}, {tb_hi!r}]")
+    th = np.asarray(theta, float).ravel()
+    fam = theta_family(th).name
+    it = theta_index("Tb", fam)
+    fi, _ = _lock_fns(fam)
+    tl, tu = th.copy(), th.copy()
+    tl[it], tu[it] = tb_lo, tb_hi
+
+    def at(tb: Any) -> tuple[Any, Any]:
+        T = [ball(v) for v in th]
+        T[it] = tb
+        m, dm = fi(T)
+        return m.ravel()[wheel], dm.ravel()[wheel]
+
+    box_m, box_dm = at(ball(tb_lo, tb_hi))
+    if kind == "locked":
+        ok = is_finite(box_m) and upper(box_m) < 0
+        det = {"margin_hi": upper(box_m) if is_finite(box_m) else float("inf")}
+        claim = ("the wheel's brake share exceeds what its tyre can return at every Tb in "
+                 "the box: no rolling steady state")
+    else:
+        m_lo, _ = at(ball(tb_lo))
+        m_hi, _ = at(ball(tb_hi))
+        ok = all(is_finite(v) for v in (m_lo, m_hi, box_dm)) and lower(m_lo) > 0 and \
+            upper(m_hi) < 0 and upper(box_dm) < 0
+        det = {"margin_at_lo": lower(m_lo), "margin_at_hi": upper(m_hi),
+               "slope_hi": upper(box_dm)}
+        claim = "exactly one lock torque of the wheel in the box"
+    det["wheel"] = "front" if wheel == 0 else "rear"
+    return Certificate(kind, bool(ok), claim, np.full(4, np.nan), np.full(4, np.nan), tl,
+                       tu, det)
+
+
+#: Half-widths [N m] tried for a lock point's box, relative to its torque: the first that
+#: proves.
+LOCK_WIDTHS = (1e-9, 1e-7, 1e-5, 1e-3)
+
+
+def _lock_boxes(region: Any, vehicle: Any) -> list[dict[str, Any]]:
+    """The certificates of the region's straight-running wheel-lock stretches: the lock
+    point where one begins (inside the torque range) and the locked torques above it."""
+    from .system import theta_vector
+
+    vx = float(region.vx)
+    th = theta_vector(vx, 0.0, 0.0, vehicle)
+    out = []
+    for sg in region.segments:
+        if sg.kind != "wheel_lock" or "straight" not in str(getattr(sg, "source", "")):
+            continue
+        lt = np.asarray(vehicle.lock_torques, float)
+        wheel = int(np.argmin(np.abs(lt - sg.tb_lo)))
+        start = float(sg.tb_lo)
+        lo_range = region.settings.tb_range[0]
+        got = None
+        if start > lo_range:
+            for w in LOCK_WIDTHS:
+                h = w * max(start, 1.0)
+                c = certify_lock("lock_point", th, start - h, start + h, wheel)
+                if c.proven:
+                    got = h
+                    break
+            h = got if got is not None else LOCK_WIDTHS[-1] * max(start, 1.0)
+            out.append({"kind": "lock_point", "wheel": wheel, "tb_lo": start - h,
+                        "tb_hi": start + h, "Tb": start, "proven": got is not None,
+                        "claim": "exactly one lock torque of the wheel in the box"})
+            start = start + h
+        if start < sg.tb_hi:
+            c = certify_lock("locked", th, start, float(sg.tb_hi), wheel)
+            out.append({"kind": "locked", "wheel": wheel, "tb_lo": start,
+                        "tb_hi": float(sg.tb_hi), "Tb": 0.5 * (start + float(sg.tb_hi)),
+                        "proven": c.proven, "claim": c.claim})
+    return out
+
+
 # ----------------------------------------------------------------------------- the boundary
 #: Half-widths tried for a boundary point's box, in units of the states' and the steering's
 #: scales (vy 1 m/s, r 0.1 rad/s, wheels 10 rad/s, delta 0.01 rad): the first that proves.
@@ -680,8 +792,9 @@ _SCHEMA = "vehstab.certificate/1"
 
 
 def model_hash(theta: Any) -> str:
-    """SHA-256 of what a certificate is about: the frozen-speed system's CasADi Function (its
-    serialisation), the full parameter vector ``theta`` and CasADi's version."""
+    """SHA-256 of what a certificate is about: the frozen-speed system's CasADi Function and
+    the lock margins' (their serialisations), the full parameter vector ``theta`` and
+    CasADi's version."""
     import hashlib
 
     import casadi as ca
@@ -691,7 +804,7 @@ def model_hash(theta: Any) -> str:
     th = np.asarray(theta, float).ravel()
     fam = theta_family(th).name
     blob = "|".join([_SCHEMA, fam, ca.__version__, system_functions(fam)["F"].serialize(),
-                     ",".join(repr(float(v)) for v in th)])
+                     _lock_fns(fam)[1].serialize(), ",".join(repr(float(v)) for v in th)])
     return hashlib.sha256(blob.encode()).hexdigest()
 
 
@@ -702,8 +815,12 @@ def certify_boundary(region: Any, vehicle: Any = None, *, stride: int = 1
     rad of ``delta_max``): each in the smallest box of
     :data:`BOX_WIDTHS` that proves it the one point of its kind; a point none proves is
     listed as failed, with its distance to the curve's nearest cusp or Bogdanov-Takens
-    point (where the augmented system is singular: the exclusion zones). Returns the
-    certificate as plain data (:func:`check_certificate` re-proves it)."""
+    point (where the augmented system is singular); ``exclusion_zones`` lists each such
+    point with the radius that holds its curve's unproven points (in the plane of
+    ``Tb / 100 N m`` and ``delta / 0.01 rad``; 0 when every point near it was proven).
+    Where the boundary is straight running's wheel lock, its lock point and the locked torques
+    above it (:func:`certify_lock`, boxes of kind ``lock_point`` and ``locked``). Returns
+    the certificate as plain data (:func:`check_certificate` re-proves it)."""
     from vehstab.models.family import vehicle_arg
 
     from . import interval
@@ -712,10 +829,14 @@ def certify_boundary(region: Any, vehicle: Any = None, *, stride: int = 1
     vehicle = vehicle_arg(vehicle)
     vx = float(region.vx)
     boxes = []
+    zones: list[dict[str, Any]] = []
     for ci, c in enumerate(region.curves):
         kind = "hopf" if c.kind == "hopf" else "fold"
         codim2 = [(float(sp.value), float(sp.z[4])) for sp in c.special_points
                   if sp.kind in ("cusp", "bogdanov_takens")]
+        zones += [{"curve": ci, "kind": sp.kind, "Tb": float(sp.value),
+                   "delta": float(sp.z[4]), "radius": 0.0, "unproven": 0}
+                  for sp in c.special_points if sp.kind in ("cusp", "bogdanov_takens")]
         # the curve's points on the region's own boundary (a traced curve goes on past it,
         # where it bounds the stability of other equilibria)
         dm = np.asarray(region.delta_max(c.Tb), float)
@@ -739,12 +860,26 @@ def certify_boundary(region: Any, vehicle: Any = None, *, stride: int = 1
                           "proven": got is not None,
                           "claim": f"exactly one {kind} point in the box at this Tb",
                           "codim2_distance": float(near)})
+    # the exclusion zones: around each cusp and Bogdanov-Takens point, the unproven
+    # boundary points nearest it (their largest distance, in the scaled plane of Tb / 100
+    # N m and delta / 0.01 rad)
+    for b in boxes:
+        if b["proven"] or not np.isfinite(b["codim2_distance"]):
+            continue
+        own = [z for z in zones if z["curve"] == b["curve"]]
+        if own:
+            z = min(own, key=lambda z: abs(np.hypot((b["Tb"] - z["Tb"]) / 100.0, (
+                0.5 * (b["x_lo"][4] + b["x_hi"][4]) - z["delta"]) / 0.01) -
+                b["codim2_distance"]))
+            z["radius"] = max(z["radius"], b["codim2_distance"])
+            z["unproven"] += 1
+    boxes += _lock_boxes(region, vehicle)
     th0 = theta_vector(vx, 0.0, 0.0, vehicle)
     n_ok = sum(b["proven"] for b in boxes)
     return {"schema": _SCHEMA, "vx": vx, "vehicle": vehicle.to_dict(),
             "model_hash": model_hash(th0), "library": "python-flint",
             "library_version": interval.flint_version(), "boxes": boxes,
-            "proven": n_ok, "failed": len(boxes) - n_ok}
+            "exclusion_zones": zones, "proven": n_ok, "failed": len(boxes) - n_ok}
 
 
 def check_certificate(cert: dict[str, Any], executor: Any = None, workers: int = 1
@@ -767,10 +902,16 @@ def check_certificate(cert: dict[str, Any], executor: Any = None, workers: int =
     vx = float(cert["vx"])
     hash_ok = model_hash(theta_vector(vx, 0.0, 0.0, vehicle)) == cert["model_hash"]
     failed, n = [], 0
+    th0 = theta_vector(vx, 0.0, 0.0, vehicle)
     for k, b in enumerate(cert["boxes"]):
         if not b.get("proven"):
             continue
         n += 1
+        if b["kind"] in ("lock_point", "locked"):
+            if not certify_lock(b["kind"], th0, float(b["tb_lo"]), float(b["tb_hi"]),
+                                int(b["wheel"])).proven:
+                failed.append(k)
+            continue
         lo, hi = np.asarray(b["x_lo"], float), np.asarray(b["x_hi"], float)
         d = 0.5 * (lo[4] + hi[4])
         th = theta_vector(vx, d, float(b["Tb"]), vehicle)

@@ -151,8 +151,15 @@ def test_cli_certifies_the_boundary_and_checks_it_from_scratch(tmp_path, capsys)
     cert = data["certificate"]
     # every proven box sits on the region's boundary: its delta is delta_max at its Tb
     r = stability_region(30.0)
+    # the straight-running lock: its point at the paper car's front lock torque, by hand
+    # mu Dx Re / beta = 1 * 2574.8 N * 0.224 m / 0.7 = 823.936 N m, and the torques above
+    lock = [b for b in cert["boxes"] if b["kind"] in ("lock_point", "locked")]
+    assert [b["kind"] for b in lock] == ["lock_point", "locked"] and all(
+        b["proven"] for b in lock)
+    assert lock[0]["tb_lo"] < 2574.8 * 0.224 / 0.7 < lock[0]["tb_hi"]
+    assert lock[0]["tb_hi"] - lock[0]["tb_lo"] < 1e-3 and lock[1]["tb_hi"] == 900.0
     for b in cert["boxes"]:
-        if b["proven"]:
+        if b["proven"] and b not in lock:
             d = 0.5 * (b["x_lo"][4] + b["x_hi"][4])
             assert abs(abs(d) - float(r.delta_max(b["Tb"]))) <= 1e-6
     assert main(["certify", "--check", str(out / "certificate.json")]) == 0
@@ -170,6 +177,13 @@ def test_cli_certifies_the_boundary_and_checks_it_from_scratch(tmp_path, capsys)
     (tmp_path / "moved.json").write_text(json.dumps(moved))
     assert main(["certify", "--check", str(tmp_path / "moved.json")]) == 1
     assert "1 of" in capsys.readouterr().out
+    # a locked stretch reaching below the lock torque is refused
+    low = json.loads(json.dumps(data))
+    lb = next(b for b in low["certificate"]["boxes"] if b["kind"] == "locked")
+    lb["tb_lo"] -= 10.0
+    (tmp_path / "low.json").write_text(json.dumps(low))
+    assert main(["certify", "--check", str(tmp_path / "low.json"), "--workers", "1"]) == 1
+    capsys.readouterr()
     # an inner box stretched past what was proven is refused too
     grown = json.loads(json.dumps(data))
     ib = grown["certificate"]["inner"]["boxes"][0]
@@ -305,3 +319,29 @@ def test_inner_settings_are_checked() -> None:
         InnerSettings.from_dict({"budget": 3})
     st = InnerSettings(time_budget=5.0, tb_range=(0.0, 100.0))
     assert InnerSettings.from_dict(st.to_dict()) == st
+
+
+def test_lock_certificates_and_their_negative_controls() -> None:
+    """The lock margin vanishes at each family's lock torque (two formulas of one limit:
+    the vehicles' lock_torques and the families' symbolic margins); a lock point is proven
+    in a box around it and not in one beside it; 'locked' holds above it, not below."""
+    from vehstab.models import paper_vehicle
+    from vehstab.models.commonroad import commonroad_vehicle
+    from vehstab.models.family import family
+    from vehstab.region.certify import certify_lock
+
+    for v in (paper_vehicle(), commonroad_vehicle("commonroad-2")):
+        F = family(v)
+        p = dict(zip(F.param_names, v.to_vector(), strict=True))
+        for wheel, tl in enumerate(v.lock_torques):
+            if np.isfinite(tl):
+                assert F.lock_margins(p, tl)[wheel] == pytest.approx(0.0, abs=1e-9 * tl)
+    v = paper_vehicle()
+    th = theta_vector(30.0, 0.0, 0.0, v)
+    tl = v.lock_torques[0]
+    assert certify_lock("lock_point", th, tl - 1e-3, tl + 1e-3, 0).proven
+    assert not certify_lock("lock_point", th, tl + 1e-3, tl + 1.0, 0).proven
+    assert certify_lock("locked", th, tl + 1e-3, 900.0, 0).proven
+    assert not certify_lock("locked", th, tl - 1.0, 900.0, 0).proven
+    with pytest.raises(ValueError, match="kind"):
+        certify_lock("lock", th, 1.0, 2.0, 0)

@@ -99,7 +99,7 @@ def _cmd_certify(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return 1
     summary = {k: cert[k] for k in ("vx", "proven", "failed", "model_hash", "library",
-                                    "library_version")}
+                                    "library_version", "exclusion_zones")}
     if cover is not None:
         summary["inner"] = {k: getattr(cover, k) for k in (
             "certified_area", "traced_area", "fraction", "n_tests", "elapsed_s",
@@ -109,7 +109,11 @@ def _cmd_certify(args: argparse.Namespace) -> int:
         print(_dumps(summary))
     else:
         print(f"vx = {args.vx:g} m/s: {cert['proven']} of {cert['proven'] + cert['failed']} "
-              f"boundary points proven (python-flint {cert['library_version']})")
+              f"boundary boxes proven (python-flint {cert['library_version']})")
+        for z in cert["exclusion_zones"]:
+            print(f"  {z['kind'].replace('_', '-')} point at Tb = {z['Tb']:.2f} N m, delta = "
+                  f"{z['delta']:.5f} rad: {z['unproven']} unproven point(s) within "
+                  f"{z['radius']:.3g} (Tb / 100 N m, delta / 0.01 rad)")
         if cover is not None:
             print(f"inner region: {cover.message}")
         print(f"wrote {args.out}/certificate.json, certify_vx{args.vx:g}.png")
@@ -135,8 +139,17 @@ def _figure(region: Any, cert: dict[str, Any], cover: Any = None) -> Any:
         ax.plot([], [], "s", color="tab:green", alpha=0.45,
                 label=f"proven stable ({len(cover.boxes)} boxes, "
                       f"{100 * cover.fraction:.1f} % of the area)")
+    locks = [b for b in cert["boxes"] if b["kind"] in ("lock_point", "locked")]
+    for b in locks:
+        col = "tab:green" if b["proven"] else "tab:red"
+        if b["kind"] == "locked":
+            ax.plot([0.0, 0.0], [b["tb_lo"], b["tb_hi"]], "-", color=col, lw=3, alpha=0.6,
+                    label="proven locked (no rolling state)" if b["proven"] else None)
+        else:
+            ax.plot([0.0], [b["Tb"]], "D", color=col, ms=5,
+                    label="proven lock point" if b["proven"] else "lock point not proven")
     for ok, col, lab in ((True, "tab:green", "proven"), (False, "tab:red", "not proven")):
-        pts = [b for b in cert["boxes"] if bool(b["proven"]) is ok]
+        pts = [b for b in cert["boxes"] if bool(b["proven"]) is ok and b not in locks]
         if pts:
             d = np.array([0.5 * (b["x_lo"][4] + b["x_hi"][4]) for b in pts])
             t = np.array([b["Tb"] for b in pts])
