@@ -819,7 +819,9 @@ def certify_boundary(region: Any, vehicle: Any = None, *, stride: int = 1
     point with the radius that holds its curve's unproven points (in the plane of
     ``Tb / 100 N m`` and ``delta / 0.01 rad``; 0 when every point near it was proven).
     Where the boundary is straight running's wheel lock, its lock point and the locked torques
-    above it (:func:`certify_lock`, boxes of kind ``lock_point`` and ``locked``). Returns
+    above it (:func:`certify_lock`, boxes of kind ``lock_point`` and ``locked``); a fold
+    point left unproven at a proven lock point (where the wheel-lock fold curve meets
+    straight running) names that box in ``covered_by`` (counted in ``covered``). Returns
     the certificate as plain data (:func:`check_certificate` re-proves it)."""
     from vehstab.models.family import vehicle_arg
 
@@ -873,13 +875,21 @@ def certify_boundary(region: Any, vehicle: Any = None, *, stride: int = 1
                 b["codim2_distance"]))
             z["radius"] = max(z["radius"], b["codim2_distance"])
             z["unproven"] += 1
-    boxes += _lock_boxes(region, vehicle)
+    locks = _lock_boxes(region, vehicle)
+    for b in boxes:  # a fold point at a proven lock point: the same boundary point
+        for k, lb in enumerate(locks):
+            if not b["proven"] and lb["kind"] == "lock_point" and lb["proven"] and \
+                    lb["tb_lo"] - 1e-6 <= b["Tb"] <= lb["tb_hi"] + 1e-6 and \
+                    abs(0.5 * (b["x_lo"][4] + b["x_hi"][4])) <= 1e-6:
+                b["covered_by"] = len(boxes) + k
+    boxes += locks
     th0 = theta_vector(vx, 0.0, 0.0, vehicle)
     n_ok = sum(b["proven"] for b in boxes)
     return {"schema": _SCHEMA, "vx": vx, "vehicle": vehicle.to_dict(),
             "model_hash": model_hash(th0), "library": "python-flint",
             "library_version": interval.flint_version(), "boxes": boxes,
-            "exclusion_zones": zones, "proven": n_ok, "failed": len(boxes) - n_ok}
+            "exclusion_zones": zones, "proven": n_ok, "failed": len(boxes) - n_ok,
+            "covered": sum("covered_by" in b for b in boxes)}
 
 
 def check_certificate(cert: dict[str, Any], executor: Any = None, workers: int = 1

@@ -687,6 +687,10 @@ class _Builder:
         limit = vehicle.rolling_torque_limit
         # above the rolling limit no wheel rolls: one probe at hi stands for all of it
         self.hi_eff = float(min(hi, max(lo, 1.02 * limit)))
+        # the probe grid in the car's own torque scale (the paper's car: 1, 50 N m)
+        from vehstab.models.family import family
+
+        self.spacing = PROBE_SPACING * float(family(vehicle).torque_scale(vehicle))
         self._scans: dict[float, FirstLoss] = {}
         self.curves: list[BoundaryCurve] = []
         self._traced: list[tuple[str, Branch]] = []
@@ -784,7 +788,7 @@ class _Builder:
         return False
 
     def probes(self) -> list[float]:
-        pts = set(spacing_grid(self.lo, self.hi_eff).tolist())
+        pts = set(spacing_grid(self.lo, self.hi_eff, self.spacing).tolist())
         pts |= {self.hi} | {float(t) for t in np.linspace(self.lo, self.hi, self.st.n_tb)}
         for pc in self.pieces:
             # a piece that no probe falls in gets one (a stretch narrower than the grid)
@@ -918,7 +922,7 @@ class _Builder:
         # midpoint (or the scans are 1e-4 N m apart); a wider stretch keeps its probes
         pts = {t: self.scan(t).delta for t in self._scans
                if t0 <= t <= t1 and self.label(t) == lab}
-        sliver = t1 - t0 < 0.25 * PROBE_SPACING
+        sliver = t1 - t0 < 0.25 * self.spacing
         for t in ((t0 + 0.25 * (t1 - t0), 0.5 * (t0 + t1), t0 + 0.75 * (t1 - t0))
                   if sliver else ()):
             t = round(t, 9)

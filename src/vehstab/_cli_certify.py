@@ -118,9 +118,11 @@ def _cmd_certify(args: argparse.Namespace) -> int:
             print(f"inner region: {cover.message}")
         print(f"wrote {args.out}/certificate.json, certify_vx{args.vx:g}.png")
         if cert["failed"]:
-            print(f"vehstab certify: {cert['failed']} point(s) not proven (near a cusp, a "
-                  "Bogdanov-Takens point or a kink: listed with proven = false)",
-                  file=sys.stderr)
+            cov = cert.get("covered", 0)
+            print(f"vehstab certify: {cert['failed']} boundary box(es) not proven (near a "
+                  "cusp, a Bogdanov-Takens point or a kink: listed with proven = false)" +
+                  (f"; {cov} of them at the lock point, proven by the lock margin"
+                   if cov else ""), file=sys.stderr)
     return 0
 
 
