@@ -291,8 +291,9 @@ def _manifold_fns(fam: str) -> tuple[IntervalFunction, IntervalFunction]:
     """The frozen-speed system along its equilibria's tangent plane: with ``q = (d delta,
     d Tb)`` and ``u`` the state's offset from that plane, ``g(q, u) = f(zc + S q + u,
     theta + E q)``. Returns the interval Functions of ``(g, g_u, g_q, d vec(g_u)/dv,
-    d vec(g_q)/dv)`` with ``v = (u, q)`` and of ``(g, g_u, g_q)`` alone (for the tangent
-    point); inputs ``q, u, zc, S, theta``."""
+    d vec(g_q)/dq)`` with ``v = (u, q)`` (``g_q`` is needed at ``u = 0`` only: its
+    derivatives in ``u`` would cost a fifth more instructions) and of ``(g, g_u, g_q)``
+    alone (for the tangent point); inputs ``q, u, zc, S, theta``."""
     import casadi as ca
 
     from vehstab.models.family import function_suffix
@@ -311,7 +312,7 @@ def _manifold_fns(fam: str) -> tuple[IntervalFunction, IntervalFunction]:
     v = ca.vertcat(u, q)
     tag = function_suffix(fam)
     M = ca.Function("manifold" + tag, [q, u, zc, S, th],
-                    [g, gu, gq, ca.jacobian(ca.vec(gu), v), ca.jacobian(ca.vec(gq), v)])
+                    [g, gu, gq, ca.jacobian(ca.vec(gu), v), ca.jacobian(ca.vec(gq), q)])
     P = ca.Function("manifold_point" + tag, [q, u, zc, S, th], [g, gu, gq])
     return IntervalFunction(M), IntervalFunction(P)
 
@@ -421,7 +422,8 @@ def input_box_test(zc: Any, S: Any, rho: Any, theta: Any, half_width: Any
         # with the direct enclosures (both hold every value over the box)
         dJ = H1.dot(V).reshape(4, 4, order="F")  # holds J(v) - J(0) over the box
         JU = _isect(J0 + dJ, guN)
-        G = _isect(gq0 + H2.dot(V).reshape(4, 2, order="F"), gqN)
+        # g_q(0, q) in g_q(0, 0) + d g_q/dq (Q) q: the mean value along q at u = 0
+        G = _isect(gq0 + H2.dot(Q).reshape(4, 2, order="F"), gqN)
     else:
         JU, G = guN, gqN
     gQ = g0 + G.dot(Q)
@@ -515,40 +517,41 @@ def tangent_plane(z: Any, theta: Any) -> tuple[np.ndarray, np.ndarray, np.ndarra
     """The equilibrium near ``z`` at ``theta`` (Newton, floats), its Jacobian ``f_z`` and
     its sensitivity ``S`` (4 x 2) to ``(delta [rad], Tb [N m])``. ``ValueError`` saying
     why when Newton does not reach an equilibrium (residual > 1e-8)."""
-    from .system import theta_family, theta_index
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        from .system import theta_family, theta_index
 
-    th = np.asarray(theta, float).ravel()
-    fam = theta_family(th).name
-    if [theta_index(k, fam) for k in ("vx", "delta", "Tb")] != [0, 1, 2]:
-        raise ValueError("theta must start with (vx, delta, Tb)")  # pragma: no cover
-    zc = np.asarray(z, float).ravel().copy()
-    if zc.shape != (4,) or not np.all(np.isfinite(zc)):
-        raise ValueError("the guess z must be 4 finite numbers (vy, r, wf, wr)")
-    t3 = th[:3].reshape(3, 1)
-    for _ in range(12):
-        f, fz, ft = _points(zc.reshape(4, 1), t3, th, 2)
-        Jz = fz.reshape(4, 4, order="F")
-        if not (np.all(np.isfinite(Jz)) and np.all(np.isfinite(f))):
-            raise ValueError("no finite Jacobian at the Newton iterate")
-        if np.max(np.abs(f)) <= 1e-12:
-            break
-        try:
-            dz = np.linalg.solve(Jz, f.ravel())
-        except np.linalg.LinAlgError:
-            raise ValueError("singular Jacobian at the Newton iterate") from None
-        zc = zc - dz
-        if np.max(np.abs(dz) / _Z_SCALE) < 1e-7:
-            # the step's own residual is ~|dz|^2: an equilibrium to 1e-13 or so, and the
-            # Jacobian of the last point serves (the tests take any zc and S; these only
-            # decide how well they do)
-            f = np.zeros(4)
-            break
-    r = float(np.max(np.abs(f)))
-    if r > 1e-8:
-        raise ValueError(f"Newton did not reach an equilibrium at the centre (residual "
-                         f"{r:.3g})")
-    Jt = ft.reshape(4, 3, order="F")
-    return zc, Jz, -np.linalg.solve(Jz, Jt[:, 1:3])
+        th = np.asarray(theta, float).ravel()
+        fam = theta_family(th).name
+        if [theta_index(k, fam) for k in ("vx", "delta", "Tb")] != [0, 1, 2]:
+            raise ValueError("theta must start with (vx, delta, Tb)")  # pragma: no cover
+        zc = np.asarray(z, float).ravel().copy()
+        if zc.shape != (4,) or not np.all(np.isfinite(zc)):
+            raise ValueError("the guess z must be 4 finite numbers (vy, r, wf, wr)")
+        t3 = th[:3].reshape(3, 1)
+        for _ in range(12):
+            f, fz, ft = _points(zc.reshape(4, 1), t3, th, 2)
+            Jz = fz.reshape(4, 4, order="F")
+            if not (np.all(np.isfinite(Jz)) and np.all(np.isfinite(f))):
+                raise ValueError("no finite Jacobian at the Newton iterate")
+            if np.max(np.abs(f)) <= 1e-12:
+                break
+            try:
+                dz = np.linalg.solve(Jz, f.ravel())
+            except np.linalg.LinAlgError:
+                raise ValueError("singular Jacobian at the Newton iterate") from None
+            zc = zc - dz
+            if np.max(np.abs(dz) / _Z_SCALE) < 1e-7:
+                # the step's own residual is ~|dz|^2: an equilibrium to 1e-13 or so, and the
+                # Jacobian of the last point serves (the tests take any zc and S; these only
+                # decide how well they do)
+                f = np.zeros(4)
+                break
+        r = float(np.max(np.abs(f)))
+        if r > 1e-8:
+            raise ValueError(f"Newton did not reach an equilibrium at the centre (residual "
+                             f"{r:.3g})")
+        Jt = ft.reshape(4, 3, order="F")
+        return zc, Jz, -np.linalg.solve(Jz, Jt[:, 1:3])
 
 
 #: The screen's points: the box's corners and edge midpoints, in units of its half-widths.
@@ -564,29 +567,30 @@ def float_contraction(zc: Any, S: Any, theta: Any, half_width: Any
     Jacobians is Hurwitz, and the forecast at the midpoints of the steering edges and of
     the torque edges (which input makes the box too large). Not a proof: a cheap screen
     before one (see :data:`vehstab.region.inner.FORECAST_MAX`)."""
-    th = np.asarray(theta, float).ravel()
-    zc, S = np.asarray(zc, float), np.asarray(S, float).reshape(4, 2)
-    hd, ht = (float(v) for v in half_width)
-    q = _SCREEN * np.array([[hd], [ht]])
-    Z = np.c_[zc, zc[:, None] + S @ q]
-    T3 = np.repeat(th[:3].reshape(3, 1), q.shape[1] + 1, axis=1)
-    T3[1:3, 1:] += q
-    _, fz = _points(Z, T3, th, 1)
-    J = fz.T.reshape(-1, 4, 4).transpose(0, 2, 1)  # column-major per point
-    if not np.all(np.isfinite(J)):
-        return float("inf"), False, [float("inf"), float("inf")]
-    Y = np.linalg.inv(J[0])
-    # the test's preconditioner is affine in the inputs, Y(q) = Y - sum_j Y J_j Y q_j
-    # (J_j = dJ/dq_j, here by central differences over the box): forecast I - Y(q) J(q)
-    pts = [tuple(p) for p in _SCREEN.T]
-    J1 = [(J[1 + pts.index((1.0, 0.0))] - J[1 + pts.index((-1.0, 0.0))]) / (2 * hd or 1.0),
-          (J[1 + pts.index((0.0, 1.0))] - J[1 + pts.index((0.0, -1.0))]) / (2 * ht or 1.0)]
-    YJY = np.array([Y @ J1[j] @ Y for j in range(2)])
-    Yq = Y[None] - np.einsum("jab,jk->kab", YJY, q)
-    rows = np.abs(np.eye(4) - Yq @ J[1:]).sum(axis=2).max(axis=1)  # per point
-    along = [float(max(rows[pts.index((a, 0.0))] for a in (-1.0, 1.0))),
-             float(max(rows[pts.index((0.0, b))] for b in (-1.0, 1.0)))]
-    return float(rows.max()), bool(np.max(np.linalg.eigvals(J[1:]).real) < 0), along
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        th = np.asarray(theta, float).ravel()
+        zc, S = np.asarray(zc, float), np.asarray(S, float).reshape(4, 2)
+        hd, ht = (float(v) for v in half_width)
+        q = _SCREEN * np.array([[hd], [ht]])
+        Z = np.c_[zc, zc[:, None] + S @ q]
+        T3 = np.repeat(th[:3].reshape(3, 1), q.shape[1] + 1, axis=1)
+        T3[1:3, 1:] += q
+        _, fz = _points(Z, T3, th, 1)
+        J = fz.T.reshape(-1, 4, 4).transpose(0, 2, 1)  # column-major per point
+        if not np.all(np.isfinite(J)):
+            return float("inf"), False, [float("inf"), float("inf")]
+        Y = np.linalg.inv(J[0])
+        # the test's preconditioner is affine in the inputs, Y(q) = Y - sum_j Y J_j Y q_j
+        # (J_j = dJ/dq_j, here by central differences over the box): forecast I - Y(q) J(q)
+        pts = [tuple(p) for p in _SCREEN.T]
+        J1 = [(J[1 + pts.index((1.0, 0.0))] - J[1 + pts.index((-1.0, 0.0))]) / (2 * hd or 1.0),
+              (J[1 + pts.index((0.0, 1.0))] - J[1 + pts.index((0.0, -1.0))]) / (2 * ht or 1.0)]
+        YJY = np.array([Y @ J1[j] @ Y for j in range(2)])
+        Yq = Y[None] - np.einsum("jab,jk->kab", YJY, q)
+        rows = np.abs(np.eye(4) - Yq @ J[1:]).sum(axis=2).max(axis=1)  # per point
+        along = [float(max(rows[pts.index((a, 0.0))] for a in (-1.0, 1.0))),
+                 float(max(rows[pts.index((0.0, b))] for b in (-1.0, 1.0)))]
+        return float(rows.max()), bool(np.max(np.linalg.eigvals(J[1:]).real) < 0), along
 
 
 def certify_input_box(z: Any, theta: Any, half_width: Any, *, tries: int = 3,

@@ -5,10 +5,13 @@ At a speed, the region's inside ``|delta| < delta_max(Tb)`` is covered by boxes 
 :func:`~vehstab.region.certify.certify_input_box` (a parametric Krawczyk test on the
 equilibria's tangent plane and the Routh-Hurwitz conditions over the box, in ball
 arithmetic): proven, every input in the box has exactly one equilibrium near the tangent
-plane and it is asymptotically stable. A box that fails is split in two along the input
-its equilibria are more sensitive to (in the states' scales); a box the traced boundary
-crosses is split until it lies inside or is smaller than the settings' smallest box. The
-largest boxes go first, so a time budget spends itself where the area is.
+plane and it is asymptotically stable. Before its test a box is screened by a float
+forecast of the test's contraction, second order in each input's half-width: a box it
+rates too large is split untested, each input into as many pieces as bring its share
+under the limit; a box whose test fails is split in two along the input the forecast
+blames; a box the traced boundary crosses is split until it lies inside or is smaller
+than the settings' smallest box. The largest boxes go first, so a time budget spends
+itself where the area is.
 
 :func:`certify_inner` returns an :class:`InnerCover`: the proven boxes (each with the
 parametrisation a check re-runs), their area against the traced region's, and what was
@@ -405,37 +408,42 @@ def _cover(region: Any, vehicle: Any, st: InnerSettings, strips: list[tuple[floa
                     stats["screened_out"] += 1
         if not can_split:
             continue
-        # split along the input the forecast blames, into as many pieces as bring it under
-        # FORECAST_MAX (it is second order in the box's size); without a forecast in two,
-        # along the input the equilibria are more sensitive to, or along the traced
-        # boundary's spread (a box across it)
-        k = 2
+        # split: by the forecast, each input into as many pieces as bring its share under
+        # the limit (the forecast is second order in each input's half-width: a box
+        # forecast r times the limit in one input needs ceil(sqrt(r)) pieces there); a
+        # box the forecast passed but the test failed, in two along the input the
+        # forecast blames; without a forecast in two, along the input the equilibria are
+        # more sensitive to, or along the traced boundary's spread (a box across it)
+        kd = kt = 1
         if forecast is not None and np.all(np.isfinite(forecast)):
-            along_d = forecast[0] >= forecast[1]
-            ratio = max(forecast) / FORECAST_MAX
-            if ratio > 1.0:
-                k = int(min(2 ** np.ceil(0.5 * np.log2(ratio)), 16))
-        elif sens is not None:
-            S_ = sens[1]
-            along_d = np.max(np.abs(S_[:, 0]) * hd / _SCALE) >= \
-                np.max(np.abs(S_[:, 1]) * ht / _SCALE)
+            lim = thresholds.get(int(np.floor(np.log2(4 * hd * ht))), FORECAST_MAX)
+            kd, kt = (int(min(2 ** np.ceil(0.5 * np.log2(f / (0.7 * lim))), 16))
+                      if f > 0.7 * lim else 1
+                      for f in forecast)
+            if kd == kt == 1:
+                kd, kt = (2, 1) if forecast[0] >= forecast[1] else (1, 2)
         else:
-            along_d = (dm_hi - dm_lo) <= hd
-        if along_d and hd <= hd_min * (1 + 1e-9):
-            along_d = False
-        if not along_d and ht <= ht_min * (1 + 1e-9):
-            along_d = True
-        h, h_min = (hd, hd_min) if along_d else (ht, ht_min)
-        k = max(k, 2)
-        while k > 2 and h / k < h_min:
-            k //= 2
-        g = sens if sens is not None else it.guess
-        for i in range(k):
-            off = -h + (2 * i + 1) * h / k
-            if along_d:
-                push(d + off, tb, hd / k, ht, g, it.strip)
+            if sens is not None:
+                S_ = sens[1]
+                along_d = np.max(np.abs(S_[:, 0]) * hd / _SCALE) >= \
+                    np.max(np.abs(S_[:, 1]) * ht / _SCALE)
             else:
-                push(d, tb + off, hd, ht / k, g, it.strip)
+                along_d = (dm_hi - dm_lo) <= hd
+            kd, kt = (2, 1) if along_d else (1, 2)
+        while kd > 1 and hd / kd < hd_min * (1 - 1e-9):
+            kd //= 2
+        while kt > 1 and ht / kt < ht_min * (1 - 1e-9):
+            kt //= 2
+        if kd == kt == 1:  # the blamed input is at its smallest: split the other
+            if hd / 2 >= hd_min * (1 - 1e-9):
+                kd = 2
+            else:
+                kt = 2
+        g = sens if sens is not None else it.guess
+        for i in range(kd):
+            for j in range(kt):
+                push(d - hd + (2 * i + 1) * hd / kd, tb - ht + (2 * j + 1) * ht / kt,
+                     hd / kd, ht / kt, g, it.strip)
     progress.append((round(clock() - t0, 3), float(sum(b.area for b in proven))))
     stats["progress"] = progress
     remaining = 0.0
