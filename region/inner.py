@@ -355,6 +355,7 @@ def _cover(region: Any, vehicle: Any, st: InnerSettings, strips: list[tuple[floa
         sens = None
         forecast = None
         guess = None
+        reguess = False
         if a_hi > dm_lo:
             stats["across"] += 1
         elif it.guess is not None:
@@ -373,9 +374,12 @@ def _cover(region: Any, vehicle: Any, st: InnerSettings, strips: list[tuple[floa
             stats["t_newton_s"] += t2 - t1
             if zc_ is None:
                 stats["no_equilibrium"] += 1
+                reguess = True
             elif np.max(np.linalg.eigvals(Jz).real) >= 0:
+                # Newton found another (unstable) equilibrium: the children guess afresh
+                # from the branch, not from this one's tangent plane
                 stats["unstable"] += 1
-                sens = (zc_, S_, d, tb)
+                reguess = True
             else:
                 sens = (zc_, S_, d, tb)
                 # the float forecast first: a test it says fails is a split for free
@@ -439,7 +443,7 @@ def _cover(region: Any, vehicle: Any, st: InnerSettings, strips: list[tuple[floa
                 kd = 2
             else:
                 kt = 2
-        g = sens if sens is not None else it.guess
+        g = sens if sens is not None else None if reguess else it.guess
         for i in range(kd):
             for j in range(kt):
                 push(d - hd + (2 * i + 1) * hd / kd, tb - ht + (2 * j + 1) * ht / kt,
