@@ -476,10 +476,8 @@ def input_box_test(zc: Any, S: Any, rho: Any, theta: Any, half_width: Any
         marg = list(h0.ravel() + gh.dot(dJ.ravel(order="F")))
     if marg is None or not all(is_finite(v) and lower(v) > 0 for v in marg):
         # the margins of the whole box JU after a similarity to the centre's eigenbasis
-        sim = _hurwitz_similar(JU, Jc)
-        marg = sim if marg is None else [
-            a.intersection(b) if (is_finite(a) and is_finite(b) and a.overlaps(b)) else
-            (b if is_finite(b) else a) for a, b in zip(marg, sim, strict=True)]
+        sim = np.array(_hurwitz_similar(JU, Jc), dtype=object)
+        marg = list(sim if marg is None else _isect(sim, np.array(marg, dtype=object)))
     lows = [lower(v) if is_finite(v) else -np.inf for v in marg]
     out["hurwitz_lower_bounds"] = lows
     out["stable"] = bool(all(v > 0 for v in lows))
@@ -528,6 +526,7 @@ def tangent_plane(z: Any, theta: Any) -> tuple[np.ndarray, np.ndarray, np.ndarra
         if zc.shape != (4,) or not np.all(np.isfinite(zc)):
             raise ValueError("the guess z must be 4 finite numbers (vy, r, wf, wr)")
         t3 = th[:3].reshape(3, 1)
+        stepped = False  # a last Newton step too small to need a new evaluation
         for _ in range(12):
             f, fz, ft = _points(zc.reshape(4, 1), t3, th, 2)
             Jz = fz.reshape(4, 4, order="F")
@@ -544,9 +543,9 @@ def tangent_plane(z: Any, theta: Any) -> tuple[np.ndarray, np.ndarray, np.ndarra
                 # the step's own residual is ~|dz|^2: an equilibrium to 1e-13 or so, and the
                 # Jacobian of the last point serves (the tests take any zc and S; these only
                 # decide how well they do)
-                f = np.zeros(4)
+                stepped = True
                 break
-        r = float(np.max(np.abs(f)))
+        r = 0.0 if stepped else float(np.max(np.abs(f)))
         if r > 1e-8:
             raise ValueError(f"Newton did not reach an equilibrium at the centre (residual "
                              f"{r:.3g})")

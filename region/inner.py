@@ -264,7 +264,6 @@ class _Item:
     hd: float = field(compare=False)
     ht: float = field(compare=False)
     guess: Any = field(compare=False)  # (zc, S, delta, Tb) of the parent, or None
-    strip: int = field(compare=False)
 
 
 def _cover(region: Any, vehicle: Any, st: InnerSettings, strips: list[tuple[float, float]],
@@ -283,10 +282,10 @@ def _cover(region: Any, vehicle: Any, st: InnerSettings, strips: list[tuple[floa
     branches: dict[float, Any] = {}
     n = 0
 
-    def push(d: float, tb: float, hd: float, ht: float, guess: Any, sid: int) -> None:
+    def push(d: float, tb: float, hd: float, ht: float, guess: Any) -> None:
         nonlocal n
         n += 1
-        heapq.heappush(heap, _Item(-4 * hd * ht, n, d, tb, hd, ht, guess, sid))
+        heapq.heappush(heap, _Item(-4 * hd * ht, n, d, tb, hd, ht, guess))
 
     for sid in strip_ids:
         lo, hi = strips[sid]
@@ -296,7 +295,7 @@ def _cover(region: Any, vehicle: Any, st: InnerSettings, strips: list[tuple[floa
         k = int(np.ceil(dmax / (2 * hd0)))
         for j in range(k):
             for sign in (1.0, -1.0):
-                push(sign * (2 * j + 1) * hd0, tb, hd0, ht, None, sid)
+                push(sign * (2 * j + 1) * hd0, tb, hd0, ht, None)
 
     def branch_guess(tb: float, d: float) -> np.ndarray | None:
         """A guess of the equilibrium at (d, tb): on the branch from straight running (the
@@ -447,7 +446,7 @@ def _cover(region: Any, vehicle: Any, st: InnerSettings, strips: list[tuple[floa
         for i in range(kd):
             for j in range(kt):
                 push(d - hd + (2 * i + 1) * hd / kd, tb - ht + (2 * j + 1) * ht / kt,
-                     hd / kd, ht / kt, g, it.strip)
+                     hd / kd, ht / kt, g)
     progress.append((round(clock() - t0, 3), float(sum(b.area for b in proven))))
     stats["progress"] = progress
     remaining = 0.0
@@ -455,14 +454,6 @@ def _cover(region: Any, vehicle: Any, st: InnerSettings, strips: list[tuple[floa
         if abs(it.delta) - it.hd < extent(it.tb - it.ht, it.tb + it.ht)[1]:
             remaining += 4 * it.hd * it.ht
     return proven, stats, remaining
-
-
-def _traced_area(region: Any, lo: float, hi: float) -> float:
-    g = np.unique(np.concatenate([np.linspace(lo, hi, 4001),
-                                  *[np.asarray(sg.Tb, float) for sg in region.segments]]))
-    g = g[(g >= lo) & (g <= hi)]
-    dm = np.nan_to_num(region.delta_max(g))
-    return float(np.trapezoid(2 * dm, g))
 
 
 def certify_inner(region: Any, vehicle: Any = None, settings: InnerSettings | None = None,
@@ -517,7 +508,7 @@ def certify_inner(region: Any, vehicle: Any = None, settings: InnerSettings | No
     tests = int(stats.get("tests", 0))
     remaining = sum(p[2] for p in parts)
     area = float(sum(b.area for b in boxes))
-    traced = _traced_area(region, lo, hi)
+    traced = region.area_between(lo, hi)
     frac = area / traced if traced > 0 else float("nan")
     elapsed = time.perf_counter() - t0
     done = remaining == 0.0

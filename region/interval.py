@@ -168,10 +168,8 @@ class IntervalFunction:
         self._places: list[Any] | None = None
         self._n_in = [fn.nnz_in(i) for i in range(fn.n_in())]
         self._sp_out = [fn.sparsity_out(i) for i in range(fn.n_out())]
-        known = set(_UNARY) | set(_BINARY) | {ca.OP_INPUT, ca.OP_OUTPUT, ca.OP_CONST,
-                                              ca.OP_IF_ELSE_ZERO, ca.OP_LT, ca.OP_LE,
-                                              ca.OP_EQ, ca.OP_NE, ca.OP_NOT, ca.OP_AND,
-                                              ca.OP_OR, ca.OP_CONSTPOW, ca.OP_POW}
+        known = set(_BIN_CODE) | set(_HELPER_CODE) | set(_UNARY_CODE) | {
+            ca.OP_INPUT, ca.OP_OUTPUT, ca.OP_CONST}
         names = {getattr(ca, n): n for n in dir(ca) if n.startswith("OP_")}
         bad = sorted({names.get(op, str(op)) for op, *_ in ops if op not in known})
         if bad:
@@ -237,18 +235,6 @@ class IntervalFunction:
         arb = _flint().arb
         consts: list[Any] = []
         lines = ["def _prog(ins, outs, kinks):"]
-        bin_ops = {ca.OP_ADD: "+", ca.OP_SUB: "-", ca.OP_MUL: "*", ca.OP_DIV: "/"}
-        helpers = {ca.OP_FMIN: "_fmin", ca.OP_FMAX: "_fmax", ca.OP_ATAN2: "_atan2",
-                   ca.OP_LT: "_lt", ca.OP_LE: "_le", ca.OP_EQ: "_eq", ca.OP_NE: "_ne",
-                   ca.OP_AND: "_and", ca.OP_OR: "_or", ca.OP_IF_ELSE_ZERO: "_iez",
-                   ca.OP_CONSTPOW: "_pow", ca.OP_POW: "_pow"}
-        unary = {ca.OP_NEG: "-{}", ca.OP_TWICE: "2 * {}", ca.OP_ASSIGN: "{}",
-                 ca.OP_INV: "1 / {}", ca.OP_SQRT: "{}.sqrt()", ca.OP_EXP: "{}.exp()",
-                 ca.OP_LOG: "{}.log()", ca.OP_SIN: "{}.sin()", ca.OP_COS: "{}.cos()",
-                 ca.OP_TAN: "{}.tan()", ca.OP_ATAN: "{}.atan()", ca.OP_ASIN: "{}.asin()",
-                 ca.OP_ACOS: "{}.acos()", ca.OP_TANH: "{}.tanh()", ca.OP_SINH: "{}.sinh()",
-                 ca.OP_COSH: "{}.cosh()", ca.OP_SQ: "_sq({})", ca.OP_FABS: "_fabs_k({}, kinks)",
-                 ca.OP_SIGN: "_sign_k({}, kinks)", ca.OP_NOT: "_not({})"}
         kinked = {ca.OP_FMIN, ca.OP_FMAX, ca.OP_LT, ca.OP_LE, ca.OP_EQ, ca.OP_NE,
                   ca.OP_IF_ELSE_ZERO}
         for op, i, o, c in self._ops:
@@ -259,13 +245,13 @@ class IntervalFunction:
             elif op == ca.OP_CONST:
                 consts.append(arb(c))
                 lines.append(f" w{o[0]} = C[{len(consts) - 1}]")
-            elif op in bin_ops:
-                lines.append(f" w{o[0]} = w{i[0]} {bin_ops[op]} w{i[1]}")
-            elif op in unary:
-                lines.append(f" w{o[0]} = " + unary[op].format(f"w{i[0]}"))
-            elif op in helpers:
+            elif op in _BIN_CODE:
+                lines.append(f" w{o[0]} = w{i[0]} {_BIN_CODE[op]} w{i[1]}")
+            elif op in _UNARY_CODE:
+                lines.append(f" w{o[0]} = " + _UNARY_CODE[op].format(f"w{i[0]}"))
+            elif op in _HELPER_CODE:
                 extra = ", kinks" if op in kinked else ""
-                lines.append(f" w{o[0]} = {helpers[op]}(w{i[0]}, w{i[1]}{extra})")
+                lines.append(f" w{o[0]} = {_HELPER_CODE[op]}(w{i[0]}, w{i[1]}{extra})")
             else:  # pragma: no cover - refused in __init__
                 raise ValueError(f"no interval rule for instruction {op}")
         lines.append(" return None")
@@ -387,22 +373,19 @@ def _fabs(a: Any) -> Any:
     return a.abs_lower().union(a.abs_upper())
 
 
-_UNARY = {
-    ca.OP_NEG: lambda a: -a, ca.OP_SQ: _sq, ca.OP_TWICE: lambda a: 2 * a,
-    ca.OP_SQRT: lambda a: a.sqrt(), ca.OP_EXP: lambda a: a.exp(), ca.OP_LOG: lambda a: a.log(),
-    ca.OP_SIN: lambda a: a.sin(), ca.OP_COS: lambda a: a.cos(), ca.OP_TAN: lambda a: a.tan(),
-    ca.OP_ATAN: lambda a: a.atan(), ca.OP_ASIN: lambda a: a.asin(),
-    ca.OP_ACOS: lambda a: a.acos(), ca.OP_TANH: lambda a: a.tanh(),
-    ca.OP_SINH: lambda a: a.sinh(), ca.OP_COSH: lambda a: a.cosh(),
-    ca.OP_FABS: _fabs, ca.OP_SIGN: _sign, ca.OP_INV: lambda a: 1 / a,
-    ca.OP_ASSIGN: lambda a: a,
-}
-_BINARY = {
-    ca.OP_ADD: lambda a, b: a + b, ca.OP_SUB: lambda a, b: a - b,
-    ca.OP_MUL: lambda a, b: a * b, ca.OP_DIV: lambda a, b: a / b,
-    ca.OP_FMIN: lambda a, b: a.min(b), ca.OP_FMAX: lambda a, b: a.max(b),
-    ca.OP_ATAN2: lambda a, b: a.atan2(b),
-}
+#: The generated code of each instruction: infix operators, helper calls, unary templates.
+_BIN_CODE = {ca.OP_ADD: "+", ca.OP_SUB: "-", ca.OP_MUL: "*", ca.OP_DIV: "/"}
+_HELPER_CODE = {ca.OP_FMIN: "_fmin", ca.OP_FMAX: "_fmax", ca.OP_ATAN2: "_atan2",
+    ca.OP_LT: "_lt", ca.OP_LE: "_le", ca.OP_EQ: "_eq", ca.OP_NE: "_ne",
+    ca.OP_AND: "_and", ca.OP_OR: "_or", ca.OP_IF_ELSE_ZERO: "_iez",
+    ca.OP_CONSTPOW: "_pow", ca.OP_POW: "_pow"}
+_UNARY_CODE = {ca.OP_NEG: "-{}", ca.OP_TWICE: "2 * {}", ca.OP_ASSIGN: "{}",
+    ca.OP_INV: "1 / {}", ca.OP_SQRT: "{}.sqrt()", ca.OP_EXP: "{}.exp()",
+    ca.OP_LOG: "{}.log()", ca.OP_SIN: "{}.sin()", ca.OP_COS: "{}.cos()",
+    ca.OP_TAN: "{}.tan()", ca.OP_ATAN: "{}.atan()", ca.OP_ASIN: "{}.asin()",
+    ca.OP_ACOS: "{}.acos()", ca.OP_TANH: "{}.tanh()", ca.OP_SINH: "{}.sinh()",
+    ca.OP_COSH: "{}.cosh()", ca.OP_SQ: "_sq({})", ca.OP_FABS: "_fabs_k({}, kinks)",
+    ca.OP_SIGN: "_sign_k({}, kinks)", ca.OP_NOT: "_not({})"}
 
 
 def split_at(lo: Sequence[float], hi: Sequence[float], k: int, value: float | None = None

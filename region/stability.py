@@ -446,12 +446,16 @@ class StabilityRegion:
     def area(self) -> float:
         """Area of the connected region [rad N m] (unbounded parts count up to the limit):
         segment by segment, exactly on each segment's nodes plus a fine grid."""
+        return self.area_between(*self.settings.tb_range)
+
+    def area_between(self, lo: float, hi: float) -> float:
+        """:attr:`area` [rad N m] over the braking torques ``[lo, hi]`` [N m] only."""
         total = 0.0
         for sg in self.segments:
-            if sg.tb_hi <= sg.tb_lo:
+            a, b = max(sg.tb_lo, lo), min(sg.tb_hi, hi)
+            if b <= a:
                 continue
-            g = np.unique(np.r_[np.linspace(sg.tb_lo, sg.tb_hi, 401), sg.Tb[
-                (sg.Tb > sg.tb_lo) & (sg.Tb < sg.tb_hi)]])
+            g = np.unique(np.r_[np.linspace(a, b, 401), sg.Tb[(sg.Tb > a) & (sg.Tb < b)]])
             total += float(np.trapezoid(2 * sg(g), g))
         return total
 

@@ -345,3 +345,18 @@ def test_lock_certificates_and_their_negative_controls() -> None:
     assert not certify_lock("locked", th, tl - 1.0, 900.0, 0).proven
     with pytest.raises(ValueError, match="kind"):
         certify_lock("lock", th, 1.0, 2.0, 0)
+
+
+def test_area_between_is_the_region_area_in_pieces() -> None:
+    """One area formula: over the whole range it is ``area``; two pieces add up to it (to
+    the 401-point grid per segment's resolution, ~1e-6); a piece agrees with the trapezoid
+    of 2 delta_max on a fine grid (an independent sum)."""
+    from vehstab.region import stability_region
+
+    r = stability_region(30.0)
+    assert r.area_between(*r.settings.tb_range) == r.area
+    assert r.area_between(0.0, 300.0) + r.area_between(300.0, 900.0) == pytest.approx(
+        r.area, rel=1e-5)
+    g = np.linspace(300.0, 340.0, 20001)
+    assert r.area_between(300.0, 340.0) == pytest.approx(
+        float(np.trapezoid(2 * r.delta_max(g), g)), rel=1e-4)

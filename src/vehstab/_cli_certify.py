@@ -16,25 +16,17 @@ from vehstab._cli_common import (
     output_dir,
     positive,
     vehicle_from_args,
+    workers_from_args,
 )
 from vehstab.core.io import dumps as _dumps
 
 __all__ = ["COMMANDS"]
 
 
-def _workers(args: argparse.Namespace) -> int:
-    import os
-
-    if not 0 <= args.workers <= 64:
-        raise UserError(f"--workers {args.workers} is outside the allowed range [0, 64] "
-                        "(0: one per core, at most 4)")
-    return args.workers or min(os.cpu_count() or 1, 4)
-
-
 def _cmd_certify(args: argparse.Namespace) -> int:
     from vehstab.core.executor import process_pool, shut_down_after
 
-    workers = _workers(args)
+    workers = workers_from_args(args)
     if args.check:
         from vehstab.region.certify import check_certificate
 
@@ -141,7 +133,8 @@ def _figure(region: Any, cert: dict[str, Any], cover: Any = None) -> Any:
         ax.plot([], [], "s", color="tab:green", alpha=0.45,
                 label=f"proven stable ({len(cover.boxes)} boxes, "
                       f"{100 * cover.fraction:.1f} % of the area)")
-    locks = [b for b in cert["boxes"] if b["kind"] in ("lock_point", "locked")]
+    lock_kinds = ("lock_point", "locked")
+    locks = [b for b in cert["boxes"] if b["kind"] in lock_kinds]
     for b in locks:
         col = "tab:green" if b["proven"] else "tab:red"
         if b["kind"] == "locked":
@@ -151,7 +144,8 @@ def _figure(region: Any, cert: dict[str, Any], cover: Any = None) -> Any:
             ax.plot([0.0], [b["Tb"]], "D", color=col, ms=5,
                     label="proven lock point" if b["proven"] else "lock point not proven")
     for ok, col, lab in ((True, "tab:green", "proven"), (False, "tab:red", "not proven")):
-        pts = [b for b in cert["boxes"] if bool(b["proven"]) is ok and b not in locks]
+        pts = [b for b in cert["boxes"]
+               if bool(b["proven"]) is ok and b["kind"] not in lock_kinds]
         if pts:
             d = np.array([0.5 * (b["x_lo"][4] + b["x_hi"][4]) for b in pts])
             t = np.array([b["Tb"] for b in pts])

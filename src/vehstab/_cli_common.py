@@ -14,7 +14,7 @@ __all__ = ["UserError", "dask_client", "grid_of", "vehicle_from_args", "output_d
            "add_vehicle_args",
            "agg", "positive", "process_pool", "stop_executor", "shut_down_after",
            "validity_warnings", "angle", "torque", "add_steering_ratio", "resolve_units",
-           "Quantity"]
+           "Quantity", "workers_from_args"]
 
 
 class UserError(Exception):
@@ -82,6 +82,16 @@ def add_vehicle_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--params", metavar="FILE", help="vehicle parameters (TOML or JSON)")
     p.add_argument("--set", metavar="NAME=VALUE", action="append",
                    help="override one vehicle parameter, e.g. --set mu=0.8 --set front.Dy=2500")
+
+
+def workers_from_args(args: argparse.Namespace) -> int:
+    """``--workers``: 0 gives one per core, at most 4; outside [0, 64] a UserError."""
+    import os
+
+    if not 0 <= args.workers <= 64:
+        raise UserError(f"--workers {args.workers} is outside the allowed range [0, 64] "
+                        "(0: one per core, at most 4)")
+    return args.workers or min(os.cpu_count() or 1, 4)
 
 
 def agg() -> None:

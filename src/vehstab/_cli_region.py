@@ -27,6 +27,7 @@ from vehstab._cli_common import (
     torque,
     validity_warnings,
     vehicle_from_args,
+    workers_from_args,
 )
 from vehstab.core.io import dumps as _dumps
 
@@ -174,7 +175,6 @@ def _cmd_phase(args: argparse.Namespace) -> int:
 
 
 def _cmd_region(args: argparse.Namespace) -> int:
-    import os
 
     _agg()
     from vehstab.core.io import save_figure
@@ -187,12 +187,9 @@ def _cmd_region(args: argparse.Namespace) -> int:
         raise UserError("--vx: speeds must be > 0 m/s")
     if len(set(speeds)) != len(speeds):
         raise UserError(f"--vx: repeated speed in {speeds}")
-    if not 0 <= args.workers <= 64:
-        raise UserError(f"--workers {args.workers} is outside the allowed range [0, 64] "
-                        "(0: one per core, at most 4)")
+    workers = workers_from_args(args)
     settings = RegionSettings(tb_range=_tb_range(args), delta_limit=args.delta_max,
                               n_tb=args.n_tb, components=args.components)
-    workers = args.workers or min(os.cpu_count() or 1, 4)
     fit = not args.no_fit and len(speeds) >= 2
     n_jobs = len(speeds) + (3 if fit else 0)
     if args.scheduler:
