@@ -200,6 +200,15 @@ class RegionSettings:
         return self._derived("equilibrium", lambda: dataclasses.replace(
             self.equilibrium, box=self.box))
 
+    def straight_settings(self) -> EquilibriumSettings:
+        """The equilibrium settings of a first-loss scan's straight-running solve: Newton
+        only where the method is ``"auto"`` (its Ipopt fallback is not needed: a failed
+        solve is followed by the search over the whole box, :func:`_nearest_straight`)."""
+        if self.equilibrium.method != "auto":
+            return self.equilibrium_settings()
+        return self._derived("straight", lambda: dataclasses.replace(
+            self.equilibrium, box=self.box, method="newton"))
+
     def curve_settings(self) -> ContinuationSettings:
         """Continuation settings of the fold / Hopf curve tracing."""
         def make() -> ContinuationSettings:
@@ -603,7 +612,7 @@ def first_loss(vx: float, Tb: float, vehicle: Vehicle | None = None,
         return no_rolling, None
     try:
         e = solve_equilibrium_at(th, np.array([0.0, 0.0, 0.97 * w, 0.97 * w]),
-                                 st.equilibrium_settings())
+                                 st.straight_settings())
     except NotConvergedError:
         # no straight equilibrium near the start below the rolling limit: the search over
         # the whole box tells a fold at delta = 0 (an imperfect pitchfork: CommonRoad's
@@ -896,8 +905,31 @@ class _Builder:
             cs += [float(sp.value) for sp in c.special_points]
         if len(pcs) == 2 and pcs[0] is not pcs[1]:
             cs += _crossings(pcs[0], pcs[1], a, b)
+        if la[0] == lb[0] == "zero" and "wheel_lock" in (la[1], lb[1]) and la != lb:
+            cs += self._straight_fold(a, b, la[1] == "wheel_lock")
         m = 0.5 * (a + b)
         return sorted({c for c in cs if a < c < b}, key=lambda c: abs(c - m))
+
+    def _straight_fold(self, a: float, b: float, locked_at_a: bool) -> list[float]:
+        """Where straight running stops having a rolling state between ``a`` and ``b``
+        [N m]: the fold in Tb of the straight states (they merge and vanish), continued
+        in Tb at delta = 0 from the rolling end's scan. With load transfer it lies a
+        little below ``rolling_torque_limit`` (the straight state's own deceleration
+        moves the axle loads), and the scans past it are the dear ones (no equilibrium
+        in the box: the search over the whole box runs). Empty when no fold is found."""
+        t, sign = (b, -1.0) if locked_at_a else (a, 1.0)
+        z = self.scan(t).z
+        if z is None or np.size(z) < 4 or not np.all(np.isfinite(z)):
+            return []
+        th = theta_vector(self.vx, 0.0, t, self.vehicle)
+        prob = vehicle_problem(th, "Tb", self.st.box)
+        try:
+            br = continue_branch(prob, np.asarray(z, float)[:4], t, (a, b), sign,
+                                 self.st.continuation(stop_on=("fold",)))
+        except (np.linalg.LinAlgError, ValueError):
+            return []
+        return [float(sp.value) for sp in br.special_points
+                if sp.kind == "fold" and a < sp.value < b]
 
     def _segment(self, lab: tuple[Any, ...], t0: float, t1: float) -> BoundarySegment:
         limit = self.st.delta_limit

@@ -365,3 +365,27 @@ def test_straight_braking_limit_against_the_linear_load_transfer_formula(cr_regi
     tb = np.linspace(200.0, 3000.0, 2801)
     closed = tb[np.asarray(cr_region.delta_max(tb)) == 0.0]
     assert closed.size and 0.9 * linear < closed[0] < linear  # 1208 against 1249 N m
+
+
+def test_commonroad_straight_lock_switch_where_the_rolling_states_end(cr_region) -> None:
+    """The switch between two straight-running kinds with wheel lock on one side is put
+    at the fold in Tb of the straight states (continued in Tb, ``_straight_fold``); an
+    independent search over the whole box (multi-start Newton) finds a rolling straight
+    state just below the switch and none just above it."""
+    from vehstab.region.equilibria import find_equilibria_at
+    from vehstab.region.system import theta_vector
+
+    v = commonroad_vehicle("commonroad-2")
+    sw = [(t, a, b) for t, a, b in cr_region.switches() if t > 0.5 * v.rolling_torque_limit
+          and "wheel_lock" in (a, b) and float(cr_region.delta_max(t - 1.0)) == 0.0]
+    assert sw, cr_region.switches()
+    t = sw[-1][0]
+    assert t < v.rolling_torque_limit  # the load transfer's own limit lies below
+
+    def rolling(tb: float) -> list:
+        eqs = find_equilibria_at(theta_vector(40.0, 0.0, tb, v),
+                                 cr_region.settings.equilibrium_settings())
+        return [e for e in eqs if min(e.slips[:2]) > -0.5 and abs(e.vy) < 0.5]
+
+    assert rolling(t - 5e-3)
+    assert not rolling(t + 5e-3)
