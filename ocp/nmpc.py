@@ -253,7 +253,9 @@ class NMPC:
                 ip["max_wall_time"] = max(T - DEADLINE_RESERVE_S, 0.5 * T)
             if st.nlp_acceptable_tol is not None:
                 ip.update(acceptable_iter=1, acceptable_tol=st.nlp_acceptable_tol,
-                          acceptable_constr_viol_tol=1e-5)
+                          # within the region rows' tightening (REGION_TOL): at 1e-4 the
+                          # plans left the region by up to 7e-6 rad (tried, issue 23)
+                          acceptable_constr_viol_tol=REGION_TOL)
             opts["ipopt"] = ip
         for k, v in self.settings.solver_options.items():
             if isinstance(v, dict) and isinstance(opts.get(k), dict):

@@ -45,6 +45,10 @@ from vehstab.core.status import Status
 __all__ = ["MultipleShootingOCP", "OCPSolver", "OCPSolution", "StateConstraint",
            "state_constraint_rows", "terminal_flags"]
 
+#: Largest constraint violation (in the scaled variables) of a solve reported as a
+#: solution; a back-end's "success" beyond it is reported as not converged.
+SOLUTION_VIOLATION = 1e-4
+
 #: Where a state constraint acts.
 STATE_CONSTRAINT_WHERE = ("path", "terminal")
 
@@ -465,8 +469,11 @@ class MultipleShootingOCP:
         names = ["x", "u", "x_next", "u_prev", "p", "q", "s"]
         f_val = ca.Function(f"{stage.name()}_fg", ins, [gs, cost], names, ["g", "c"])
         f_der = ca.Function(f"{stage.name()}_der", ins,
-                            [gs, cost, grad, ca.vertcat(*Jg.nonzeros()),
-                             ca.vertcat(*Hz.nonzeros())], names, ["g", "c", "grad", "jac", "hess"])
+                            [gs, ca.vertcat(*Jg.nonzeros()), ca.vertcat(*Hz.nonzeros())], names,
+                            ["g", "jac", "hess"])
+        # the cost's gradient alone: Ipopt asks for it about twice an iteration, the whole
+        # derivative set (constraint Jacobian, Gauss-Newton block) once
+        f_grad = ca.Function(f"{stage.name()}_grad", ins, [cost, grad], names, ["c", "grad"])
         f_curv = ca.Function(f"{stage.name()}_curv", [*ins, lam_c],
                              [ca.vertcat(*Hc.nonzeros())], [*names, "lam"], ["hess"]) \
             if curved else None
@@ -476,6 +483,7 @@ class MultipleShootingOCP:
             # with its Jacobian: CasADi builds the NLP's Lagrangian gradient from it at set-up
             f_val = compile_function(f_val, "-O1", with_jacobian=True)
             f_der = compile_function(f_der, "-O1")
+            f_grad = compile_function(f_grad, "-O1")
             if f_curv is not None:
                 f_curv = compile_function(f_curv, "-O1")
         # ---- where each stage entry goes in the NLP's vectors and matrices
@@ -546,7 +554,8 @@ class MultipleShootingOCP:
         P = ca.vertcat(*[ca.vec(v) for v in pars])
         Gm, Cm = _stage_map(f_val, N)(*args)
         nlp = {"x": w, "f": ca.sum2(Cm), "g": ca.vec(Gm), "p": P}
-        Gd, Cd, Dg, Dj, Dh = _stage_map(f_der, N)(*args)
+        Gd, Dj, Dh = _stage_map(f_der, N)(*args)
+        Cd, Dg = _stage_map(f_grad, N)(*args)
         lam_f = ca.MX.sym("lam_f")
         lam_g = ca.MX.sym("lam_g", Gm.numel())
         hess = lam_f * ca.MX(spH, ca.mtimes(MH, ca.vec(Dh)))
@@ -707,7 +716,7 @@ class OCPSolver:
         dres = float(grad.get("inf_du", [np.nan])[-1]) if grad.get("inf_du") else float("nan")
         out = (ipopt_outcome(st, dt, pres, dres) if self.kind == "ipopt"
                else casadi_outcome(st, "sqpmethod", dt, pres, dres))
-        if out.ok and pres > 1e-4:  # "success" with constraints violated: not a solution
+        if out.ok and pres > SOLUTION_VIOLATION:  # "success" with constraints violated
             out = out.replace(status=Status.NOT_CONVERGED,
                               message=f"{out.message}; constraints violated by {pres:.2g}")
         self._last = {"w": w, "lam_x": np.asarray(r["lam_x"], float).ravel(), "lam_g": lam_g}
