@@ -4,7 +4,7 @@ vehicle on 2 processes, and the figure of docs/VEHICLES.md.
 
 Run by hand: ``python benchmarks/bench_vehicles.py [--figure docs/img/vehicles_regions.png]``.
 Each region is computed ``--repeat`` times after one warm-up (its compiled functions and
-caches); the median is reported.
+caches), in rounds of every car at a speed; the median is reported.
 """
 
 from __future__ import annotations
@@ -29,28 +29,27 @@ def car(name: str):
     return paper_vehicle() if name == "paper" else commonroad_vehicle(name)
 
 
-def timed_region(v, vx: float, repeat: int):
-    stability_region(vx, v)  # warm-up: compiled functions, caches
-    ts, r = [], None
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        r = stability_region(vx, v)
-        ts.append(time.perf_counter() - t0)
-    return r, statistics.median(ts)
-
-
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--repeat", type=int, default=7)
     ap.add_argument("--figure", default=None)
     ap.add_argument("--no-bound", action="store_true")
     args = ap.parse_args()
     regions: dict[tuple[str, float], object] = {}
     times: dict[tuple[str, float], float] = {}
-    for name in CARS:
-        v = car(name)
-        for vx in SPEEDS:
-            regions[name, vx], times[name, vx] = timed_region(v, vx, args.repeat)
+    cars = {name: car(name) for name in CARS}
+    # in rounds, every car once a round: the VM's speed drifts (up to 2x within minutes),
+    # so each car's median is taken over the same stretch of time as the paper car's
+    samples: dict[tuple[str, float], list[float]] = {}
+    for vx in SPEEDS:
+        for name in CARS:
+            regions[name, vx] = stability_region(vx, cars[name])  # warm-up
+        for _ in range(args.repeat):
+            for name in CARS:
+                t0 = time.perf_counter()
+                regions[name, vx] = stability_region(vx, cars[name])
+                samples.setdefault((name, vx), []).append(time.perf_counter() - t0)
+    times = {k: statistics.median(v) for k, v in samples.items()}
     print("| car | vx [m/s] | region [s] | ratio to the paper car | area [rad N m] | "
           "kinds | delta_max at 0, 1/4, 1/2 of the lock torque [rad] |")
     print("|---|---|---|---|---|---|---|")

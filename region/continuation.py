@@ -974,6 +974,11 @@ def _newton_fixed_impl(problem: ContinuationProblem, z: np.ndarray, lam: float, 
             if np.all(np.isfinite(ft)) and np.linalg.norm(ft) < n0:
                 break
             lam_s *= 0.5
+        else:
+            # no decrease down to a 2^-20 step: stalled (the next iterations would start
+            # from the same point); on CommonRoad's cars by a cusp, 25 such iterations
+            # cost 40 ms a point
+            return None
         z = zt
     f = problem.fj(z, lam)[0]
     return z if np.linalg.norm(f) <= tol else None

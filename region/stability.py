@@ -954,8 +954,9 @@ class _Builder:
                                      "converge at an end")
             return BoundarySegment(lab[2], t0, t1, T, D, f"{pc.kind} curve {pc.curve}")
         # scans only: linear between scans; a sliver (narrower than a quarter of the probe
-        # grid) is made denser until the line is within MATCH_TOL of a scan at every
-        # midpoint (or the scans are 1e-4 N m apart); a wider stretch keeps its probes
+        # grid) is made denser until a cubic through the scans is within MATCH_TOL / 10 of a
+        # scan at every midpoint (or the scans are 1e-4 N m apart), and given that cubic's
+        # nodes (refine_scans); a wider stretch keeps its probes
         pts = {t: self.scan(t).delta for t in self._scans
                if t0 <= t <= t1 and self.label(t) == lab}
         sliver = t1 - t0 < 0.25 * self.spacing
@@ -964,24 +965,11 @@ class _Builder:
             t = round(t, 9)
             if self.label(t) == lab:
                 pts[t] = self.scan(t).delta
-        # (the line is local: an interval whose midpoint agrees is done, both its halves;
-        # only the others are halved again)
-        done: set[tuple[float, float]] = set()
-        for _ in range(12 if sliver else 0):
-            T = np.array(sorted(pts)).tolist()
-            added = False
-            for a_, b_ in zip(T[:-1], T[1:], strict=True):
-                m = round(0.5 * (a_ + b_), 9)
-                if (a_, b_) in done or b_ - a_ < 1e-4 or m in pts or self.label(m) != lab:
-                    continue
-                dm = self.scan(m).delta
-                if abs(0.5 * (pts[a_] + pts[b_]) - dm) > 0.1 * MATCH_TOL:
-                    added = True
-                else:
-                    done |= {(a_, m), (m, b_)}
-                pts[m] = dm
-            if not added:
-                break
+        if sliver:
+            def fresh(t: float) -> float | None:
+                return self.scan(t).delta if self.label(t) == lab else None
+
+            pts = refine_scans(fresh, pts, 0.1 * MATCH_TOL)
         T = np.array(sorted(pts))
         D = np.array([pts[t] for t in T])
         if T.size == 0:
@@ -990,11 +978,91 @@ class _Builder:
             T, D = np.array([t0, t1]), np.r_[D, D]
         else:
             T, D = np.r_[t0, T, t1], np.r_[D[0], D, D[-1]]
+        how = ("; a cubic through the scans, checked by a scan at every midpoint" if sliver
+               else "; linear between scans, not exact")
         self.notes.append(f"Tb in [{t0:.6g}, {t1:.6g}] N m: {lab[1]} boundary from "
-                          f"first-loss scans only (no traced curve passes through them"
-                          f"{'' if sliver else '; linear between scans, not exact'})")
+                          f"first-loss scans only (no traced curve passes through them{how})")
         return BoundarySegment(lab[1], t0, t1, T, D, "first-loss scans", exact=False)
 
+
+def refine_scans(fresh: Callable[[float], float | None], pts: dict[float, float],
+                 tol: float, rounds: int = 12, min_gap: float = 1e-4) -> dict[float, float]:
+    """A boundary known only from first-loss scans, made dense enough that the line
+    between its nodes is within ``tol`` [rad] of the scans.
+
+    ``pts`` maps Tb [N m] to the scanned delta [rad]; ``fresh(t)`` scans at ``t`` (None
+    where the scan carries another label: that midpoint is left out). Each round scans
+    the midpoint of every interval not yet done and compares it with the cubic through
+    the scans nearest the interval (:func:`_stencil`): within ``tol``, both halves
+    are done; else they are halved again (at most ``rounds`` times, never below
+    ``min_gap`` N m). The nodes returned are the scans and, on every done interval,
+    points of that cubic spaced so that the line between them stays within ``tol``
+    (``h^2/8 max|p''| <= tol``). The cubic checked by a scan it did not go through is
+    what lets a smooth stretch take a few scans where a line needs ~h^-1/2 of them."""
+    pts = dict(pts)
+    done: set[tuple[float, float]] = set()
+    for _ in range(rounds):
+        T = sorted(pts)
+        added = False
+        for i in range(len(T) - 1):
+            a, b = T[i], T[i + 1]
+            m = round(0.5 * (a + b), 9)
+            if (a, b) in done or b - a < min_gap or m in pts:
+                continue
+            dm = fresh(m)
+            if dm is None:
+                continue
+            pred = _stencil(T, pts, i)(m)
+            pts[m] = dm
+            if abs(pred - dm) <= tol:
+                done |= {(a, m), (m, b)}
+            else:
+                added = True
+        if not added:
+            break
+    T = sorted(pts)
+    out = dict(pts)
+    for i in range(len(T) - 1):
+        a, b = T[i], T[i + 1]
+        if (a, b) not in done:
+            continue
+        p = _stencil(T, pts, i)
+        curv = max(abs(p.second(a)), abs(p.second(b)))
+        n = int(np.ceil((b - a) * np.sqrt(curv / (8.0 * tol)))) if curv > 0 else 1
+        for t in np.linspace(a, b, n + 1)[1:-1]:
+            out[float(t)] = p(float(t))
+    return out
+
+
+def _stencil(T: list[float], pts: dict[float, float], i: int) -> _Newton:
+    """The polynomial through the scans nearest the interval ``[T[i], T[i+1]]``:
+    ``T[i-1] .. T[i+2]`` where they exist, so a quadratic on the end intervals (a cubic
+    shifted inwards there reached 1.4e-6 rad from the scans beside a steep end, measured
+    on commonroad-1 at 40 m/s)."""
+    lo, hi = max(0, i - 1), min(len(T), i + 3)
+    return _Newton(T[lo:hi], [pts[t] for t in T[lo:hi]])
+
+
+class _Newton:
+    """The interpolating polynomial through up to four points in Newton's form (divided
+    differences), on Python floats: a value and a second derivative cost a few
+    multiplications (numpy's ``Polynomial.fit`` cost 0.35 ms a stencil)."""
+
+    def __init__(self, x: list[float], y: list[float]) -> None:
+        c = list(y)
+        for k in range(1, len(x)):
+            for j in range(len(x) - 1, k - 1, -1):
+                c[j] = (c[j] - c[j - 1]) / (x[j] - x[j - k])
+        self.x, self.c = list(x), c + [0.0] * (4 - len(c))
+
+    def __call__(self, t: float) -> float:
+        x, c = self.x + [0.0] * (3 - min(3, len(self.x))), self.c
+        return c[0] + (t - x[0]) * (c[1] + (t - x[1]) * (c[2] + (t - x[2]) * c[3]))
+
+    def second(self, t: float) -> float:
+        """The second derivative at ``t``."""
+        x, c = self.x + [0.0] * (3 - min(3, len(self.x))), self.c
+        return 2.0 * c[2] + 2.0 * c[3] * ((t - x[0]) + (t - x[1]) + (t - x[2]))
 
 def _crossings(pa: Any, pb: Any, a: float, b: float) -> list[float]:
     """Tb values [N m] in (a, b) where two pieces cross (their delta difference changes

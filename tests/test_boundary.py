@@ -183,3 +183,67 @@ def test_a_scans_only_sliver_follows_the_first_loss():
     truth = np.array([_truth(20.0, t, r.settings) for t in tb])
     assert np.max(np.abs(r.delta_max(tb) - truth)) < 1e-7
     assert sl[0].Tb.size < 400  # refined where needed, not everywhere
+
+
+def test_refine_scans_by_hand():
+    """A quadratic is reproduced by every stencil (the cubic inside, the quadratic at the
+    ends), so every first midpoint agrees: one scan per starting interval (4 by hand), and
+    the nodes put in between keep the line within the tolerance; a smooth
+    non-polynomial stretch ends within it too, a midpoint of another label is left out,
+    and a kink is refined down to the floor."""
+    from vehstab.region.stability import refine_scans
+
+    tol = 1e-7
+    calls: list[float] = []
+
+    def cubic(t: float) -> float:
+        calls.append(t)
+        return 0.009 + 0.03 * (t - 0.5) ** 2 - 0.01 * (t - 0.5)
+
+    start = {t: cubic(t) for t in (0.5, 0.55, 0.6, 0.65, 0.7)}
+    calls.clear()
+    out = refine_scans(cubic, start, tol)
+    assert len(calls) == 4
+    T = np.array(sorted(out))
+    tt = np.linspace(0.5, 0.7, 4001)
+    assert np.max(np.abs(np.interp(tt, T, [out[t] for t in T]) - [cubic(t) for t in tt])) < tol
+    # h^2/8 |f''| <= tol on each of the 8 halves (f'' = 0.06): ceil(0.025 sqrt(0.06 / 8e-7))
+    # = 7 pieces each, 8 * 7 + 1 nodes
+    assert T.size == 8 * 7 + 1
+
+    def smooth(t: float) -> float:
+        return 1e-3 * np.exp(8.0 * t)
+
+    out = refine_scans(smooth, {t: smooth(t) for t in np.linspace(0.0, 0.2, 5)}, tol)
+    T = np.array(sorted(out))
+    tt = np.linspace(0.0, 0.2, 4001)
+    assert np.max(np.abs(np.interp(tt, T, [out[t] for t in T]) - smooth(tt))) < tol
+
+    def other_label(t: float) -> float | None:
+        return None if 0.6 < t < 0.65 else cubic(t)
+
+    out = refine_scans(other_label, start, tol)
+    assert not any(0.6 < t < 0.65 for t in out)  # no node from the other label's side
+
+    def kink(t: float) -> float:
+        return abs(t - 0.5301)
+
+    out = refine_scans(kink, {t: kink(t) for t in (0.5, 0.55, 0.6)}, tol, min_gap=1e-3)
+    T = np.array(sorted(out))
+    assert np.min(np.diff(T[(T > 0.52) & (T < 0.54)])) < 2e-3  # halved to the floor there
+
+
+def test_newton_form_interpolant_by_hand():
+    """Through four points of a cubic the interpolant is the cubic: its value and second
+    derivative by hand (f'' = -6 + 3 t); through two points, the line."""
+    from vehstab.region.stability import _Newton
+
+    def f(t: float) -> float:
+        return 1 + 2 * t - 3 * t**2 + 0.5 * t**3
+
+    x = [0.1, 0.4, 0.5, 0.9]
+    p = _Newton(x, [f(t) for t in x])
+    assert p(0.3) == pytest.approx(f(0.3), abs=1e-14)
+    assert p.second(0.7) == pytest.approx(-6 + 3 * 0.7, abs=1e-12)
+    q = _Newton([0.0, 2.0], [1.0, 5.0])
+    assert q(0.5) == pytest.approx(2.0) and q.second(1.0) == 0.0
