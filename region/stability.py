@@ -703,7 +703,10 @@ class _Builder:
         # the probe grid in the car's own torque scale (the paper's car: 1, 50 N m)
         from vehstab.models.family import family
 
-        self.spacing = PROBE_SPACING * float(family(vehicle).torque_scale(vehicle))
+        scale = float(family(vehicle).torque_scale(vehicle))
+        self.spacing = PROBE_SPACING * scale
+        # switches bracketed (and slivers refined) to the same share of the car's torques
+        self.switch_tol = SWITCH_TOL * scale
         self._scans: dict[float, FirstLoss] = {}
         self.curves: list[BoundaryCurve] = []
         self._traced: list[tuple[str, Branch]] = []
@@ -856,12 +859,13 @@ class _Builder:
             # where the pieces say the switch is (a piece end, a codimension-2 point, two
             # pieces crossing): two scans beside such a point shrink the bracket to it
             for c in self._candidates(a, b, la, lb):
-                for t in (round(c - 0.4 * SWITCH_TOL, 9), round(c + 0.4 * SWITCH_TOL, 9)):
+                tol = self.switch_tol
+                for t in (round(c - 0.4 * tol, 9), round(c + 0.4 * tol, 9)):
                     if a < t < b and not narrow(t):
                         return
-                if b - a <= SWITCH_TOL:
+                if b - a <= tol:
                     break
-            while b - a > SWITCH_TOL:  # then bisection
+            while b - a > self.switch_tol:  # then bisection
                 m = round(0.5 * (a + b), 9)
                 if m in (a, b):
                     break
@@ -955,7 +959,8 @@ class _Builder:
             return BoundarySegment(lab[2], t0, t1, T, D, f"{pc.kind} curve {pc.curve}")
         # scans only: linear between scans; a sliver (narrower than a quarter of the probe
         # grid) is made denser until a cubic through the scans is within MATCH_TOL / 10 of a
-        # scan at every midpoint (or the scans are 1e-4 N m apart), and given that cubic's
+        # scan at every midpoint (or the scans are a tenth of switch_tol apart: 1e-4 N m on
+        # the paper's car), and given that cubic's
         # nodes (refine_scans); a wider stretch keeps its probes
         pts = {t: self.scan(t).delta for t in self._scans
                if t0 <= t <= t1 and self.label(t) == lab}
@@ -969,7 +974,7 @@ class _Builder:
             def fresh(t: float) -> float | None:
                 return self.scan(t).delta if self.label(t) == lab else None
 
-            pts = refine_scans(fresh, pts, 0.1 * MATCH_TOL)
+            pts = refine_scans(fresh, pts, 0.1 * MATCH_TOL, min_gap=0.1 * self.switch_tol)
         T = np.array(sorted(pts))
         D = np.array([pts[t] for t in T])
         if T.size == 0:
