@@ -468,11 +468,13 @@ class MultipleShootingOCP:
         sp_J = Jg.sparsity()
         names = ["x", "u", "x_next", "u_prev", "p", "q", "s"]
         f_val = ca.Function(f"{stage.name()}_fg", ins, [gs, cost], names, ["g", "c"])
-        f_der = ca.Function(f"{stage.name()}_der", ins,
-                            [gs, ca.vertcat(*Jg.nonzeros()), ca.vertcat(*Hz.nonzeros())], names,
-                            ["g", "jac", "hess"])
-        # the cost's gradient alone: Ipopt asks for it about twice an iteration, the whole
-        # derivative set (constraint Jacobian, Gauss-Newton block) once
+        # each derivative Ipopt asks for its own Function: the cost's gradient (about twice
+        # an iteration), the constraint Jacobian (the RK4 step's sensitivities) and the
+        # Gauss-Newton block (the residuals' Jacobian only), none computing the others
+        f_der = ca.Function(f"{stage.name()}_jac", ins, [gs, ca.vertcat(*Jg.nonzeros())], names,
+                            ["g", "jac"])
+        f_hgn = ca.Function(f"{stage.name()}_gn", ins, [ca.vertcat(*Hz.nonzeros())], names,
+                            ["hess"])
         f_grad = ca.Function(f"{stage.name()}_grad", ins, [cost, grad], names, ["c", "grad"])
         f_curv = ca.Function(f"{stage.name()}_curv", [*ins, lam_c],
                              [ca.vertcat(*Hc.nonzeros())], [*names, "lam"], ["hess"]) \
@@ -483,6 +485,7 @@ class MultipleShootingOCP:
             # with its Jacobian: CasADi builds the NLP's Lagrangian gradient from it at set-up
             f_val = compile_function(f_val, "-O1", with_jacobian=True)
             f_der = compile_function(f_der, "-O1")
+            f_hgn = compile_function(f_hgn, "-O1")
             f_grad = compile_function(f_grad, "-O1")
             if f_curv is not None:
                 f_curv = compile_function(f_curv, "-O1")
@@ -554,7 +557,8 @@ class MultipleShootingOCP:
         P = ca.vertcat(*[ca.vec(v) for v in pars])
         Gm, Cm = _stage_map(f_val, N)(*args)
         nlp = {"x": w, "f": ca.sum2(Cm), "g": ca.vec(Gm), "p": P}
-        Gd, Dj, Dh = _stage_map(f_der, N)(*args)
+        Gd, Dj = _stage_map(f_der, N)(*args)
+        Dh = _stage_map(f_hgn, N)(*args)
         Cd, Dg = _stage_map(f_grad, N)(*args)
         lam_f = ca.MX.sym("lam_f")
         lam_g = ca.MX.sym("lam_g", Gm.numel())
