@@ -18,6 +18,13 @@ Run by hand: ``python benchmarks/bench_realtime.py [--part all] [--workers 2]``.
     whole step's p50/p99/max per run and overall, and the steps that took the fallback (a
     solve not converged whose iterate failed its check, or a plan below the region rows it
     was given).
+``solves``
+    The NMPC's 400 NLPs of the sine with dwell at 30 m/s (the suite's hardest run), taken
+    from a closed-loop run and solved again one by one from the same warm starts, twice
+    each, in alternation: the stagewise compiled NLP (the default) against the expanded SX
+    graph (``nlp_functions="expanded"``, the baseline): each solve's time, its
+    iterations, the solves past 12 ms (the deadline less its reserve) and the median of
+    the one-iteration solves. The same problems for both, so the ratio is the NLP's.
 ``swd``
     The sine with dwell at 35 m/s, the standard's amplitude series 1.5 A .. 6.5 A, with and
     without braking, every controller: stable, the yaw-rate ratios at 1.0 s and 1.75 s after
@@ -137,6 +144,61 @@ def part_rounding(executor: Any) -> None:
               f"{len(rows)}")
 
 
+def part_solves() -> None:
+    car = paper_vehicle()
+    b = controller_bound(car, BoundSettings(), RunSettings())
+    sc = scenario("sine-with-dwell", 30.0, car, 8.0, road=car)
+    c = make_controller("nmpc", car, b, MPCSettings())
+    calls: list[dict[str, np.ndarray]] = []
+    build = c.build
+
+    class Recorder:
+        """The NLP, its calls' arguments kept."""
+
+        def __init__(self, nlp: Any) -> None:
+            self.nlp = nlp
+
+        def __call__(self, **kw: Any) -> Any:
+            calls.append({k: np.asarray(v, float).copy() for k, v in kw.items()})
+            return self.nlp(**kw)
+
+        def stats(self) -> Any:
+            return self.nlp.stats()
+
+    def recording(n_sub: int) -> Any:
+        s = build(n_sub)
+        if not isinstance(s.nlp, Recorder):
+            s.nlp = Recorder(s.nlp)
+        return s
+
+    c.build = recording
+    run_closed_loop(sc, c, car, bound=b, plant_bound=region_bound(car), run=RunSettings())
+    n_sub = next(iter(c._solvers))
+    nlps = {name: make_controller("nmpc", car, b, MPCSettings(nlp_functions=f)).build(n_sub).nlp
+            for name, f in (("stagewise (default)", "auto"), ("expanded [baseline]",
+                                                               "expanded"))}
+    out: dict[str, tuple[list[float], list[int]]] = {k: ([], []) for k in nlps}
+    for _ in range(2):
+        for kw in calls:
+            for name, nlp in nlps.items():  # alternated: the VM's drift hits both alike
+                t0 = time.perf_counter()
+                nlp(**kw)
+                out[name][0].append(1e3 * (time.perf_counter() - t0))
+                out[name][1].append(int(nlp.stats()["iter_count"]))
+    dl = 1e3 * (MPCSettings().deadline_s - 0.003)
+    print(f"\nThe NMPC's {len(calls)} NLPs of the sine with dwell at 30 m/s, solved again "
+          "from the same warm starts (2 rounds)\n")
+    print(f"{'NLP':22s} {'mean':>6s} {'p50':>6s} {'p99':>6s} {'max':>6s} {'> ' + f'{dl:g}':>6s} "
+          f"{'1-it':>6s} {'iters':>6s} {'ratio':>6s}")
+    base = float(np.mean(out["expanded [baseline]"][0]))
+    for name, (ts, its) in out.items():
+        t, i = np.array(ts), np.array(its)
+        one = np.median(t[i == 1]) if np.any(i == 1) else float("nan")
+        print(f"{name:22s} {t.mean():6.2f} {np.median(t):6.2f} {np.percentile(t, 99):6.2f} "
+              f"{t.max():6.2f} {np.sum(t > dl) / 2:6.1f} {one:6.2f} {i.mean():6.2f} "
+              f"{base / t.mean():5.2f}x")
+
+
 def _swd_one(job: dict[str, Any]) -> dict[str, Any]:
     car = paper_vehicle()
     b, pb = job["bound"], job["plant_bound"]
@@ -187,7 +249,7 @@ def part_swd(executor: Any) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--part", default="all", choices=["all", "suite", "gap", "swd",
-                                                           "rounding"])
+                                                           "rounding", "solves"])
     ap.add_argument("--workers", type=int, default=2)
     args = ap.parse_args()
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
@@ -203,6 +265,8 @@ def main() -> None:
             part_swd(ex)
         if args.part in ("all", "rounding"):
             part_rounding(ex)
+        if args.part in ("all", "solves"):
+            part_solves()
 
 
 if __name__ == "__main__":
