@@ -1003,7 +1003,8 @@ def refine_scans(fresh: Callable[[float], float | None], pts: dict[float, float]
     ``min_gap`` N m). The nodes returned are the scans and, on every done interval,
     points of that cubic spaced so that the line between them stays within ``tol``
     (``h^2/8 max|p''| <= tol``). The cubic checked by a scan it did not go through is
-    what lets a smooth stretch take a few scans where a line needs ~h^-1/2 of them."""
+    what lets a smooth stretch take a few scans where a line needs many (the line's error
+    falls as h^2 with the spacing h, the cubic's as h^4)."""
     pts = dict(pts)
     done: set[tuple[float, float]] = set()
     for _ in range(rounds):
