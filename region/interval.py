@@ -266,8 +266,9 @@ class IntervalFunction:
                "_eq": lambda a, b, k: _decided(_eq(a, b, arb, unknown), k),
                "_ne": lambda a, b, k: _decided(1 - _eq(a, b, arb, unknown), k),
                "_not": lambda a: _not(a, arb, unknown),
-               "_and": lambda a, b, k: _and(a, b, arb, unknown),
-               "_or": lambda a, b, k: _or(a, b, arb, unknown),
+               # (undecided operands come from comparisons, which recorded their kink)
+               "_and": lambda a, b: _and(a, b, arb, unknown),
+               "_or": lambda a, b: _or(a, b, arb, unknown),
                "_iez": lambda c, x, k: _iez(c, x, arb, k)}
         exec(compile("\n".join(lines), f"<interval {self.fn.name()}>", "exec"), env)
         self._prog = env["_prog"]

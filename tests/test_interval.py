@@ -151,3 +151,22 @@ def test_smooth_flag_says_whether_a_kink_is_in_the_box() -> None:
         assert f.evaluate([ball(0.3, 0.5)])[1] is True
     f = IntervalFunction(ca.Function("f", [x], [ca.sin(x) * x]))
     assert f.evaluate([ball(-0.5, 0.5)])[1] is True
+
+
+def test_logical_instructions_by_hand() -> None:
+    """``and``, ``or`` and ``not`` in a conditional: decided on a point or a box on one
+    side (the values by hand), the union of both branches where the box straddles a
+    comparison (and a kink recorded there)."""
+    x = ca.SX.sym("x")
+    inside = ca.logic_and(x > 0.1, x < 0.9)
+    outside = ca.logic_or(x < 0.1, ca.logic_not(x < 0.9))
+    f = IntervalFunction(ca.Function("f", [x], [ca.if_else(inside, x, -x),
+                                                 ca.if_else(outside, 1.0, 2.0)]))
+    (a, b), smooth = f.evaluate(np.array([0.5]))
+    assert float(a[0, 0].mid()) == 0.5 and float(b[0, 0].mid()) == 2.0 and smooth
+    (a, b), smooth = f.evaluate([ball(0.95, 1.0)])
+    assert lower(a[0, 0]) == pytest.approx(-1.0) and upper(a[0, 0]) == pytest.approx(-0.95)
+    assert float(b[0, 0].mid()) == 1.0 and smooth
+    (a, b), smooth = f.evaluate([ball(0.05, 0.2)])  # straddles x = 0.1
+    assert lower(a[0, 0]) <= -0.2 + 1e-12 and upper(a[0, 0]) >= 0.2 - 1e-12
+    assert lower(b[0, 0]) <= 1.0 and upper(b[0, 0]) >= 2.0 and smooth is False
