@@ -494,8 +494,9 @@ def certify_inner(region: Any, vehicle: Any = None, settings: InnerSettings | No
     edges = np.linspace(lo, hi, n_strips + 1)
     strips = [(float(a), float(b)) for a, b in zip(edges[:-1], edges[1:], strict=True)]
     t0 = time.perf_counter()
-    shares = [list(range(k, n_strips, workers)) for k in range(workers if executor else 1)]
-    shares = [s for s in shares if s]
+    # with an executor, every workers-th strip to each share; without one, all strips here
+    n_shares = workers if executor is not None else 1
+    shares = [s for s in (list(range(k, n_strips, n_shares)) for k in range(n_shares)) if s]
     if executor is None or len(shares) == 1:
         parts = [_cover(region, vehicle, st, strips, s) for s in shares]
     else:

@@ -304,6 +304,21 @@ def test_inner_cover_by_hand_and_checked_from_scratch() -> None:
     assert finer.certified_area >= cov.certified_area
 
 
+def test_inner_cover_without_an_executor_covers_every_strip() -> None:
+    """``workers`` only shares the strips out to an executor's processes: without one,
+    every strip is covered here (it had skipped every other strip with ``workers=2``),
+    the same queue, tests and boxes as with one worker."""
+    from vehstab.region import stability_region
+    from vehstab.region.inner import InnerSettings, certify_inner
+
+    r = stability_region(30.0)
+    st = InnerSettings(time_budget=None, max_tests=3, tb_range=(300.0, 400.0))
+    one, two = (certify_inner(r, settings=st, workers=w) for w in (1, 2))
+    assert two.remaining_area == pytest.approx(one.remaining_area, rel=1e-12)
+    assert two.stats["popped"] == one.stats["popped"] and len(two.boxes) == len(one.boxes)
+    assert one.remaining_area > 0.9 * r.area_between(300.0, 400.0)  # all strips queued
+
+
 def test_inner_settings_are_checked() -> None:
     from vehstab.region.inner import InnerSettings
 
