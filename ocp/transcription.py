@@ -471,7 +471,7 @@ class MultipleShootingOCP:
         # each derivative Ipopt asks for its own Function: the cost's gradient (about twice
         # an iteration), the constraint Jacobian (the RK4 step's sensitivities) and the
         # Gauss-Newton block (the residuals' Jacobian only), none computing the others
-        f_der = ca.Function(f"{stage.name()}_jac", ins, [gs, ca.vertcat(*Jg.nonzeros())], names,
+        f_jac = ca.Function(f"{stage.name()}_jac", ins, [gs, ca.vertcat(*Jg.nonzeros())], names,
                             ["g", "jac"])
         f_hgn = ca.Function(f"{stage.name()}_gn", ins, [ca.vertcat(*Hz.nonzeros())], names,
                             ["hess"])
@@ -484,7 +484,7 @@ class MultipleShootingOCP:
 
             # with its Jacobian: CasADi builds the NLP's Lagrangian gradient from it at set-up
             f_val = compile_function(f_val, "-O1", with_jacobian=True)
-            f_der = compile_function(f_der, "-O1")
+            f_jac = compile_function(f_jac, "-O1")
             f_hgn = compile_function(f_hgn, "-O1")
             f_grad = compile_function(f_grad, "-O1")
             if f_curv is not None:
@@ -557,7 +557,7 @@ class MultipleShootingOCP:
         P = ca.vertcat(*[ca.vec(v) for v in pars])
         Gm, Cm = _stage_map(f_val, N)(*args)
         nlp = {"x": w, "f": ca.sum2(Cm), "g": ca.vec(Gm), "p": P}
-        Gd, Dj = _stage_map(f_der, N)(*args)
+        Gd, Dj = _stage_map(f_jac, N)(*args)
         Dh = _stage_map(f_hgn, N)(*args)
         Cd, Dg = _stage_map(f_grad, N)(*args)
         lam_f = ca.MX.sym("lam_f")

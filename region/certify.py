@@ -516,6 +516,7 @@ def tangent_plane(z: Any, theta: Any) -> tuple[np.ndarray, np.ndarray, np.ndarra
     its sensitivity ``S`` (4 x 2) to ``(delta [rad], Tb [N m])``. ``ValueError`` saying
     why when Newton does not reach an equilibrium (residual > 1e-8)."""
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        from .bifurcation import Z_SCALE
         from .system import theta_family, theta_index
 
         th = np.asarray(theta, float).ravel()
@@ -539,7 +540,7 @@ def tangent_plane(z: Any, theta: Any) -> tuple[np.ndarray, np.ndarray, np.ndarra
             except np.linalg.LinAlgError:
                 raise ValueError("singular Jacobian at the Newton iterate") from None
             zc = zc - dz
-            if np.max(np.abs(dz) / _Z_SCALE) < 1e-7:
+            if np.max(np.abs(dz) / Z_SCALE) < 1e-7:
                 # the step's own residual is ~|dz|^2: an equilibrium to 1e-13 or so, and the
                 # Jacobian of the last point serves (the tests take any zc and S; these only
                 # decide how well they do)
@@ -609,6 +610,7 @@ def certify_input_box(z: Any, theta: Any, half_width: Any, *, tries: int = 3,
     its ``details`` hold ``zc``, ``S`` and ``rho`` (what a check re-runs) and the test's
     numbers. ``tangent``, the result of :func:`tangent_plane` at ``theta`` when the
     caller has it, skips the Newton solve (``z`` is then ignored)."""
+    from .bifurcation import Z_SCALE
     from .system import theta_family, theta_index
 
     th = np.asarray(theta, float).ravel()
@@ -639,7 +641,7 @@ def certify_input_box(z: Any, theta: Any, half_width: Any, *, tries: int = 3,
     T3 = np.repeat(th[:3].reshape(3, 1), 4, axis=1)
     T3[1:3] += q
     miss = np.abs(Y @ _points(zc[:, None] + S @ q, T3, th, 0)[0]).T
-    rho = 12.0 * np.max(miss, axis=0) + 1e-12 * (_Z_SCALE + np.abs(zc))
+    rho = 12.0 * np.max(miss, axis=0) + 1e-12 * (Z_SCALE + np.abs(zc))
     res: dict[str, Any] = {}
     for _ in range(max(int(tries), 1)):
         res = input_box_test(zc, S, rho, th, (hd, ht))
@@ -663,7 +665,6 @@ def certify_input_box(z: Any, theta: Any, half_width: Any, *, tries: int = 3,
                                       "rho": rho.tolist(), "half_width": [hd, ht]})
 
 
-_Z_SCALE = np.array([1.0, 0.1, 10.0, 10.0])  # vy [m/s], r [rad/s], wheels [rad/s]
 #: A failed Krawczyk test is retried with a larger offset box only below this contraction
 #: (above 1 no offset box can prove it; on the paper's car at 30 m/s retries proved 77-92
 #: % of the boxes that first failed with a contraction under 0.5, 42 % at 0.5-0.7, 5-8 %
@@ -757,14 +758,14 @@ def _lock_boxes(region: Any, vehicle: Any) -> list[dict[str, Any]]:
 
     vx = float(region.vx)
     th = theta_vector(vx, 0.0, 0.0, vehicle)
+    lt = np.asarray(vehicle.lock_torques, float)
+    lo_range = region.settings.tb_range[0]
     out = []
     for sg in region.segments:
         if sg.kind != "wheel_lock" or "straight" not in str(getattr(sg, "source", "")):
             continue
-        lt = np.asarray(vehicle.lock_torques, float)
         wheel = int(np.argmin(np.abs(lt - sg.tb_lo)))
         start = float(sg.tb_lo)
-        lo_range = region.settings.tb_range[0]
         got = None
         if start > lo_range:
             for w in LOCK_WIDTHS:
@@ -913,9 +914,9 @@ def check_certificate(cert: dict[str, Any], executor: Any = None, workers: int =
         raise ValueError(f"not a vehstab certificate (schema {cert.get('schema')!r})")
     vehicle = vehicle_from_dict(cert["vehicle"])
     vx = float(cert["vx"])
-    hash_ok = model_hash(theta_vector(vx, 0.0, 0.0, vehicle)) == cert["model_hash"]
-    failed, n = [], 0
     th0 = theta_vector(vx, 0.0, 0.0, vehicle)
+    hash_ok = model_hash(th0) == cert["model_hash"]
+    failed, n = [], 0
     for k, b in enumerate(cert["boxes"]):
         if not b.get("proven"):
             continue

@@ -34,7 +34,6 @@ from vehstab.models.family import vehicle_arg
 
 __all__ = ["InnerSettings", "InnerBox", "InnerCover", "certify_inner", "check_inner"]
 
-_SCALE = np.array([1.0, 0.1, 10.0, 10.0])  # the states' scales: m/s, rad/s, rad/s, rad/s
 #: The starting limit of the float forecast of the Krawczyk contraction
 #: (:func:`~vehstab.region.certify.float_contraction`) under which a box is tested (above
 #: it, split untested). The enclosures of the second-order terms are 20-50x their float
@@ -255,6 +254,16 @@ def _extent(region: Any, lo: float, hi: float) -> tuple[float, float]:
     return float(np.min(dm)), float(np.max(dm))
 
 
+def _size_class(hd: float, ht: float) -> int:
+    """The box-size class the forecast's limit is learnt for: ``floor(log2(area))``."""
+    return int(np.floor(np.log2(4 * hd * ht)))
+
+
+def _check_workers(workers: Any) -> None:
+    if not (isinstance(workers, int) and 1 <= workers <= 64):
+        raise ValueError(f"workers = {workers!r} must be an integer in [1, 64]")
+
+
 @dataclass(order=True)
 class _Item:
     key: float  # minus the area: the heap pops the largest first
@@ -271,6 +280,7 @@ def _cover(region: Any, vehicle: Any, st: InnerSettings, strips: list[tuple[floa
     """The bisection over the given strips (one worker's share). Returns the proven boxes,
     the counts and times of what was done (``stats``) and the area still queued at the
     end."""
+    from .bifurcation import Z_SCALE
     from .certify import certify_input_box, float_contraction, tangent_plane
     from .stability import first_loss
     from .system import theta_vector
@@ -387,7 +397,7 @@ def _cover(region: Any, vehicle: Any, st: InnerSettings, strips: list[tuple[floa
                     forecast = along
                 t3 = clock()
                 stats["t_screen_s"] += t3 - t2
-                size = int(np.floor(np.log2(4 * hd * ht)))
+                size = _size_class(hd, ht)
                 limit = thresholds.get(size, FORECAST_MAX)
                 if (fc <= limit and hurwitz) or not can_split:
                     stats["tests"] += 1
@@ -419,7 +429,7 @@ def _cover(region: Any, vehicle: Any, st: InnerSettings, strips: list[tuple[floa
         # more sensitive to, or along the traced boundary's spread (a box across it)
         kd = kt = 1
         if forecast is not None and np.all(np.isfinite(forecast)):
-            lim = thresholds.get(int(np.floor(np.log2(4 * hd * ht))), FORECAST_MAX)
+            lim = thresholds.get(_size_class(hd, ht), FORECAST_MAX)
             kd, kt = (int(min(2 ** np.ceil(0.5 * np.log2(f / (0.7 * lim))), 16))
                       if f > 0.7 * lim else 1
                       for f in forecast)
@@ -428,8 +438,8 @@ def _cover(region: Any, vehicle: Any, st: InnerSettings, strips: list[tuple[floa
         else:
             if sens is not None:
                 S_ = sens[1]
-                along_d = np.max(np.abs(S_[:, 0]) * hd / _SCALE) >= \
-                    np.max(np.abs(S_[:, 1]) * ht / _SCALE)
+                along_d = np.max(np.abs(S_[:, 0]) * hd / Z_SCALE) >= \
+                    np.max(np.abs(S_[:, 1]) * ht / Z_SCALE)
             else:
                 along_d = (dm_hi - dm_lo) <= hd
             kd, kt = (2, 1) if along_d else (1, 2)
@@ -442,7 +452,12 @@ def _cover(region: Any, vehicle: Any, st: InnerSettings, strips: list[tuple[floa
                 kd = 2
             else:
                 kt = 2
-        g = sens if sens is not None else None if reguess else it.guess
+        # the children's guess: this box's tangent plane, else its parent's (none when
+        # Newton here went astray: they guess afresh from the branch)
+        if sens is not None:
+            g = sens
+        else:
+            g = None if reguess else it.guess
         for i in range(kd):
             for j in range(kt):
                 push(d - hd + (2 * i + 1) * hd / kd, tb - ht + (2 * j + 1) * ht / kt,
@@ -479,8 +494,7 @@ def certify_inner(region: Any, vehicle: Any = None, settings: InnerSettings | No
     """
     vehicle = vehicle_arg(vehicle)
     st = typed(settings, InnerSettings, "settings")
-    if not (isinstance(workers, int) and 1 <= workers <= 64):
-        raise ValueError(f"workers = {workers!r} must be an integer in [1, 64]")
+    _check_workers(workers)
     lo, hi = st.tb_range or region.settings.tb_range
     rlo, rhi = region.settings.tb_range
     if lo < rlo or hi > rhi:
@@ -546,8 +560,7 @@ def check_inner(cover: Any, vehicle: Any = None, *, executor: Any = None, worker
     if isinstance(cover, dict):
         cover = InnerCover.from_dict(cover)
     vehicle = vehicle_arg(vehicle)
-    if not (isinstance(workers, int) and 1 <= workers <= 64):
-        raise ValueError(f"workers = {workers!r} must be an integer in [1, 64]")
+    _check_workers(workers)
     boxes = list(cover.boxes)
     if executor is None or workers == 1 or len(boxes) < 2:
         failed = _reprove(cover.vx, vehicle, boxes, 0)

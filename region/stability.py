@@ -34,7 +34,7 @@ import numpy as np
 from vehstab.core.settings import check_keys, typed
 from vehstab.core.status import Status
 from vehstab.models import Vehicle
-from vehstab.models.family import vehicle_arg
+from vehstab.models.family import family, vehicle_arg
 
 from .bifurcation import Z_SCALE, merge_halves, vehicle_problem
 from .boundary import (
@@ -701,8 +701,6 @@ class _Builder:
         # above the rolling limit no wheel rolls: one probe at hi stands for all of it
         self.hi_eff = float(min(hi, max(lo, 1.02 * limit)))
         # the probe grid in the car's own torque scale (the paper's car: 1, 50 N m)
-        from vehstab.models.family import family
-
         scale = float(family(vehicle).torque_scale(vehicle))
         self.spacing = PROBE_SPACING * scale
         # switches bracketed (and slivers refined) to the same share of the car's torques
@@ -858,14 +856,14 @@ class _Builder:
 
             # where the pieces say the switch is (a piece end, a codimension-2 point, two
             # pieces crossing): two scans beside such a point shrink the bracket to it
+            tol = self.switch_tol
             for c in self._candidates(a, b, la, lb):
-                tol = self.switch_tol
                 for t in (round(c - 0.4 * tol, 9), round(c + 0.4 * tol, 9)):
                     if a < t < b and not narrow(t):
                         return
                 if b - a <= tol:
                     break
-            while b - a > self.switch_tol:  # then bisection
+            while b - a > tol:  # then bisection
                 m = round(0.5 * (a + b), 9)
                 if m in (a, b):
                     break
@@ -922,13 +920,13 @@ class _Builder:
         moves the axle loads), and the scans past it are the dear ones (no equilibrium
         in the box: the search over the whole box runs). Empty when no fold is found."""
         t, sign = (b, -1.0) if locked_at_a else (a, 1.0)
-        z = self.scan(t).z
-        if z is None or np.size(z) < 4 or not np.all(np.isfinite(z)):
+        z = np.asarray(self.scan(t).z, float)[:4]
+        if not np.all(np.isfinite(z)):  # no rolling state scanned there (NaN)
             return []
         th = theta_vector(self.vx, 0.0, t, self.vehicle)
         prob = vehicle_problem(th, "Tb", self.st.box)
         try:
-            br = continue_branch(prob, np.asarray(z, float)[:4], t, (a, b), sign,
+            br = continue_branch(prob, z, t, (a, b), sign,
                                  self.st.continuation(stop_on=("fold",)))
         except (np.linalg.LinAlgError, ValueError):
             return []
@@ -960,11 +958,12 @@ class _Builder:
         # scans only: linear between scans; a sliver (narrower than a quarter of the probe
         # grid) is made denser until a cubic through the scans is within MATCH_TOL / 10 of a
         # scan at every midpoint (or the scans are a tenth of switch_tol apart: 1e-4 N m on
-        # the paper's car), and given that cubic's
-        # nodes (refine_scans); a wider stretch keeps its probes
+        # the paper's car) and given that cubic's nodes (refine_scans); a wider stretch
+        # keeps its probes
         pts = {t: self.scan(t).delta for t in self._scans
                if t0 <= t <= t1 and self.label(t) == lab}
         sliver = t1 - t0 < 0.25 * self.spacing
+        unchecked = 0
         for t in ((t0 + 0.25 * (t1 - t0), 0.5 * (t0 + t1), t0 + 0.75 * (t1 - t0))
                   if sliver else ()):
             t = round(t, 9)
@@ -974,7 +973,8 @@ class _Builder:
             def fresh(t: float) -> float | None:
                 return self.scan(t).delta if self.label(t) == lab else None
 
-            pts = refine_scans(fresh, pts, 0.1 * MATCH_TOL, min_gap=0.1 * self.switch_tol)
+            pts, unchecked = refine_scans(fresh, pts, 0.1 * MATCH_TOL,
+                                          min_gap=0.1 * self.switch_tol)
         T = np.array(sorted(pts))
         D = np.array([pts[t] for t in T])
         if T.size == 0:
@@ -985,13 +985,18 @@ class _Builder:
             T, D = np.r_[t0, T, t1], np.r_[D[0], D, D[-1]]
         how = ("; a cubic through the scans, checked by a scan at every midpoint" if sliver
                else "; linear between scans, not exact")
+        if sliver and unchecked:
+            how += (f" but {unchecked} interval(s) whose midpoint disagreed down to the "
+                    "smallest spacing or carried another label: linear there, not held to "
+                    "the tolerance")
         self.notes.append(f"Tb in [{t0:.6g}, {t1:.6g}] N m: {lab[1]} boundary from "
                           f"first-loss scans only (no traced curve passes through them{how})")
         return BoundarySegment(lab[1], t0, t1, T, D, "first-loss scans", exact=False)
 
 
 def refine_scans(fresh: Callable[[float], float | None], pts: dict[float, float],
-                 tol: float, rounds: int = 12, min_gap: float = 1e-4) -> dict[float, float]:
+                 tol: float, rounds: int = 12, min_gap: float = 1e-4
+                 ) -> tuple[dict[float, float], int]:
     """A boundary known only from first-loss scans, made dense enough that the line
     between its nodes is within ``tol`` [rad] of the scans.
 
@@ -1002,9 +1007,11 @@ def refine_scans(fresh: Callable[[float], float | None], pts: dict[float, float]
     are done; else they are halved again (at most ``rounds`` times, never below
     ``min_gap`` N m). The nodes returned are the scans and, on every done interval,
     points of that cubic spaced so that the line between them stays within ``tol``
-    (``h^2/8 max|p''| <= tol``). The cubic checked by a scan it did not go through is
-    what lets a smooth stretch take a few scans where a line needs many (the line's error
-    falls as h^2 with the spacing h, the cubic's as h^4)."""
+    (``h^2/8 max|p''| <= tol``), and the number of intervals between scans left
+    unchecked (their midpoint disagreed down to ``min_gap`` or ``rounds``: a jump or a
+    kink; the line there is not held to ``tol``). The cubic checked by a scan it did not
+    go through is what lets a smooth stretch take a few scans where a line needs many (the
+    line's error falls as h^2 with the spacing h, the cubic's as h^4)."""
     pts = dict(pts)
     done: set[tuple[float, float]] = set()
     for _ in range(rounds):
@@ -1028,16 +1035,18 @@ def refine_scans(fresh: Callable[[float], float | None], pts: dict[float, float]
             break
     T = sorted(pts)
     out = dict(pts)
+    unchecked = 0
     for i in range(len(T) - 1):
         a, b = T[i], T[i + 1]
         if (a, b) not in done:
+            unchecked += 1
             continue
         p = _stencil(T, pts, i)
         curv = max(abs(p.second(a)), abs(p.second(b)))
         n = int(np.ceil((b - a) * np.sqrt(curv / (8.0 * tol)))) if curv > 0 else 1
         for t in np.linspace(a, b, n + 1)[1:-1]:
             out[float(t)] = p(float(t))
-    return out
+    return out, unchecked
 
 
 def _stencil(T: list[float], pts: dict[float, float], i: int) -> _Newton:
@@ -1059,16 +1068,19 @@ class _Newton:
         for k in range(1, len(x)):
             for j in range(len(x) - 1, k - 1, -1):
                 c[j] = (c[j] - c[j - 1]) / (x[j] - x[j - k])
-        self.x, self.c = list(x), c + [0.0] * (4 - len(c))
+        # padded to a cubic: the missing coefficients are 0 (their nodes never matter)
+        self.c = c + [0.0] * (4 - len(c))
+        self.x = (list(x) + [0.0] * 3)[:3]
 
     def __call__(self, t: float) -> float:
-        x, c = self.x + [0.0] * (3 - min(3, len(self.x))), self.c
+        x, c = self.x, self.c
         return c[0] + (t - x[0]) * (c[1] + (t - x[1]) * (c[2] + (t - x[2]) * c[3]))
 
     def second(self, t: float) -> float:
         """The second derivative at ``t``."""
-        x, c = self.x + [0.0] * (3 - min(3, len(self.x))), self.c
+        x, c = self.x, self.c
         return 2.0 * c[2] + 2.0 * c[3] * ((t - x[0]) + (t - x[1]) + (t - x[2]))
+
 
 def _crossings(pa: Any, pb: Any, a: float, b: float) -> list[float]:
     """Tb values [N m] in (a, b) where two pieces cross (their delta difference changes

@@ -202,8 +202,8 @@ def test_refine_scans_by_hand():
 
     start = {t: cubic(t) for t in (0.5, 0.55, 0.6, 0.65, 0.7)}
     calls.clear()
-    out = refine_scans(cubic, start, tol)
-    assert len(calls) == 4
+    out, unchecked = refine_scans(cubic, start, tol)
+    assert len(calls) == 4 and unchecked == 0
     T = np.array(sorted(out))
     tt = np.linspace(0.5, 0.7, 4001)
     assert np.max(np.abs(np.interp(tt, T, [out[t] for t in T]) - [cubic(t) for t in tt])) < tol
@@ -214,7 +214,7 @@ def test_refine_scans_by_hand():
     def smooth(t: float) -> float:
         return 1e-3 * np.exp(8.0 * t)
 
-    out = refine_scans(smooth, {t: smooth(t) for t in np.linspace(0.0, 0.2, 5)}, tol)
+    out, _ = refine_scans(smooth, {t: smooth(t) for t in np.linspace(0.0, 0.2, 5)}, tol)
     T = np.array(sorted(out))
     tt = np.linspace(0.0, 0.2, 4001)
     assert np.max(np.abs(np.interp(tt, T, [out[t] for t in T]) - smooth(tt))) < tol
@@ -222,13 +222,15 @@ def test_refine_scans_by_hand():
     def other_label(t: float) -> float | None:
         return None if 0.6 < t < 0.65 else cubic(t)
 
-    out = refine_scans(other_label, start, tol)
+    out, _ = refine_scans(other_label, start, tol)
     assert not any(0.6 < t < 0.65 for t in out)  # no node from the other label's side
 
     def kink(t: float) -> float:
         return abs(t - 0.5301)
 
-    out = refine_scans(kink, {t: kink(t) for t in (0.5, 0.55, 0.6)}, tol, min_gap=1e-3)
+    out, unchecked = refine_scans(kink, {t: kink(t) for t in (0.5, 0.55, 0.6)}, tol,
+                                  min_gap=1e-3)
+    assert unchecked >= 1  # the interval holding the kink stays unchecked, and says so
     T = np.array(sorted(out))
     assert np.min(np.diff(T[(T > 0.52) & (T < 0.54)])) < 2e-3  # halved to the floor there
 
