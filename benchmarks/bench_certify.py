@@ -18,15 +18,16 @@ import time
 import numpy as np
 
 
+def _area_at(progress: list[list[tuple[float, float]]], mark: float) -> float:
+    """The workers' summed certified area [rad N m] at ``mark`` [s] (each worker's last
+    progress mark by then)."""
+    return sum(([a for t, a in p if t <= mark + 1e-9] or [0.0])[-1] for p in progress)
+
+
 def _time_to(progress: list[list[tuple[float, float]]], traced: float, frac: float) -> float:
     """First progress mark [s] at which the workers' summed area reaches ``frac``."""
-    marks = sorted({t for p in progress for t, _ in p})
-    for t in marks:
-        area = 0.0
-        for p in progress:
-            done = [a for tt, a in p if tt <= t]
-            area += done[-1] if done else 0.0
-        if area >= frac * traced:
+    for t in sorted({t for p in progress for t, _ in p}):
+        if _area_at(progress, t) >= frac * traced:
             return t
     return float("nan")
 
@@ -65,11 +66,8 @@ def main() -> None:
             cov = certify_inner(r, settings=InnerSettings(time_budget=args.budget),
                                 executor=ex, workers=args.workers)
             pr = cov.stats["progress"]
-            at = []
-            for mark in (30.0, 60.0, 90.0, 120.0):
-                area = sum(([a for tt, a in p if tt <= mark + 1e-9] or [0.0])[-1]
-                           for p in pr)
-                at.append(100 * area / cov.traced_area)
+            at = [100 * _area_at(pr, mark) / cov.traced_area for mark in (30.0, 60.0, 90.0,
+                                                                          120.0)]
             to = [_time_to(pr, cov.traced_area, f) for f in (0.8, 0.9, 0.95)]
             cert["inner"] = cov.to_dict()
             t = time.perf_counter()

@@ -175,7 +175,6 @@ def _cmd_phase(args: argparse.Namespace) -> int:
 
 
 def _cmd_region(args: argparse.Namespace) -> int:
-
     _agg()
     from vehstab.core.io import save_figure
     from vehstab.region import RegionSettings, region_over_speed
