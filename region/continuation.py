@@ -846,6 +846,13 @@ def continue_branch(
             break
         n_before = len(specials)
         _detect(tr, cur, nxt, h, specials, len(pts) - 1, b_at_h=True)
+        if h > GUARD_MIN_STEP and _jumped(specials[n_before:], cur, nxt, lam_n, lam_scale,
+                                          st.guard_stability):
+            # the corrector landed on another sheet of the branch (two sheets closer than
+            # the step, as by a cusp): a shorter step
+            del specials[n_before:]
+            h *= 0.5
+            continue
         pts.append(nxt)
         if len(specials) > n_before and st.stop_on:
             hit = [sp for sp in specials[n_before:] if sp.kind in st.stop_on]
@@ -869,6 +876,39 @@ def continue_branch(
     specials.sort(key=lambda s: (s.index, s.value))
     return Branch(problem.param_name, lam_arr, z_arr, ev, np.all(ev.real < 0, axis=1),
                   tuple(specials), stop, status, problem.z_names, tr.n_newton)
+
+
+#: How far [share of ``lam_scale``] a located fold's parameter may lie inside the range of
+#: its step's ends (a fold is a turning point: its parameter is the step's extremum).
+TURN_TOL = 1e-6
+
+
+def _jumped(new: Sequence[SpecialPoint], a: _Point, b: _Point, lam_b: float,
+            lam_scale: float, guard: bool) -> bool:
+    """Must the step from ``a`` to ``b`` (at parameter ``lam_b``; ``new`` the special
+    points located on it) be taken again, shorter?
+
+    - A fold on it is no turning point of the step: where the parameter rose at ``a``
+      the fold is the step's maximum, else its minimum. A fold inside the step's range
+      is the sign change of the fold test where the corrector jumped to another sheet
+      of the branch (two sheets closer than the step, as by a cusp).
+    - With ``guard`` (the stability guard's runs, which look for the first loss of
+      stability): stability changes across the step, but not at exactly one located
+      fold or Hopf point. None: a jump (or two crossings unseen); more: which came first
+      along the branch is not known (a Hopf point past a fold lies at a smaller
+      parameter, on the returning unstable sheet, and would pass for the first loss).
+    """
+    lam_a = float(a.y[-1]) * lam_scale
+    tol = TURN_TOL * lam_scale
+    folds = [sp.value for sp in new if sp.kind == "fold"]
+    if a.t[-1] > 0:
+        if any(v < max(lam_a, lam_b) - tol for v in folds):
+            return True
+    elif any(v > min(lam_a, lam_b) + tol for v in folds):
+        return True
+    if not guard or bool(a.ev.real.max() < 0) == bool(b.ev.real.max() < 0):
+        return False
+    return sum(sp.kind in ("fold", "hopf") for sp in new) != 1
 
 
 #: Smallest step (scaled arclength) that the stability guard still halves: pairs of

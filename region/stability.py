@@ -943,7 +943,16 @@ class _Builder:
                                    np.full(2, limit), "delta limit")
         if lab[0] == "piece":
             pc = self.pieces[lab[1]]
-            T, D, ok, err, where = refine_nodes(pc, t0, t1)
+            # a switch at a piece's end where the curve turns in Tb (a cusp) lies within
+            # its bracket of that end, possibly just past it, where Newton at fixed Tb
+            # finds no point of the piece: the nodes stop at the end (the segment holds
+            # its end value over that overhang)
+            tol = self.switch_tol
+            lo_t = (float(pc.T[0]) if pc.T[0] - tol <= t0 < pc.T[0] and pc.exact(t0) is None
+                    else t0)
+            hi_t = (float(pc.T[-1]) if pc.T[-1] < t1 <= pc.T[-1] + tol
+                    and pc.exact(t1) is None else t1)
+            T, D, ok, err, where = refine_nodes(pc, lo_t, hi_t)
             if err > MATCH_TOL:
                 self.notes.append(f"{lab[2]} segment on Tb in [{t0:.6g}, {t1:.6g}] N m: the "
                                   f"cubic is up to {err:.1e} rad from the curve, at {where:.6g} N "

@@ -171,18 +171,20 @@ def test_the_stability_guard_finds_a_hopf_pair_inside_one_step():
 
 
 @pytest.mark.slow
-def test_a_scans_only_sliver_follows_the_first_loss():
-    """At 20 m/s no traced curve passes through Tb in [581.43, 581.78] N m. The boundary
-    there is linear between first-loss scans, refined where the line misses a scan's
-    midpoint. It is within 1e-7 rad of fresh scans in between, and reported in notes."""
+def test_the_fold_ends_where_fine_scans_say_at_20_m_s():
+    """At 20 m/s the fold boundary ends near 581.5 N m, where the branch's fold pair
+    vanishes (past it nothing bounds the region up to the delta limit). Scans with the
+    default steps (0.5) used to jump there to another sheet of the branch, 0.003 rad
+    away: a scans-only sliver at 0.058 rad up to 581.78 N m. The region now agrees with
+    scans 50 times finer, on both sides of its switch."""
     r = stability_region(20.0)
-    sl = [sg for sg in r.segments if sg.source == "first-loss scans"]
-    assert len(sl) == 1 and not sl[0].exact and 0.2 < sl[0].tb_hi - sl[0].tb_lo < 0.5
-    assert any("first-loss scans only" in n for n in r.notes)
-    tb = np.linspace(sl[0].tb_lo + 1e-3, sl[0].tb_hi - 1e-3, 37)
-    truth = np.array([_truth(20.0, t, r.settings) for t in tb])
-    assert np.max(np.abs(r.delta_max(tb) - truth)) < 1e-7
-    assert sl[0].Tb.size < 400  # refined where needed, not everywhere
+    assert not [sg for sg in r.segments if sg.source == "first-loss scans"]
+    sw = [t for t, a, b in r.switches() if (a, b) == ("fold", "delta_limit")]
+    assert len(sw) == 1 and 581.4 < sw[0] < 581.6
+    fine = RegionSettings(scan_options={"h_max": 0.01, "h0": 0.01})
+    tb = np.r_[581.0, 581.3, sw[0] - 2 * SWITCH_TOL, sw[0] + 2 * SWITCH_TOL, 581.7, 581.9]
+    truth = np.array([_truth(20.0, t, fine) for t in tb])
+    assert np.max(np.abs(r.delta_max(tb) - truth)) < 1e-7, (r.delta_max(tb), truth)
 
 
 def test_refine_scans_by_hand():

@@ -105,6 +105,41 @@ def test_a_special_point_is_located_superlinearly(monkeypatch):
     assert len(calls) == 1 and calls[0] <= 14  # corrector calls
 
 
+def test_a_step_that_jumped_to_another_sheet_by_hand():
+    """``_jumped`` by hand on a step from p = 1.0 to p = 0.9 (scale 0.01: tolerance 1e-8),
+    the parameter rising at the start: a fold of this step is its maximum (>= 1.0), so a
+    fold at 0.95 (inside) or at the end 0.9 is the fold test's sign change where the
+    corrector changed sheets; at 1.02 it is a genuine turning point. Falling at the start,
+    a fold must be the minimum (<= 0.9). With the stability guard, a change of stability
+    needs exactly one located fold or Hopf point (a neutral saddle does not count); with
+    none or two the step is taken again, shorter."""
+    from types import SimpleNamespace
+
+    from vehstab.region.continuation import SpecialPoint, _jumped
+
+    def sp(kind, value):
+        return SpecialPoint(kind, "p", value, np.zeros(1), np.zeros(1, complex), 0)
+
+    stable, unstable = np.array([-1.0 + 0j]), np.array([0.5 + 0j])
+    a = SimpleNamespace(y=np.array([0.0, 1.0 / 0.01]), t=np.array([0.0, 1.0]), ev=stable)
+    b = SimpleNamespace(ev=unstable)
+    b_same = SimpleNamespace(ev=stable)
+
+    def jumped(new, a=a, b=b, guard=False):
+        return _jumped(new, a, b, 0.9, 0.01, guard)
+
+    assert jumped([sp("fold", 0.95)]) and jumped([sp("fold", 0.9)])
+    assert not jumped([sp("fold", 1.02)]) and not jumped([sp("fold", 1.0 - 5e-9)])
+    falling = SimpleNamespace(y=a.y, t=np.array([0.0, -1.0]), ev=stable)
+    assert jumped([sp("fold", 1.02)], a=falling) and not jumped([sp("fold", 0.85)], a=falling)
+    # the guard: one crossing where stability changes, not none or two
+    assert not jumped([sp("fold", 1.02)], guard=True)
+    assert not jumped([sp("hopf", 0.95)], guard=True)
+    assert jumped([], guard=True) and jumped([sp("neutral_saddle", 0.95)], guard=True)
+    assert jumped([sp("fold", 1.02), sp("hopf", 0.95)], guard=True)
+    assert not jumped([], b=b_same, guard=True) and not jumped([], guard=False)
+
+
 def test_settings_validation():
     with pytest.raises(ValueError, match="unknown test function"):
         ContinuationSettings(detect=("cusp",))

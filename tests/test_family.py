@@ -176,6 +176,28 @@ def test_commonroad_region_delta_max_and_first_loss_agree(cr_region) -> None:
         assert float(cr_region.delta_max(tb)) == pytest.approx(fl.delta, abs=2e-6)
 
 
+def test_commonroad_region_begins_at_the_cusp_as_fine_scans_say(cr_region) -> None:
+    """Below a cusp of the fold curve (1.115 N m on commonroad-2 at 40 m/s) the branch has
+    no fold, only a steep bend whose two sheets lie closer than a scan's step. Scans used to
+    jump between them and report a fold from 1.020 N m on. Now the region leaves the
+    delta limit at the cusp (within the switch bracket), and agrees there with scans 50
+    times finer."""
+    from vehstab.region import RegionSettings, first_loss
+    from vehstab.region.boundary import SWITCH_TOL
+
+    v = commonroad_vehicle("commonroad-2")
+    tol = SWITCH_TOL * family(v).torque_scale(v)
+    sw = [t for t, a, b in cr_region.switches() if (a, b) == ("delta_limit", "fold")]
+    cusps = [float(sp.value) for c in cr_region.curves for sp in c.special_points
+             if sp.kind == "cusp"]
+    assert len(sw) == 1 and min(abs(sw[0] - c) for c in cusps) < tol
+    fine = RegionSettings(scan_options={"h_max": 0.01, "h0": 0.01})
+    for tb in (1.03, 1.1, sw[0] - 2 * tol, sw[0] + 2 * tol, 1.2):
+        fl = first_loss(40.0, tb, v, fine)[0]
+        want = cr_region.settings.delta_limit if np.isnan(fl.delta) else fl.delta
+        assert float(cr_region.delta_max(tb)) == pytest.approx(want, abs=1e-7), tb
+
+
 def test_commonroad_region_does_not_depend_on_the_scan_count() -> None:
     from vehstab.region import RegionSettings, stability_region
 
