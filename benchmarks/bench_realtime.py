@@ -14,7 +14,7 @@ Run by hand: ``python benchmarks/bench_realtime.py [--part all] [--workers 2]``.
     yaw-rate error's relative gap, and the largest sideslip's difference.
 ``rounding``
     The NMPC alone on the 18 suite runs (run serially: ``--workers 1``), the region's bound
-    bilinear (``region_rounding = 0``, the default) and rounded (1): deadline misses, the
+    bilinear (``region_rounding = 0``) and rounded (1, the default): deadline misses, the
     whole step's p50/p99/max per run and overall, and the steps that took the fallback (a
     solve not converged whose iterate failed its check, or a plan below the region rows it
     was given).

@@ -4,8 +4,9 @@ Multiple shooting (:class:`~vehstab.ocp.transcription.MultipleShootingOCP`) over
 model discretised by RK4 with sub-steps for the lowest speed of the horizon (one NLP per
 sub-step count, built on first use), the region constraint
 ``|delta_k| <= delta_max(vx_k, Tb_k)`` as a CasADi expression of the region's bound with an
-exact L1 slack (the bound is bilinear on its grid: piecewise linear with kinks at the grid's
-nodes, smooth only in its floor at 0), Ipopt warm-started from the shifted previous solution
+exact L1 slack (the bound is bilinear on its grid, with kinks at the grid's nodes; by default
+each kink along Tb is rounded below it, C1, and the rounding's curvature is in the Hessian:
+:attr:`MPCSettings.region_rounding`), Ipopt warm-started from the shifted previous solution
 (or CasADi's SQP method with a QP back-end). By default the NLP is built from one compiled
 stage Function mapped over the horizon (:meth:`MultipleShootingOCP.build_stagewise`, Gauss-Newton
 Hessian; 1.9x faster than the expanded SX graph at the same solution); the exact Hessian
@@ -23,11 +24,11 @@ converges (:data:`WARMUP_ROUNDS`), neither timed nor counted.
 
 Where the NLP is hard the deadline is what bounds the step: on the sine with dwell at 30 m/s
 (6.5 A), from 0.14 s before the steer begins, when the horizon first sees a request four
-times the region's bound, Ipopt takes full steps that cycle (``inf_du`` stays near 1e-2,
-the same with the exact Hessian) and hits its 200-iteration cap without a deadline (266 ms
-a solve); the kinks of the bilinear bound along Tb are the likely cause (a Newton step
-crosses them and the active region row's gradient jumps). With the deadline the iterate
-is applied there (it meets the limits and the region).
+times the region's bound, Ipopt on the bilinear bound (``region_rounding=0``) takes full
+steps that cycle over the bound's kinks along Tb (``inf_du`` stays near 1e-2, the same with
+the exact Hessian) and hits its 200-iteration cap without a deadline (266 ms a solve). The
+rounded bound, the default, ends the cycling (at most 7 iterations a solve). With the
+deadline the iterate is applied there (it meets the limits and the region).
 """
 
 from __future__ import annotations

@@ -228,13 +228,14 @@ class MPCSettings:
         NMPC: the share in [0, 1] of half a Tb step of the region's bound over which each
         of its kinks along Tb is rounded below it, C1
         (:meth:`~vehstab.region.RegionBound.function`), with the rounded rows' curvature in
-        the Gauss-Newton Hessian (its positive part); default 0, the bilinear bound itself.
-        The rounded bound is never above the validated one, and the NLP no longer cycles
-        over its kinks (the sine with dwell at 30 m/s without a deadline: at most 7
-        iterations a solve instead of 200, the closed-loop cost 8.6 % lower), but with the
-        default deadline it is not reliably better (serially 0.39-9.2 % misses against the
-        bilinear bound's 0.35-1.12 %; docs/MPC.md). The LTV-MPC's half-planes are built on
-        the bilinear bound either way.
+        the Gauss-Newton Hessian (its positive part); default 1, the whole half step; 0 is
+        the bilinear bound itself. The rounded bound is never above the validated one, and
+        the NLP no longer cycles over its kinks (the sine with dwell at 30 m/s without a
+        deadline: at most 7 iterations a solve instead of 200, the closed-loop cost 8.6 %
+        lower). With the default 15 ms deadline, on the suite's 18 NMPC runs: 0-0.06 % of
+        the steps missed where the bilinear bound missed 0.19-1.06 % (2026-12-18, evening,
+        after the stagewise NLP's cheaper solves; docs/MPC.md). The LTV-MPC's half-planes
+        are built on the bilinear bound either way.
     solver_options : dict
         Passed unchanged to the back-end (OSQP settings, CasADi conic / nlpsol options).
     """
@@ -278,7 +279,7 @@ class MPCSettings:
     lock_margin: float = 0.1
     faults: tuple[str, ...] = ()
     deadline_ms: float | None = None
-    region_rounding: float = 0.0
+    region_rounding: float = 1.0
     solver_options: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:

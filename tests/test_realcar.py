@@ -281,20 +281,28 @@ def test_the_bound_between_roads_holds_on_a_road_it_was_not_built_on(roads_bound
 
 def test_the_nmpcs_parametric_region_is_the_bound_of_the_roads_believed(roads_bound, rng):
     """One NLP for every road: its region rows, fed the numbers of a band, are that band's
-    bound; and the stage-wise NLP equals the expanded one there (1e-9)."""
+    bound (bilinear, and rounded at its kinks, the default, on and off a Tb grid line); and
+    the stage-wise NLP equals the expanded one there (1e-9)."""
     from test_ocp_mpc import _nlp_point
 
-    st = MPCSettings(horizon=6)
-    n = NMPC(CAR, roads_bound, st)
-    band = (0.45, 0.8)
-    for vx, tb in ((25.0, 100.0), (41.0, 420.0)):
-        # the numbers of the grid speeds a horizon from vx + 0.5 m/s reaches
-        P = n._parameters(band, vx + 0.5)
-        g = n._region_function(P)
-        assert float(g(vx, tb)) == pytest.approx(float(roads_bound(vx, tb, band)), abs=1e-12)
-        assert n._rows < roads_bound.speeds.size  # a window, not the whole grid
     import dataclasses
 
+    st = MPCSettings(horizon=6)
+    assert st.region_rounding == 1.0
+    band = (0.45, 0.8)
+    step = float(roads_bound.tb[1] - roads_bound.tb[0])
+    for rounding in (0.0, 1.0):
+        n = NMPC(CAR, roads_bound, dataclasses.replace(st, region_rounding=rounding))
+        for vx, tb in ((25.0, 100.0), (41.0, 420.0), (41.0, 420.0 + 0.2 * step)):
+            # the numbers of the grid speeds a horizon from vx + 0.5 m/s reaches
+            P = n._parameters(band, vx + 0.5)
+            g = n._region_function(P)
+            want = (roads_bound(vx, tb, band) if rounding == 0 else
+                    roads_bound.rounded(vx, tb, band, rounding=rounding))
+            assert float(g(vx, tb)) == pytest.approx(float(want), abs=1e-12), (rounding, tb)
+            assert n._rows < roads_bound.speeds.size  # a window, not the whole grid
+    n = NMPC(CAR, roads_bound, st)
+    P = n._parameters(band, 41.5)
     solvers = {m: NMPC(CAR, roads_bound, dataclasses.replace(st, nlp_functions=m)).build(1)
                for m in ("compiled", "expanded")}
     w, Pn = _nlp_point(solvers["expanded"], rng, P)
