@@ -283,9 +283,9 @@ def test_the_nmpcs_parametric_region_is_the_bound_of_the_roads_believed(roads_bo
     """One NLP for every road: its region rows, fed the numbers of a band, are that band's
     bound (bilinear, and rounded at its kinks, the default, on and off a Tb grid line); and
     the stage-wise NLP equals the expanded one there (1e-9)."""
-    from test_ocp_mpc import _nlp_point
-
     import dataclasses
+
+    from test_ocp_mpc import _nlp_point
 
     st = MPCSettings(horizon=6)
     assert st.region_rounding == 1.0
