@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import gc
 import io
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -73,6 +74,9 @@ class StoppedBy(str, enum.Enum):
 
 #: Largest number of control steps of one run (60 s at 200 Hz).
 MAX_STEPS = 12_000
+#: Control steps between the closed loop's collections of young garbage (its automatic
+#: collector is paused for the loop: :func:`_pause_gc`).
+GC_EVERY = 25
 
 #: Largest ``|sideslip|`` [rad] of a stable run.
 STABLE_SIDESLIP = 0.15
@@ -434,55 +438,62 @@ def run_closed_loop(sc: Scenario, controller: Controller, plant_vehicle: Vehicle
     missed: list[bool] = []
     events: list[dict[str, Any]] = []
     message = f"reached t = {sc.t_final:g} s"
-    for k in range(K):
-        t = k * dt
-        if k % 25 == 0:
-            check_parent()  # a pool worker whose run was ended stops here
-        while len(roads) > 1 and t >= roads[1][0] - 1e-12:  # the road changes
-            roads.pop(0)
-            plant, road = roads[0][1], roads[0][2]
-        if ekf is not None and sensors is not None:
-            y = sensors.measure(s.xa[:5], act.a, plant.p)
-            est = ekf.start(y) if k == 0 else ekf.step(y)
-            est_ms.append(1e3 * ekf.last_step_s)
-            lo, hi = est.mu_band(2.0)
-            belief = Belief(est.mu, (lo, hi), y[5:7].copy())
-            x_c = est.x
-            rows_e.append(np.r_[est.x, est.gyro_bias, est.mu])
-        else:
-            belief = None if ideal_act else Belief(float(cvehicle.mu), (float(cvehicle.mu),
-                                                   float(cvehicle.mu)), act.a.copy())
-            x_c = s.xa[:5]
-        req = sc.request(t, s.xa, dt, n, follower)
-        u, info = (controller.step(t, x_c, req, belief) if takes_belief
-                   else controller.step(t, x_c, req))
-        u = np.asarray(u, float).copy()
-        rows_t.append(t)
-        rows_x.append(s.xa.copy())
-        rows_c.append(u)
-        rows_d.append([req.delta, req.Tb])
-        rows_m.append(road.mu)
-        r_ref.append(info.r_ref)
-        dmax.append(info.delta_max)
-        slack.append(float(np.max(info.slack)) if info.slack.size else 0.0)
-        times.append(info.step_time_s)
-        sstat.append(info.outcome.status.value if info.outcome is not None else "")
-        fb.append(info.fallback)
-        missed.append(bool(getattr(info, "deadline_missed", False)))
-        act.command(t, u)
-        if ideal_act:
-            applied = u
-            res = plant.advance(s, u, (k + 1) * dt)
-        else:
-            applied = act.value_at(t, t)
-            res = plant.advance(s, act.input_function(t, (k + 1) * dt), (k + 1) * dt)
-            act.advance(res.state.t)
-        rows_u.append(np.asarray(applied, float).copy())
-        events.extend(e.to_dict() for e in res.events)
-        s = res.state
-        if not s.running:
-            message = res.message
-            break
+    # the cyclic garbage collector paused for the loop (a full collection took 12.5 ms,
+    # inside some controller step: a spike in its time that is not the controller's)
+    paused = _pause_gc()
+    try:
+        for k in range(K):
+            t = k * dt
+            if k % GC_EVERY == 0:
+                check_parent()  # a pool worker whose run was ended stops here
+                gc.collect(1)  # the young objects' cycles, between steps (not in a step's time)
+            while len(roads) > 1 and t >= roads[1][0] - 1e-12:  # the road changes
+                roads.pop(0)
+                plant, road = roads[0][1], roads[0][2]
+            if ekf is not None and sensors is not None:
+                y = sensors.measure(s.xa[:5], act.a, plant.p)
+                est = ekf.start(y) if k == 0 else ekf.step(y)
+                est_ms.append(1e3 * ekf.last_step_s)
+                lo, hi = est.mu_band(2.0)
+                belief = Belief(est.mu, (lo, hi), y[5:7].copy())
+                x_c = est.x
+                rows_e.append(np.r_[est.x, est.gyro_bias, est.mu])
+            else:
+                belief = None if ideal_act else Belief(float(cvehicle.mu), (float(cvehicle.mu),
+                                                       float(cvehicle.mu)), act.a.copy())
+                x_c = s.xa[:5]
+            req = sc.request(t, s.xa, dt, n, follower)
+            u, info = (controller.step(t, x_c, req, belief) if takes_belief
+                       else controller.step(t, x_c, req))
+            u = np.asarray(u, float).copy()
+            rows_t.append(t)
+            rows_x.append(s.xa.copy())
+            rows_c.append(u)
+            rows_d.append([req.delta, req.Tb])
+            rows_m.append(road.mu)
+            r_ref.append(info.r_ref)
+            dmax.append(info.delta_max)
+            slack.append(float(np.max(info.slack)) if info.slack.size else 0.0)
+            times.append(info.step_time_s)
+            sstat.append(info.outcome.status.value if info.outcome is not None else "")
+            fb.append(info.fallback)
+            missed.append(bool(getattr(info, "deadline_missed", False)))
+            act.command(t, u)
+            if ideal_act:
+                applied = u
+                res = plant.advance(s, u, (k + 1) * dt)
+            else:
+                applied = act.value_at(t, t)
+                res = plant.advance(s, act.input_function(t, (k + 1) * dt), (k + 1) * dt)
+                act.advance(res.state.t)
+            rows_u.append(np.asarray(applied, float).copy())
+            events.extend(e.to_dict() for e in res.events)
+            s = res.state
+            if not s.running:
+                message = res.message
+                break
+    finally:
+        _resume_gc(paused)
     # the final state
     rows_t.append(s.t)
     rows_x.append(s.xa.copy())
@@ -514,6 +525,28 @@ def run_closed_loop(sc: Scenario, controller: Controller, plant_vehicle: Vehicle
         m["estimator_step_ms"] = {"median": float(np.median(est_ms[1:] or est_ms)),
                                   "max": float(np.max(est_ms[1:] or est_ms))}
     return dataclasses.replace(res_obj, metrics=m)
+
+
+def _pause_gc() -> bool:
+    """Collect all garbage, freeze what survives (moved out of the collector's
+    generations: a later full collection no longer scans the plant, the controller and
+    their compiled Functions) and disable the automatic collector; returns whether it
+    was enabled. The closed loop collects the young generations itself every
+    :data:`GC_EVERY` steps, between steps, so no collection lands inside a controller's
+    timed step."""
+    was = gc.isenabled()
+    gc.collect()
+    gc.freeze()
+    gc.disable()
+    return was
+
+
+def _resume_gc(was_enabled: bool) -> None:
+    """Undo :func:`_pause_gc`: the frozen objects back in the oldest generation, the
+    automatic collector as it was."""
+    gc.unfreeze()
+    if was_enabled:
+        gc.enable()
 
 
 def _takes_belief(controller: Any) -> bool:

@@ -202,6 +202,54 @@ def test_closed_loop_counts_deadline_misses(bound):
     assert free.metrics["deadline_misses"] == 0 and free.deadline_missed is None
 
 
+def test_no_garbage_collection_inside_a_controller_step(bound):
+    """The closed loop pauses Python's cyclic collector for its steps and collects the
+    young generations itself between them (a full collection inside a step took 12.5 ms:
+    a spike in the step's time that was not the controller's). A controller that leaves
+    2000 reference cycles a step would set off automatic collections inside its steps (the
+    threshold is 700 allocations); none runs there, the collector is on again after the
+    run, and the cycles are collected."""
+    import gc
+
+    class Littering:
+        name = "littering"
+
+        def __init__(self, inner):
+            self.inner, self.in_step, self.inside = inner, False, 0
+
+        def __getattr__(self, key):
+            return getattr(self.inner, key)
+
+        def step(self, *args):
+            self.in_step = True
+            try:
+                for _ in range(2000):
+                    cycle: list = []
+                    cycle.append(cycle)
+                return self.inner.step(*args)
+            finally:
+                self.in_step = False
+
+    st, run = ideal()
+    ctrl = Littering(ESC(CAR, None, st))
+
+    def watch(phase, info):
+        if phase == "start" and ctrl.in_step:
+            ctrl.inside += 1
+
+    sc = scenario("brake-in-turn", 30.0, CAR, t_final=1.0)
+    assert gc.isenabled()
+    gc.callbacks.append(watch)
+    try:
+        r = run_closed_loop(sc, ctrl, CAR, bound=bound, run=run)
+    finally:
+        gc.callbacks.remove(watch)
+    assert r.t.size == 51 and ctrl.inside == 0
+    assert gc.isenabled() and not gc.get_freeze_count()
+    before = gc.collect()
+    assert before < 2000  # the loop's own collections took the cycles of 49 of 50 steps
+
+
 # ----------------------------------------------------------------- state constraints
 def _plan(nmpc):
     s = nmpc._solvers[nmpc._active]
