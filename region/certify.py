@@ -643,21 +643,29 @@ def certify_input_box(z: Any, theta: Any, half_width: Any, *, tries: int = 3,
     miss = np.abs(Y @ _points(zc[:, None] + S @ q, T3, th, 0)[0]).T
     rho = 12.0 * np.max(miss, axis=0) + 1e-12 * (Z_SCALE + np.abs(zc))
     res: dict[str, Any] = {}
+    tested = rho
     for _ in range(max(int(tries), 1)):
         res = input_box_test(zc, S, rho, th, (hd, ht))
-        if res["proven"] or res["equilibrium"] or "krawczyk_radius" not in res or \
-                res["contraction"] >= _RETRY_CONTRACTION:
-            break  # proven, or a larger U will not help (stability failed, weak contraction)
-        # K <= a + |C| rho with a the part that does not scale with U: the smallest U
-        # the same enclosures would prove, with a margin
+        tested = rho
+        if res["proven"] or res["equilibrium"] or "krawczyk_radius" not in res:
+            break  # proven, or a larger U will not help (stability failed)
+        # K <= a + |C| rho with a the part that does not scale with U: an offset box
+        # with |C| rho < rho exists exactly when the spectral radius of |C| is below 1
+        # (Perron-Frobenius; its row sums mix the states' units and say nothing alone)
         Cm = np.asarray(res["contraction_matrix"])
-        a = np.maximum(np.asarray(res["krawczyk_radius"]) - Cm @ rho, 0.0)
+        if not _spectral_radius(Cm) < _RETRY_CONTRACTION:
+            break
+        # the smallest U the same enclosures would prove, with a margin: smaller than this
+        # one in a state whose image had room to spare (a U that only grows widens the
+        # enclosures with it, and the retries diverged), else grown from the image
+        kr = np.asarray(res["krawczyk_radius"])
+        a = np.maximum(kr - Cm @ rho, 0.0)
         try:
             need = np.linalg.solve(np.eye(4) - 1.25 * Cm, 1.25 * a)
         except np.linalg.LinAlgError:
             need = np.full(4, -1.0)
-        rho = np.maximum(need, 1.5 * rho) if np.all(need > 0) else \
-            np.maximum(1.5 * np.asarray(res["krawczyk_radius"]), 2.0 * rho)
+        rho = need if np.all(need > 0) else np.maximum(1.5 * kr, 2.0 * rho)
+    rho = tested  # the offset box of the last test (not the next one it would have tried)
     U_lo = zc - np.abs(S) @ [hd, ht] - rho
     U_hi = zc + np.abs(S) @ [hd, ht] + rho
     return Certificate("stable_input_box", bool(res.get("proven")), _INPUT_CLAIM, U_lo,
@@ -665,11 +673,17 @@ def certify_input_box(z: Any, theta: Any, half_width: Any, *, tries: int = 3,
                                       "rho": rho.tolist(), "half_width": [hd, ht]})
 
 
-#: A failed Krawczyk test is retried with a larger offset box only below this contraction
-#: (above 1 no offset box can prove it; on the paper's car at 30 m/s retries proved 77-92
-#: % of the boxes that first failed with a contraction under 0.5, 42 % at 0.5-0.7, 5-8 %
-#: at 0.7-1; stopping those retries at 0.7 did not cover more in a minute).
+#: A failed Krawczyk test is retried with another offset box only where the spectral
+#: radius of its contraction matrix ``|C|`` is below this (at 1 or above no offset box can
+#: prove it with the same enclosures).
 _RETRY_CONTRACTION = 1.0
+
+
+def _spectral_radius(C: np.ndarray) -> float:
+    """The spectral radius of a nonnegative matrix (its Perron root), inf if not finite."""
+    if not np.all(np.isfinite(C)):
+        return float("inf")
+    return float(np.max(np.abs(np.linalg.eigvals(C))))
 
 _INPUT_CLAIM = ("for every steering and braking torque in the box exactly one equilibrium "
                 "in zc + S q + U, and it is asymptotically stable")

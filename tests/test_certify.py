@@ -229,6 +229,51 @@ def test_an_input_box_is_proven_and_its_claim_holds_at_sampled_inputs(turn) -> N
     assert input_box_test(zc, S_, rho, th, hw)["proven"]
 
 
+def test_a_retry_whose_row_sums_exceed_one_proves_its_box() -> None:
+    """The retry of a failed Krawczyk test asks whether an offset box can prove it: the
+    spectral radius of the contraction matrix ``|C|`` below 1 (Perron-Frobenius), not
+    its row sums, which mix the states' units (the wheel speed's row dominates).
+    ``_spectral_radius`` by hand: ``[[0, 2], [1/8, 0]]`` has row sums 2 and spectral radius
+    ``sqrt(2/8) = 0.5``. Under the wheel-lock fold at 50 m/s (0.143 rad, 710 N m), a box
+    of 1e-3 rad x 0.8 N m first fails with row sums above 1 (the old retry rule gave up
+    there) and is proven by the retry; at 40 random inputs in it an independent Newton
+    solve finds the equilibrium inside the claimed set, stable by numpy's eigenvalues."""
+    from vehstab.region import first_loss
+    from vehstab.region.certify import (
+        _spectral_radius,
+        certify_input_box,
+        input_box_test,
+    )
+    from vehstab.region.system import system_functions
+
+    assert _spectral_radius(np.array([[0.0, 2.0], [0.125, 0.0]])) == pytest.approx(0.5)
+    assert _spectral_radius(np.array([[np.inf, 0.0], [0.0, 0.0]])) == np.inf
+    vx, d, tb = 50.0, 0.1434, 710.0
+    _, b = first_loss(vx, tb)
+    z = np.array([np.interp(d, b.lam, b.z[:, i]) for i in range(4)])
+    th = theta_vector(vx, d, tb)
+    hw = (1e-3, 0.8)
+    first = certify_input_box(z, th, hw, tries=1)
+    assert not first.proven and first.details["contraction"] > 1.0
+    assert _spectral_radius(np.asarray(first.details["contraction_matrix"])) < 1.0
+    c = certify_input_box(z, th, hw)
+    assert c.proven
+    zc, S_, rho = (np.asarray(c.details[k]) for k in ("zc", "S", "rho"))
+    assert input_box_test(zc, S_, rho, th, hw)["proven"]  # the stored U is the tested one
+    FJ = system_functions()["FJ"]
+    rng = np.random.default_rng(11)
+    for q in rng.uniform(-1, 1, (40, 2)) * hw:
+        t = th.copy()
+        t[1:3] += q
+        zq = zc + S_ @ q
+        for _ in range(30):
+            f, J, _ = (np.asarray(a, float) for a in FJ(zq, t))
+            zq = zq - np.linalg.solve(J, f.ravel())
+        assert np.max(np.abs(np.asarray(FJ(zq, t)[0], float))) < 1e-9
+        assert np.all(np.abs(zq - zc - S_ @ q) <= rho)
+        assert np.max(np.linalg.eigvals(np.asarray(FJ(zq, t)[1], float)).real) < 0
+
+
 def test_input_boxes_across_the_boundary_fail(turn) -> None:
     """Negative controls: a box reaching past the fold at 300 N m; a box on the unstable
     partner of the turn just inside the fold; a box just past the Hopf boundary (an
