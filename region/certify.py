@@ -561,9 +561,9 @@ _SCREEN = np.array([(a, b) for a in (-1.0, 0.0, 1.0) for b in (-1.0, 0.0, 1.0)
 
 def float_contraction(zc: Any, S: Any, theta: Any, half_width: Any
                       ) -> tuple[float, bool, list[float]]:
-    """A float forecast of :func:`input_box_test`: the largest row-sum norm of ``I - Y(q)
-    f_z(q)`` over the box's corners and edge midpoints on the tangent plane (``Y(q)`` the
-    test's preconditioner, affine in the inputs), and whether every one of those
+    """A float forecast of :func:`input_box_test`: the largest spectral radius of ``|I -
+    Y(q) f_z(q)|`` over the box's corners and edge midpoints on the tangent plane (``Y(q)``
+    the test's preconditioner, affine in the inputs), and whether every one of those
     Jacobians is Hurwitz, and the forecast at the midpoints of the steering edges and of
     the torque edges (which input makes the box too large). Not a proof: a cheap screen
     before one (see :data:`vehstab.region.inner.FORECAST_MAX`)."""
@@ -587,7 +587,10 @@ def float_contraction(zc: Any, S: Any, theta: Any, half_width: Any
               (J[1 + pts.index((0.0, 1.0))] - J[1 + pts.index((0.0, -1.0))]) / (2 * ht or 1.0)]
         YJY = np.array([Y @ J1[j] @ Y for j in range(2)])
         Yq = Y[None] - np.einsum("jab,jk->kab", YJY, q)
-        rows = np.abs(np.eye(4) - Yq @ J[1:]).sum(axis=2).max(axis=1)  # per point
+        # per point, the spectral radius of |I - Y(q) J(q)|: what decides whether an offset
+        # box can contract (row sums mix the states' units; as the forecast they screened
+        # out boxes of which about 30 % would have proven)
+        rows = np.abs(np.linalg.eigvals(np.abs(np.eye(4) - Yq @ J[1:]))).max(axis=1)
         along = [float(max(rows[pts.index((a, 0.0))] for a in (-1.0, 1.0))),
                  float(max(rows[pts.index((0.0, b))] for b in (-1.0, 1.0)))]
         return float(rows.max()), bool(np.max(np.linalg.eigvals(J[1:]).real) < 0), along

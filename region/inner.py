@@ -40,7 +40,9 @@ __all__ = ["InnerSettings", "InnerBox", "InnerCover", "certify_inner", "check_in
 #: values, more for larger boxes, so the cover adapts the limit per box size (x 1.05 on a
 #: proof, x 0.8 on a failure, within 1/16 and 4 times this): about 80 % of the tests then
 #: prove their box. On the paper's car at 30 m/s a fixed limit of 0.006, 0.012 or 0.02
-#: covered 81, 87 and 88 % of the region in a minute on two workers.
+#: covered 81, 87 and 88 % of the region in a minute on two workers (the forecast then
+#: the row sums of ``|I - Y(q) J(q)|``; since 2026-12-18 their spectral radius: 95.4 ->
+#: 97.4 % at 50 m/s in 60 s, the limit learnt as before).
 FORECAST_MAX = 0.02
 #: A box with no parent's tangent plane takes its guess from the first-loss branch
 #: scanned nearest its torque, when within this [N m] (else a new scan).

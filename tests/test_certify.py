@@ -274,6 +274,26 @@ def test_a_retry_whose_row_sums_exceed_one_proves_its_box() -> None:
         assert np.max(np.linalg.eigvals(np.asarray(FJ(zq, t)[1], float)).real) < 0
 
 
+def test_the_forecast_is_second_order_and_rates_a_provable_box_under_one() -> None:
+    """The cover's float forecast is the spectral radius of ``|I - Y(q) J(q)|`` over the
+    box's corners and edge midpoints (scale-free, as the retry's test): for the box under
+    the lock fold that the retry proves it is below 1 (the row sums there exceed 1), and
+    it is second order in each input's half-width (4x the torque half-width: its torque
+    share 16x, within 8-32x)."""
+    from vehstab.region.certify import float_contraction, tangent_plane
+
+    vx, d, tb = 50.0, 0.1434, 710.0
+    _, b = first_loss(vx, tb)
+    z = np.array([np.interp(d, b.lam, b.z[:, i]) for i in range(4)])
+    th = theta_vector(vx, d, tb)
+    zc, _, S_ = tangent_plane(z, th)
+    fc, hurwitz, along = float_contraction(zc, S_, th, (1e-3, 0.8))
+    assert hurwitz and fc < 1.0
+    small = float_contraction(zc, S_, th, (1e-6, 0.05))[2][1]
+    large = float_contraction(zc, S_, th, (1e-6, 0.2))[2][1]
+    assert 8.0 < large / small < 32.0
+
+
 def test_input_boxes_across_the_boundary_fail(turn) -> None:
     """Negative controls: a box reaching past the fold at 300 N m; a box on the unstable
     partner of the turn just inside the fold; a box just past the Hopf boundary (an
