@@ -206,7 +206,6 @@ def test_an_input_box_is_proven_and_its_claim_holds_at_sampled_inputs(turn) -> N
     within the claimed set ``zc + S q + U`` and numpy's eigenvalues call it stable; the
     stored parametrisation re-proves it."""
     from vehstab.region.certify import certify_input_box, input_box_test
-    from vehstab.region.system import system_functions
 
     th, eqs = turn
     e = next(x for x in eqs if x.stable)
@@ -214,8 +213,19 @@ def test_an_input_box_is_proven_and_its_claim_holds_at_sampled_inputs(turn) -> N
     c = certify_input_box(e.z, th, hw)
     assert c.proven and c.kind == "stable_input_box"
     zc, S_, rho = (np.asarray(c.details[k]) for k in ("zc", "S", "rho"))
+    _claim_holds_at_sampled_inputs(c, th, hw, seed=7, residual=1e-10)
+    assert input_box_test(zc, S_, rho, th, hw)["proven"]
+
+
+def _claim_holds_at_sampled_inputs(c, th, hw, seed: int, residual: float) -> None:
+    """At 40 random inputs in the box ``hw`` around ``th``, Newton in floats (independent
+    of the proof) from the tangent plane finds an equilibrium (``|f| < residual``) inside
+    the certificate's claimed set ``zc + S q + U``, stable by numpy's eigenvalues."""
+    from vehstab.region.system import system_functions
+
+    zc, S_, rho = (np.asarray(c.details[k]) for k in ("zc", "S", "rho"))
     FJ = system_functions()["FJ"]
-    rng = np.random.default_rng(7)
+    rng = np.random.default_rng(seed)
     for q in rng.uniform(-1, 1, (40, 2)) * hw:
         t = th.copy()
         t[1:3] += q
@@ -223,10 +233,9 @@ def test_an_input_box_is_proven_and_its_claim_holds_at_sampled_inputs(turn) -> N
         for _ in range(30):
             f, J, _ = (np.asarray(a, float) for a in FJ(z, t))
             z = z - np.linalg.solve(J, f.ravel())
-        assert np.max(np.abs(np.asarray(FJ(z, t)[0], float))) < 1e-10
+        assert np.max(np.abs(np.asarray(FJ(z, t)[0], float))) < residual
         assert np.all(np.abs(z - zc - S_ @ q) <= rho)
         assert np.max(np.linalg.eigvals(np.asarray(FJ(z, t)[1], float)).real) < 0
-    assert input_box_test(zc, S_, rho, th, hw)["proven"]
 
 
 def test_a_retry_whose_row_sums_exceed_one_proves_its_box() -> None:
@@ -244,7 +253,6 @@ def test_a_retry_whose_row_sums_exceed_one_proves_its_box() -> None:
         certify_input_box,
         input_box_test,
     )
-    from vehstab.region.system import system_functions
 
     assert _spectral_radius(np.array([[0.0, 2.0], [0.125, 0.0]])) == pytest.approx(0.5)
     assert _spectral_radius(np.array([[np.inf, 0.0], [0.0, 0.0]])) == np.inf
@@ -260,18 +268,7 @@ def test_a_retry_whose_row_sums_exceed_one_proves_its_box() -> None:
     assert c.proven
     zc, S_, rho = (np.asarray(c.details[k]) for k in ("zc", "S", "rho"))
     assert input_box_test(zc, S_, rho, th, hw)["proven"]  # the stored U is the tested one
-    FJ = system_functions()["FJ"]
-    rng = np.random.default_rng(11)
-    for q in rng.uniform(-1, 1, (40, 2)) * hw:
-        t = th.copy()
-        t[1:3] += q
-        zq = zc + S_ @ q
-        for _ in range(30):
-            f, J, _ = (np.asarray(a, float) for a in FJ(zq, t))
-            zq = zq - np.linalg.solve(J, f.ravel())
-        assert np.max(np.abs(np.asarray(FJ(zq, t)[0], float))) < 1e-9
-        assert np.all(np.abs(zq - zc - S_ @ q) <= rho)
-        assert np.max(np.linalg.eigvals(np.asarray(FJ(zq, t)[1], float)).real) < 0
+    _claim_holds_at_sampled_inputs(c, th, hw, seed=11, residual=1e-9)
 
 
 def test_the_forecast_is_second_order_and_rates_a_provable_box_under_one() -> None:
