@@ -198,6 +198,29 @@ def test_commonroad_region_begins_at_the_cusp_as_fine_scans_say(cr_region) -> No
         assert float(cr_region.delta_max(tb)) == pytest.approx(want, abs=1e-7), tb
 
 
+def test_a_segment_starting_just_past_a_turning_point_stops_its_nodes_there() -> None:
+    """On commonroad-1 at 30 m/s the fold boundary starts at the fold curve's cusp, where
+    the curve turns in Tb (3.221167 N m). The switch, the middle of its bracket, lies
+    4.5e-4 N m below it, where Newton at fixed Tb finds no point of the piece (this
+    region was partial for that). Now the segment's nodes start at the traced turning
+    point (within the switch bracket), the region is complete, and the boundary there is
+    the curve's value at its turning point."""
+    from vehstab.region import stability_region
+    from vehstab.region.boundary import SWITCH_TOL
+
+    v = commonroad_vehicle("commonroad-1")
+    r = stability_region(30.0, v)
+    assert r.status.ok and not r.failures
+    sg = next(g for g in r.segments if g.kind == "fold" and g.source.startswith("fold"))
+    turns = [(float(sp.value), float(sp.z[4])) for c in r.curves for sp in c.special_points
+             if sp.kind == "turning_point"]
+    tol = SWITCH_TOL * family(v).torque_scale(v)
+    assert 0.0 < sg.Tb[0] - sg.tb_lo <= tol
+    t, d = min(turns, key=lambda x: abs(x[0] - sg.Tb[0]))
+    assert abs(t - sg.Tb[0]) < 1e-9 and abs(sg.delta[0] - d) < 1e-9
+    assert float(r.delta_max(sg.tb_lo + 0.5 * (sg.Tb[0] - sg.tb_lo))) == pytest.approx(d, abs=1e-9)
+
+
 def test_commonroad_region_does_not_depend_on_the_scan_count() -> None:
     from vehstab.region import RegionSettings, stability_region
 
